@@ -1,0 +1,132 @@
+"""The one place for frame conversions between the controller's ENU/FLU and MAVLink's NED/FRD.
+
+Conventions:
+  * world ENU (x east, y north, z up) <-> world NED (x north, y east, z down);
+  * body FLU (x forward, y left, z up) <-> body FRD (x forward, y right, z down);
+  * Euler angles (roll, pitch, yaw) are ZYX in both worlds: R_body_to_world = Rz(yaw) Ry(pitch) Rx(roll).
+    Yaw is measured from the world x axis, so yaw_enu = 0 faces east and yaw_ned = 0 faces north.
+
+Every function takes a single 3-vector or an (N, 3) array (last axis = components) and returns a new
+float64 array of the same shape. Both world swaps and both body flips are involutions, so each pair of
+functions shares one formula; the pairs exist so call sites say which way they convert.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+__all__ = [
+    "body_rates_flu_to_frd",
+    "body_rates_frd_to_flu",
+    "enu_to_ned",
+    "euler_enu_to_ned",
+    "euler_ned_to_enu",
+    "euler_rates_enu_to_ned",
+    "euler_rates_ned_to_enu",
+    "flu_to_frd",
+    "frd_to_flu",
+    "ned_to_enu",
+    "rotation_body_to_world",
+    "wrap_pi",
+]
+
+FloatArray = NDArray[np.float64]
+
+_TWO_PI = 2.0 * np.pi
+
+
+def _vec3(v: ArrayLike) -> FloatArray:
+    a = np.asarray(v, dtype=np.float64)
+    if a.shape[-1:] != (3,):
+        raise ValueError(f"expected a 3-vector or an (N, 3) array, got shape {a.shape}")
+    return a
+
+
+def _swap_xy_neg_z(v: ArrayLike) -> FloatArray:
+    a = _vec3(v)
+    return np.stack([a[..., 1], a[..., 0], -a[..., 2]], axis=-1)
+
+
+def _neg_yz(v: ArrayLike) -> FloatArray:
+    a = _vec3(v)
+    return np.stack([a[..., 0], -a[..., 1], -a[..., 2]], axis=-1)
+
+
+def enu_to_ned(v: ArrayLike) -> FloatArray:
+    """World vector ENU -> NED: (y, x, -z)."""
+    return _swap_xy_neg_z(v)
+
+
+def ned_to_enu(v: ArrayLike) -> FloatArray:
+    """World vector NED -> ENU: (y, x, -z)."""
+    return _swap_xy_neg_z(v)
+
+
+def flu_to_frd(v: ArrayLike) -> FloatArray:
+    """Body vector FLU -> FRD: (x, -y, -z)."""
+    return _neg_yz(v)
+
+
+def frd_to_flu(v: ArrayLike) -> FloatArray:
+    """Body vector FRD -> FLU: (x, -y, -z)."""
+    return _neg_yz(v)
+
+
+def wrap_pi(a: ArrayLike) -> FloatArray:
+    """Wrap angles to (-pi, pi]; pi stays pi and -pi becomes pi."""
+    x = np.asarray(a, dtype=np.float64)
+    # For x just past +-pi, x - 2*pi is exact (Sterbenz), so pi + eps maps to -pi + eps instead of to pi.
+    r = x - _TWO_PI * np.round(x / _TWO_PI)
+    # round() leaves [-pi, pi] (half-way cases go to even k); fold -pi, and any rounding spill, inside.
+    return r + _TWO_PI * (r <= -np.pi) - _TWO_PI * (r > np.pi)
+
+
+def euler_enu_to_ned(euler: ArrayLike) -> FloatArray:
+    """(roll, pitch, yaw) ENU/FLU -> NED/FRD: (roll, -pitch, wrap(pi/2 - yaw))."""
+    e = _vec3(euler)
+    return np.stack([e[..., 0], -e[..., 1], wrap_pi(np.pi / 2 - e[..., 2])], axis=-1)
+
+
+def euler_ned_to_enu(euler: ArrayLike) -> FloatArray:
+    """(roll, pitch, yaw) NED/FRD -> ENU/FLU: (roll, -pitch, wrap(pi/2 - yaw))."""
+    e = _vec3(euler)
+    return np.stack([e[..., 0], -e[..., 1], wrap_pi(np.pi / 2 - e[..., 2])], axis=-1)
+
+
+def euler_rates_enu_to_ned(rates: ArrayLike) -> FloatArray:
+    """Euler angle rates or accelerations ENU/FLU -> NED/FRD: (a, -b, -c); the yaw offset pi/2 drops out."""
+    return _neg_yz(rates)
+
+
+def euler_rates_ned_to_enu(rates: ArrayLike) -> FloatArray:
+    """Euler angle rates or accelerations NED/FRD -> ENU/FLU: (a, -b, -c)."""
+    return _neg_yz(rates)
+
+
+def body_rates_flu_to_frd(pqr: ArrayLike) -> FloatArray:
+    """Body angular rates (p, q, r) FLU -> FRD: (p, -q, -r)."""
+    return _neg_yz(pqr)
+
+
+def body_rates_frd_to_flu(pqr: ArrayLike) -> FloatArray:
+    """Body angular rates (p, q, r) FRD -> FLU: (p, -q, -r)."""
+    return _neg_yz(pqr)
+
+
+def rotation_body_to_world(roll: ArrayLike, pitch: ArrayLike, yaw: ArrayLike) -> FloatArray:
+    """ZYX rotation R = Rz(yaw) Ry(pitch) Rx(roll), mapping body coordinates to world coordinates.
+
+    Scalars give a 3x3 matrix; arrays of angles (broadcast together) give shape (..., 3, 3).
+    Valid for either convention pair (ENU/FLU or NED/FRD) as long as the angles belong to it.
+    """
+    sf, cf = np.sin(roll), np.cos(roll)
+    st, ct = np.sin(pitch), np.cos(pitch)
+    sp, cp = np.sin(yaw), np.cos(yaw)
+    sf, cf, st, ct, sp, cp = np.broadcast_arrays(sf, cf, st, ct, sp, cp)
+    rows = [
+        [cp * ct, cp * st * sf - sp * cf, cp * st * cf + sp * sf],
+        [sp * ct, sp * st * sf + cp * cf, sp * st * cf - cp * sf],
+        [-st, ct * sf, ct * cf],
+    ]
+    return np.stack([np.stack(r, axis=-1) for r in rows], axis=-2).astype(np.float64)

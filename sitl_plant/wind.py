@@ -1,0 +1,112 @@
+"""Wind models and the source interface the plant reads (SPEC section 3).
+
+A wind source is anything with `wind_enu(t_s, pos_enu) -> (N, 3)`: the wind at simulated time t_s
+for N vehicles at world positions pos_enu (N, 3). Everything is defined against simulated time, so
+lockstep runs are deterministic whatever feeds the wind (a config, a Zenoh broadcast).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+from numba import njit
+
+
+class WindSource(Protocol):
+    def wind_enu(self, t_s: float, pos_enu: np.ndarray) -> np.ndarray:
+        """Wind velocity (m/s, world ENU) per vehicle, shape (N, 3)."""
+        ...
+
+
+@dataclass(frozen=True)
+class WindParams:
+    """The paper's gusty horizontal wind for one vehicle (SPEC 3).
+
+    V_w(t) = V_w0 (1 + speed_variation sin(omega t)), beta(t) = beta0 (1 + direction_variation
+    sin(omega t)), plus uniform noise of amplitude noise_mps drawn afresh every noise_period_s.
+    Direction is the angle of the wind's velocity vector from world x (east), counter-clockwise.
+    """
+
+    speed_mps: float = 0.0
+    direction_rad: float = 0.0
+    omega_radps: float = 0.1
+    speed_variation: float = 0.1
+    direction_variation: float = 0.2
+    noise_mps: float = 0.025
+    noise_period_s: float = 0.01
+    vertical_mps: float = 0.0
+    """Constant vertical component (the paper's future work), off by default."""
+    constant_direction: bool = False
+    """Read the paper's cos(beta0 + dbeta0) literally: a constant offset instead of a sinusoid."""
+
+    def __post_init__(self) -> None:
+        for name in ("speed_mps", "direction_rad", "omega_radps", "speed_variation", "direction_variation",
+                     "noise_mps", "noise_period_s", "vertical_mps"):
+            v = getattr(self, name)
+            if not isinstance(v, int | float) or not math.isfinite(v):
+                raise ValueError(f"wind {name} must be a finite number, got {v!r}")
+        if self.speed_mps < 0.0 or self.noise_mps < 0.0:
+            raise ValueError("wind speed_mps and noise_mps must be >= 0")
+        if self.noise_period_s <= 0.0:
+            raise ValueError("wind noise_period_s must be > 0")
+
+
+class NoWind:
+    """Still air."""
+
+    def wind_enu(self, t_s: float, pos_enu: np.ndarray) -> np.ndarray:
+        return np.zeros((len(pos_enu), 3))
+
+
+@njit(cache=True)
+def _paper_wind(t: float, table: np.ndarray, noise: np.ndarray, bins: np.ndarray) -> np.ndarray:
+    out = np.empty((table.shape[0], 3))
+    for i in range(table.shape[0]):
+        v0, b0, om, dv, db, amp, _, vz, const = table[i]
+        s = math.sin(om * t)
+        speed = v0 * (1.0 + dv * s)
+        # constant_direction: the paper's literal beta0 + dbeta0; the speed still varies (its V_w(t)).
+        beta = b0 * (1.0 + db * (1.0 if const > 0.5 else s))
+        out[i, 0] = speed * math.cos(beta) + amp * noise[i, bins[i], 0]
+        out[i, 1] = speed * math.sin(beta) + amp * noise[i, bins[i], 1]
+        out[i, 2] = vz
+    return out
+
+
+class PaperWind:
+    """The paper's wind for a fleet, one `WindParams` per vehicle, noise seeded per vehicle.
+
+    The noise is a pure function of (seed, vehicle index, time bin): a table drawn in order and
+    extended on demand, so any query order gives the same wind.
+    """
+
+    _BLOCK = 2048
+
+    def __init__(self, params: list[WindParams], seed: int = 0) -> None:
+        self.params = list(params)
+        self.seed = int(seed)
+        self._table = np.array([(w.speed_mps, w.direction_rad, w.omega_radps, w.speed_variation,
+                                 w.direction_variation, w.noise_mps, w.noise_period_s, w.vertical_mps,
+                                 float(w.constant_direction)) for w in self.params]).reshape(-1, 9)
+        self._period = self._table[:, 6].copy()
+        self._rngs = [np.random.default_rng([self.seed, i]) for i in range(len(self.params))]
+        self._noise = np.zeros((len(self.params), 0, 2))
+
+    def _extend(self, n_bins: int) -> None:
+        n = self._noise.shape[1]
+        while n < n_bins:
+            n += self._BLOCK
+        new = np.stack([rng.uniform(-1.0, 1.0, size=(n - self._noise.shape[1], 2)) for rng in self._rngs])
+        self._noise = np.concatenate([self._noise, new], axis=1)
+
+    def wind_enu(self, t_s: float, pos_enu: np.ndarray) -> np.ndarray:
+        if not len(self.params):
+            return np.zeros((0, 3))
+        # Small epsilon: t = k * period must land in bin k despite float rounding.
+        bins = np.floor(max(t_s, 0.0) / self._period + 1e-9).astype(np.int64)
+        if bins.max() >= self._noise.shape[1]:
+            self._extend(int(bins.max()) + 1)
+        return _paper_wind(float(t_s), self._table, self._noise, bins)
