@@ -11,7 +11,7 @@ import numpy as np
 
 from sitl_plant.dynamics import EUL, N_STATE, POS, ROT, VEL, step_fleet, true_outputs
 from sitl_plant.params import InitialState, VehicleParams, pack_params
-from sitl_plant.rotors import mix, wrench
+from sitl_plant.rotors import mix, mix_fleet, wrench
 from sitl_plant.wind import NoWind, WindSource
 
 # Columns of `Plant.truth()`.
@@ -72,6 +72,10 @@ class Plant:
     def set_command(self, i: int, thrust_n: float, torque_flu: np.ndarray) -> None:
         """Hold a wrench command for vehicle i; rotors saturate at [0, w_max] (see `applied`)."""
         self.rotor_cmd[i] = mix(float(thrust_n), np.asarray(torque_flu, dtype=np.float64), self._P[i])
+
+    def set_commands(self, wrenches: np.ndarray) -> None:
+        """Hold a wrench per vehicle at once: rows of (thrust N, torque N.m FLU)."""
+        mix_fleet(np.ascontiguousarray(wrenches, dtype=np.float64), self._P, self.rotor_cmd)
 
     def stop_rotors(self, i: int) -> None:
         self.rotor_cmd[i] = 0.0

@@ -102,3 +102,10 @@ def allocate(thrust_n: float, torque_flu: np.ndarray, p: np.ndarray) -> tuple[fl
     s_y = _largest_scale(base2, yw, f_max)
     out = np.array([torque_flu[0] * s_rp, torque_flu[1] * s_rp, torque_flu[2] * s_y])
     return t, out, cut or s_rp < 1.0 or s_y < 1.0
+
+
+@njit(cache=True)
+def mix_fleet(wrenches: np.ndarray, P: np.ndarray, out: np.ndarray) -> None:
+    """`mix` for every vehicle: rows of (thrust, torque FLU) -> rows of rotor speeds, in place."""
+    for i in range(wrenches.shape[0]):
+        out[i] = mix(wrenches[i, 0], wrenches[i, 1:4], P[i])

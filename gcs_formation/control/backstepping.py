@@ -1,0 +1,284 @@
+"""The paper's controller (SPEC 5, 5a): backstepping with PI virtual controls and HOSM estimators.
+
+Every vehicle runs the same cascade, compiled with numba; only the position loop differs:
+
+    position (leader: track P_ref; follower: hold L_d, exact V_F,d law)  -> V_d
+    velocity (PI, dV_d/dt filtered, minus delta_hat_xyz)                  -> a_d
+    thrust and attitude reference (any yaw, Eq. 33-34, 54)                -> U1, sin(phi_d), sin(theta_d)
+    attitude (sine errors, PI)                                            -> desired Euler rates
+    rate (PI, model inversion, minus delta_hat_angles)                    -> U2..U4 as body torque
+    prioritised allocation (keep thrust, then roll/pitch, then yaw)       -> (thrust, torque) sent
+
+It knows only nominal parameters. Per-vehicle memory is a float array with the M_* layout, the
+output a float array with the O_* layout; `FormationController` is the typed system around them.
+Measurements are rows of 12: pos_enu, vel_enu, euler (roll, pitch, yaw; ENU/FLU), omega_flu.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from gcs_formation.control.filters import filter2_reset, filter2_step
+from gcs_formation.control.gains import (
+    G_ATT_K,
+    G_ATT_K0,
+    G_FZMIN,
+    G_L1,
+    G_L2,
+    G_POS_K,
+    G_POS_K0,
+    G_RATE_K,
+    G_RATE_K0,
+    G_RATE_MAX,
+    G_RATE_W,
+    G_SIN_W,
+    G_TILT,
+    G_TMAX,
+    G_TMIN,
+    G_VCORR,
+    G_VD_W,
+    G_VEL_K,
+    G_VEL_K0,
+    G_WINDUP,
+)
+from gcs_formation.control.hosm import hosm_step
+from gcs_formation.formation import (
+    euler_rates,
+    follower_desired_velocity,
+    formation_distance,
+    leader_frame,
+    lift_above_ground,
+    rotation_zyx,
+)
+from sitl_plant.params import P_CT, P_G, P_IR, P_IXX, P_IYY, P_IZZ, P_MASS, P_WMAX
+from sitl_plant.rotors import SPIN_SIGN, allocate, mix
+
+# Memory layout (per vehicle). Filters take two slots (y, y') per scalar signal.
+M_IPOS, M_IVEL, M_IATT, M_IRATE = 0, 3, 6, 9
+M_FVD, M_FSIN, M_FRATE = 12, 18, 22
+M_XI = 28  # xi1 (6) then xi2 (6); channels x, y, z, roll, pitch, yaw
+M_THRUST, M_TAU, M_OMR = 40, 41, 44
+M_INIT, M_CUT, M_TILTSAT, M_THRSAT, M_RATESAT, M_VCSAT = 45, 46, 47, 48, 49, 50
+N_MEM = 56
+
+# Output layout (per vehicle).
+O_THRUST, O_TAU, O_XI1, O_XI2, O_FBAR, O_VD, O_SIN_D, O_SAT, O_REST, O_E = 0, 1, 4, 10, 16, 22, 25, 27, 28, 29
+N_OUT = 32
+
+RESTING_ALT_M = 0.01
+"""Below this altitude, and not climbing, a vehicle is taken to rest on the ground."""
+
+
+@njit(cache=True)
+def _integrate(mem: np.ndarray, i: int, e: float, h: float, hold: bool) -> float:
+    if not hold:
+        mem[i] += e * h
+    return mem[i]
+
+
+@njit(cache=True)
+def _limit_norm(v: np.ndarray, vmax: float) -> tuple[np.ndarray, bool]:
+    n = math.sqrt(v[0] ** 2 + v[1] ** 2 + v[2] ** 2)
+    if n > vmax:
+        return v * (vmax / n), True
+    return v, False
+
+
+@njit(cache=True)
+def _clamp(x: float, lo: float, hi: float) -> tuple[float, bool]:
+    if x < lo:
+        return lo, True
+    if x > hi:
+        return hi, True
+    return x, False
+
+
+@njit(cache=True)
+def _saturated_before(mem: np.ndarray) -> bool:
+    return mem[M_CUT] > 0.5 or mem[M_TILTSAT] > 0.5 or mem[M_THRSAT] > 0.5
+
+
+@njit(cache=True)
+def is_resting(meas: np.ndarray) -> bool:
+    return meas[2] <= RESTING_ALT_M and meas[5] <= 0.01
+
+
+@njit(cache=True)
+def leader_position_loop(meas: np.ndarray, p_ref: np.ndarray, v_ref: np.ndarray, mem: np.ndarray,
+                         g: np.ndarray, h: float, out: np.ndarray) -> np.ndarray:
+    """V_d = dP_ref/dt - K e - K0 I_e, e = P - P_ref (world), correction limited."""
+    e = meas[0:3] - p_ref
+    hold = (is_resting(meas) or _saturated_before(mem) or mem[M_VCSAT] > 0.5
+            or math.sqrt(e[0] ** 2 + e[1] ** 2 + e[2] ** 2) > g[G_WINDUP])
+    corr = np.empty(3)
+    for a in range(3):
+        ie = _integrate(mem, M_IPOS + a, e[a], h, hold)
+        corr[a] = -g[G_POS_K + a] * e[a] - g[G_POS_K0 + a] * ie
+    corr, sat = _limit_norm(corr, g[G_VCORR])
+    mem[M_VCSAT] = 1.0 if sat else 0.0
+    out[O_E:O_E + 3] = e
+    return v_ref + corr
+
+
+@njit(cache=True)
+def follower_position_loop(meas: np.ndarray, leader: np.ndarray, L_d: np.ndarray, dL_d: np.ndarray,
+                           yaw_only: bool, mem: np.ndarray, g: np.ndarray, h: float,
+                           out: np.ndarray) -> np.ndarray:
+    """e = L - L_d in the leader frame; V_F,d = V_L + R_L (K e + K0 I_e - dL_d - w_L x L)."""
+    R_L, w_L = leader_frame(leader[6:9], leader[9:12], yaw_only)
+    L_d2, dL_d2, _ = lift_above_ground(leader[0:3], leader[3:6], R_L, w_L, L_d, dL_d)
+    L = formation_distance(leader[0:3], R_L, meas[0:3])
+    e = L - L_d2
+    hold = (is_resting(meas) or _saturated_before(mem) or mem[M_VCSAT] > 0.5
+            or math.sqrt(e[0] ** 2 + e[1] ** 2 + e[2] ** 2) > g[G_WINDUP])
+    corr = np.empty(3)
+    for a in range(3):
+        ie = _integrate(mem, M_IPOS + a, e[a], h, hold)
+        corr[a] = g[G_POS_K + a] * e[a] + g[G_POS_K0 + a] * ie
+    corr, sat = _limit_norm(corr, g[G_VCORR])
+    mem[M_VCSAT] = 1.0 if sat else 0.0
+    out[O_E:O_E + 3] = e
+    return follower_desired_velocity(leader[3:6], R_L, w_L, L, corr, dL_d2)
+
+
+@njit(cache=True)
+def nominal_accel(meas: np.ndarray, deta: np.ndarray, thrust: float, tau: np.ndarray, omega_r: float,
+                  p: np.ndarray) -> np.ndarray:
+    """f_bar: the small-angle nominal model's accelerations (Eq. 4) for the six HOSM channels,
+    world-frame linear (x, y, z) and Euler-angle (roll, pitch, yaw), under the applied input."""
+    R = rotation_zyx(meas[6], meas[7], meas[8])
+    m, ixx, iyy, izz, ir = p[P_MASS], p[P_IXX], p[P_IYY], p[P_IZZ], p[P_IR]
+    f = np.empty(6)
+    f[0] = R[0, 2] * thrust / m
+    f[1] = R[1, 2] * thrust / m
+    f[2] = R[2, 2] * thrust / m - p[P_G]
+    f[3] = (deta[1] * deta[2] * (iyy - izz) - ir * deta[1] * omega_r + tau[0]) / ixx
+    f[4] = (deta[0] * deta[2] * (izz - ixx) + ir * deta[0] * omega_r + tau[1]) / iyy
+    f[5] = (deta[0] * deta[1] * (ixx - iyy) + tau[2]) / izz
+    return f
+
+
+@njit(cache=True)
+def inner_loops(meas: np.ndarray, V_d: np.ndarray, psi_d: float, dpsi_d: float, estimation: bool,
+                mem: np.ndarray, g: np.ndarray, p: np.ndarray, h: float, out: np.ndarray) -> None:
+    """Velocity, thrust/attitude reference, attitude, rate loops, HOSM and allocation."""
+    vel, eta = meas[3:6], meas[6:9]
+    deta = euler_rates(eta, meas[9:12])
+    resting = is_resting(meas)
+    s = np.empty(6)
+    s[0:3] = vel
+    s[3:6] = deta
+    if mem[M_INIT] < 0.5:
+        for a in range(3):
+            filter2_reset(mem, M_FVD + 2 * a, V_d[a])
+            filter2_reset(mem, M_FRATE + 2 * a, 0.0)
+        filter2_reset(mem, M_FSIN, 0.0)
+        filter2_reset(mem, M_FSIN + 2, 0.0)
+        mem[M_INIT] = 1.0
+    xi = mem[M_XI:M_XI + 12]
+    # f_bar at the new state under the input held since the last update: implicit in the state.
+    f_bar = nominal_accel(meas, deta, mem[M_THRUST], mem[M_TAU:M_TAU + 3], mem[M_OMR], p)
+    if resting or not estimation:
+        xi[0:6] = s
+        xi[6:12] = 0.0
+    else:
+        for j in range(6):
+            hosm_step(xi, j, 6, s[j], f_bar[j], g[G_L1 + j], g[G_L2 + j], h)
+    dhat = xi[6:12]
+    sat_before = _saturated_before(mem)
+
+    # Velocity loop.
+    grav = p[P_G]
+    a_d = np.empty(3)
+    for a in range(3):
+        dvd = filter2_step(mem, M_FVD + 2 * a, V_d[a], g[G_VD_W], h)
+        ev = vel[a] - V_d[a]
+        iev = _integrate(mem, M_IVEL + a, ev, h, resting or sat_before)
+        a_d[a] = dvd - g[G_VEL_K + a] * ev - g[G_VEL_K0 + a] * iev - dhat[a]
+
+    # Thrust and attitude reference for any yaw (Eq. 33-34, 54).
+    m = p[P_MASS]
+    full = 4.0 * p[P_CT] * p[P_WMAX] ** 2
+    fx, fy = a_d[0], a_d[1]
+    fz = max(a_d[2] + grav, g[G_FZMIN] * grav)
+    phi, th, psi = eta[0], eta[1], eta[2]
+    u1, thr_sat = _clamp(m * fz / (math.cos(th) * math.cos(phi)), g[G_TMIN] * full, g[G_TMAX] * full)
+    smax = math.sin(g[G_TILT])
+    cps, sps = math.cos(psi), math.sin(psi)
+    sphi_d, sat_a = _clamp(m * (fx * sps - fy * cps) / u1, -smax, smax)
+    sth_d, sat_b = _clamp(m * (fx * cps + fy * sps) / (u1 * math.sqrt(1.0 - sphi_d ** 2)), -smax, smax)
+    if resting:
+        sphi_d, sth_d = 0.0, 0.0
+    mem[M_TILTSAT] = 1.0 if (sat_a or sat_b) and not resting else 0.0
+    mem[M_THRSAT] = 1.0 if thr_sat and not resting else 0.0
+
+    # Attitude loop with sine errors.
+    hold_att = resting or mem[M_CUT] > 0.5 or mem[M_RATESAT] > 0.5
+    rates_d = np.empty(3)
+    rate_sat = False
+    for a, sd in ((0, sphi_d), (1, sth_d)):
+        dsd = filter2_step(mem, M_FSIN + 2 * a, sd, g[G_SIN_W], h)
+        ea = math.sin(eta[a]) - sd
+        iea = _integrate(mem, M_IATT + a, ea, h, hold_att)
+        rates_d[a], sat = _clamp((dsd - g[G_ATT_K + a] * ea - g[G_ATT_K0 + a] * iea) / math.cos(eta[a]),
+                                 -g[G_RATE_MAX], g[G_RATE_MAX])
+        rate_sat = rate_sat or sat
+    epsi = math.atan2(math.sin(psi - psi_d), math.cos(psi - psi_d))
+    iepsi = _integrate(mem, M_IATT + 2, epsi, h, hold_att)
+    rates_d[2], sat = _clamp(dpsi_d - g[G_ATT_K + 2] * epsi - g[G_ATT_K0 + 2] * iepsi,
+                             -g[G_RATE_MAX], g[G_RATE_MAX])
+    mem[M_RATESAT] = 1.0 if (rate_sat or sat) and not resting else 0.0
+
+    # Rate loop: invert the nominal rotational model (Eq. 42-47).
+    ixx, iyy, izz, ir = p[P_IXX], p[P_IYY], p[P_IZZ], p[P_IR]
+    om_r = mem[M_OMR]
+    dd = np.empty(3)
+    for a in range(3):
+        dd_d = filter2_step(mem, M_FRATE + 2 * a, rates_d[a], g[G_RATE_W], h)
+        er = deta[a] - rates_d[a]
+        ier = _integrate(mem, M_IRATE + a, er, h, resting or mem[M_CUT] > 0.5)
+        dd[a] = dd_d - g[G_RATE_K + a] * er - g[G_RATE_K0 + a] * ier - dhat[3 + a]
+    tau = np.empty(3)
+    tau[0] = ixx * dd[0] - deta[1] * deta[2] * (iyy - izz) + ir * deta[1] * om_r
+    tau[1] = iyy * dd[1] - deta[0] * deta[2] * (izz - ixx) - ir * deta[0] * om_r
+    tau[2] = izz * dd[2] - deta[0] * deta[1] * (ixx - iyy)
+
+    thrust, tau_a, cut = allocate(u1, tau, p)
+    w = mix(thrust, tau_a, p)
+    om = 0.0
+    for k in range(4):
+        om += SPIN_SIGN[k] * w[k]
+    mem[M_CUT] = 1.0 if cut and not resting else 0.0
+    mem[M_THRUST] = thrust
+    mem[M_TAU:M_TAU + 3] = tau_a
+    mem[M_OMR] = om
+
+    out[O_THRUST] = thrust
+    out[O_TAU:O_TAU + 3] = tau_a
+    out[O_XI1:O_XI1 + 6] = xi[0:6]
+    out[O_XI2:O_XI2 + 6] = xi[6:12]
+    out[O_FBAR:O_FBAR + 6] = f_bar
+    out[O_VD:O_VD + 3] = V_d
+    out[O_SIN_D] = sphi_d
+    out[O_SIN_D + 1] = sth_d
+    out[O_SAT] = 1.0 if (cut or thr_sat or sat_a or sat_b) and not resting else 0.0
+    out[O_REST] = 1.0 if resting else 0.0
+
+
+@njit(cache=True)
+def formation_step(meas: np.ndarray, leader: int, p_ref: np.ndarray, v_ref: np.ndarray, psi_ref: float,
+                   dpsi_ref: float, L_d: np.ndarray, dL_d: np.ndarray, yaw_only: bool, estimation: bool,
+                   mem: np.ndarray, G: np.ndarray, P: np.ndarray, h: float, out: np.ndarray) -> None:
+    """One control update of the whole formation: rows of meas/L_d/mem/G/P/out are vehicles."""
+    lead = meas[leader]
+    dpsi_L = euler_rates(lead[6:9], lead[9:12])[2]
+    for i in range(meas.shape[0]):
+        if i == leader:
+            V_d = leader_position_loop(meas[i], p_ref, v_ref, mem[i], G[i], h, out[i])
+            inner_loops(meas[i], V_d, psi_ref, dpsi_ref, estimation, mem[i], G[i], P[i], h, out[i])
+        else:
+            V_d = follower_position_loop(meas[i], lead, L_d[i], dL_d[i], yaw_only, mem[i], G[i], h, out[i])
+            inner_loops(meas[i], V_d, lead[8], dpsi_L, estimation, mem[i], G[i], P[i], h, out[i])

@@ -1,0 +1,79 @@
+"""Formation geometry (SPEC 4, Eq. 5-8) and the follower's exact desired-velocity law (Eq. 24-26).
+
+Follower i's distance to the leader in the leader's frame is L = R_L^T (P_L - P_F); positive L_d
+puts the follower behind, to the right of and below the leader. The frame is the leader's full
+attitude (the paper) or its yaw alone (`yaw_only`), whose angular velocity is (0, 0, psi_dot_L).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+
+@njit(cache=True)
+def rotation_zyx(roll: float, pitch: float, yaw: float) -> np.ndarray:
+    """R(eta), body to world (Eq. 1)."""
+    cf, sf = math.cos(roll), math.sin(roll)
+    ct, st = math.cos(pitch), math.sin(pitch)
+    cp, sp = math.cos(yaw), math.sin(yaw)
+    return np.array([[cp * ct, cp * st * sf - sp * cf, cp * st * cf + sp * sf],
+                     [sp * ct, sp * st * sf + cp * cf, sp * st * cf - cp * sf],
+                     [-st, ct * sf, ct * cf]])
+
+
+@njit(cache=True)
+def euler_rates(eta: np.ndarray, omega_flu: np.ndarray) -> np.ndarray:
+    """W(eta) omega (Eq. 2): Euler-angle rates from body rates."""
+    sf, cf = math.sin(eta[0]), math.cos(eta[0])
+    tt = math.tan(eta[1])
+    ct = math.cos(eta[1])
+    p, q, r = omega_flu[0], omega_flu[1], omega_flu[2]
+    return np.array([p + sf * tt * q + cf * tt * r, cf * q - sf * r, (sf * q + cf * r) / ct])
+
+
+@njit(cache=True)
+def leader_frame(eta_L: np.ndarray, omega_L_flu: np.ndarray, yaw_only: bool) -> tuple[np.ndarray, np.ndarray]:
+    """Rotation of the formation frame and its angular velocity expressed in that frame."""
+    if yaw_only:
+        return rotation_zyx(0.0, 0.0, eta_L[2]), np.array([0.0, 0.0, euler_rates(eta_L, omega_L_flu)[2]])
+    return rotation_zyx(eta_L[0], eta_L[1], eta_L[2]), omega_L_flu.copy()
+
+
+@njit(cache=True)
+def formation_distance(pos_L: np.ndarray, R_L: np.ndarray, pos_F: np.ndarray) -> np.ndarray:
+    """L = R_L^T (P_L - P_F)."""
+    return R_L.T @ (pos_L - pos_F)
+
+
+@njit(cache=True)
+def lift_above_ground(pos_L: np.ndarray, vel_L: np.ndarray, R_L: np.ndarray, w_L: np.ndarray,
+                      L_d: np.ndarray, dL_d: np.ndarray) -> tuple[np.ndarray, np.ndarray, bool]:
+    """Replace a desired point below the ground by its projection on z = 0, with the L_d and dL_d/dt
+    that describe the lifted point, so that the V_F,d law keeps its exact form (SPEC 5a)."""
+    pos_d = pos_L - R_L @ L_d
+    if pos_d[2] >= 0.0:
+        return L_d, dL_d, False
+    vel_d = vel_L - R_L @ (np.cross(w_L, L_d) + dL_d)
+    pos_d[2] = 0.0
+    vel_d[2] = 0.0
+    L_new = R_L.T @ (pos_L - pos_d)
+    dL_new = -np.cross(w_L, L_new) + R_L.T @ (vel_L - vel_d)
+    return L_new, dL_new, True
+
+
+@njit(cache=True)
+def follower_desired_velocity(vel_L: np.ndarray, R_L: np.ndarray, w_L: np.ndarray, L: np.ndarray,
+                              correction: np.ndarray, dL_d: np.ndarray) -> np.ndarray:
+    """V_F,d = V_L + R_L (K e + K0 I_e - dL_d/dt - w_L x L), with correction = K e + K0 I_e
+    (already limited) in the leader frame: then de/dt = -K e - K0 I_e exactly."""
+    return vel_L + R_L @ (correction - dL_d - np.cross(w_L, L))
+
+
+def desired_follower_position(pos_L: np.ndarray, eta_L: np.ndarray, L_d: np.ndarray,
+                              yaw_only: bool = False) -> np.ndarray:
+    """Where the formation puts a follower: P_L - R_L L_d (before any ground lift)."""
+    R, _ = leader_frame(np.asarray(eta_L, float), np.zeros(3), yaw_only)
+    return np.asarray(pos_L, float) - R @ np.asarray(L_d, float)
