@@ -6,6 +6,7 @@ Used for the leader's path (SPEC 6) and for time-varying formation offsets (Assu
 from __future__ import annotations
 
 import bisect
+import itertools
 import math
 from collections.abc import Sequence
 
@@ -21,7 +22,7 @@ class WaypointTrajectory:
         t = [float(x) for x in times_s]
         if not all(math.isfinite(x) for x in t):
             raise ValueError("waypoint times must be finite")
-        if any(b <= a for a, b in zip(t, t[1:], strict=False)):
+        if any(b <= a for a, b in itertools.pairwise(t)):
             raise ValueError(f"waypoint times must increase strictly, got {t}")
         p = np.asarray(points, dtype=np.float64)
         if p.ndim != 2 or p.shape[1] != 3 or not np.all(np.isfinite(p)):

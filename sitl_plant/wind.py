@@ -79,20 +79,25 @@ def _paper_wind(t: float, table: np.ndarray, noise: np.ndarray, bins: np.ndarray
 class PaperWind:
     """The paper's wind for a fleet, one `WindParams` per vehicle, noise seeded per vehicle.
 
-    The noise is a pure function of (seed, vehicle index, time bin): a table drawn in order and
-    extended on demand, so any query order gives the same wind.
+    The noise is a pure function of (seed, vehicle key, time bin): a table drawn in order and
+    extended on demand, so any query order gives the same wind. The key defaults to the vehicle's
+    index; give the system ids as keys so that a vehicle gets the same gusts whichever process
+    hosts it (the in-process path and the SITL then fly the same air).
     """
 
     _BLOCK = 2048
 
-    def __init__(self, params: list[WindParams], seed: int = 0) -> None:
+    def __init__(self, params: list[WindParams], seed: int = 0, keys: list[int] | None = None) -> None:
         self.params = list(params)
         self.seed = int(seed)
+        self.keys = list(keys) if keys is not None else list(range(len(self.params)))
+        if len(self.keys) != len(self.params):
+            raise ValueError("one noise key per vehicle")
         self._table = np.array([(w.speed_mps, w.direction_rad, w.omega_radps, w.speed_variation,
                                  w.direction_variation, w.noise_mps, w.noise_period_s, w.vertical_mps,
                                  float(w.constant_direction)) for w in self.params]).reshape(-1, 9)
         self._period = self._table[:, 6].copy()
-        self._rngs = [np.random.default_rng([self.seed, i]) for i in range(len(self.params))]
+        self._rngs = [np.random.default_rng([self.seed, k]) for k in self.keys]
         self._noise = np.zeros((len(self.params), 0, 2))
 
     def _extend(self, n_bins: int) -> None:

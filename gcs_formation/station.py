@@ -1,0 +1,352 @@
+"""The ground station: MAVLink/UDP links to N `sitl-plant` vehicles and the `fly` procedure.
+
+    connect (heartbeats) -> configure (parameters, initial state, reset) -> arm
+    -> fly the scenario (lockstep or real time) -> land -> disarm
+
+The controller is the same `FormationController` as the in-process path; what differs is the wire:
+telemetry arrives as NED/FRD float32 and is converted once, here, by `mavlink_dialect.frames`.
+"""
+
+from __future__ import annotations
+
+import math
+import select
+import socket
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from gcs_formation.control.backstepping import O_THRUST
+from gcs_formation.control.formation_controller import FormationController
+from gcs_formation.record import FlightRecord, Recorder
+from gcs_formation.scenario import Scenario, VehicleSpec
+from gcs_formation.trajectory import WaypointTrajectory
+from mavlink_dialect import frames, mavlink
+
+GCS_SYSID = 255
+GCS_COMPID = 190  # MAV_COMP_ID_MISSIONPLANNER
+
+
+class StationError(RuntimeError):
+    """A flight that cannot go on, with the vehicles at fault named by system id."""
+
+
+@dataclass
+class Frame:
+    """One vehicle's telemetry for one control period, converted to ENU/FLU."""
+
+    time_usec: int
+    meas: np.ndarray
+    """pos_enu, vel_enu, euler (roll, pitch, yaw), omega_flu."""
+    true_accel: np.ndarray
+    """accel_enu (3), Euler accelerations (3)."""
+    wind_enu: np.ndarray
+    on_ground: bool
+
+
+@dataclass
+class VehicleLink:
+    """One vehicle's MAVLink endpoint, seen from the ground."""
+
+    sysid: int
+    address: tuple[str, int]
+    sock: socket.socket = field(init=False)
+    mav: object = field(init=False)
+    frame: Frame | None = None
+    frames: dict[int, Frame] = field(default_factory=dict)
+    heartbeat_wall: float = 0.0
+    armed: bool = False
+    system_status: int = 0
+    params: dict[str, float] = field(default_factory=dict)
+    acks: dict[int, int] = field(default_factory=dict)
+    statustext: list[str] = field(default_factory=list)
+    _att: object = None
+    _lpn: object = None
+    _last_cmd: bytes | None = None
+
+    def __post_init__(self) -> None:
+        family = socket.AF_INET6 if ":" in self.address[0] else socket.AF_INET
+        self.sock = socket.socket(family, socket.SOCK_DGRAM)
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 21)
+        self.sock.bind(("::1" if family == socket.AF_INET6 else "127.0.0.1", 0))
+        self.sock.connect(self.address)
+        self.sock.setblocking(False)
+        self.mav = mavlink.MAVLink(None, srcSystem=GCS_SYSID, srcComponent=GCS_COMPID)
+        self.mav.robust_parsing = True
+
+    def close(self) -> None:
+        self.sock.close()
+
+    def send(self, msg: object) -> None:
+        try:
+            self.sock.send(msg.pack(self.mav))
+        except (ConnectionRefusedError, BlockingIOError):
+            pass  # nobody listening yet (ICMP port unreachable) or a full buffer: UDP semantics
+
+    def poll(self) -> None:
+        """Read and handle everything that has arrived."""
+        while True:
+            try:
+                data = self.sock.recv(65536)
+            except (BlockingIOError, ConnectionRefusedError):
+                return
+            try:
+                msgs = self.mav.parse_buffer(data) or []
+            except Exception:  # noqa: BLE001 - a malformed datagram must never stop the station
+                continue
+            for m in msgs:
+                if m.get_srcSystem() == self.sysid:
+                    self._handle(m)
+
+    def _handle(self, m: object) -> None:
+        kind = m.get_type()
+        if kind == "HEARTBEAT":
+            self.heartbeat_wall = time.monotonic()
+            self.armed = bool(m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+            self.system_status = m.system_status
+        elif kind == "ATTITUDE":
+            self._att = m
+        elif kind == "LOCAL_POSITION_NED":
+            self._lpn = m
+        elif kind == "SKEIN_GROUND_TRUTH":
+            if self._att is not None and self._lpn is not None:
+                self._complete(m)
+        elif kind == "PARAM_VALUE":
+            self.params[m.param_id] = m.param_value
+        elif kind == "COMMAND_ACK":
+            self.acks[m.command] = m.result
+        elif kind == "STATUSTEXT":
+            self.statustext.append(m.text)
+
+    def _complete(self, gt: object) -> None:
+        att, lpn = self._att, self._lpn
+        meas = np.empty(12)
+        meas[0:3] = frames.ned_to_enu((lpn.x, lpn.y, lpn.z))
+        meas[3:6] = frames.ned_to_enu((lpn.vx, lpn.vy, lpn.vz))
+        meas[6:9] = frames.euler_ned_to_enu((att.roll, att.pitch, att.yaw))
+        meas[9:12] = frames.body_rates_frd_to_flu((att.rollspeed, att.pitchspeed, att.yawspeed))
+        acc = np.empty(6)
+        acc[0:3] = frames.ned_to_enu(gt.accel_ned)
+        acc[3:6] = frames.euler_rates_ned_to_enu(gt.euler_accel)
+        f = Frame(gt.time_usec, meas, acc, frames.ned_to_enu(gt.wind_ned), bool(gt.on_ground))
+        self.frame = f
+        self.frames[f.time_usec] = f
+        if len(self.frames) > 64:  # only the newest periods matter for the handshake
+            for key in sorted(self.frames)[:-32]:
+                del self.frames[key]
+
+    # Commands.
+    def heartbeat(self) -> None:
+        self.send(mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
+                                                    mavlink.MAV_STATE_ACTIVE, 3))
+
+    def command_long(self, command: int, *params: float) -> None:
+        p = [float(x) for x in params] + [0.0] * (7 - len(params))
+        self.acks.pop(command, None)
+        self.send(mavlink.MAVLink_command_long_message(self.sysid, 1, command, 0, *p))
+
+    def param_set(self, name: str, value: float) -> None:
+        self.params.pop(name, None)
+        self.send(mavlink.MAVLink_param_set_message(self.sysid, 1, name.encode(), float(value),
+                                                    mavlink.MAV_PARAM_TYPE_REAL32))
+
+    def wrench(self, time_usec: int, thrust_n: float, torque_flu: np.ndarray) -> None:
+        tau = frames.flu_to_frd(torque_flu)
+        msg = mavlink.MAVLink_thrust_torque_target_message(int(time_usec), self.sysid, 1, float(thrust_n),
+                                                           [float(x) for x in tau])
+        self._last_cmd = msg.pack(self.mav)
+        self.resend_last()
+
+    def resend_last(self) -> None:
+        """Send the last command again: in lockstep, a duplicate asks the plant to repeat its frame."""
+        if self._last_cmd is not None:
+            try:
+                self.sock.send(self._last_cmd)
+            except (ConnectionRefusedError, BlockingIOError):
+                pass
+
+
+def param_table(v: VehicleSpec, seed: int) -> dict[str, float]:
+    """The plant parameters that make a vehicle the scenario's: true physics, initial state, wind."""
+    p, w, init = v.true_params, v.wind, v.initial
+    ned = frames.enu_to_ned(init.pos_enu_m)
+    return {
+        "SIM_MASS": p.mass_kg, "SIM_IXX": p.ixx_kgm2, "SIM_IYY": p.iyy_kgm2, "SIM_IZZ": p.izz_kgm2,
+        "SIM_CT": p.c_thrust, "SIM_CD": p.c_rotor_drag, "SIM_ARM": p.arm_m, "SIM_IR": p.rotor_inertia_kgm2,
+        "SIM_WMAX": p.rotor_speed_max, "SIM_RHO": p.air_density_kgm3, "SIM_CDRAG": p.drag_coeff,
+        "SIM_AX": p.area_x_m2, "SIM_AY": p.area_y_m2, "SIM_AZ": p.area_z_m2,
+        "SIM_RCX": p.aero_centre_flu_m[0], "SIM_RCY": p.aero_centre_flu_m[1], "SIM_RCZ": p.aero_centre_flu_m[2],
+        "SIM_TAU_M": p.motor_time_constant_s,
+        "SIM_INIT_N": float(ned[0]), "SIM_INIT_E": float(ned[1]), "SIM_INIT_D": float(ned[2]),
+        "SIM_INIT_YAW": float(frames.wrap_pi(math.pi / 2 - init.yaw_rad)),
+        "SIM_WIND_SPD": w.speed_mps, "SIM_WIND_DIR": w.direction_rad, "SIM_WIND_OMG": w.omega_radps,
+        "SIM_WIND_VZ": w.vertical_mps, "SIM_WIND_SEED": float(seed),
+    }
+
+
+class Station:
+    """Links to every vehicle of a scenario; `fly` runs the whole procedure."""
+
+    def __init__(self, scenario: Scenario, addresses: dict[int, tuple[str, int]],
+                 log: Callable[[str], None] = lambda s: None) -> None:
+        self.scenario = scenario
+        self.log = log
+        self.links = [VehicleLink(v.sysid, addresses[v.sysid]) for v in scenario.vehicles]
+
+    def close(self) -> None:
+        for link in self.links:
+            link.close()
+
+    def _poll(self, timeout_s: float) -> None:
+        select.select([lk.sock for lk in self.links], [], [], max(timeout_s, 0.0))
+        for link in self.links:
+            link.poll()
+
+    def _wait(self, done: Callable[[VehicleLink], bool], timeout_s: float, what: str,
+              retry: Callable[[VehicleLink], None] | None = None, retry_s: float = 0.25) -> None:
+        deadline = time.monotonic() + timeout_s
+        next_retry = 0.0
+        while True:
+            pending = [lk for lk in self.links if not done(lk)]
+            if not pending:
+                return
+            now = time.monotonic()
+            if now > deadline:
+                ids = ", ".join(str(lk.sysid) for lk in pending)
+                raise StationError(f"{what}: no answer from system id {ids} within {timeout_s:g} s")
+            if retry is not None and now >= next_retry:
+                for lk in pending:
+                    retry(lk)
+                next_retry = now + retry_s
+            self._poll(0.02)
+
+    def connect(self, timeout_s: float = 5.0) -> None:
+        self._wait(lambda lk: lk.heartbeat_wall > 0.0, timeout_s, "waiting for heartbeats",
+                   retry=lambda lk: lk.heartbeat(), retry_s=0.5)
+        self.log(f"connected to system ids {', '.join(str(lk.sysid) for lk in self.links)}")
+
+    def configure(self, timeout_s: float = 5.0) -> None:
+        tables = {v.sysid: param_table(v, self.scenario.seed) for v in self.scenario.vehicles}
+        for link in self.links:
+            for name, value in tables[link.sysid].items():
+                link.param_set(name, value)
+
+        def confirmed(lk: VehicleLink) -> bool:
+            return all(name in lk.params and math.isclose(lk.params[name], value, rel_tol=1e-6, abs_tol=1e-6)
+                       for name, value in tables[lk.sysid].items())
+
+        def resend(lk: VehicleLink) -> None:
+            for name, value in tables[lk.sysid].items():
+                if name not in lk.params:
+                    lk.param_set(name, value)
+
+        self._wait(confirmed, timeout_s, "setting parameters", retry=resend, retry_s=0.5)
+        self._command_all(mavlink.MAV_CMD_SKEIN_SIM_RESET, timeout_s, "resetting the simulation",
+                          float(self.scenario.seed))
+
+    def _command_all(self, command: int, timeout_s: float, what: str, *params: float) -> None:
+        for link in self.links:
+            link.command_long(command, *params)
+        self._wait(lambda lk: command in lk.acks, timeout_s, what,
+                   retry=lambda lk: lk.command_long(command, *params), retry_s=0.5)
+        refused = [lk.sysid for lk in self.links if lk.acks[command] != mavlink.MAV_RESULT_ACCEPTED]
+        if refused:
+            raise StationError(f"{what}: refused by system id {', '.join(map(str, refused))}")
+
+    def arm(self, arm: bool = True, timeout_s: float = 5.0) -> None:
+        self._command_all(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, timeout_s, "arming" if arm else "disarming",
+                          1.0 if arm else 0.0)
+
+    # Flight.
+    def fly(self, controller: FormationController, lockstep: bool, duration_s: float,
+            progress: Callable[[float], None] | None = None, frame_timeout_s: float = 3.0) -> FlightRecord:
+        """Fly the scenario, then land every vehicle and disarm. Returns the record of the scenario part."""
+        sc = self.scenario
+        n_ctrl = round(duration_s / sc.control_period_s)
+        rec = Recorder([lk.sysid for lk in self.links], [v.role for v in sc.vehicles], controller.leader,
+                       sc.frame, n_ctrl + 1, controller.estimation)
+        step = self._lockstep_frames if lockstep else self._realtime_frames
+        t0 = time.monotonic()
+        landing: WaypointTrajectory | None = None
+        land_limit = n_ctrl + round(30.0 / sc.control_period_s)
+        for k, t_s, frames_k in step(frame_timeout_s, t0):
+            meas = np.stack([f.meas for f in frames_k])
+            if k == n_ctrl + 1 and landing is None:
+                landing = self._landing_path(controller, meas, t_s)
+            out = controller.update(t_s, meas)
+            if k <= n_ctrl:
+                rec.append(t_s, meas, out, np.stack([f.true_accel for f in frames_k]),
+                           np.stack([f.wind_enu for f in frames_k]), controller.p_ref, controller.L_d)
+                if progress is not None and k % 50 == 0:
+                    progress(t_s)
+            elif all(f.on_ground for f in frames_k) or k > land_limit:
+                break
+            for link, f, row in zip(self.links, frames_k, out, strict=True):
+                if landing is not None and f.meas[2] < 0.05:
+                    link.wrench(f.time_usec, 0.0, np.zeros(3))  # touch-down: stop the rotors
+                else:
+                    link.wrench(f.time_usec, row[O_THRUST], row[O_THRUST + 1:O_THRUST + 4])
+        self.arm(False)
+        return rec.finish()
+
+    def _landing_path(self, controller: FormationController, meas: np.ndarray, t_s: float) -> WaypointTrajectory:
+        """After the scenario: the leader descends at 0.5 m/s where it is; followers keep formation,
+        their targets lifted to the ground as they come down."""
+        p = meas[controller.leader, 0:3].copy()
+        ground = p.copy()
+        ground[2] = -0.3  # aim below the ground so that touch-down is firm
+        path = WaypointTrajectory([t_s, t_s + max(p[2] + 0.3, 0.1) / 0.5], [p, ground])
+        controller.set_trajectory(path)
+        self.log("scenario done: landing")
+        return path
+
+    def _lockstep_frames(self, timeout_s: float, t0: float):
+        """Yield (k, t_s, frames) in lockstep: frame k of every vehicle, one period apart."""
+        h_us = round(self.scenario.control_period_s * 1e6)
+        k = 0
+        last_cmd_wall = time.monotonic()
+        while True:
+            usec = k * h_us
+            deadline = time.monotonic() + timeout_s
+            while True:
+                for link in self.links:
+                    link.poll()
+                missing = [lk for lk in self.links if usec not in lk.frames]
+                if not missing:
+                    break
+                now = time.monotonic()
+                if now > deadline:
+                    ids = ", ".join(str(lk.sysid) for lk in missing)
+                    raise StationError(f"lost link: no telemetry for t = {usec / 1e6:.3f} s from system id {ids}")
+                if now - last_cmd_wall > 0.2 and k > 0:
+                    for lk in missing:
+                        lk.resend_last()
+                    last_cmd_wall = now
+                select.select([lk.sock for lk in missing], [], [], 0.05)
+            frames_k = [lk.frames.pop(usec) for lk in self.links]
+            yield k, usec / 1e6, frames_k
+            last_cmd_wall = time.monotonic()
+            k += 1
+
+    def _realtime_frames(self, timeout_s: float, t0: float):
+        """Yield the newest frame of every vehicle once per control period of wall time."""
+        h = self.scenario.control_period_s
+        k = 0
+        start = time.monotonic()
+        while True:
+            target = start + k * h
+            while True:
+                now = time.monotonic()
+                if now >= target:
+                    break
+                self._poll(target - now)
+            for link in self.links:
+                link.poll()
+            lost = [lk for lk in self.links if lk.frame is None or now - lk.heartbeat_wall > max(timeout_s, 1.5)]
+            if lost:
+                ids = ", ".join(str(lk.sysid) for lk in lost)
+                raise StationError(f"lost link: system id {ids} silent")
+            yield k, k * h, [lk.frame for lk in self.links]
+            k += 1
