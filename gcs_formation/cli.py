@@ -124,7 +124,7 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("gcs-formation: interrupted", file=sys.stderr)
         return 130
-    except Exception as exc:  # noqa: BLE001 - the operator gets one clear line, not a traceback
+    except Exception as exc:
         from gcs_formation.station import StationError
 
         kind = "error" if isinstance(exc, StationError) else f"internal error ({type(exc).__name__})"

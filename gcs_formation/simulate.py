@@ -21,7 +21,8 @@ from sitl_plant.wind import PaperWind
 def build_plant(scenario: Scenario) -> Plant:
     vs = scenario.vehicles
     return Plant([v.true_params for v in vs], [v.initial for v in vs],
-                 PaperWind([v.wind for v in vs], seed=scenario.seed, keys=[v.sysid for v in vs]), physics_dt_s=scenario.physics_dt_s)
+                 PaperWind([v.wind for v in vs], seed=scenario.seed, keys=[v.sysid for v in vs]),
+                 physics_dt_s=scenario.physics_dt_s)
 
 
 def simulate(scenario: Scenario, estimation: bool = True, duration_s: float | None = None,

@@ -9,6 +9,7 @@ telemetry arrives as NED/FRD float32 and is converted once, here, by `mavlink_di
 
 from __future__ import annotations
 
+import contextlib
 import math
 import select
 import socket
@@ -80,10 +81,12 @@ class VehicleLink:
         self.sock.close()
 
     def send(self, msg: object) -> None:
-        try:
-            self.sock.send(msg.pack(self.mav))
-        except (ConnectionRefusedError, BlockingIOError):
-            pass  # nobody listening yet (ICMP port unreachable) or a full buffer: UDP semantics
+        self._send_bytes(msg.pack(self.mav))
+
+    def _send_bytes(self, data: bytes) -> None:
+        # Nobody listening yet (ICMP port unreachable) or a full buffer: UDP semantics, not an error.
+        with contextlib.suppress(ConnectionRefusedError, BlockingIOError):
+            self.sock.send(data)
 
     def poll(self) -> None:
         """Read and handle everything that has arrived."""
@@ -94,7 +97,7 @@ class VehicleLink:
                 return
             try:
                 msgs = self.mav.parse_buffer(data) or []
-            except Exception:  # noqa: BLE001 - a malformed datagram must never stop the station
+            except Exception:
                 continue
             for m in msgs:
                 if m.get_srcSystem() == self.sysid:
@@ -117,6 +120,10 @@ class VehicleLink:
             self.params[m.param_id] = m.param_value
         elif kind == "COMMAND_ACK":
             self.acks[m.command] = m.result
+            if m.command == mavlink.MAV_CMD_SKEIN_SIM_RESET:
+                # The plant acknowledges before it resets: every frame before this is from the old run.
+                self.frames.clear()
+                self.frame = None
         elif kind == "STATUSTEXT":
             self.statustext.append(m.text)
 
@@ -162,10 +169,7 @@ class VehicleLink:
     def resend_last(self) -> None:
         """Send the last command again: in lockstep, a duplicate asks the plant to repeat its frame."""
         if self._last_cmd is not None:
-            try:
-                self.sock.send(self._last_cmd)
-            except (ConnectionRefusedError, BlockingIOError):
-                pass
+            self._send_bytes(self._last_cmd)
 
 
 def param_table(v: VehicleSpec, seed: int) -> dict[str, float]:
@@ -182,7 +186,7 @@ def param_table(v: VehicleSpec, seed: int) -> dict[str, float]:
         "SIM_INIT_N": float(ned[0]), "SIM_INIT_E": float(ned[1]), "SIM_INIT_D": float(ned[2]),
         "SIM_INIT_YAW": float(frames.wrap_pi(math.pi / 2 - init.yaw_rad)),
         "SIM_WIND_SPD": w.speed_mps, "SIM_WIND_DIR": w.direction_rad, "SIM_WIND_OMG": w.omega_radps,
-        "SIM_WIND_VZ": w.vertical_mps, "SIM_WIND_SEED": float(seed),
+        "SIM_WIND_VZ": w.vertical_mps, "SIM_WIND_NOISE": w.noise_mps, "SIM_WIND_SEED": float(seed),
     }
 
 

@@ -82,6 +82,26 @@ def _largest_scale(base: np.ndarray, delta: np.ndarray, f_max: float) -> float:
 
 
 @njit(cache=True)
+def _largest_scale_with_yaw(base: np.ndarray, rp: np.ndarray, yw: np.ndarray, f_max: float) -> float:
+    """Largest s in [0, 1] such that some yaw scale u in [0, 1] keeps 0 <= base_i + s rp_i + u yw_i
+    <= f_max on every rotor (yw_i != 0). Each rotor bounds u between two lines in s; s is feasible
+    while every upper line stays above every lower one, and s = 0 is (base within range, u = 0)."""
+    lo_c, lo_d = np.zeros(5), np.zeros(5)  # u >= lo_c + lo_d s   (row 0: u >= 0)
+    hi_c, hi_d = np.ones(5), np.zeros(5)   # u <= hi_c + hi_d s   (row 0: u <= 1)
+    for i in range(4):
+        a, b = -base[i] / yw[i], (f_max - base[i]) / yw[i]
+        lo_c[i + 1], hi_c[i + 1] = (a, b) if yw[i] > 0.0 else (b, a)
+        lo_d[i + 1] = hi_d[i + 1] = -rp[i] / yw[i]
+    s = 1.0
+    for j in range(5):
+        for k in range(5):
+            slope = hi_d[j] - lo_d[k]
+            if slope < 0.0:
+                s = min(s, max(hi_c[j] - lo_c[k], 0.0) / -slope)
+    return s
+
+
+@njit(cache=True)
 def allocate(thrust_n: float, torque_flu: np.ndarray, p: np.ndarray) -> tuple[float, np.ndarray, bool]:
     """Prioritised allocation: keep the thrust, then scale roll/pitch torque, then yaw torque,
     so that every rotor stays within [0, w_max] (SPEC 5a: per-rotor clamping alone couples the
@@ -97,7 +117,14 @@ def allocate(thrust_n: float, torque_flu: np.ndarray, p: np.ndarray) -> tuple[fl
     for i in range(4):
         rp[i] = 0.25 * (ROLL_SIGN[i] * torque_flu[0] + PITCH_SIGN[i] * torque_flu[1]) / d
         yw[i] = 0.25 * YAW_SIGN[i] * torque_flu[2] / k
-    s_rp = _largest_scale(base, rp, f_max)
+    fits = True
+    for i in range(4):
+        fits = fits and 0.0 <= base[i] + rp[i] + yw[i] <= f_max
+    if fits:  # reachable as asked: unchanged
+        return t, torque_flu.copy(), cut
+    # Roll/pitch first, counting on whatever part of the yaw demand helps them, then yaw.
+    s_rp = _largest_scale(base, rp, f_max) if torque_flu[2] == 0.0 else \
+        _largest_scale_with_yaw(base, rp, yw, f_max)
     base2 = base + s_rp * rp
     s_y = _largest_scale(base2, yw, f_max)
     out = np.array([torque_flu[0] * s_rp, torque_flu[1] * s_rp, torque_flu[2] * s_y])

@@ -72,5 +72,5 @@ def test_lift_above_ground_keeps_the_law_exact():
     # The lifted point's velocity has no vertical part: d/dt (P_L - R L2) = V_L - R (w x L2 + dL2).
     v_point = v_l - R @ (np.cross(w, L2) + dL2)
     assert abs(v_point[2]) < 1e-12
-    L3, _, lifted_high = lift_above_ground(p_l + [0, 0, 2.0], v_l, R, w, L_d, dL_d)
+    L3, _, lifted_high = lift_above_ground(p_l + np.array([0.0, 0.0, 2.0]), v_l, R, w, L_d, dL_d)
     assert not lifted_high and np.allclose(L3, L_d)

@@ -80,5 +80,5 @@ def test_files_missing_broken_or_not_toml(tmp_path):
         load_scenario(str(bad))
     binary = tmp_path / "bin.toml"
     binary.write_bytes(b"\xff\xfe\x00garbage")
-    with pytest.raises(ScenarioError, match="bin.toml"):
+    with pytest.raises(ScenarioError, match=r"bin\.toml"):
         load_scenario(str(binary))

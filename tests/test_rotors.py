@@ -1,0 +1,193 @@
+"""X-configuration mixer, saturation and prioritised allocation (SPEC 2, 5a), against the rotor
+geometry: 1 front-left, 2 front-right, 3 rear-right, 4 rear-left, arm l at 45 deg, 1 and 3
+counter-clockwise."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy.optimize import linprog
+
+from sitl_plant.params import VehicleParams, pack_params
+from sitl_plant.rotors import SPIN_SIGN, allocate, mix, rotor_thrusts, wrench
+
+VP = VehicleParams().varied(1.05, 1.05)
+P = pack_params([VP])[0]
+D = VP.arm_m / math.sqrt(2.0)
+F_MAX = VP.c_thrust * VP.rotor_speed_max**2
+ROTOR_POS = np.array([[D, D, 0.0], [D, -D, 0.0], [-D, -D, 0.0], [-D, D, 0.0]])
+REACTION = np.array([-1.0, 1.0, -1.0, 1.0])  # CCW rotors (1, 3) push the body clockwise (-z)
+
+
+def wrench_spec(w: np.ndarray) -> tuple[float, np.ndarray]:
+    f = VP.c_thrust * w**2
+    tau = np.sum([np.cross(ROTOR_POS[i], [0.0, 0.0, f[i]]) for i in range(4)], axis=0)
+    tau[2] += float(np.sum(REACTION * VP.c_rotor_drag * w**2))
+    return float(f.sum()), tau
+
+
+def rotor_f(thrust: float, tau: np.ndarray) -> np.ndarray:
+    """Per-rotor thrusts that the (unclamped) mixer must produce, solved from the geometry."""
+    k = VP.c_rotor_drag / VP.c_thrust
+    A = np.vstack([np.ones(4), ROTOR_POS[:, 1], -ROTOR_POS[:, 0], k * REACTION])
+    return np.linalg.solve(A, np.array([thrust, *tau]))
+
+
+@pytest.mark.parametrize("i", range(4))
+def test_single_rotor_wrench_is_r_cross_f(i):
+    w = np.zeros(4)
+    w[i] = 20.0
+    thrust, tau = wrench(w, P)
+    exp_t, exp_tau = wrench_spec(w)
+    assert thrust == pytest.approx(exp_t, rel=1e-14)
+    np.testing.assert_allclose(tau, exp_tau, rtol=1e-12, atol=1e-15)
+    # Rotor 1 (front-left) rolls left side up (+x) and pitches nose up (-y torque, FLU).
+    signs = [(1, -1, -1), (-1, -1, 1), (-1, 1, -1), (1, 1, 1)][i]
+    assert tuple(np.sign(tau).astype(int)) == signs
+
+
+def test_spin_sign_matches_the_reaction_torque():
+    """A positive yaw torque demand speeds up the clockwise rotors (2, 4): Omega_r goes negative."""
+    w = mix(VP.mass_kg * 9.81, np.array([0.0, 0.0, 0.05]), P)
+    assert w[1] > w[0] and w[3] > w[2] and np.isclose(w[0], w[2]) and np.isclose(w[1], w[3])
+    assert float(SPIN_SIGN @ w) < 0.0
+    np.testing.assert_array_equal(SPIN_SIGN, [1.0, -1.0, 1.0, -1.0])
+
+
+def test_mixer_inverts_the_geometry():
+    rng = np.random.default_rng(0)
+    for _ in range(50):
+        thrust = rng.uniform(0.0, 30.0)
+        tau = rng.uniform(-1.0, 1.0, 3) * (1.0, 1.0, 0.1)
+        np.testing.assert_allclose(rotor_thrusts(thrust, tau, P), rotor_f(thrust, tau), rtol=1e-12, atol=1e-12)
+
+
+def test_mixer_round_trips_reachable_wrenches():
+    rng = np.random.default_rng(1)
+    for _ in range(200):
+        w = rng.uniform(0.02, 0.98, 4) * VP.rotor_speed_max
+        thrust, tau = wrench(w, P)
+        w2 = mix(thrust, tau, P)
+        np.testing.assert_allclose(w2, w, rtol=0, atol=1e-9)
+        thrust2, tau2 = wrench(w2, P)
+        assert thrust2 == pytest.approx(thrust, abs=1e-9)
+        np.testing.assert_allclose(tau2, tau, rtol=0, atol=1e-9)
+
+
+def test_mixer_saturates_each_rotor():
+    rng = np.random.default_rng(2)
+    for _ in range(300):
+        thrust = rng.uniform(-20.0, 60.0)
+        tau = rng.normal(0.0, 3.0, 3)
+        w = mix(thrust, tau, P)
+        assert np.all(w >= 0.0) and np.all(w <= VP.rotor_speed_max)
+        f = rotor_f(thrust, tau)
+        exp = np.sqrt(np.clip(f, 0.0, F_MAX) / VP.c_thrust)
+        np.testing.assert_allclose(w, exp, rtol=0, atol=1e-9)
+    np.testing.assert_array_equal(mix(1e3, np.zeros(3), P), np.full(4, VP.rotor_speed_max))
+    np.testing.assert_array_equal(mix(-1.0, np.zeros(3), P), np.zeros(4))
+
+
+def _check_allocation(thrust: float, tau: np.ndarray) -> tuple[float, float]:
+    """Allocation invariants; returns the roll/pitch and yaw scale factors."""
+    t, out, cut = allocate(thrust, tau, P)
+    assert t == min(max(thrust, 0.0), 4.0 * F_MAX)  # thrust kept (clamped only to what exists)
+    # Roll/pitch scaled together (direction kept), yaw on its own; never amplified or flipped.
+    s_rp = math.hypot(out[0], out[1]) / math.hypot(tau[0], tau[1]) if math.hypot(tau[0], tau[1]) else 1.0
+    s_y = out[2] / tau[2] if tau[2] else 1.0
+    assert -1e-12 <= s_rp <= 1.0 + 1e-12 and -1e-12 <= s_y <= 1.0 + 1e-12
+    np.testing.assert_allclose(out[:2], s_rp * tau[:2], rtol=0, atol=1e-12)
+    # Reachable: every rotor within [0, f_max], and the actuators produce exactly that.
+    f = rotor_f(t, out)
+    assert np.all(f >= -1e-9) and np.all(f <= F_MAX + 1e-9)
+    t2, tau2 = wrench(mix(t, out, P), P)
+    assert abs(t2 - t) < 1e-9
+    np.testing.assert_allclose(tau2, out, rtol=0, atol=1e-9)
+    assert cut == (t != thrust or s_rp < 1.0 - 1e-12 or s_y < 1.0 - 1e-12)
+    return s_rp, s_y
+
+
+def test_allocate_keeps_thrust_and_is_reachable_for_random_large_demands():
+    rng = np.random.default_rng(3)
+    n_cut_rp = n_cut_y = 0
+    for _ in range(300):
+        thrust = rng.uniform(-5.0, 40.0)
+        tau = rng.normal(0.0, 2.0, 3) * (1.0, 1.0, 0.2)
+        s_rp, s_y = _check_allocation(thrust, tau)
+        n_cut_rp += s_rp < 1.0
+        n_cut_y += s_y < 1.0
+        if s_rp < 1.0 or s_y < 1.0:
+            # Cut no more than needed, in priority order: the 2-variable LP optimum.
+            s_ref, u_ref = _lexicographic_scales(min(max(thrust, 0.0), 4.0 * F_MAX), tau)
+            assert s_rp == pytest.approx(s_ref, abs=1e-9)
+            assert s_y == pytest.approx(u_ref, abs=1e-7)
+    assert n_cut_rp > 50 and n_cut_y > 50  # the demands really were out of reach
+
+
+def _lexicographic_scales(t: float, tau: np.ndarray) -> tuple[float, float]:
+    """Reference by linear programming: the largest roll/pitch scale s in [0, 1] for which some yaw
+    scale u in [0, 1] keeps every rotor in [0, f_max], then the largest u at that s."""
+    base = np.full(4, 0.25 * t)
+    a = rotor_f(0.0, np.array([tau[0], tau[1], 0.0]))  # per-rotor thrust of the roll/pitch demand
+    b = rotor_f(0.0, np.array([0.0, 0.0, tau[2]]))
+    A = np.vstack([np.column_stack([a, b]), -np.column_stack([a, b])])
+    ub = np.concatenate([F_MAX - base, base])
+    r = linprog([-1.0, 0.0], A_ub=A, b_ub=ub, bounds=[(0, 1), (0, 1)], method="highs")
+    s = float(r.x[0])
+    r = linprog([0.0, -1.0], A_ub=A, b_ub=ub, bounds=[(s - 1e-12, s), (0, 1)], method="highs")
+    return s, float(r.x[1])
+
+
+def test_allocate_returns_reachable_demands_unchanged():
+    rng = np.random.default_rng(4)
+    for _ in range(200):
+        w = rng.uniform(0.05, 0.95, 4) * VP.rotor_speed_max
+        thrust, tau = wrench(w, P)
+        t, out, cut = allocate(thrust, tau, P)
+        assert t == thrust and not cut
+        np.testing.assert_array_equal(out, tau)
+
+
+def test_allocate_priority_roll_pitch_before_yaw():
+    hover = VP.mass_kg * 9.81
+    # Reachable roll/pitch, impossible yaw: roll/pitch untouched, yaw cut.
+    t, out, cut = allocate(hover, np.array([0.2, -0.1, 5.0]), P)
+    assert cut and t == hover
+    np.testing.assert_array_equal(out[:2], [0.2, -0.1])
+    assert 0.0 <= out[2] < 5.0
+    # Impossible roll: thrust still kept, roll/pitch scaled (ratio kept), yaw gets what is left.
+    t, out, cut = allocate(hover, np.array([10.0, 5.0, 0.05]), P)
+    assert cut and t == hover
+    assert out[0] == pytest.approx(2.0 * out[1], rel=1e-12) and 0.0 < out[0] < 10.0
+    assert 0.0 <= out[2] <= 0.05
+    # Thrust beyond 4 f_max is clamped; any torque then has no room left.
+    t, out, cut = allocate(1e3, np.array([0.1, 0.1, 0.01]), P)
+    assert cut and t == pytest.approx(4.0 * F_MAX) and np.all(np.abs(out) < 1e-12)
+    t, out, cut = allocate(-3.0, np.array([0.1, 0.0, 0.0]), P)
+    assert cut and t == 0.0 and np.all(out == 0.0)
+    # Plain per-rotor clamping would change the thrust here; allocation does not.
+    tau = np.array([10.0, 0.0, 0.0])
+    assert wrench(mix(hover, tau, P), P)[0] != pytest.approx(hover, rel=1e-3)
+    t, out, _ = allocate(hover, tau, P)
+    assert wrench(mix(t, out, P), P)[0] == pytest.approx(hover, abs=1e-9)
+
+
+def test_allocate_is_continuous_across_the_reachable_boundary():
+    """Low thrust, a diagonal roll/pitch demand that only fits with the help of the yaw demand: as the
+    yaw demand grows past what fits, the roll/pitch torque must not jump."""
+    t = 4.0  # 1 N per rotor, f_max about 6.4 N
+    k = VP.c_rotor_drag / VP.c_thrust
+    d = D
+    tau_xy = 1.5 * 4.0 * d / 2.0  # rotors 1, 3 asked for +-1.5 N (rotors 2, 4 nothing)
+    assert rotor_f(t, np.array([tau_xy, -tau_xy, 0.0]))[2] < 0.0  # unreachable without yaw
+    yaws = np.linspace(-0.0, -4.0 * k * 3.0, 2001)  # rotors 1, 3 up, 2, 4 down by up to 3 N
+    outs = np.array([allocate(t, np.array([tau_xy, -tau_xy, tz]), P)[1] for tz in yaws])
+    assert np.any(outs[:, 0] == tau_xy) and np.any(outs[:, 0] < 0.9 * tau_xy)  # both regimes seen
+    step = np.max(np.abs(np.diff(outs, axis=0)), axis=0)
+    assert step[0] < 1e-3 and step[2] < 1e-3, step
+    for tz, out in zip(yaws, outs, strict=True):
+        t2, tau2 = wrench(mix(t, out, P), P)
+        assert abs(t2 - t) < 1e-9 and np.allclose(tau2, out, atol=1e-9)
+        assert abs(out[2]) <= abs(tz) + 1e-15
