@@ -274,6 +274,7 @@ class Station:
         step = self._lockstep_frames if lockstep else self._realtime_frames
         t0 = time.monotonic()
         landing: WaypointTrajectory | None = None
+        rec_wall: float | None = None
         land_limit = n_ctrl + round(30.0 / sc.control_period_s)
         for k, t_s, frames_k in step(frame_timeout_s, t0):
             meas = np.stack([f.meas for f in frames_k])
@@ -285,6 +286,8 @@ class Station:
                            np.stack([f.wind_enu for f in frames_k]), controller.p_ref, controller.L_d)
                 if progress is not None and k % 50 == 0:
                     progress(t_s)
+            elif k == n_ctrl + 1:
+                rec_wall = time.monotonic() - t0
             elif all(f.on_ground for f in frames_k) or k > land_limit:
                 break
             for link, f, row in zip(self.links, frames_k, out, strict=True):
@@ -293,7 +296,9 @@ class Station:
                 else:
                     link.wrench(f.time_usec, row[O_THRUST], row[O_THRUST + 1:O_THRUST + 4])
         self.arm(False)
-        return rec.finish()
+        out_rec = rec.finish()
+        out_rec.meta["flight_wall_s"] = rec_wall if rec_wall is not None else time.monotonic() - t0
+        return out_rec
 
     def _landing_path(self, controller: FormationController, meas: np.ndarray, t_s: float) -> WaypointTrajectory:
         """After the scenario: the leader descends at 0.5 m/s where it is; followers keep formation,
