@@ -26,6 +26,10 @@ from gcs_formation.scenario import Scenario, VehicleSpec
 from gcs_formation.trajectory import WaypointTrajectory
 from mavlink_dialect import frames, mavlink
 
+SPIN_S = 0.002
+"""Lockstep: poll without blocking this long before sleeping in select. A blocked process takes tens
+of microseconds to wake on a datagram, which, twice per period, would dominate the handshake."""
+
 GCS_SYSID = 255
 GCS_COMPID = 190  # MAV_COMP_ID_MISSIONPLANNER
 
@@ -318,7 +322,8 @@ class Station:
         last_cmd_wall = time.monotonic()
         while True:
             usec = k * h_us
-            deadline = time.monotonic() + timeout_s
+            spin_from = time.monotonic()
+            deadline = spin_from + timeout_s
             while True:
                 for link in self.links:
                     link.poll()
@@ -333,7 +338,8 @@ class Station:
                     for lk in missing:
                         lk.resend_last()
                     last_cmd_wall = now
-                select.select([lk.sock for lk in missing], [], [], 0.05)
+                if now - spin_from > SPIN_S:
+                    select.select([lk.sock for lk in missing], [], [], 0.05)
             frames_k = [lk.frames.pop(usec) for lk in self.links]
             yield k, usec / 1e6, frames_k
             last_cmd_wall = time.monotonic()

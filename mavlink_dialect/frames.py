@@ -43,14 +43,20 @@ def _vec3(v: ArrayLike) -> FloatArray:
     return a
 
 
+# Every conversion here is a signed permutation of the axes: index, then multiply (two numpy calls,
+# cheap enough for the per-message hot path of the ground station).
+_SWAP_XY = np.array([1, 0, 2])
+_KEEP = np.array([0, 1, 2])
+_NEG_Z = np.array([1.0, 1.0, -1.0])
+_NEG_YZ = np.array([1.0, -1.0, -1.0])
+
+
 def _swap_xy_neg_z(v: ArrayLike) -> FloatArray:
-    a = _vec3(v)
-    return np.stack([a[..., 1], a[..., 0], -a[..., 2]], axis=-1)
+    return _vec3(v)[..., _SWAP_XY] * _NEG_Z
 
 
 def _neg_yz(v: ArrayLike) -> FloatArray:
-    a = _vec3(v)
-    return np.stack([a[..., 0], -a[..., 1], -a[..., 2]], axis=-1)
+    return _vec3(v)[..., _KEEP] * _NEG_YZ
 
 
 def enu_to_ned(v: ArrayLike) -> FloatArray:
@@ -82,16 +88,21 @@ def wrap_pi(a: ArrayLike) -> FloatArray:
     return r + _TWO_PI * (r <= -np.pi) - _TWO_PI * (r > np.pi)
 
 
+def _flip_euler(euler: ArrayLike) -> FloatArray:
+    """(roll, -pitch, wrap(pi/2 - yaw)): the same map in both directions."""
+    out = _vec3(euler)[..., _KEEP] * _NEG_YZ
+    out[..., 2] = wrap_pi(np.pi / 2 + out[..., 2])
+    return out
+
+
 def euler_enu_to_ned(euler: ArrayLike) -> FloatArray:
     """(roll, pitch, yaw) ENU/FLU -> NED/FRD: (roll, -pitch, wrap(pi/2 - yaw))."""
-    e = _vec3(euler)
-    return np.stack([e[..., 0], -e[..., 1], wrap_pi(np.pi / 2 - e[..., 2])], axis=-1)
+    return _flip_euler(euler)
 
 
 def euler_ned_to_enu(euler: ArrayLike) -> FloatArray:
     """(roll, pitch, yaw) NED/FRD -> ENU/FLU: (roll, -pitch, wrap(pi/2 - yaw))."""
-    e = _vec3(euler)
-    return np.stack([e[..., 0], -e[..., 1], wrap_pi(np.pi / 2 - e[..., 2])], axis=-1)
+    return _flip_euler(euler)
 
 
 def euler_rates_enu_to_ned(rates: ArrayLike) -> FloatArray:
