@@ -50,14 +50,15 @@ def formation_distance(pos_L: np.ndarray, R_L: np.ndarray, pos_F: np.ndarray) ->
 
 @njit(cache=True)
 def lift_above_ground(pos_L: np.ndarray, vel_L: np.ndarray, R_L: np.ndarray, w_L: np.ndarray,
-                      L_d: np.ndarray, dL_d: np.ndarray) -> tuple[np.ndarray, np.ndarray, bool]:
-    """Replace a desired point below the ground by its projection on z = 0, with the L_d and dL_d/dt
-    that describe the lifted point, so that the V_F,d law keeps its exact form (SPEC 5a)."""
+                      L_d: np.ndarray, dL_d: np.ndarray, floor_m: float = 0.0) -> tuple[np.ndarray, np.ndarray, bool]:
+    """Replace a desired point below floor_m (the ground, z = 0, by default) by its projection on
+    z = floor_m, with the L_d and dL_d/dt that describe the lifted point, so that the V_F,d law keeps
+    its exact form (SPEC 5a)."""
     pos_d = pos_L - R_L @ L_d
-    if pos_d[2] >= 0.0:
+    if pos_d[2] >= floor_m:
         return L_d, dL_d, False
     vel_d = vel_L - R_L @ (np.cross(w_L, L_d) + dL_d)
-    pos_d[2] = 0.0
+    pos_d[2] = floor_m
     vel_d[2] = 0.0
     L_new = R_L.T @ (pos_L - pos_d)
     dL_new = -np.cross(w_L, L_new) + R_L.T @ (vel_L - vel_d)

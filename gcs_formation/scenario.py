@@ -19,7 +19,7 @@ from gcs_formation.trajectory import WaypointTrajectory
 from sitl_plant.params import InitialState, VehicleParams
 from sitl_plant.wind import WindParams
 
-BUILTIN = ("paper", "paper-yaw", "swarm21")
+BUILTIN = ("paper", "paper-yaw", "paper-tuned", "swarm21")
 
 
 class ScenarioError(ValueError):
@@ -54,6 +54,8 @@ class Scenario:
     physics_dt_s: float = 0.001
     control_period_s: float = 0.002
     metrics_from_s: float = 3.0
+    feedforward: bool = False
+    """Feed the leader's reference acceleration forward into every dV_d/dt (issue 8's tuned mode)."""
     source: str = ""
     """The TOML text the scenario came from (kept as log metadata)."""
 
@@ -90,6 +92,12 @@ def _number(v: Any, path: str, lo: float | None = None, hi: float | None = None,
     if hi is not None and v > hi:
         raise _fail(path, f"must be <= {hi:g}, got {v!r}")
     return float(v)
+
+
+def _flag(v: Any, path: str) -> bool:
+    if not isinstance(v, bool):
+        raise _fail(path, f"must be true or false, got {v!r}")
+    return v
 
 
 def _vector(v: Any, n: int, path: str) -> tuple[float, ...]:
@@ -135,7 +143,7 @@ def _wind(table: Any, path: str) -> WindParams:
     return _dataclass_overrides(WindParams, WindParams(), table, path)
 
 
-def _waypoints(items: Any, key: str, path: str) -> WaypointTrajectory:
+def _waypoints(items: Any, key: str, path: str, blend_s: float = 0.0) -> WaypointTrajectory:
     if not isinstance(items, list) or not items:
         raise _fail(path, "must be a non-empty list of {t = ..., " + key + " = [x, y, z]} tables")
     times, points = [], []
@@ -148,7 +156,7 @@ def _waypoints(items: Any, key: str, path: str) -> WaypointTrajectory:
         times.append(_number(item["t"], f"{p}.t", lo=0.0))
         points.append(_vector(item[key], 3, f"{p}.{key}"))
     try:
-        return WaypointTrajectory(times, points)
+        return WaypointTrajectory(times, points, blend_s)
     except ValueError as exc:
         raise _fail(path, str(exc)) from None
 
@@ -156,7 +164,7 @@ def _waypoints(items: Any, key: str, path: str) -> WaypointTrajectory:
 _VEHICLE_KEYS = {"sysid", "role", "initial", "params", "nominal", "mass_variation", "inertia_variation", "wind",
                  "gains", "offset_m", "offsets", "address"}
 _TOP_KEYS = {"name", "duration_s", "seed", "frame", "metrics_from_s", "rates", "trajectory", "defaults",
-             "gains", "vehicles"}
+             "gains", "vehicles", "feedforward"}
 
 
 def _vehicle(v: Any, i: int, defaults: dict, gains_default: Gains) -> VehicleSpec:
@@ -233,8 +241,9 @@ def parse_scenario(text: str, name: str = "scenario") -> Scenario:
     traj_t = _table(doc.get("trajectory"), "trajectory") if "trajectory" in doc else None
     if traj_t is None:
         raise _fail("trajectory", "missing: the leader needs a reference (trajectory.waypoints)")
-    _check_keys(traj_t, {"waypoints", "yaw_rad"}, "trajectory")
-    trajectory = _waypoints(traj_t.get("waypoints"), "p", "trajectory.waypoints")
+    _check_keys(traj_t, {"waypoints", "yaw_rad", "blend_s"}, "trajectory")
+    blend = _number(traj_t.get("blend_s", 0.0), "trajectory.blend_s", lo=0.0, hi=10.0)
+    trajectory = _waypoints(traj_t.get("waypoints"), "p", "trajectory.waypoints", blend)
     gains = _dataclass_overrides(Gains, Gains(), doc.get("gains", {}), "gains")
     defaults = _table(doc.get("defaults", {}), "defaults")
     _check_keys(defaults, {"params", "nominal", "mass_variation", "inertia_variation", "wind"}, "defaults")
@@ -262,7 +271,8 @@ def parse_scenario(text: str, name: str = "scenario") -> Scenario:
         yaw_ref_rad=_number(traj_t.get("yaw_rad", 0.0), "trajectory.yaw_rad"), frame=frame,
         duration_s=_number(doc.get("duration_s", 20.0), "duration_s", lo=0.0, strict_lo=True, hi=86400),
         seed=seed, physics_dt_s=1.0 / physics_hz, control_period_s=1.0 / control_hz,
-        metrics_from_s=_number(doc.get("metrics_from_s", 3.0), "metrics_from_s", lo=0.0), source=text)
+        metrics_from_s=_number(doc.get("metrics_from_s", 3.0), "metrics_from_s", lo=0.0),
+        feedforward=_flag(doc.get("feedforward", False), "feedforward"), source=text)
 
 
 def load_scenario(name_or_path: str) -> Scenario:

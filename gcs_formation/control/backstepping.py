@@ -23,13 +23,16 @@ from numba import njit
 
 from gcs_formation.control.filters import filter2_reset, filter2_step
 from gcs_formation.control.gains import (
+    G_AMAX,
     G_ATT_K,
     G_ATT_K0,
+    G_CLEAR,
     G_FZMIN,
     G_L1,
     G_L2,
     G_POS_K,
     G_POS_K0,
+    G_RAMP,
     G_RATE_K,
     G_RATE_K0,
     G_RATE_MAX,
@@ -129,7 +132,7 @@ def follower_position_loop(meas: np.ndarray, leader: np.ndarray, L_d: np.ndarray
                            out: np.ndarray) -> np.ndarray:
     """e = L - L_d in the leader frame; V_F,d = V_L + R_L (K e + K0 I_e - dL_d - w_L x L)."""
     R_L, w_L = leader_frame(leader[6:9], leader[9:12], yaw_only)
-    L_d2, dL_d2, _ = lift_above_ground(leader[0:3], leader[3:6], R_L, w_L, L_d, dL_d)
+    L_d2, dL_d2, _ = lift_above_ground(leader[0:3], leader[3:6], R_L, w_L, L_d, dL_d, g[G_CLEAR])
     L = formation_distance(leader[0:3], R_L, meas[0:3])
     e = L - L_d2
     hold = (is_resting(meas) or _saturated_before(mem) or mem[M_VCSAT] > 0.5
@@ -162,9 +165,15 @@ def nominal_accel(meas: np.ndarray, deta: np.ndarray, thrust: float, tau: np.nda
 
 
 @njit(cache=True)
-def inner_loops(meas: np.ndarray, V_d: np.ndarray, psi_d: float, dpsi_d: float, estimation: bool,
-                mem: np.ndarray, g: np.ndarray, p: np.ndarray, h: float, out: np.ndarray) -> None:
-    """Velocity, thrust/attitude reference, attitude, rate loops, HOSM and allocation."""
+def inner_loops(meas: np.ndarray, V_d: np.ndarray, v_base: np.ndarray, a_base: np.ndarray, psi_d: float,
+                dpsi_d: float, estimation: bool, mem: np.ndarray, g: np.ndarray, p: np.ndarray, h: float,
+                out: np.ndarray) -> None:
+    """Velocity, thrust/attitude reference, attitude, rate loops, HOSM and allocation.
+
+    dV_d/dt = a_base + (filtered derivative of V_d - v_base): with feed-forward, v_base and a_base
+    are the reference's (or the leader's) velocity and acceleration, known exactly, so the filter
+    only differentiates the smooth correction; without it both are zero (the paper's numerical
+    derivative of the whole V_d)."""
     vel, eta = meas[3:6], meas[6:9]
     deta = euler_rates(eta, meas[9:12])
     resting = is_resting(meas)
@@ -173,7 +182,7 @@ def inner_loops(meas: np.ndarray, V_d: np.ndarray, psi_d: float, dpsi_d: float, 
     s[3:6] = deta
     if mem[M_INIT] < 0.5:
         for a in range(3):
-            filter2_reset(mem, M_FVD + 2 * a, V_d[a])
+            filter2_reset(mem, M_FVD + 2 * a, V_d[a] - v_base[a])
             filter2_reset(mem, M_FRATE + 2 * a, 0.0)
         filter2_reset(mem, M_FSIN, 0.0)
         filter2_reset(mem, M_FSIN + 2, 0.0)
@@ -194,14 +203,24 @@ def inner_loops(meas: np.ndarray, V_d: np.ndarray, psi_d: float, dpsi_d: float, 
     grav = p[P_G]
     a_d = np.empty(3)
     for a in range(3):
-        dvd = filter2_step(mem, M_FVD + 2 * a, V_d[a], g[G_VD_W], h)
+        dvd = a_base[a] + filter2_step(mem, M_FVD + 2 * a, V_d[a] - v_base[a], g[G_VD_W], h)
         ev = vel[a] - V_d[a]
-        iev = _integrate(mem, M_IVEL + a, ev, h, resting or sat_before)
-        a_d[a] = dvd - g[G_VEL_K + a] * ev - g[G_VEL_K0 + a] * iev - dhat[a]
+        # On the ground every integrator holds (SPEC 5a); with ground_ramp > 0 the vertical one runs,
+        # upwards only and ground_ramp times faster, so that a vehicle heavier than the controller
+        # believes still lifts off when its target does not climb.
+        ramp = resting and a == 2 and ev < 0.0 and g[G_RAMP] > 0.0
+        iev = _integrate(mem, M_IVEL + a, ev * (g[G_RAMP] if ramp else 1.0), h, (resting and not ramp) or sat_before)
+        a_d[a] = dvd - g[G_VEL_K + a] * ev - g[G_VEL_K0 + a] * iev
 
     # Thrust and attitude reference for any yaw (Eq. 33-34, 54).
     m = p[P_MASS]
     full = 4.0 * p[P_CT] * p[P_WMAX] ** 2
+    # The manoeuvre's horizontal acceleration is limited; the disturbance compensation is not.
+    a_h = math.sqrt(a_d[0] ** 2 + a_d[1] ** 2)
+    acc_sat = a_h > g[G_AMAX]
+    if acc_sat:
+        a_d[0:2] *= g[G_AMAX] / a_h
+    a_d -= dhat[0:3]
     fx, fy = a_d[0], a_d[1]
     fz = max(a_d[2] + grav, g[G_FZMIN] * grav)
     phi, th, psi = eta[0], eta[1], eta[2]
@@ -212,7 +231,7 @@ def inner_loops(meas: np.ndarray, V_d: np.ndarray, psi_d: float, dpsi_d: float, 
     sth_d, sat_b = _clamp(m * (fx * cps + fy * sps) / (u1 * math.sqrt(1.0 - sphi_d ** 2)), -smax, smax)
     if resting:
         sphi_d, sth_d = 0.0, 0.0
-    mem[M_TILTSAT] = 1.0 if (sat_a or sat_b) and not resting else 0.0
+    mem[M_TILTSAT] = 1.0 if (sat_a or sat_b or acc_sat) and not resting else 0.0
     mem[M_THRSAT] = 1.0 if thr_sat and not resting else 0.0
 
     # Attitude loop with sine errors.
@@ -269,16 +288,25 @@ def inner_loops(meas: np.ndarray, V_d: np.ndarray, psi_d: float, dpsi_d: float, 
 
 
 @njit(cache=True)
-def formation_step(meas: np.ndarray, leader: int, p_ref: np.ndarray, v_ref: np.ndarray, psi_ref: float,
-                   dpsi_ref: float, L_d: np.ndarray, dL_d: np.ndarray, yaw_only: bool, estimation: bool,
-                   mem: np.ndarray, G: np.ndarray, P: np.ndarray, h: float, out: np.ndarray) -> None:
-    """One control update of the whole formation: rows of meas/L_d/mem/G/P/out are vehicles."""
+def formation_step(meas: np.ndarray, leader: int, p_ref: np.ndarray, v_ref: np.ndarray, a_ref: np.ndarray,
+                   psi_ref: float, dpsi_ref: float, L_d: np.ndarray, dL_d: np.ndarray, yaw_only: bool,
+                   estimation: bool, feedforward: bool, mem: np.ndarray, G: np.ndarray, P: np.ndarray, h: float,
+                   out: np.ndarray) -> None:
+    """One control update of the whole formation: rows of meas/L_d/mem/G/P/out are vehicles.
+
+    With feed-forward the leader's reference acceleration enters every vehicle's dV_d/dt directly
+    (the followers' desired velocity is the leader's plus a smooth correction)."""
     lead = meas[leader]
     dpsi_L = euler_rates(lead[6:9], lead[9:12])[2]
+    zero = np.zeros(3)
     for i in range(meas.shape[0]):
         if i == leader:
             V_d = leader_position_loop(meas[i], p_ref, v_ref, mem[i], G[i], h, out[i])
-            inner_loops(meas[i], V_d, psi_ref, dpsi_ref, estimation, mem[i], G[i], P[i], h, out[i])
+            v_base = v_ref if feedforward else zero
+            inner_loops(meas[i], V_d, v_base, a_ref if feedforward else zero, psi_ref, dpsi_ref, estimation,
+                        mem[i], G[i], P[i], h, out[i])
         else:
             V_d = follower_position_loop(meas[i], lead, L_d[i], dL_d[i], yaw_only, mem[i], G[i], h, out[i])
-            inner_loops(meas[i], V_d, lead[8], dpsi_L, estimation, mem[i], G[i], P[i], h, out[i])
+            v_base = lead[3:6] if feedforward else zero
+            inner_loops(meas[i], V_d, v_base, a_ref if feedforward else zero, lead[8], dpsi_L, estimation,
+                        mem[i], G[i], P[i], h, out[i])

@@ -18,9 +18,10 @@ from sitl_plant.params import pack_params
 
 
 class FormationController:
-    def __init__(self, scenario: Scenario, estimation: bool = True) -> None:
+    def __init__(self, scenario: Scenario, estimation: bool = True, feedforward: bool | None = None) -> None:
         self.scenario = scenario
         self.estimation = estimation
+        self.feedforward = scenario.feedforward if feedforward is None else feedforward
         self.leader = scenario.leader_index
         self.h = scenario.control_period_s
         self.yaw_only = scenario.frame == "yaw"
@@ -39,6 +40,8 @@ class FormationController:
         self.L_d = np.zeros((self.n, 3))
         self.dL_d = np.zeros((self.n, 3))
         self.p_ref = np.zeros(3)
+        self.v_ref = np.zeros(3)
+        self.a_ref = np.zeros(3)
 
     def set_trajectory(self, trajectory: WaypointTrajectory) -> None:
         self.trajectory = trajectory
@@ -49,7 +52,7 @@ class FormationController:
         self.offsets[i] = offsets
 
     def references(self, t_s: float) -> None:
-        self.p_ref, self.v_ref = self.trajectory.sample(t_s)
+        self.p_ref, self.v_ref, self.a_ref = self.trajectory.sample_acc(t_s)
         for i, off in enumerate(self.offsets):
             if off is not None:
                 self.L_d[i], self.dL_d[i] = off.sample(t_s)
@@ -58,6 +61,6 @@ class FormationController:
         """One control period: meas rows are pos_enu, vel_enu, euler, omega_flu per vehicle."""
         self.references(t_s)
         formation_step(np.ascontiguousarray(meas, dtype=np.float64), self.leader, self.p_ref, self.v_ref,
-                       self.yaw_ref_rad, 0.0, self.L_d, self.dL_d, self.yaw_only, self.estimation,
-                       self.mem, self._G, self._P, self.h, self.out)
+                       self.a_ref, self.yaw_ref_rad, 0.0, self.L_d, self.dL_d, self.yaw_only, self.estimation,
+                       self.feedforward, self.mem, self._G, self._P, self.h, self.out)
         return self.out

@@ -40,6 +40,15 @@ class Gains:
     thrust_max_frac: float = 0.85
     fz_min_g: float = 0.7
     windup_error_m: float = 0.3
+    ground_clearance_m: float = 1e-9
+    """Followers' desired points are lifted to at least this altitude (SPEC 5a: the ground, z = 0;
+    the tuned mode lifts them higher so that followers take off and close in at once)."""
+    ground_ramp: float = 0.0
+    """0: every integrator holds on the ground (SPEC 5a). > 0: the vertical velocity integrator runs
+    upwards on the ground, this many times faster (a thrust ramp to lift-off)."""
+    accel_max_mps2: float = 100.0
+    """Limit on the horizontal desired acceleration (norm). The default never binds (the paper has
+    no such limit); lower, it keeps large transients inside the attitude loops' linear range."""
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -48,8 +57,10 @@ class Gains:
             n = {"hosm_l1": 6, "hosm_l2": 6, "hosm_delta_rate_bound": 6}.get(f.name, 3) if isinstance(v, tuple) else 1
             if len(vals) != n:
                 raise ValueError(f"gains.{f.name} needs {n} values, got {len(vals)}")
-            if not all(isinstance(x, int | float) and math.isfinite(x) and x > 0 for x in vals):
-                raise ValueError(f"gains.{f.name} must be finite and > 0, got {v!r}")
+            lo_ok = (lambda x: x >= 0) if f.name == "ground_ramp" else (lambda x: x > 0)
+            if not all(isinstance(x, int | float) and math.isfinite(x) and lo_ok(x) for x in vals):
+                raise ValueError(f"gains.{f.name} must be finite and {'>=' if f.name == 'ground_ramp' else '>'} 0, "
+                                 f"got {v!r}")
         if not self.thrust_min_frac < self.thrust_max_frac <= 1.0:
             raise ValueError("gains: need 0 < thrust_min_frac < thrust_max_frac <= 1")
         if self.tilt_max_deg >= 90.0:
@@ -72,8 +83,9 @@ class Gains:
 # Packed layout, read by the compiled controller.
 G_POS_K, G_POS_K0, G_VEL_K, G_VEL_K0, G_ATT_K, G_ATT_K0, G_RATE_K, G_RATE_K0 = 0, 3, 6, 9, 12, 15, 18, 21
 G_L1, G_L2 = 24, 30
-G_VD_W, G_SIN_W, G_RATE_W, G_VCORR, G_RATE_MAX, G_TILT, G_TMIN, G_TMAX, G_FZMIN, G_WINDUP = range(36, 46)
-N_GAINS = 46
+G_VD_W, G_SIN_W, G_RATE_W, G_VCORR, G_RATE_MAX, G_TILT, G_TMIN, G_TMAX, G_FZMIN, G_WINDUP, G_AMAX = range(36, 47)
+G_CLEAR, G_RAMP = 47, 48
+N_GAINS = 49
 
 
 def pack_gains(g: Gains, leader: bool) -> np.ndarray:
@@ -98,4 +110,7 @@ def pack_gains(g: Gains, leader: bool) -> np.ndarray:
     out[G_TMAX] = g.thrust_max_frac
     out[G_FZMIN] = g.fz_min_g
     out[G_WINDUP] = g.windup_error_m
+    out[G_AMAX] = g.accel_max_mps2
+    out[G_CLEAR] = g.ground_clearance_m
+    out[G_RAMP] = g.ground_ramp
     return out

@@ -1,0 +1,114 @@
+"""Issue 8: a systematic, seeded search for the `paper-tuned` gains over the in-process path.
+
+    python benchmarks/tune.py [--iterations 60] [--seed 1] [--workers 2] [--json]
+
+Random search in log space around the current gains, then coordinate refinement of the best.
+A candidate is scored on both formation frames (full and yaw) by the worst follower's RMS error on
+any axis over [3, 20] s, with penalties for a largest error above 10 cm, for any rotor or tilt
+limit reached after 3 s, and for a leader RMS above 1 cm. Prints the best gains as a TOML [gains]
+table to paste into gcs_formation/scenarios/paper-tuned.toml.
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import json
+import math
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import replace
+
+import numpy as np
+from robustness import varied
+
+from gcs_formation.control.gains import Gains
+from gcs_formation.metrics import summarize
+from gcs_formation.scenario import Scenario, load_scenario
+from gcs_formation.simulate import simulate
+
+# The searched gains: (field, index or None for scalars) and the log-space spread of the search.
+SEARCH = {"pos_k": 0.4, "pos_k0": 0.8, "vel_k": 0.4, "vel_k0": 0.8, "vd_filter_radps": 0.5,
+          "leader_vd_filter_radps": 0.5, "att_k": 0.4, "rate_k": 0.3, "rate_max_radps": 0.5,
+          "sin_filter_radps": 0.4, "accel_max_mps2": 0.4,
+          "ground_clearance_m": 0.4, "ground_ramp": 0.5}
+SPREAD = ((1.0, 1.0), (1.1, 1.0), (0.9, 1.2), (1.1, 1.2))
+"""(mass and inertia factor, wind factor) corners each candidate flies: the tuned set must be robust."""
+
+
+def with_gains(s: Scenario, g: Gains) -> Scenario:
+    return replace(s, vehicles=tuple(replace(v, gains=g) for v in s.vehicles))
+
+
+def apply(g: Gains, x: dict[str, float]) -> Gains:
+    changes: dict[str, object] = {}
+    for name, value in x.items():
+        cur = getattr(g, name)
+        if isinstance(cur, tuple):
+            # Scale the translational axes (or roll/pitch) together, keep yaw as it is.
+            changes[name] = (value, value, cur[2] if name.startswith(("att", "rate")) else value)
+        else:
+            changes[name] = value
+    return replace(g, **changes)
+
+
+def score(args: tuple[Scenario, dict[str, float]]) -> tuple[float, dict]:
+    base, x = args
+    g = apply(base.vehicles[0].gains, x)
+    worst, detail = 0.0, {}
+    for frame, (mass, wind) in itertools.product(("full", "yaw"), SPREAD):
+        s = varied(with_gains(base, g).with_frame(frame), mass, wind)
+        summary = summarize(simulate(s)[0], s.name, 0.0, s.metrics_from_s)
+        lead, *fol = summary["vehicles"]
+        rms = max(max(v["rms_error_m"]) for v in fol)
+        peak = max(max(v["max_error_m"]) for v in fol)
+        penalty = 10.0 * max(peak - 0.10, 0.0) + 10.0 * max(max(lead["rms_error_m"]) - 0.01, 0.0)
+        penalty += 0.05 * sum(v["saturated"] for v in summary["vehicles"])
+        if not all(math.isfinite(r) for v in summary["vehicles"] for r in v["rms_error_m"]):
+            penalty += 1e3
+        worst = max(worst, rms + penalty)
+        detail[f"{frame} mass x{mass:g} wind x{wind:g}"] = {
+            "follower_rms_m": rms, "follower_max_m": peak, "leader_rms_m": max(lead["rms_error_m"]),
+                         "saturated": [v["saturated"] for v in summary["vehicles"]]}
+    return worst, detail
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--iterations", type=int, default=60)
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--scenario", default="paper-tuned")
+    ap.add_argument("--json", action="store_true")
+    args = ap.parse_args()
+    base = load_scenario(args.scenario)
+    g0 = base.vehicles[0].gains
+    x0 = {k: (getattr(g0, k)[0] if isinstance(getattr(g0, k), tuple) else getattr(g0, k)) for k in SEARCH}
+    rng = np.random.default_rng(args.seed)
+    candidates = [x0] + [{k: v * math.exp(rng.normal(0.0, SEARCH[k])) for k, v in x0.items()}
+                         for _ in range(args.iterations - 1)]
+    with ProcessPoolExecutor(args.workers) as pool:
+        results = list(pool.map(score, [(base, c) for c in candidates]))
+        best_i = int(np.argmin([r[0] for r in results]))
+        best_x, (best_score, best_detail) = candidates[best_i], results[best_i]
+        # Coordinate refinement: each gain by 0.8x and 1.25x, keep what helps.
+        for name in SEARCH:
+            trials = [dict(best_x, **{name: best_x[name] * f}) for f in (0.8, 1.25)]
+            for trial, (sc, det) in zip(trials, pool.map(score, [(base, t) for t in trials]), strict=True):
+                if sc < best_score:
+                    best_x, best_score, best_detail = trial, sc, det
+    g = apply(g0, best_x)
+    out = {"score": best_score, "detail": best_detail, "gains": {k: getattr(g, k) for k in SEARCH},
+           "evaluated": len(candidates) + 2 * len(SEARCH), "seed": args.seed}
+    if args.json:
+        print(json.dumps(out))
+        return
+    print(f"best score {best_score:.4f} m after {out['evaluated']} candidates (seed {args.seed})")
+    print(json.dumps(best_detail, indent=1))
+    print("[gains]")
+    for k in SEARCH:
+        v = getattr(g, k)
+        print(f"{k} = {list(round(x, 3) for x in v) if isinstance(v, tuple) else round(v, 3)}")
+
+
+if __name__ == "__main__":
+    main()
