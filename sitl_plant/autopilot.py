@@ -1,0 +1,426 @@
+"""What runs on board one simulated vehicle: arming, command checks, failsafe, an attitude controller,
+and the vehicle's settable parameters. MAVLink-free: inputs and outputs are SI, world ENU, body FLU;
+`link.py` does the wire and its frames.
+
+States (`VehicleStatus`, reported as HEARTBEAT system_status):
+  STANDBY   disarmed, rotors stopped, wrench commands refused.
+  ACTIVE    armed, flying the held wrench (THRUST_TORQUE_TARGET) or attitude setpoint (SET_ATTITUDE_TARGET).
+  CRITICAL  failsafe (real time only): no valid command for command_timeout_s; the attitude controller
+            levels the vehicle and descends at ~0.5 m/s, then it lands and disarms. Commands stay
+            refused until the ground re-arms or sends MAV_CMD_SKEIN_FAILSAFE_CLEAR.
+  EMERGENCY non-finite state or a crash (touchdown faster than crash_speed_mps): rotors stopped,
+            disarmed, arming refused until MAV_CMD_SKEIN_SIM_RESET.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+from enum import Enum
+from typing import Protocol
+
+import numpy as np
+
+from mavlink_dialect.frames import enu_to_ned, euler_enu_to_ned, euler_ned_to_enu, ned_to_enu, rotation_body_to_world
+from sitl_plant.config import VehicleConfig
+from sitl_plant.dynamics import EUL, OMG, POS, VEL, resting
+from sitl_plant.params import InitialState, VehicleParams, pack_params
+from sitl_plant.plant import Plant
+from sitl_plant.rotors import allocate, rotor_thrusts
+from sitl_plant.wind import WindParams
+
+# STATUSTEXT severities (MAV_SEVERITY values, the same as syslog's).
+SEV_EMERGENCY, SEV_CRITICAL, SEV_WARNING, SEV_NOTICE, SEV_INFO = 0, 2, 4, 5, 6
+
+
+class VehicleStatus(Enum):
+    STANDBY = "standby"
+    ACTIVE = "active"
+    CRITICAL = "critical"
+    EMERGENCY = "emergency"
+
+
+class CommandResult(Enum):
+    ACCEPTED = "accepted"
+    SATURATED = "saturated"
+    """Accepted, but beyond the rotors' reach: applied as the mixer clamps it."""
+    BAD_VALUE = "bad_value"
+    REFUSED = "refused"
+
+
+class ControlSource(Enum):
+    WRENCH = "wrench"
+    ATTITUDE = "attitude"
+
+
+@dataclass(frozen=True)
+class AttitudeGains:
+    """Onboard attitude controller (geometric attitude error -> body rates -> angular acceleration)."""
+
+    k_att: tuple[float, float, float] = (6.0, 6.0, 3.0)
+    """1/s: desired body rate per rad of attitude error."""
+    k_rate: tuple[float, float, float] = (20.0, 20.0, 8.0)
+    """1/s: desired angular acceleration per rad/s of rate error."""
+    max_rate: tuple[float, float, float] = (3.0, 3.0, 1.5)
+    k_vz: float = 2.0
+    """1/s: failsafe vertical-speed loop."""
+    descent_mps: float = 0.5
+    landed_s: float = 0.25
+    """Failsafe: time at rest on the ground before disarming."""
+    crash_speed_mps: float = 3.0
+    airborne_m: float = 0.05
+    """Height above which the vehicle counts as flying (hysteresis for the 'landed' event)."""
+
+
+@dataclass(frozen=True)
+class AttitudeSetpoint:
+    """SET_ATTITUDE_TARGET in the project's frames: desired ZYX Euler angles ENU/FLU (or None: rates
+    only), body-rate feed-forward FLU (rad/s, 0 on ignored axes), collective thrust (N)."""
+
+    euler_enu: tuple[float, float, float] | None
+    rates_flu: tuple[float, float, float]
+    thrust_n: float
+
+
+def attitude_torque(state: np.ndarray, r_des: np.ndarray | None, rates_ff_flu: np.ndarray,
+                    p: VehicleParams, g: AttitudeGains) -> np.ndarray:
+    """Body torque (N.m, FLU) that steers the attitude to r_des (body-to-world ENU/FLU) or, with
+    r_des None, the body rates to rates_ff_flu. Uses the vehicle's own inertia (it knows itself)."""
+    omega = state[OMG:OMG + 3]
+    w_d = np.asarray(rates_ff_flu, dtype=np.float64).copy()
+    if r_des is not None:
+        r = rotation_body_to_world(state[EUL], state[EUL + 1], state[EUL + 2])
+        e = r_des.T @ r - r.T @ r_des  # skew matrix of twice the attitude error (body frame)
+        w_d -= np.asarray(g.k_att) * 0.5 * np.array([e[2, 1], e[0, 2], e[1, 0]])
+    w_d = np.clip(w_d, -np.asarray(g.max_rate), np.asarray(g.max_rate))
+    inertia = np.array([p.ixx_kgm2, p.iyy_kgm2, p.izz_kgm2])
+    return inertia * np.asarray(g.k_rate) * (w_d - omega) + np.cross(omega, inertia * omega)
+
+
+class Environment(Protocol):
+    """What a vehicle shares with the others of its process: the wind source and its seed."""
+
+    @property
+    def seed(self) -> int: ...
+
+    def set_seed(self, seed: int) -> None: ...
+
+    def wind_changed(self) -> None: ...
+
+
+@dataclass(frozen=True)
+class ParamRefusal:
+    """Why a PARAM_SET was refused; `bad_value` for NaN/out-of-range (else: not allowed now)."""
+
+    reason: str
+    bad_value: bool
+
+
+@dataclass(frozen=True)
+class ParamDef:
+    name: str
+    kind: str
+    """'phys' (VehicleParams field), 'init' (NED initial state), 'wind' (WindParams field), 'seed', 'fs'."""
+    key: str
+    lo: float
+    hi: float
+    doc: str
+
+
+PARAMS: tuple[ParamDef, ...] = (
+    ParamDef("SIM_MASS", "phys", "mass_kg", 0.05, 100.0, "true mass, kg"),
+    ParamDef("SIM_IXX", "phys", "ixx_kgm2", 1e-5, 10.0, "inertia about body x, kg m^2"),
+    ParamDef("SIM_IYY", "phys", "iyy_kgm2", 1e-5, 10.0, "inertia about body y, kg m^2"),
+    ParamDef("SIM_IZZ", "phys", "izz_kgm2", 1e-5, 10.0, "inertia about body z, kg m^2"),
+    ParamDef("SIM_CT", "phys", "c_thrust", 1e-7, 1.0, "rotor thrust coefficient, N/unit^2"),
+    ParamDef("SIM_CD", "phys", "c_rotor_drag", 1e-9, 0.1, "rotor drag coefficient, N m/unit^2"),
+    ParamDef("SIM_ARM", "phys", "arm_m", 0.01, 5.0, "arm length, m"),
+    ParamDef("SIM_IR", "phys", "rotor_inertia_kgm2", 0.0, 0.1, "rotor inertia, kg m^2"),
+    ParamDef("SIM_WMAX", "phys", "rotor_speed_max", 1.0, 1e5, "rotor speed limit"),
+    ParamDef("SIM_RHO", "phys", "air_density_kgm3", 0.0, 5.0, "air density, kg/m^3"),
+    ParamDef("SIM_CDRAG", "phys", "drag_coeff", 0.0, 5.0, "body drag coefficient"),
+    ParamDef("SIM_AX", "phys", "area_x_m2", 0.0, 10.0, "frontal area, m^2"),
+    ParamDef("SIM_AY", "phys", "area_y_m2", 0.0, 10.0, "lateral area, m^2"),
+    ParamDef("SIM_AZ", "phys", "area_z_m2", 0.0, 10.0, "vertical area, m^2"),
+    ParamDef("SIM_RCX", "phys", "aero_centre_flu_m[0]", -1.0, 1.0, "aero centre x (FLU), m"),
+    ParamDef("SIM_RCY", "phys", "aero_centre_flu_m[1]", -1.0, 1.0, "aero centre y (FLU), m"),
+    ParamDef("SIM_RCZ", "phys", "aero_centre_flu_m[2]", -1.0, 1.0, "aero centre z (FLU), m"),
+    ParamDef("SIM_TAU_M", "phys", "motor_time_constant_s", 0.0, 1.0, "motor lag, s (0 = none)"),
+    ParamDef("SIM_INIT_N", "init", "n", -1e4, 1e4, "initial north, m"),
+    ParamDef("SIM_INIT_E", "init", "e", -1e4, 1e4, "initial east, m"),
+    ParamDef("SIM_INIT_D", "init", "d", -1e4, 0.0, "initial down, m (<= 0: on or above ground)"),
+    ParamDef("SIM_INIT_YAW", "init", "yaw", -math.pi, math.pi, "initial yaw NED, rad"),
+    ParamDef("SIM_WIND_SPD", "wind", "speed_mps", 0.0, 50.0, "mean wind speed V_w0, m/s"),
+    ParamDef("SIM_WIND_DIR", "wind", "direction_rad", -2 * math.pi, 2 * math.pi,
+             "beta0, ENU direction of the wind velocity, rad (not wrapped: dbeta = 0.2 beta0)"),
+    ParamDef("SIM_WIND_OMG", "wind", "omega_radps", 0.0, 10.0, "gust frequency, rad/s"),
+    ParamDef("SIM_WIND_NOISE", "wind", "noise_mps", 0.0, 10.0, "uniform noise amplitude, m/s"),
+    ParamDef("SIM_WIND_VZ", "wind", "vertical_mps", -10.0, 10.0, "vertical wind (ENU up), m/s"),
+    ParamDef("SIM_WIND_SEED", "seed", "seed", 0.0, float(2**24), "noise seed (whole process)"),
+    ParamDef("FS_TIMEOUT", "fs", "command_timeout_s", 0.05, 60.0, "command timeout before failsafe, s"),
+)
+PARAM_INDEX = {d.name: i for i, d in enumerate(PARAMS)}
+
+
+class Autopilot:
+    """Onboard logic of vehicle `index` of `plant`. Call `control` before and `after_step` after every
+    control period's physics; everything else is driven by messages."""
+
+    def __init__(self, plant: Plant, index: int, cfg: VehicleConfig, env: Environment,
+                 control_period_s: float, gains: AttitudeGains | None = None) -> None:
+        self.plant, self.i, self.env = plant, index, env
+        self.gains = gains or AttitudeGains()
+        self.control_period_s = control_period_s
+        self.wind: WindParams = cfg.wind
+        self.command_timeout_s = cfg.command_timeout_s
+        self.events: list[tuple[int, str]] = []
+        """(severity, text) worth a human's eye, drained by the link as STATUSTEXT."""
+        self._sync_params()
+        self.reset()
+
+    @property
+    def params(self) -> VehicleParams:
+        return self.plant.params[self.i]
+
+    def _sync_params(self) -> None:
+        self.p_row = pack_params([self.params])[0]
+        self._f_max = self.params.rotor_thrust_max_n
+
+    def reset(self) -> None:
+        """Disarmed, no failsafe or emergency; the plant row itself is reset by the caller."""
+        self.armed = self.failsafe = self.emergency = False
+        self.source = ControlSource.WRENCH
+        self.setpoint: AttitudeSetpoint | None = None
+        self.last_command_wall = -math.inf
+        self._hold_yaw = 0.0
+        self._ground_s = 0.0
+        self.plant.stop_rotors(self.i)
+        self._last_good = self.plant.state[self.i].copy()
+        self.airborne = self._last_good[POS + 2] > self.gains.airborne_m
+
+    @property
+    def status(self) -> VehicleStatus:
+        if self.emergency:
+            return VehicleStatus.EMERGENCY
+        if self.failsafe:
+            return VehicleStatus.CRITICAL
+        return VehicleStatus.ACTIVE if self.armed else VehicleStatus.STANDBY
+
+    def on_ground(self) -> bool:
+        p = self.plant
+        return bool(resting(p.state[self.i], p.rotor_cmd[self.i], p.wind_now[self.i], self.p_row))
+
+    # --- commands -------------------------------------------------------------------------------
+
+    def arm(self, now: float) -> str | None:
+        """Arm (or, armed, leave failsafe). Returns the reason when refused."""
+        if self.emergency:
+            return "EMERGENCY: send SKEIN_SIM_RESET first"
+        if self.failsafe:
+            self.failsafe = False
+            self.events.append((SEV_NOTICE, "failsafe cleared by arming"))
+        if not self.armed:
+            self.armed = True
+            self.source = ControlSource.WRENCH
+            self.plant.stop_rotors(self.i)
+            self.events.append((SEV_INFO, "armed"))
+        self.last_command_wall = now  # the command timeout starts at arming
+        return None
+
+    def disarm(self, why: str = "") -> None:
+        was = self.armed
+        self.armed = self.failsafe = False
+        self.setpoint = None
+        self.plant.stop_rotors(self.i)
+        if was:
+            self.events.append((SEV_INFO, f"disarmed{': ' + why if why else ''}"))
+
+    def clear_failsafe(self, now: float) -> str | None:
+        if self.emergency:
+            return "EMERGENCY: send SKEIN_SIM_RESET first"
+        if self.failsafe:
+            self.failsafe = False
+            self.last_command_wall = now
+            self.events.append((SEV_NOTICE, "failsafe cleared"))
+        return None
+
+    def _refusal(self) -> str | None:
+        if self.emergency:
+            return "EMERGENCY"
+        if not self.armed:
+            return "disarmed"
+        if self.failsafe:
+            return "failsafe: re-arm or FAILSAFE_CLEAR"
+        return None
+
+    def command_wrench(self, thrust_n: float, torque_flu: np.ndarray, now: float) -> tuple[CommandResult, str]:
+        """THRUST_TORQUE_TARGET: hold this wrench; the mixer clamps what the rotors cannot do."""
+        # Scalar Python checks: this runs once per lockstep step, where numpy's per-call cost shows.
+        if not all(map(math.isfinite, (thrust_n, *torque_flu.tolist()))):
+            return CommandResult.BAD_VALUE, "non-finite thrust or torque"
+        if thrust_n < 0.0:
+            return CommandResult.BAD_VALUE, f"negative thrust {thrust_n:.3g} N"
+        why = self._refusal()
+        if why:
+            return CommandResult.REFUSED, why
+        f = rotor_thrusts(thrust_n, torque_flu, self.p_row).tolist()
+        tol = 1e-9 * self._f_max
+        saturated = min(f) < -tol or max(f) > self._f_max + tol
+        self.plant.set_command(self.i, thrust_n, torque_flu)
+        self.source = ControlSource.WRENCH
+        self.last_command_wall = now
+        return (CommandResult.SATURATED, "wrench beyond rotor limits") if saturated else (CommandResult.ACCEPTED, "")
+
+    def command_attitude(self, sp: AttitudeSetpoint, now: float) -> tuple[CommandResult, str]:
+        """SET_ATTITUDE_TARGET: fly it with the onboard controller, from the next control period."""
+        vals = [*(sp.euler_enu or ()), *sp.rates_flu, sp.thrust_n]
+        if not all(math.isfinite(v) for v in vals):
+            return CommandResult.BAD_VALUE, "non-finite attitude target"
+        if not 0.0 <= sp.thrust_n <= self.params.thrust_max_n * (1 + 1e-6):
+            return CommandResult.BAD_VALUE, "thrust outside 0..1"
+        why = self._refusal()
+        if why:
+            return CommandResult.REFUSED, why
+        self.setpoint = sp
+        self.source = ControlSource.ATTITUDE
+        self.last_command_wall = now
+        return CommandResult.ACCEPTED, ""
+
+    # --- the control period ---------------------------------------------------------------------
+
+    def control(self, now: float, realtime: bool) -> None:
+        """Before the physics of one control period: timeout check, onboard controllers."""
+        if not self.armed:
+            return
+        x = self.plant.state[self.i]
+        if realtime and not self.failsafe and now - self.last_command_wall > self.command_timeout_s:
+            self.failsafe = True
+            self._hold_yaw = float(x[EUL + 2])
+            self._ground_s = 0.0
+            self.events.append((SEV_CRITICAL, f"failsafe: no command for {self.command_timeout_s:g} s, "
+                                              "landing"))
+        if self.failsafe:
+            p, g = self.params, self.gains
+            tilt = max(math.cos(x[EUL]) * math.cos(x[EUL + 1]), 0.5)
+            thrust = p.mass_kg * (p.gravity_mps2 + g.k_vz * (-g.descent_mps - x[VEL + 2])) / tilt
+            thrust = min(max(thrust, 0.05 * p.thrust_max_n), 0.9 * p.thrust_max_n)
+            r_des = rotation_body_to_world(0.0, 0.0, self._hold_yaw)
+            self._fly(thrust, attitude_torque(x, r_des, np.zeros(3), p, g))
+        elif self.source is ControlSource.ATTITUDE and self.setpoint is not None:
+            sp = self.setpoint
+            r_des = None if sp.euler_enu is None else rotation_body_to_world(*sp.euler_enu)
+            self._fly(sp.thrust_n, attitude_torque(x, r_des, np.asarray(sp.rates_flu), self.params, self.gains))
+
+    def _fly(self, thrust_n: float, torque_flu: np.ndarray) -> None:
+        # Prioritised allocation (SPEC 5a): keep thrust, then roll/pitch, then yaw, inside rotor limits.
+        t, tau, _ = allocate(float(thrust_n), np.ascontiguousarray(torque_flu), self.p_row)
+        self.plant.set_command(self.i, t, tau)
+
+    def after_step(self) -> None:
+        """After the physics of one control period: state sanity, touchdown, failsafe landing."""
+        x = self.plant.state[self.i]
+        if not np.isfinite(x).all():
+            # Should not happen; never let NaN reach the wire or the next step. Back to the last
+            # finite state, at rest, rotors stopped.
+            x[:] = self._last_good
+            x[VEL:VEL + 3] = 0.0
+            x[OMG:OMG + 3] = 0.0
+            self._emergency("non-finite plant state")
+            return
+        g = self.gains
+        grounded = x[POS + 2] <= 1e-9 and self.on_ground()
+        if self.airborne and grounded:
+            self.airborne = False
+            impact = -float(self._last_good[VEL + 2])
+            if impact > g.crash_speed_mps:
+                self._emergency(f"crashed at {impact:.1f} m/s")
+                return
+            self.events.append((SEV_INFO, f"landed at {impact:.1f} m/s"))
+        elif not self.airborne and x[POS + 2] > g.airborne_m:
+            self.airborne = True
+        if self.failsafe:
+            self._ground_s = self._ground_s + self.control_period_s if grounded else 0.0
+            if self._ground_s >= g.landed_s - 1e-9:
+                self.events.append((SEV_NOTICE, "failsafe landing complete"))
+                self.disarm("failsafe")
+        self._last_good = x.copy()
+
+    def _emergency(self, why: str) -> None:
+        self.emergency = True
+        self.armed = self.failsafe = False
+        self.plant.stop_rotors(self.i)
+        self.events.append((SEV_EMERGENCY, f"EMERGENCY: {why}; rotors stopped"))
+
+    # --- parameters -------------------------------------------------------------------------------
+
+    def get_param(self, name: str) -> float:
+        d = PARAMS[PARAM_INDEX[name]]
+        if d.kind == "phys":
+            if d.key.startswith("aero_centre_flu_m"):
+                return float(self.params.aero_centre_flu_m[int(d.key[-2])])
+            return float(getattr(self.params, d.key))
+        if d.kind == "init":
+            init = self.plant.initial[self.i]
+            if d.key == "yaw":
+                return float(euler_enu_to_ned([0.0, 0.0, init.yaw_rad])[2])
+            return float(enu_to_ned(init.pos_enu_m)["ned".index(d.key)])
+        if d.kind == "wind":
+            return float(getattr(self.wind, d.key))
+        if d.kind == "seed":
+            return float(self.env.seed)
+        return float(self.command_timeout_s)
+
+    def set_param(self, name: str, value: float) -> ParamRefusal | None:
+        """Set a parameter; returns why when refused (the value then stays unchanged)."""
+        d = PARAMS[PARAM_INDEX[name]]
+        if not math.isfinite(value):
+            return ParamRefusal(f"{name}: not a finite number", True)
+        if not d.lo <= value <= d.hi:
+            return ParamRefusal(f"{name}: {value:g} outside [{d.lo:g}, {d.hi:g}]", True)
+        # The wire carries float32: a value equal to ours in float32 is ours, kept exact.
+        if np.float32(value) == np.float32(self.get_param(name)):
+            return None
+        if d.kind == "phys":
+            if self.armed:
+                return ParamRefusal(f"{name}: refused while armed", False)
+            if d.key.startswith("aero_centre_flu_m"):
+                rc = list(self.params.aero_centre_flu_m)
+                rc[int(d.key[-2])] = value
+                kw: dict[str, object] = {"aero_centre_flu_m": tuple(rc)}
+            else:
+                kw = {d.key: value}
+            try:
+                new = replace(self.params, **kw)
+            except ValueError as exc:
+                return ParamRefusal(f"{name}: {exc}", True)
+            self.plant.set_params(self.i, new)
+            self._sync_params()
+        elif d.kind == "init":
+            init = self.plant.initial[self.i]
+            ned = enu_to_ned(init.pos_enu_m)
+            yaw = init.yaw_rad
+            if d.key == "yaw":
+                yaw = float(euler_ned_to_enu([0.0, 0.0, value])[2])
+            else:
+                ned["ned".index(d.key)] = value
+            new_init = InitialState(tuple(float(v) for v in ned_to_enu(ned)), yaw, init.vel_enu_mps)
+            if self.armed:
+                self.plant.initial[self.i] = new_init  # used at the next reset
+            else:
+                self.plant.place(self.i, new_init)
+                self._last_good = self.plant.state[self.i].copy()
+                self.airborne = new_init.pos_enu_m[2] > self.gains.airborne_m
+        elif d.kind == "wind":
+            try:
+                self.wind = replace(self.wind, **{d.key: value})
+            except ValueError as exc:
+                return ParamRefusal(f"{name}: {exc}", True)
+            self.env.wind_changed()
+        elif d.kind == "seed":
+            if value != int(value):
+                return ParamRefusal(f"{name}: must be a whole number", True)
+            self.env.set_seed(int(value))
+        else:
+            self.command_timeout_s = float(value)
+        return None
+

@@ -1,0 +1,289 @@
+"""Configuration of one plant process: TOML file and command-line values -> validated dataclasses.
+
+TOML schema (every key optional; units SI, world ENU, body FLU as inside the project):
+
+    lockstep = false            # true: advance only on THRUST_TORQUE_TARGET (see server.py)
+    physics_dt_s = 0.001        # RK4 step
+    control_period_s = 0.002    # command/telemetry period, a whole number of physics steps
+    telemetry_period_s = 0.002  # real time only: ATTITUDE/LOCAL_POSITION_NED/SKEIN_GROUND_TRUTH period,
+                                # a whole number of control periods (lockstep sends every period)
+    heartbeat_period_s = 1.0    # wall clock; HEARTBEAT
+    status_period_s = 1.0       # wall clock; SYS_STATUS, SKEIN_LINK_STATS
+    hud_period_s = 0.1          # wall clock; VFR_HUD for MAVProxy/QGC (0 disables)
+    keepalive_s = 0.2           # lockstep: re-send the pending frame this often (wall)
+    lockstep_spin_s = 0.0005    # lockstep: poll without sleeping this long before blocking (latency)
+    seed = 0                    # wind noise seed, shared by the process's vehicles
+    bind = "127.0.0.1"          # default host of every vehicle
+
+    [[vehicle]]                 # one table per vehicle; none = one nominal vehicle, sysid 1, port 14560
+    sysid = 1                   # 1..255, unique
+    compid = 1
+    host = "127.0.0.1"
+    port = 14560                # 0 = any free port (printed at start-up)
+    out = "127.0.0.1:14550"     # also push everything to this address
+    command_timeout_s = 0.5     # real-time failsafe (FS_TIMEOUT)
+    mass_factor = 1.0           # true mass / nominal (paper: 1.05)
+    inertia_factor = 1.0
+    [vehicle.params]            # any VehicleParams field, e.g. mass_kg = 1.3, aero_centre_flu_m = [..]
+    [vehicle.initial]           # pos_enu_m = [x, y, z], yaw_rad, vel_enu_mps
+    [vehicle.wind]              # any WindParams field; absent table = still air
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field, fields, replace
+from pathlib import Path
+from typing import Any
+
+from sitl_plant.params import InitialState, VehicleParams
+from sitl_plant.wind import WindParams
+
+DEFAULT_HOST = "127.0.0.1"
+DEFAULT_PORT = 14560
+
+CALM = WindParams(speed_mps=0.0, noise_mps=0.0)
+"""Still air: no mean wind and no noise (WindParams' own defaults carry the paper's noise)."""
+
+
+class ConfigError(ValueError):
+    """A bad configuration value; the message names the key and is meant for one line of output."""
+
+
+@dataclass(frozen=True)
+class VehicleConfig:
+    sysid: int = 1
+    compid: int = 1
+    host: str = DEFAULT_HOST
+    port: int = DEFAULT_PORT
+    out: tuple[str, int] | None = None
+    params: VehicleParams = field(default_factory=VehicleParams)
+    initial: InitialState = field(default_factory=InitialState)
+    wind: WindParams = CALM
+    command_timeout_s: float = 0.5
+
+
+@dataclass(frozen=True)
+class PlantConfig:
+    vehicles: tuple[VehicleConfig, ...] = (VehicleConfig(),)
+    lockstep: bool = False
+    physics_dt_s: float = 0.001
+    control_period_s: float = 0.002
+    telemetry_period_s: float = 0.002
+    heartbeat_period_s: float = 1.0
+    status_period_s: float = 1.0
+    hud_period_s: float = 0.1
+    keepalive_s: float = 0.2
+    lockstep_spin_s: float = 0.0005
+    seed: int = 0
+
+    @property
+    def steps_per_control(self) -> int:
+        return round(self.control_period_s / self.physics_dt_s)
+
+    @property
+    def controls_per_telemetry(self) -> int:
+        return round(self.telemetry_period_s / self.control_period_s)
+
+
+_TOP_KEYS = {"lockstep", "physics_dt_s", "control_period_s", "telemetry_period_s", "heartbeat_period_s",
+             "status_period_s", "hud_period_s", "keepalive_s", "lockstep_spin_s", "seed", "bind",
+             "vehicle"}
+_VEHICLE_KEYS = {"sysid", "compid", "host", "port", "out", "command_timeout_s", "mass_factor",
+                 "inertia_factor", "params", "initial", "wind"}
+
+
+def _number(value: Any, key: str, lo: float | None = None, hi: float | None = None,
+            lo_open: bool = False) -> float:
+    # bool is an int in Python; a TOML `true` where a number belongs is a mistake worth naming.
+    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+        raise ConfigError(f"{key}: expected a finite number, got {value!r}")
+    v = float(value)
+    if lo is not None and (v < lo or (lo_open and v == lo)):
+        raise ConfigError(f"{key}: must be {'>' if lo_open else '>='} {lo}, got {v}")
+    if hi is not None and v > hi:
+        raise ConfigError(f"{key}: must be <= {hi}, got {v}")
+    return v
+
+
+def _integer(value: Any, key: str, lo: int, hi: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or not lo <= value <= hi:
+        raise ConfigError(f"{key}: expected an integer in {lo}..{hi}, got {value!r}")
+    return value
+
+
+def parse_address(text: Any, key: str) -> tuple[str, int]:
+    """'HOST:PORT' -> (host, port); port 0 means any free port."""
+    if not isinstance(text, str) or ":" not in text:
+        raise ConfigError(f"{key}: expected HOST:PORT, got {text!r}")
+    host, _, port = text.rpartition(":")
+    if not host or not port.isdigit() or not 0 <= int(port) <= 65535:
+        raise ConfigError(f"{key}: expected HOST:PORT with a port in 0..65535, got {text!r}")
+    return host, int(port)
+
+
+def _table(value: Any, key: str) -> dict[str, Any]:
+    if not isinstance(value, dict):
+        raise ConfigError(f"{key}: expected a table, got {value!r}")
+    return value
+
+
+def _dataclass_from(cls: type, table: dict[str, Any], key: str, base: Any = None) -> Any:
+    """Build a frozen params dataclass from a table, naming the offending key on error."""
+    names = {f.name for f in fields(cls)}
+    kw: dict[str, Any] = {}
+    for k, v in table.items():
+        if k not in names:
+            raise ConfigError(f"{key}.{k}: unknown key (known: {', '.join(sorted(names))})")
+        if isinstance(v, list):
+            kw[k] = tuple(_number(x, f"{key}.{k}") for x in v)
+        elif isinstance(v, bool):
+            kw[k] = v
+        else:
+            kw[k] = _number(v, f"{key}.{k}")
+    try:
+        return replace(base, **kw) if base is not None else cls(**kw)
+    except (ValueError, TypeError) as exc:
+        raise ConfigError(f"{key}: {exc}") from None
+
+
+def _vehicle(table: dict[str, Any], key: str, default_host: str) -> VehicleConfig:
+    for k in table:
+        if k not in _VEHICLE_KEYS:
+            raise ConfigError(f"{key}.{k}: unknown key (known: {', '.join(sorted(_VEHICLE_KEYS))})")
+    params = _dataclass_from(VehicleParams, _table(table.get("params", {}), f"{key}.params"),
+                             f"{key}.params")
+    mass_f = _number(table.get("mass_factor", 1.0), f"{key}.mass_factor", 0.0, lo_open=True)
+    inertia_f = _number(table.get("inertia_factor", 1.0), f"{key}.inertia_factor", 0.0, lo_open=True)
+    params = params.varied(mass_f, inertia_f)
+    initial = InitialState()
+    if "initial" in table:
+        init_t = _table(table["initial"], f"{key}.initial")
+        known = {f.name for f in fields(InitialState)}
+        kw: dict[str, Any] = {}
+        for k, v in init_t.items():
+            if k not in known:
+                raise ConfigError(f"{key}.initial.{k}: unknown key (known: {', '.join(sorted(known))})")
+            if k == "yaw_rad":
+                kw[k] = _number(v, f"{key}.initial.{k}")
+            else:
+                if not isinstance(v, list) or len(v) != 3:
+                    raise ConfigError(f"{key}.initial.{k}: expected [x, y, z], got {v!r}")
+                kw[k] = tuple(_number(x, f"{key}.initial.{k}") for x in v)
+        try:
+            initial = InitialState(**kw)
+        except ValueError as exc:
+            raise ConfigError(f"{key}.initial: {exc}") from None
+    wind = CALM
+    if "wind" in table:
+        wind = _dataclass_from(WindParams, _table(table["wind"], f"{key}.wind"), f"{key}.wind")
+    out = parse_address(table["out"], f"{key}.out") if "out" in table else None
+    host = table.get("host", default_host)
+    if not isinstance(host, str) or not host:
+        raise ConfigError(f"{key}.host: expected a host name or address, got {host!r}")
+    return VehicleConfig(
+        sysid=_integer(table.get("sysid", 1), f"{key}.sysid", 1, 255),
+        compid=_integer(table.get("compid", 1), f"{key}.compid", 1, 255),
+        host=host,
+        port=_integer(table.get("port", DEFAULT_PORT), f"{key}.port", 0, 65535),
+        out=out, params=params, initial=initial, wind=wind,
+        command_timeout_s=_number(table.get("command_timeout_s", 0.5), f"{key}.command_timeout_s",
+                                  0.0, 3600.0, lo_open=True))
+
+
+def config_from_dict(d: dict[str, Any], vehicle_keys: list[str] | None = None) -> PlantConfig:
+    """Validate a TOML-shaped dict. `vehicle_keys` names each vehicle table in error messages
+    (default 'vehicle[i]'), so that command-line vehicles are reported by their option."""
+    for k in d:
+        if k not in _TOP_KEYS:
+            raise ConfigError(f"{k}: unknown key (known: {', '.join(sorted(_TOP_KEYS))})")
+    bind = d.get("bind", DEFAULT_HOST)
+    if not isinstance(bind, str) or not bind:
+        raise ConfigError(f"bind: expected a host name or address, got {bind!r}")
+    lockstep = d.get("lockstep", False)
+    if not isinstance(lockstep, bool):
+        raise ConfigError(f"lockstep: expected true or false, got {lockstep!r}")
+    physics_dt = _number(d.get("physics_dt_s", 0.001), "physics_dt_s", 1e-5, 0.1)
+    control = _number(d.get("control_period_s", 0.002), "control_period_s", 1e-5, 1.0)
+    n = round(control / physics_dt)
+    if n < 1 or abs(n * physics_dt - control) > 1e-9 * control:
+        raise ConfigError(f"control_period_s: must be a whole number of physics_dt_s ({physics_dt}), "
+                          f"got {control}")
+    telemetry = _number(d.get("telemetry_period_s", control), "telemetry_period_s", 0.0, 60.0)
+    m = round(telemetry / control)
+    if m < 1 or abs(m * control - telemetry) > 1e-9 * telemetry:
+        raise ConfigError(f"telemetry_period_s: must be a whole number of control_period_s ({control}), "
+                          f"got {telemetry}")
+    raw_vehicles = d.get("vehicle", [{}])
+    if not isinstance(raw_vehicles, list) or not raw_vehicles:
+        raise ConfigError("vehicle: expected one or more [[vehicle]] tables")
+    labels = vehicle_keys or [f"vehicle[{i}]" for i in range(len(raw_vehicles))]
+    vehicles = [_vehicle(_table(v, labels[i]), labels[i], bind) for i, v in enumerate(raw_vehicles)]
+    seen_sys: dict[int, str] = {}
+    seen_addr: dict[tuple[str, int], str] = {}
+    for label, v in zip(labels, vehicles, strict=True):
+        if v.sysid in seen_sys:
+            raise ConfigError(f"{label}.sysid: {v.sysid} already used by {seen_sys[v.sysid]}")
+        seen_sys[v.sysid] = label
+        if v.port and (v.host, v.port) in seen_addr:
+            raise ConfigError(f"{label}.port: {v.host}:{v.port} already used by {seen_addr[v.host, v.port]}")
+        seen_addr[v.host, v.port] = label
+    return PlantConfig(
+        vehicles=tuple(vehicles), lockstep=lockstep, physics_dt_s=physics_dt, control_period_s=control,
+        telemetry_period_s=telemetry,
+        heartbeat_period_s=_number(d.get("heartbeat_period_s", 1.0), "heartbeat_period_s", 0.01, 60.0),
+        status_period_s=_number(d.get("status_period_s", 1.0), "status_period_s", 0.01, 60.0),
+        hud_period_s=_number(d.get("hud_period_s", 0.1), "hud_period_s", 0.0, 60.0),
+        keepalive_s=_number(d.get("keepalive_s", 0.2), "keepalive_s", 0.001, 60.0, lo_open=True),
+        lockstep_spin_s=_number(d.get("lockstep_spin_s", 0.0005), "lockstep_spin_s", 0.0, 0.1),
+        seed=_integer(d.get("seed", 0), "seed", 0, 2**24))
+
+
+def load_toml(path: str | Path) -> dict[str, Any]:
+    try:
+        with open(path, "rb") as f:
+            return tomllib.load(f)
+    except OSError as exc:
+        raise ConfigError(f"--config: cannot read {path}: {exc.strerror}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"--config: {path} is not valid TOML: {exc}") from None
+
+
+def parse_vehicle_spec(spec: str, key: str) -> dict[str, Any]:
+    """`--vehicle sysid=2,port=14561,x=1,y=0.5,yaw=0,mass_factor=1.05,wind_speed=5,out=HOST:PORT`
+    -> a [[vehicle]] table. x, y, z (ENU m) and yaw (ENU rad) set the initial state; wind_speed,
+    wind_dir (rad) the wind; any VehicleParams field name (e.g. mass_kg) a parameter."""
+    table: dict[str, Any] = {}
+    param_names = {f.name for f in fields(VehicleParams)}
+    pos = [0.0, 0.0, 0.0]
+    for item in filter(None, spec.split(",")):
+        k, sep, v = item.partition("=")
+        k = k.strip()
+        if not sep:
+            raise ConfigError(f"{key}: expected KEY=VALUE, got {item!r}")
+        if k in ("host", "out"):
+            table[k] = v
+            continue
+        try:
+            num: float | int = int(v) if v.strip().lstrip("-").isdigit() else float(v)
+        except ValueError:
+            raise ConfigError(f"{key}.{k}: expected a number, got {v!r}") from None
+        if k in ("sysid", "compid", "port"):
+            table[k] = num
+        elif k in ("x", "y", "z"):
+            pos["xyz".index(k)] = num
+            table.setdefault("initial", {})["pos_enu_m"] = pos
+        elif k == "yaw":
+            table.setdefault("initial", {})["yaw_rad"] = num
+        elif k in ("wind_speed", "wind_dir"):
+            table.setdefault("wind", {})["speed_mps" if k == "wind_speed" else "direction_rad"] = num
+        elif k in ("mass_factor", "inertia_factor", "command_timeout_s"):
+            table[k] = num
+        elif k in param_names:
+            table.setdefault("params", {})[k] = num
+        else:
+            raise ConfigError(f"{key}.{k}: unknown key (known: sysid, compid, port, host, out, x, y, z, yaw, "
+                              "wind_speed, wind_dir, mass_factor, inertia_factor, command_timeout_s, or a "
+                              "VehicleParams field)")
+    return table

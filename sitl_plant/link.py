@@ -1,0 +1,597 @@
+"""One MAVLink 2 endpoint per vehicle: UDP socket, robust parsing, dispatch, telemetry, parameters.
+
+The wire is NED/FRD (MAVLink); the vehicle is ENU/FLU; every conversion goes through
+`mavlink_dialect.frames`. Addressing works like MAVLink's udpin: the vehicle answers whoever sent the
+last valid frame to its port, and can also push everything to a fixed `out` address.
+
+Parsing is per datagram (a MAVLink frame never spans UDP datagrams): frames are cut out by their
+magic byte and length and decoded by the generated `mavlink.MAVLink`; garbage, bad CRCs, truncated
+frames and unknown incompatibility flags count as bad frames (a contiguous bad stretch once) and
+never raise. Only datagrams with at least one valid frame change the reply address.
+"""
+
+from __future__ import annotations
+
+import math
+import socket
+import struct
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, fields
+from typing import Any
+
+import numpy as np
+
+from mavlink_dialect import mavlink
+from mavlink_dialect.frames import (
+    body_rates_flu_to_frd,
+    body_rates_frd_to_flu,
+    enu_to_ned,
+    euler_enu_to_ned,
+    euler_ned_to_enu,
+    euler_rates_enu_to_ned,
+    flu_to_frd,
+    frd_to_flu,
+)
+from sitl_plant.autopilot import (
+    PARAM_INDEX,
+    PARAMS,
+    SEV_NOTICE,
+    SEV_WARNING,
+    AttitudeSetpoint,
+    Autopilot,
+    CommandResult,
+    VehicleStatus,
+)
+from sitl_plant.config import VehicleConfig
+from sitl_plant.dynamics import EUL, OMG, POS, ROT, VEL
+from sitl_plant.plant import T_ACCEL, T_EULER_ACCEL, T_FORCE_AERO, T_TORQUE_AERO, Plant
+
+Address = tuple[str, int]
+Message = Any  # a pymavlink MAVLink_message; the generated module is not typed usefully
+
+_MAX_DATAGRAM = 65535
+_MAX_RESYNC = 32
+"""Failed frame starts tried per datagram before the rest of it is dropped."""
+_RECEIVE_BUDGET_S = 0.002
+"""Wall time one receive call may spend before it yields to the loop (floods)."""
+_STATUS_OF = {VehicleStatus.STANDBY: mavlink.MAV_STATE_STANDBY, VehicleStatus.ACTIVE: mavlink.MAV_STATE_ACTIVE,
+              VehicleStatus.CRITICAL: mavlink.MAV_STATE_CRITICAL,
+              VehicleStatus.EMERGENCY: mavlink.MAV_STATE_EMERGENCY}
+_SENSORS = (mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+            | mavlink.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION | mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS)
+_U16, _U32 = 0xFFFF, 0xFFFFFFFF
+
+
+@dataclass
+class LinkStats:
+    """Receiver counters, cumulative since start (SKEIN_LINK_STATS, plus stale lockstep commands,
+    which are also counted as refused)."""
+
+    rx_frames: int = 0
+    bad_frames: int = 0
+    wrong_target: int = 0
+    bad_values: int = 0
+    saturated_commands: int = 0
+    refused_commands: int = 0
+    unknown_messages: int = 0
+    stale_commands: int = 0
+
+
+class ReportLimiter:
+    """STATUSTEXT for recurring problems: the first of a kind at once, then at most one summary per
+    `interval_s` per kind, with the count of what it stands for."""
+
+    def __init__(self, interval_s: float = 1.0) -> None:
+        self.interval_s = interval_s
+        self._last: dict[str, float] = {}
+        self._pending: dict[str, tuple[int, str, int]] = {}
+
+    def report(self, kind: str, severity: int, text: str, now: float) -> tuple[int, str] | None:
+        if now - self._last.get(kind, -math.inf) >= self.interval_s and kind not in self._pending:
+            self._last[kind] = now
+            return severity, text
+        _, _, n = self._pending.get(kind, (severity, text, 0))
+        self._pending[kind] = (severity, text, n + 1)
+        return None
+
+    def flush(self, now: float) -> list[tuple[int, str]]:
+        out = []
+        for kind, (sev, text, n) in list(self._pending.items()):
+            if now - self._last.get(kind, -math.inf) >= self.interval_s:
+                del self._pending[kind]
+                self._last[kind] = now
+                out.append((sev, f"x{n} {text}"))
+        return out
+
+
+def quaternion_to_euler(q: list[float]) -> tuple[float, float, float]:
+    """ZYX Euler angles of the body-to-world quaternion (w, x, y, z), same frames in and out."""
+    w, x, y, z = q
+    roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+    pitch = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
+    yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    return roll, pitch, yaw
+
+
+Payload = tuple[int, int, bytes]
+"""A message ready for the header: (msgid, crc_extra, payload in wire order)."""
+
+_ATT = mavlink.MAVLink_attitude_message
+_LPN = mavlink.MAVLink_local_position_ned_message
+_GT = mavlink.MAVLink_skein_ground_truth_message
+_HEADER = struct.Struct("<BBBBBBBHB")
+_CRC = struct.Struct("<H")
+
+
+def frame_payloads(plant: Plant, autopilots: list[Autopilot]) -> tuple[int, list[list[Payload]]]:
+    """Frame time (us) and, per vehicle, the frame: ATTITUDE, LOCAL_POSITION_NED, SKEIN_GROUND_TRUTH
+    (the last marks the frame's end), stamped with the current simulated time.
+
+    This is the lockstep hot path: conversions are done for the whole fleet at once (each numpy
+    call costs microseconds whatever its size) and payloads are packed straight from the values
+    (message objects cost more than the packing itself)."""
+    n = plant.n
+    S = plant.state
+    truth = plant.truth()
+    applied = [plant.applied(i) for i in range(n)]
+    world = enu_to_ned(np.concatenate([S[:, POS:POS + 3], S[:, VEL:VEL + 3], plant.wind_now,
+                                       truth[:, T_FORCE_AERO:T_FORCE_AERO + 3],
+                                       truth[:, T_ACCEL:T_ACCEL + 3]])).reshape(5, n * 3).tolist()
+    body = flu_to_frd(np.concatenate([truth[:, T_TORQUE_AERO:T_TORQUE_AERO + 3],
+                                      np.array([a[1] for a in applied])])).reshape(2, n * 3).tolist()
+    eul = euler_enu_to_ned(S[:, EUL:EUL + 3]).ravel().tolist()
+    rates = body_rates_flu_to_frd(S[:, OMG:OMG + 3]).ravel().tolist()
+    eacc = euler_rates_enu_to_ned(truth[:, T_EULER_ACCEL:T_EULER_ACCEL + 3]).ravel().tolist()
+    rotors = S[:, ROT:ROT + 4].ravel().tolist()
+    t_us = round(plant.steps * plant.physics_dt_s * 1e6)
+    t_ms = (t_us // 1000) & _U32
+    pos, vel, wind, force, acc = world
+    tau_aero, tau_app = body
+    att, lpn, gt = _ATT.unpacker.pack, _LPN.unpacker.pack, _GT.unpacker.pack
+    out = []
+    for i in range(n):
+        a, b = 3 * i, 3 * i + 3
+        out.append([
+            (_ATT.id, _ATT.crc_extra, att(t_ms, *eul[a:b], *rates[a:b])),
+            (_LPN.id, _LPN.crc_extra, lpn(t_ms, *pos[a:b], *vel[a:b])),
+            (_GT.id, _GT.crc_extra, gt(t_us, *wind[a:b], *force[a:b], *tau_aero[a:b], *rotors[4 * i:4 * i + 4],
+                                       *acc[a:b], *eacc[a:b], applied[i][0], *tau_app[a:b],
+                                       plant.saturated_rotors(i), autopilots[i].on_ground())),
+        ])
+    return t_us, out
+
+
+class Link:
+    """A UDP socket speaking MAVLink 2 for one system id: parse datagrams, pack and send."""
+
+    def __init__(self, host: str, port: int, out: Address | None, sysid: int, compid: int,
+                 stats: LinkStats) -> None:
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+            self.sock.bind((host, port))
+        except OSError:
+            self.sock.close()
+            raise
+        self.sock.setblocking(False)
+        self.address: Address = self.sock.getsockname()
+        self.out = out
+        self.peer: Address | None = None
+        self.stats = stats
+        self.mav = mavlink.MAVLink(None, sysid, compid)
+        self.mav.robust_parsing = True
+
+    def close(self) -> None:
+        self.sock.close()
+
+    def receive(self, max_datagrams: int) -> tuple[list[Message], bool]:
+        """Messages of up to max_datagrams waiting datagrams (bounded work per call, so a flood
+        cannot stall the loop); and whether the reply address changed."""
+        msgs: list[Message] = []
+        new_peer = False
+        deadline = time.monotonic() + _RECEIVE_BUDGET_S
+        for _ in range(max_datagrams):
+            try:
+                data, addr = self.sock.recvfrom(_MAX_DATAGRAM)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError:  # e.g. ICMP port unreachable reported on a later recv: not ours to fix
+                continue
+            got = self._decode(data)
+            if got:
+                msgs.extend(got)
+                # Unknown ids carry no checkable CRC: garbage could look like one. Not a sender to answer.
+                if addr != self.peer and any(not isinstance(m, mavlink.MAVLink_unknown) for m in got):
+                    self.peer, new_peer = addr, True
+            if time.monotonic() > deadline:
+                break
+        return msgs, new_peer
+
+    def _decode(self, data: bytes) -> list[Message]:
+        out: list[Message] = []
+        i, n = 0, len(data)
+        bad = False
+        failures = 0
+        while i < n:
+            b = data[i]
+            if b == 0xFD:
+                total = 12 + data[i + 1] + 13 * (data[i + 2] & 1) if n - i >= 3 else n + 1
+                ok_flags = n - i < 3 or not data[i + 2] & ~1
+            elif b == 0xFE:
+                total, ok_flags = (8 + data[i + 1] if n - i >= 2 else n + 1), True
+            else:  # garbage: skip to the next possible start of a frame
+                nxt = [k for k in (data.find(b"\xfd", i), data.find(b"\xfe", i)) if k >= 0]
+                i = min(nxt) if nxt else n
+                bad = True
+                continue
+            msg = None
+            if ok_flags and i + total <= n:
+                try:
+                    msg = self.mav.decode(bytearray(data[i:i + total]))
+                except Exception:  # MAVError, or anything odd the generated decoder trips on
+                    msg = None
+            if msg is None:
+                bad = True
+                failures += 1
+                if failures > _MAX_RESYNC:  # a datagram built to be expensive: drop the rest
+                    break
+                i += 1  # resync one byte on: the length byte itself may be what is corrupt
+                continue
+            if bad:
+                self.stats.bad_frames += 1
+                bad = False
+            out.append(msg)
+            i += total
+        if bad:
+            self.stats.bad_frames += 1
+        return out
+
+    def destinations(self) -> list[Address]:
+        dest = [self.peer] if self.peer is not None else []
+        if self.out is not None and self.out != self.peer:
+            dest.append(self.out)
+        return dest
+
+    def pack(self, msgid: int, crc_extra: int, payload: bytes) -> bytes:
+        """MAVLink 2 frame (unsigned), byte for byte what pymavlink's pack makes; next sequence number."""
+        body = payload.rstrip(b"\x00") or payload[:1]  # MAVLink 2 drops trailing zeros, keeps one byte
+        mav = self.mav
+        head = _HEADER.pack(0xFD, len(body), 0, 0, mav.seq, mav.srcSystem, mav.srcComponent, msgid & 0xFFFF,
+                            msgid >> 16)
+        mav.seq = (mav.seq + 1) & 0xFF
+        frame = head + body
+        return frame + _CRC.pack(mavlink.x25crc(frame[1:] + bytes((crc_extra,))).crc)
+
+    def send_payloads(self, payloads: list[Payload]) -> None:
+        """Like `send`, from packed payloads (the telemetry frame)."""
+        dest = self.destinations()
+        if not dest:
+            return
+        buf = b"".join([self.pack(*p) for p in payloads])
+        for a in dest:
+            try:  # noqa: SIM105 (hot path: a bare try is cheaper than contextlib.suppress)
+                self.sock.sendto(buf, a)
+            except OSError:
+                pass
+
+    def send(self, msgs: list[Message]) -> None:
+        """Pack messages (consecutive sequence numbers) into one datagram per destination."""
+        dest = self.destinations()
+        if not dest:
+            return
+        parts = []
+        mav = self.mav
+        for m in msgs:
+            parts.append(m.pack(mav))
+            mav.seq = (mav.seq + 1) & 0xFF
+        buf = b"".join(parts)
+        for a in dest:
+            try:  # noqa: SIM105 (hot path: a bare try is cheaper than contextlib.suppress)
+                self.sock.sendto(buf, a)
+            except OSError:  # full buffer or unreachable peer: telemetry is best effort
+                pass
+
+
+class VehicleEndpoint:
+    """The MAVLink face of one vehicle: dispatches what arrives, sends telemetry and status.
+
+    Lockstep state (set by the server): `frame_us` is the time of the frame awaiting this vehicle's
+    command, `prev_frame_us` the one before, `has_command` whether the command has arrived."""
+
+    def __init__(self, cfg: VehicleConfig, autopilot: Autopilot, lockstep: bool,
+                 on_reset: Callable[[int | None], None]) -> None:
+        self.cfg = cfg
+        self.ap = autopilot
+        self.sysid, self.compid = cfg.sysid, cfg.compid
+        self.stats = LinkStats()
+        self.link = Link(cfg.host, cfg.port, cfg.out, cfg.sysid, cfg.compid, self.stats)
+        self.lockstep = lockstep
+        self.on_reset = on_reset
+        self.limiter = ReportLimiter()
+        self.frame: list[Payload] = []
+        self.frame_us: int | None = None
+        self.prev_frame_us: int | None = None
+        self.has_command = False
+        self.last_frame_wall = -math.inf
+        self._last_dup_resend = -math.inf
+        self._handlers: dict[int, Callable[[Message, float], None]] = {
+            mavlink.MAVLINK_MSG_ID_HEARTBEAT: lambda m, now: None,
+            mavlink.MAVLINK_MSG_ID_THRUST_TORQUE_TARGET: self._on_wrench,
+            mavlink.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET: self._on_attitude,
+            mavlink.MAVLINK_MSG_ID_COMMAND_LONG: self._on_command,
+            mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_LIST: self._on_param_list,
+            mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_READ: self._on_param_read,
+            mavlink.MAVLINK_MSG_ID_PARAM_SET: self._on_param_set,
+            mavlink.MAVLINK_MSG_ID_MISSION_REQUEST_LIST: self._on_mission_list,
+        }
+
+    @property
+    def address(self) -> Address:
+        return self.link.address
+
+    def fileno(self) -> int:
+        return self.link.sock.fileno()
+
+    def close(self) -> None:
+        self.link.close()
+
+    # --- receiving -------------------------------------------------------------------------------
+
+    def poll(self, now: float, max_datagrams: int = 64) -> None:
+        msgs, new_peer = self.link.receive(max_datagrams)
+        for m in msgs:
+            self.handle(m, now)
+        if new_peer and self.lockstep and self.frame and not self.has_command:
+            self.resend_frame(now)  # a new ground station should not wait for the keep-alive
+        self.flush_events(now)
+
+    def handle(self, msg: Message, now: float) -> None:
+        if isinstance(msg, mavlink.MAVLink_bad_data):  # not produced by Link, but cheap to be sure
+            self.stats.bad_frames += 1
+            return
+        self.stats.rx_frames += 1
+        handler = self._handlers.get(msg.get_msgId())
+        if handler is None:
+            self.stats.unknown_messages += 1
+            return
+        target = getattr(msg, "target_system", 0)
+        if target not in (0, self.sysid):
+            self.stats.wrong_target += 1
+            self._report("target", SEV_WARNING, f"ignored {msg.get_type()} for system {target}", now)
+            return
+        handler(msg, now)
+
+    def _report(self, kind: str, severity: int, text: str, now: float) -> None:
+        r = self.limiter.report(kind, severity, text, now)
+        if r is not None:
+            self.statustext(*r)
+
+    def _count(self, result: CommandResult, why: str, what: str, now: float) -> None:
+        if result is CommandResult.BAD_VALUE:
+            self.stats.bad_values += 1
+            self._report(f"bad_value:{what}", SEV_WARNING, f"{what} rejected: {why}", now)
+        elif result is CommandResult.REFUSED:
+            self.stats.refused_commands += 1
+            self._report(f"refused:{what}", SEV_WARNING, f"{what} refused: {why}", now)
+        elif result is CommandResult.SATURATED:
+            self.stats.saturated_commands += 1
+            self._report(f"saturated:{what}", SEV_NOTICE, f"{what} saturated: {why}", now)
+
+    def _lockstep_gate(self, stamp: int, scale: int, now: float) -> bool:
+        """Lockstep: is a command stamped `stamp` (in units of `scale` us) this frame's? A stamp of the
+        previous frame means the ground missed the frame: send it again."""
+        if self.frame_us is not None and stamp == self.frame_us // scale:
+            self.has_command = True
+            return True
+        if self.prev_frame_us is not None and stamp == self.prev_frame_us // scale:
+            if now - self._last_dup_resend >= 0.002:  # a flood of duplicates is not a flood of frames
+                self._last_dup_resend = now
+                self.resend_frame(now)
+            return False
+        self.stats.stale_commands += 1
+        self.stats.refused_commands += 1
+        self._report("stale", SEV_WARNING, f"stale command t={stamp * scale}us, frame {self.frame_us}us", now)
+        return False
+
+    def _on_wrench(self, m: Message, now: float) -> None:
+        if self.lockstep and not self._lockstep_gate(m.time_usec, 1, now):
+            return
+        torque = m.torque
+        result, why = self.ap.command_wrench(float(m.thrust), frd_to_flu(torque), now)
+        self._count(result, why, "wrench", now)
+
+    def _on_attitude(self, m: Message, now: float) -> None:
+        if self.lockstep and not self._lockstep_gate(m.time_boot_ms, 1000, now):
+            return
+        mask = m.type_mask
+        euler = None
+        if not mask & mavlink.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE:
+            q = [float(v) for v in m.q]
+            norm = math.sqrt(sum(v * v for v in q))
+            if not math.isfinite(norm) or norm < 0.5:
+                self._count(CommandResult.BAD_VALUE, "bad quaternion", "attitude", now)
+                return
+            e_ned = quaternion_to_euler([v / norm for v in q])
+            euler = tuple(float(v) for v in euler_ned_to_enu(e_ned))
+        rates = [0.0 if mask & bit else float(v) for bit, v in
+                 ((1, m.body_roll_rate), (2, m.body_pitch_rate), (4, m.body_yaw_rate))]
+        rates_flu = tuple(float(v) for v in body_rates_frd_to_flu(rates))
+        if mask & mavlink.ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE:
+            thrust_n = self.ap.setpoint.thrust_n if self.ap.setpoint else 0.0
+        else:
+            thrust_n = float(m.thrust) * self.ap.params.thrust_max_n
+        result, why = self.ap.command_attitude(AttitudeSetpoint(euler, rates_flu, thrust_n), now)
+        self._count(result, why, "attitude", now)
+
+    def _ack(self, m: Message, result: int) -> None:
+        self.link.send([mavlink.MAVLink_command_ack_message(m.command, result, 0, 0, m.get_srcSystem(),
+                                                            m.get_srcComponent())])
+
+    def _on_command(self, m: Message, now: float) -> None:
+        cmd = m.command
+        p1 = float(m.param1)
+        if cmd == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
+            if p1 == 1.0:
+                why = self.ap.arm(now)
+                if why:
+                    self.stats.refused_commands += 1
+                    self.statustext(SEV_WARNING, f"arming refused: {why}")
+                self._ack(m, mavlink.MAV_RESULT_DENIED if why else mavlink.MAV_RESULT_ACCEPTED)
+            elif p1 == 0.0:
+                airborne = self.ap.armed and not self.ap.on_ground()
+                self.ap.disarm("in flight" if airborne else "")
+                self._ack(m, mavlink.MAV_RESULT_ACCEPTED)
+            else:
+                self._bad_command(m, now)
+        elif cmd == mavlink.MAV_CMD_SKEIN_SIM_RESET:
+            if p1 == -1.0 or (math.isfinite(p1) and p1 == int(p1) and 0 <= p1 <= 2**24):
+                self._ack(m, mavlink.MAV_RESULT_ACCEPTED)
+                self.on_reset(None if p1 == -1.0 else int(p1))
+            else:
+                self._bad_command(m, now)
+        elif cmd == mavlink.MAV_CMD_SKEIN_FAILSAFE_CLEAR:
+            why = self.ap.clear_failsafe(now)
+            if why:
+                self.statustext(SEV_WARNING, f"failsafe clear refused: {why}")
+            self._ack(m, mavlink.MAV_RESULT_DENIED if why else mavlink.MAV_RESULT_ACCEPTED)
+        elif cmd == mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES or (
+                cmd == mavlink.MAV_CMD_REQUEST_MESSAGE and p1 == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION):
+            self._ack(m, mavlink.MAV_RESULT_ACCEPTED)
+            self.link.send([self._autopilot_version()])
+        elif cmd == mavlink.MAV_CMD_REQUEST_MESSAGE and p1 in (mavlink.MAVLINK_MSG_ID_HEARTBEAT,
+                                                                mavlink.MAVLINK_MSG_ID_SYS_STATUS,
+                                                                mavlink.MAVLINK_MSG_ID_SKEIN_LINK_STATS):
+            self._ack(m, mavlink.MAV_RESULT_ACCEPTED)
+            self.link.send([self._heartbeat() if p1 == 0 else self._sys_status(0) if p1 == 1
+                            else self._link_stats()])
+        else:
+            self._ack(m, mavlink.MAV_RESULT_UNSUPPORTED)
+
+    def _bad_command(self, m: Message, now: float) -> None:
+        self.stats.bad_values += 1
+        self._report("bad_value:command", SEV_WARNING, f"command {m.command}: bad param1 {m.param1}", now)
+        self._ack(m, mavlink.MAV_RESULT_DENIED)
+
+    def _param_value(self, index: int) -> Message:
+        d = PARAMS[index]
+        return mavlink.MAVLink_param_value_message(d.name.encode(), self.ap.get_param(d.name),
+                                                   mavlink.MAV_PARAM_TYPE_REAL32, len(PARAMS), index)
+
+    def _on_param_list(self, m: Message, now: float) -> None:
+        # One datagram per few params keeps each well under any MTU; a burst is what GCSs expect.
+        for k in range(0, len(PARAMS), 8):
+            self.link.send([self._param_value(i) for i in range(k, min(k + 8, len(PARAMS)))])
+
+    def _param_name(self, raw: Any) -> str:
+        return (raw.decode(errors="replace") if isinstance(raw, bytes) else str(raw)).rstrip("\x00")
+
+    def _on_param_read(self, m: Message, now: float) -> None:
+        if m.param_index >= 0:
+            if m.param_index < len(PARAMS):
+                self.link.send([self._param_value(m.param_index)])
+            else:
+                self._report("param", SEV_WARNING, f"no parameter #{m.param_index}", now)
+            return
+        name = self._param_name(m.param_id)
+        if name in PARAM_INDEX:
+            self.link.send([self._param_value(PARAM_INDEX[name])])
+        else:
+            self._report("param", SEV_WARNING, f"unknown parameter {name[:16]}", now)
+
+    def _on_param_set(self, m: Message, now: float) -> None:
+        name = self._param_name(m.param_id)
+        if name not in PARAM_INDEX:
+            self._report("param", SEV_WARNING, f"unknown parameter {name[:16]}", now)
+            return
+        value = float(m.param_value)
+        refusal = self.ap.set_param(name, value)
+        if refusal:
+            if refusal.bad_value:
+                self.stats.bad_values += 1
+            else:
+                self.stats.refused_commands += 1
+            self.statustext(SEV_WARNING, refusal.reason)
+        self.link.send([self._param_value(PARAM_INDEX[name])])
+        self.flush_events(now)
+
+    def _on_mission_list(self, m: Message, now: float) -> None:
+        # No missions here; answering keeps GCSs from retrying their mission download.
+        self.link.send([mavlink.MAVLink_mission_count_message(m.get_srcSystem(), m.get_srcComponent(), 0,
+                                                              getattr(m, "mission_type", 0))])
+
+    # --- sending ---------------------------------------------------------------------------------
+
+    def statustext(self, severity: int, text: str) -> None:
+        data = text.encode("ascii", errors="replace")[:50]
+        self.link.send([mavlink.MAVLink_statustext_message(severity, data, 0, 0)])
+
+    def flush_events(self, now: float) -> None:
+        while self.ap.events:
+            self.statustext(*self.ap.events.pop(0))
+
+    def send_frame(self, t_us: int, frame: list[Payload], now: float) -> None:
+        """Send a new telemetry frame (lockstep: the one that now awaits this vehicle's command)."""
+        if self.lockstep:
+            self.prev_frame_us = self.frame_us
+            self.frame_us = t_us
+            self.has_command = False
+        self.frame = frame
+        self.last_frame_wall = now
+        self.link.send_payloads(frame)
+
+    def resend_frame(self, now: float) -> None:
+        self.last_frame_wall = now
+        self.link.send_payloads(self.frame)
+
+    def keepalive(self, now: float, period_s: float) -> None:
+        if self.frame and not self.has_command and now - self.last_frame_wall >= period_s:
+            self.resend_frame(now)
+
+    def _heartbeat(self) -> Message:
+        base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+        if self.ap.armed:
+            base |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+        return mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_GENERIC,
+                                                 base, 0, _STATUS_OF[self.ap.status], 3)
+
+    def _sys_status(self, load_permille: int) -> Message:
+        s = self.stats
+        total = s.rx_frames + s.bad_frames
+        drop = round(10000 * s.bad_frames / total) if total else 0
+        return mavlink.MAVLink_sys_status_message(
+            _SENSORS, _SENSORS, _SENSORS if self.ap.status is not VehicleStatus.EMERGENCY else 0,
+            min(load_permille, 1000), _U16, -1, -1, drop, min(s.bad_frames, _U16), min(s.wrong_target, _U16),
+            min(s.bad_values, _U16), min(s.refused_commands, _U16), min(s.saturated_commands, _U16), 0, 0, 0)
+
+    def _link_stats(self) -> Message:
+        s = self.stats
+        t_us = round(self.ap.plant.steps * self.ap.plant.physics_dt_s * 1e6)
+        return mavlink.MAVLink_skein_link_stats_message(
+            t_us, *(getattr(s, f.name) & _U32 for f in fields(LinkStats) if f.name != "stale_commands"))
+
+    def _autopilot_version(self) -> Message:
+        caps = mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+        return mavlink.MAVLink_autopilot_version_message(caps, 0, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0,
+                                                         self.sysid, [0] * 18)
+
+    def send_heartbeat(self) -> None:
+        self.link.send([self._heartbeat()])
+
+    def send_status(self, now: float, load_permille: int) -> None:
+        for r in self.limiter.flush(now):
+            self.statustext(*r)
+        self.link.send([self._sys_status(load_permille), self._link_stats()])
+
+    def send_hud(self) -> None:
+        x = self.ap.plant.state[self.ap.i]
+        heading = round(math.degrees(float(euler_enu_to_ned(x[EUL:EUL + 3])[2]))) % 360
+        thrust, _ = self.ap.plant.applied(self.ap.i)
+        throttle = round(100.0 * thrust / self.ap.params.thrust_max_n)
+        self.link.send([mavlink.MAVLink_vfr_hud_message(0.0, float(math.hypot(x[VEL], x[VEL + 1])), heading,
+                                                        throttle, float(x[POS + 2]), float(x[VEL + 2]))])
+
+    def notify(self, severity: int, text: str) -> None:
+        """A process-level event (reset, overload) for this vehicle's ground station."""
+        self.statustext(severity, text)
+
