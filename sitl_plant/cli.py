@@ -17,6 +17,7 @@ import threading
 from typing import Any, NoReturn
 
 from sitl_plant.config import ConfigError, PlantConfig, config_from_dict, load_toml, parse_address, parse_vehicle_spec
+from sitl_plant.zenoh_common import add_zenoh_arguments, zenoh_requested
 
 
 class _Parser(argparse.ArgumentParser):
@@ -50,6 +51,7 @@ def _parser() -> _Parser:
     p.add_argument("--telemetry-rate", type=float, metavar="HZ",
                    help="real-time telemetry rate, Hz (default: every control period)")
     p.add_argument("--bind", metavar="HOST", help="default host of the vehicles (default 127.0.0.1)")
+    add_zenoh_arguments(p)  # with any endpoint given, the vehicles fly the wind broadcast of --run-id
     return p
 
 
@@ -127,10 +129,23 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     from sitl_plant.server import Server  # after validation: importing compiles/loads numba kernels
 
+    wind = None
+    if zenoh_requested(args):
+        from sitl_plant.zenoh_common import BusError, config_from_args
+        from sitl_plant.zenoh_wind import ZenohWind
+
+        try:
+            wind = ZenohWind.open(config_from_args(args), args.run_id, [v.sysid for v in cfg.vehicles],
+                                  report=lambda msg: print(f"sitl-plant: {msg}", file=sys.stderr, flush=True))
+        except (BusError, ValueError) as exc:
+            print(f"sitl-plant: error: {exc}", file=sys.stderr)
+            return 2
     try:
-        server = Server(cfg)
+        server = Server(cfg, broadcast_wind=wind)
     except OSError as exc:
         print(f"sitl-plant: error: {exc.strerror or exc}", file=sys.stderr)
+        if wind is not None:
+            wind.close()
         return 2
     stop = threading.Event()
 
@@ -149,6 +164,8 @@ def main(argv: list[str] | None = None) -> int:
         server.run(stop)
     finally:
         server.close()
+        if wind is not None:
+            wind.close()
     print("sitl-plant: stopped", flush=True)
     return 0
 

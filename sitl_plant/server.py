@@ -42,6 +42,7 @@ from __future__ import annotations
 import selectors
 import threading
 import time
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -49,7 +50,13 @@ from sitl_plant.autopilot import SEV_WARNING, Autopilot
 from sitl_plant.config import PlantConfig
 from sitl_plant.link import VehicleEndpoint, frame_payloads
 from sitl_plant.plant import Plant
-from sitl_plant.wind import NoWind, PaperWind, WindParams
+from sitl_plant.wind import NoWind, PaperWind
+
+if TYPE_CHECKING:
+    from sitl_plant.zenoh_wind import WindParams, ZenohWind
+
+BROADCAST_WAIT_S = 5.0
+"""Lockstep: how long a reset waits for the wind broadcast's models before flying the fallback."""
 
 _MAX_BATCH = 50
 """Real time: at most this many control periods per loop turn, so input is read between batches."""
@@ -63,9 +70,11 @@ class Server:
     """Hosts the plant and its vehicles' endpoints; `run` until `stop` is set. Also the vehicles'
     shared `Environment` (wind source and seed)."""
 
-    def __init__(self, cfg: PlantConfig) -> None:
+    def __init__(self, cfg: PlantConfig, broadcast_wind: ZenohWind | None = None) -> None:
         self.cfg = cfg
         self._seed = cfg.seed
+        self.broadcast_wind = broadcast_wind
+        """The Zenoh wind broadcast: when given, the vehicles fly it; the configured wind is its fallback."""
         self.plant = Plant([v.params for v in cfg.vehicles], [v.initial for v in cfg.vehicles],
                            physics_dt_s=cfg.physics_dt_s)
         self.autopilots = [Autopilot(self.plant, i, v, self, cfg.control_period_s)
@@ -118,7 +127,12 @@ class Server:
         calm = all(w.speed_mps == 0.0 and w.noise_mps == 0.0 and w.vertical_mps == 0.0 for w in winds)
         # The noise is a pure function of (seed, system id, time bin): rebuilding changes nothing else,
         # and a vehicle meets the same gusts whichever process (or the in-process path) hosts it.
-        self.plant.wind = NoWind() if calm else PaperWind(winds, self._seed, [v.sysid for v in self.cfg.vehicles])
+        configured = NoWind() if calm else PaperWind(winds, self._seed, [v.sysid for v in self.cfg.vehicles])
+        if self.broadcast_wind is None:
+            self.plant.wind = configured
+        else:
+            self.broadcast_wind.set_fallback(configured)
+            self.plant.wind = self.broadcast_wind
 
     # --- control ----------------------------------------------------------------------------------
 
@@ -135,6 +149,9 @@ class Server:
         for ap in self.autopilots:
             ap.reset()
         self._rebuild_wind()
+        if self.broadcast_wind is not None and self.cfg.lockstep:
+            # Lockstep must fly the broadcast model from t = 0, not whatever arrives mid-run.
+            self.broadcast_wind.wait_for_models(BROADCAST_WAIT_S)
         self.plant.wind_now = self.plant.wind.wind_enu(0.0, self.plant.state[:, 0:3])
         self.periods = 0
         for ep in self.endpoints:
