@@ -25,9 +25,14 @@ from gcs_formation.control.gains import Gains
 from gcs_formation.metrics import summarize
 from gcs_formation.scenario import Scenario, load_scenario
 from gcs_formation.simulate import simulate
+from gcs_formation.trajectory import WaypointTrajectory
 
 # The searched gains: (field, index or None for scalars) and the log-space spread of the search.
-SEARCH = {"pos_k": 0.4, "pos_k0": 0.8, "vel_k": 0.4, "vel_k0": 0.8, "vd_filter_radps": 0.5,
+SCENARIO_KEYS = ("assembly_s", "blend_s")
+"""Searched values that belong to the scenario rather than to the gains."""
+
+SEARCH = {"assembly_s": 0.2, "blend_s": 0.2,
+          "pos_k": 0.4, "pos_k0": 0.8, "vel_k": 0.4, "vel_k0": 0.8, "vd_filter_radps": 0.5,
           "leader_vd_filter_radps": 0.5, "att_k": 0.4, "rate_k": 0.3, "rate_max_radps": 0.5,
           "sin_filter_radps": 0.4, "accel_max_mps2": 0.4,
           "ground_clearance_m": 0.4, "ground_ramp": 0.5}
@@ -35,13 +40,22 @@ SPREAD = ((1.0, 1.0), (1.1, 1.0), (0.9, 1.2), (1.1, 1.2))
 """(mass and inertia factor, wind factor) corners each candidate flies: the tuned set must be robust."""
 
 
-def with_gains(s: Scenario, g: Gains) -> Scenario:
-    return replace(s, vehicles=tuple(replace(v, gains=g) for v in s.vehicles))
+def with_gains(s: Scenario, g: Gains, x: dict[str, float] | None = None) -> Scenario:
+    x = x or {}
+    s = replace(s, vehicles=tuple(replace(v, gains=g) for v in s.vehicles))
+    if "assembly_s" in x:
+        s = replace(s, assembly_s=x["assembly_s"])
+    if "blend_s" in x:
+        tr = s.trajectory
+        s = replace(s, trajectory=WaypointTrajectory(tr.times_s, tr.points, x["blend_s"]))
+    return s
 
 
 def apply(g: Gains, x: dict[str, float]) -> Gains:
     changes: dict[str, object] = {}
     for name, value in x.items():
+        if name in SCENARIO_KEYS:
+            continue
         cur = getattr(g, name)
         if isinstance(cur, tuple):
             # Scale the translational axes (or roll/pitch) together, keep yaw as it is.
@@ -56,7 +70,7 @@ def score(args: tuple[Scenario, dict[str, float]]) -> tuple[float, dict]:
     g = apply(base.vehicles[0].gains, x)
     worst, detail = 0.0, {}
     for frame, (mass, wind) in itertools.product(("full", "yaw"), SPREAD):
-        s = varied(with_gains(base, g).with_frame(frame), mass, wind)
+        s = varied(with_gains(base, g, x).with_frame(frame), mass, wind)
         summary = summarize(simulate(s)[0], s.name, 0.0, s.metrics_from_s)
         lead, *fol = summary["vehicles"]
         rms = max(max(v["rms_error_m"]) for v in fol)
@@ -82,7 +96,9 @@ def main() -> None:
     args = ap.parse_args()
     base = load_scenario(args.scenario)
     g0 = base.vehicles[0].gains
-    x0 = {k: (getattr(g0, k)[0] if isinstance(getattr(g0, k), tuple) else getattr(g0, k)) for k in SEARCH}
+    x0 = {k: (getattr(g0, k)[0] if isinstance(getattr(g0, k), tuple) else getattr(g0, k))
+          for k in SEARCH if k not in SCENARIO_KEYS}
+    x0["assembly_s"], x0["blend_s"] = base.assembly_s, base.trajectory.blend_s
     rng = np.random.default_rng(args.seed)
     candidates = [x0] + [{k: v * math.exp(rng.normal(0.0, SEARCH[k])) for k, v in x0.items()}
                          for _ in range(args.iterations - 1)]
@@ -97,17 +113,20 @@ def main() -> None:
                 if sc < best_score:
                     best_x, best_score, best_detail = trial, sc, det
     g = apply(g0, best_x)
-    out = {"score": best_score, "detail": best_detail, "gains": {k: getattr(g, k) for k in SEARCH},
+    found = {k: (best_x[k] if k in SCENARIO_KEYS else getattr(g, k)) for k in SEARCH}
+    out = {"score": best_score, "detail": best_detail, "found": found,
            "evaluated": len(candidates) + 2 * len(SEARCH), "seed": args.seed}
     if args.json:
         print(json.dumps(out))
         return
     print(f"best score {best_score:.4f} m after {out['evaluated']} candidates (seed {args.seed})")
     print(json.dumps(best_detail, indent=1))
+    print("\n".join(f"{k} = {round(found[k], 3)}" for k in SCENARIO_KEYS))
     print("[gains]")
     for k in SEARCH:
-        v = getattr(g, k)
-        print(f"{k} = {list(round(x, 3) for x in v) if isinstance(v, tuple) else round(v, 3)}")
+        if k not in SCENARIO_KEYS:
+            v = getattr(g, k)
+            print(f"{k} = {[round(x, 3) for x in v] if isinstance(v, tuple) else round(v, 3)}")
 
 
 if __name__ == "__main__":

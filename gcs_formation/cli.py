@@ -1,7 +1,8 @@
 """`gcs-formation`: the operator's command line.
 
-    gcs-formation simulate --scenario paper [--no-estimation] [--frame full|yaw] [--json]
-    gcs-formation fly --scenario paper [--lockstep] [--vehicle SYSID=HOST:PORT ...] [--json]
+    gcs-formation simulate --scenario paper [--no-estimation] [--frame full|yaw] [--json] [--log FILE.mcap]
+    gcs-formation fly --scenario paper [--lockstep] [--vehicle SYSID=HOST:PORT ...] [--json] [--log FILE.mcap]
+    gcs-formation review FILE.mcap [FILE2.mcap ...] [--json] [--plots DIR] [--csv DIR]
 
 Errors are one line on stderr and a non-zero exit (2: bad input, 1: the flight failed), never a
 traceback.
@@ -10,9 +11,11 @@ traceback.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import sys
 import time
+from typing import Any
 
 from gcs_formation.scenario import Scenario, ScenarioError, _parse_address, load_scenario
 
@@ -36,13 +39,26 @@ def _print_summary(summary: dict, as_json: bool) -> None:
         print(format_summary(summary))
 
 
+def _open_log(args: argparse.Namespace, scenario: Scenario, command: str) -> contextlib.AbstractContextManager[Any]:
+    """The run's MCAP log (`--log`), or nothing; leaving it on an error still closes the file properly."""
+    if not args.log:
+        return contextlib.nullcontext()
+    from gcs_formation.log import open_log
+
+    return open_log(args.log, scenario, not args.no_estimation, command, duration_s=args.duration)
+
+
 def cmd_simulate(args: argparse.Namespace) -> int:
     from gcs_formation.metrics import summarize
     from gcs_formation.simulate import simulate
 
     scenario = _load(args)
-    rec, wall = simulate(scenario, estimation=not args.no_estimation, duration_s=args.duration)
-    _print_summary(summarize(rec, scenario.name, wall, scenario.metrics_from_s), args.json)
+    with _open_log(args, scenario, "simulate") as sink:
+        rec, wall = simulate(scenario, estimation=not args.no_estimation, duration_s=args.duration, sink=sink)
+        summary = summarize(rec, scenario.name, wall, scenario.metrics_from_s)
+        if sink is not None:
+            sink.finish(wall, summary)
+    _print_summary(summary, args.json)
     return 0
 
 
@@ -70,21 +86,32 @@ def cmd_fly(args: argparse.Namespace) -> int:
         if not args.json:
             print(msg, file=sys.stderr)
 
-    station = Station(scenario, addresses, log=log)
-    try:
-        station.connect(args.connect_timeout)
-        station.configure()
-        station.arm(True)
-        log("armed: flying " + ("in lockstep" if args.lockstep else "in real time"))
-        ctrl = FormationController(scenario, estimation=not args.no_estimation)
-        wall0 = time.perf_counter()
-        duration = scenario.duration_s if args.duration is None else args.duration
-        rec = station.fly(ctrl, lockstep=args.lockstep, duration_s=duration)
-        wall = time.perf_counter() - wall0
-    finally:
-        station.close()
-    _print_summary(summarize(rec, scenario.name, wall, scenario.metrics_from_s), args.json)
+    with _open_log(args, scenario, "fly") as sink:
+        station = Station(scenario, addresses, log=log, sink=sink)
+        try:
+            station.connect(args.connect_timeout)
+            station.configure()
+            station.arm(True)
+            log("armed: flying " + ("in lockstep" if args.lockstep else "in real time"))
+            ctrl = FormationController(scenario, estimation=not args.no_estimation)
+            wall0 = time.perf_counter()
+            duration = scenario.duration_s if args.duration is None else args.duration
+            rec = station.fly(ctrl, lockstep=args.lockstep, duration_s=duration)
+            wall = time.perf_counter() - wall0
+        finally:
+            station.close()
+        summary = summarize(rec, scenario.name, wall, scenario.metrics_from_s)
+        if sink is not None:
+            sink.finish(wall, summary)
+    _print_summary(summary, args.json)
     return 0
+
+
+def cmd_review(args: argparse.Namespace) -> int:
+    from gcs_formation.review import review
+
+    return review(args.logs, as_json=args.json, plots=args.plots, csv=args.csv, out=print,
+                  warn=lambda msg: print(f"gcs-formation: warning: {msg}", file=sys.stderr))
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -98,6 +125,7 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--frame", choices=("full", "yaw"), help="override the scenario's formation frame")
         p.add_argument("--duration", type=float, help="override the scenario's duration (s)")
         p.add_argument("--json", action="store_true", help="print one JSON summary object on stdout")
+        p.add_argument("--log", metavar="FILE.mcap", help="write the run, as it goes, into an MCAP log")
 
     p = sub.add_parser("simulate", help="plant and controller in one process, as fast as possible")
     common(p)
@@ -108,12 +136,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--vehicle", action="append", metavar="SYSID=HOST:PORT", help="a vehicle's address")
     p.add_argument("--connect-timeout", type=float, default=5.0, help="seconds to wait for heartbeats")
     p.set_defaults(func=cmd_fly)
+    p = sub.add_parser("review", help="summary, the paper's figures and CSV time series from MCAP logs")
+    p.add_argument("logs", nargs="+", metavar="FILE.mcap", help="one log, or several to compare (overlaid)")
+    p.add_argument("--json", action="store_true", help="print the JSON summary (a list of them for several logs)")
+    p.add_argument("--plots", metavar="DIR", help="write the paper's figures (Figs. 3-9) as PNG into DIR")
+    p.add_argument("--csv", metavar="DIR", help="write each vehicle's time series as CSV into DIR")
+    p.set_defaults(func=cmd_review)
     return ap
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    if args.duration is not None and not args.duration > 0:
+    if getattr(args, "duration", None) is not None and not args.duration > 0:
         print("gcs-formation: error: --duration must be > 0", file=sys.stderr)
         return 2
     try:
@@ -125,7 +159,12 @@ def main(argv: list[str] | None = None) -> int:
         print("gcs-formation: interrupted", file=sys.stderr)
         return 130
     except Exception as exc:
+        from gcs_formation.log import LogError
         from gcs_formation.station import StationError
+
+        if isinstance(exc, LogError):  # a log that cannot be read or written: bad input
+            print(f"gcs-formation: error: {exc}", file=sys.stderr)
+            return 2
 
         kind = "error" if isinstance(exc, StationError) else f"internal error ({type(exc).__name__})"
         print(f"gcs-formation: {kind}: {exc}", file=sys.stderr)

@@ -1,14 +1,33 @@
 """The recorded time series of a flight: one row per control period, every path writes the same.
 
 `simulate`, `fly`, `run` and a log reader all produce a `FlightRecord`; the summary metrics are
-computed from it by one function (`metrics.summarize`), whichever path it came from.
+computed from it by one function (`metrics.summarize`), whichever path it came from. A `Recorder`
+may stream each row, as it is written, to a `StepSink` (the MCAP log), so that every path logs
+through the same code.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Protocol
 
 import numpy as np
+
+# Event levels: the numbers of foxglove.Log, so that a log viewer shows them as such.
+DEBUG, INFO, WARNING, ERROR, FATAL = 1, 2, 3, 4, 5
+
+ARRAYS = ("t_s", "meas", "cmd", "xi1", "xi2", "f_bar", "true_accel", "wind_enu", "p_ref", "offsets", "sin_d",
+          "v_d", "error", "saturated", "resting")
+"""The per-step arrays of a FlightRecord, in one place for growing, trimming and logging them."""
+
+
+@dataclass(frozen=True)
+class Event:
+    """Something that happened during a run (arming, lift-off, failsafe, lost link, landing)."""
+
+    t_s: float
+    text: str
+    level: int = INFO
 
 
 @dataclass
@@ -35,10 +54,18 @@ class FlightRecord:
     """(K, 3): the leader's reference position."""
     offsets: np.ndarray
     """(K, N, 3): each follower's desired distance L_d (zeros for the leader)."""
+    sin_d: np.ndarray
+    """(K, N, 2): the attitude references sin(phi_d), sin(theta_d)."""
+    v_d: np.ndarray
+    """(K, N, 3): the desired velocity (world) the position loop asked for."""
+    error: np.ndarray
+    """(K, N, 3): the position loop's own error: P - P_ref for the leader, L - L_d for a follower (with
+    L_d lifted above the ground, so it differs from `metrics.tracking_errors` near the ground)."""
     saturated: np.ndarray
     resting: np.ndarray
     estimation: bool = True
     meta: dict = field(default_factory=dict)
+    events: list[Event] = field(default_factory=list)
 
     @property
     def n_vehicles(self) -> int:
@@ -50,25 +77,42 @@ class FlightRecord:
         return self.true_accel - self.f_bar
 
 
+class StepSink(Protocol):
+    """Where a Recorder streams its rows and events as they happen (e.g. `log.McapLogger`).
+
+    The Recorder never closes its sink: whoever made the sink owns it, because a run's events go on
+    before and after the recorded part (connecting, landing)."""
+
+    def step(self, rec: FlightRecord, k: int) -> None:
+        """Row k of `rec` has just been written."""
+
+    def event(self, t_s: float, text: str, level: int = INFO) -> None: ...
+
+    def close(self) -> None: ...
+
+
 class Recorder:
     """Preallocated rows; `finish()` trims to what was written."""
 
     def __init__(self, sysids: list[int], roles: list[str], leader: int, frame: str, capacity: int,
-                 estimation: bool) -> None:
+                 estimation: bool, sink: StepSink | None = None) -> None:
         n = len(sysids)
+        capacity = max(capacity, 1)
         self.k = 0
+        self.sink = sink
         self._rec = FlightRecord(
             sysids=list(sysids), roles=list(roles), leader=leader, frame=frame,
             t_s=np.zeros(capacity), meas=np.zeros((capacity, n, 12)), cmd=np.zeros((capacity, n, 4)),
             xi1=np.zeros((capacity, n, 6)), xi2=np.zeros((capacity, n, 6)), f_bar=np.zeros((capacity, n, 6)),
             true_accel=np.full((capacity, n, 6), np.nan), wind_enu=np.zeros((capacity, n, 3)),
-            p_ref=np.zeros((capacity, 3)), offsets=np.zeros((capacity, n, 3)),
+            p_ref=np.zeros((capacity, 3)), offsets=np.zeros((capacity, n, 3)), sin_d=np.zeros((capacity, n, 2)),
+            v_d=np.zeros((capacity, n, 3)), error=np.zeros((capacity, n, 3)),
             saturated=np.zeros((capacity, n), bool), resting=np.zeros((capacity, n), bool),
             estimation=estimation)
 
     def append(self, t_s: float, meas: np.ndarray, out: np.ndarray, true_accel: np.ndarray | None,
                wind_enu: np.ndarray | None, p_ref: np.ndarray, offsets: np.ndarray) -> None:
-        from gcs_formation.control.backstepping import O_FBAR, O_REST, O_SAT, O_THRUST, O_XI1, O_XI2
+        from gcs_formation.control import backstepping as bs  # lazy: reading a log needs no numba
 
         r, k = self._rec, self.k
         if k >= len(r.t_s):
@@ -76,31 +120,43 @@ class Recorder:
             r = self._rec
         r.t_s[k] = t_s
         r.meas[k] = meas
-        r.cmd[k] = out[:, O_THRUST:O_THRUST + 4]
-        r.xi1[k] = out[:, O_XI1:O_XI1 + 6]
-        r.xi2[k] = out[:, O_XI2:O_XI2 + 6]
-        r.f_bar[k] = out[:, O_FBAR:O_FBAR + 6]
+        r.cmd[k] = out[:, bs.O_THRUST:bs.O_THRUST + 4]
+        r.xi1[k] = out[:, bs.O_XI1:bs.O_XI1 + 6]
+        r.xi2[k] = out[:, bs.O_XI2:bs.O_XI2 + 6]
+        r.f_bar[k] = out[:, bs.O_FBAR:bs.O_FBAR + 6]
         if true_accel is not None:
             r.true_accel[k] = true_accel
         if wind_enu is not None:
             r.wind_enu[k] = wind_enu
         r.p_ref[k] = p_ref
         r.offsets[k] = offsets
-        r.saturated[k] = out[:, O_SAT] > 0.5
-        r.resting[k] = out[:, O_REST] > 0.5
+        r.sin_d[k] = out[:, bs.O_SIN_D:bs.O_SIN_D + 2]
+        r.v_d[k] = out[:, bs.O_VD:bs.O_VD + 3]
+        r.error[k] = out[:, bs.O_E:bs.O_E + 3]
+        r.saturated[k] = out[:, bs.O_SAT] > 0.5
+        r.resting[k] = out[:, bs.O_REST] > 0.5
         self.k += 1
+        if self.sink is not None:
+            self.sink.step(r, k)
+        if k > 0 and (r.resting[k] != r.resting[k - 1]).any():
+            for i in np.flatnonzero(r.resting[k] != r.resting[k - 1]):
+                self.event(t_s, f"system id {r.sysids[i]}: {'touch-down' if r.resting[k, i] else 'lift-off'}")
+
+    def event(self, t_s: float, text: str, level: int = INFO) -> None:
+        """Note an event in the record and pass it to the sink."""
+        self._rec.events.append(Event(float(t_s), text, level))
+        if self.sink is not None:
+            self.sink.event(t_s, text, level)
 
     def _grow(self) -> None:
         r = self._rec
-        for name in ("t_s", "meas", "cmd", "xi1", "xi2", "f_bar", "true_accel", "wind_enu", "p_ref",
-                     "offsets", "saturated", "resting"):
+        for name in ARRAYS:
             a = getattr(r, name)
             fill = np.nan if name == "true_accel" else 0
             setattr(r, name, np.concatenate([a, np.full_like(a, fill)]))
 
     def finish(self) -> FlightRecord:
         r, k = self._rec, self.k
-        for name in ("t_s", "meas", "cmd", "xi1", "xi2", "f_bar", "true_accel", "wind_enu", "p_ref",
-                     "offsets", "saturated", "resting"):
+        for name in ARRAYS:
             setattr(r, name, getattr(r, name)[:k])
         return r

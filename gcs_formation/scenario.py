@@ -56,6 +56,9 @@ class Scenario:
     metrics_from_s: float = 3.0
     feedforward: bool = False
     """Feed the leader's reference acceleration forward into every dV_d/dt (issue 8's tuned mode)."""
+    assembly_s: float = 0.0
+    """> 0: the followers are commanded from where they start to their L_d along a minimum-jerk
+    blend of this duration (the formation assembles smoothly); 0: L_d from the start (the paper)."""
     source: str = ""
     """The TOML text the scenario came from (kept as log metadata)."""
 
@@ -164,7 +167,7 @@ def _waypoints(items: Any, key: str, path: str, blend_s: float = 0.0) -> Waypoin
 _VEHICLE_KEYS = {"sysid", "role", "initial", "params", "nominal", "mass_variation", "inertia_variation", "wind",
                  "gains", "offset_m", "offsets", "address"}
 _TOP_KEYS = {"name", "duration_s", "seed", "frame", "metrics_from_s", "rates", "trajectory", "defaults",
-             "gains", "vehicles", "feedforward"}
+             "gains", "vehicles", "feedforward", "assembly_s"}
 
 
 def _vehicle(v: Any, i: int, defaults: dict, gains_default: Gains) -> VehicleSpec:
@@ -272,7 +275,8 @@ def parse_scenario(text: str, name: str = "scenario") -> Scenario:
         duration_s=_number(doc.get("duration_s", 20.0), "duration_s", lo=0.0, strict_lo=True, hi=86400),
         seed=seed, physics_dt_s=1.0 / physics_hz, control_period_s=1.0 / control_hz,
         metrics_from_s=_number(doc.get("metrics_from_s", 3.0), "metrics_from_s", lo=0.0),
-        feedforward=_flag(doc.get("feedforward", False), "feedforward"), source=text)
+        feedforward=_flag(doc.get("feedforward", False), "feedforward"),
+        assembly_s=_number(doc.get("assembly_s", 0.0), "assembly_s", lo=0.0, hi=600.0), source=text)
 
 
 def load_scenario(name_or_path: str) -> Scenario:

@@ -12,7 +12,7 @@ import numpy as np
 
 from gcs_formation.control.backstepping import O_THRUST
 from gcs_formation.control.formation_controller import FormationController
-from gcs_formation.record import FlightRecord, Recorder
+from gcs_formation.record import FlightRecord, Recorder, StepSink
 from gcs_formation.scenario import Scenario
 from sitl_plant.plant import T_ACCEL, T_EULER_ACCEL, Plant
 from sitl_plant.wind import PaperWind
@@ -26,15 +26,19 @@ def build_plant(scenario: Scenario) -> Plant:
 
 
 def simulate(scenario: Scenario, estimation: bool = True, duration_s: float | None = None,
-             controller: FormationController | None = None) -> tuple[FlightRecord, float]:
-    """Fly the scenario in-process; returns the record and the wall time (s)."""
+             controller: FormationController | None = None, sink: StepSink | None = None
+             ) -> tuple[FlightRecord, float]:
+    """Fly the scenario in-process; returns the record and the wall time (s). Each recorded period
+    and event also goes to `sink` (e.g. a `log.McapLogger`), as it happens."""
     duration = scenario.duration_s if duration_s is None else duration_s
     plant = build_plant(scenario)
     ctrl = controller or FormationController(scenario, estimation)
     n_ctrl = round(duration / scenario.control_period_s)
     sub = scenario.steps_per_control
     rec = Recorder([v.sysid for v in scenario.vehicles], [v.role for v in scenario.vehicles],
-                   ctrl.leader, scenario.frame, n_ctrl + 1, estimation)
+                   ctrl.leader, scenario.frame, n_ctrl + 1, estimation, sink)
+    rec.event(0.0, f"in-process simulation: {len(scenario.vehicles)} vehicles, {duration:g} s, "
+                   f"estimation {'on' if estimation else 'off'}")
     true_accel = np.empty((plant.n, 6))
     wall0 = time.perf_counter()
     for k in range(n_ctrl + 1):

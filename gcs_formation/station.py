@@ -21,7 +21,7 @@ import numpy as np
 
 from gcs_formation.control.backstepping import O_THRUST
 from gcs_formation.control.formation_controller import FormationController
-from gcs_formation.record import FlightRecord, Recorder
+from gcs_formation.record import DEBUG, ERROR, INFO, WARNING, FlightRecord, Recorder, StepSink
 from gcs_formation.scenario import Scenario, VehicleSpec
 from gcs_formation.trajectory import WaypointTrajectory
 from mavlink_dialect import frames, mavlink
@@ -66,7 +66,8 @@ class VehicleLink:
     system_status: int = 0
     params: dict[str, float] = field(default_factory=dict)
     acks: dict[int, int] = field(default_factory=dict)
-    statustext: list[str] = field(default_factory=list)
+    statustext: list[tuple[int, str]] = field(default_factory=list)
+    """(MAV_SEVERITY, text) of each STATUSTEXT not yet taken by the station."""
     _att: object = None
     _lpn: object = None
     _last_cmd: bytes | None = None
@@ -129,7 +130,7 @@ class VehicleLink:
                 self.frames.clear()
                 self.frame = None
         elif kind == "STATUSTEXT":
-            self.statustext.append(m.text)
+            self.statustext.append((m.severity, m.text))
 
     def _complete(self, gt: object) -> None:
         att, lpn = self._att, self._lpn
@@ -153,10 +154,13 @@ class VehicleLink:
         self.send(mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
                                                     mavlink.MAV_STATE_ACTIVE, 3))
 
-    def command_long(self, command: int, *params: float) -> None:
+    def command_long(self, command: int, *params: float, confirmation: int = 0) -> None:
+        """Send a COMMAND_LONG; retransmissions carry confirmation 1, 2, ... (MAVLink's command
+        protocol), so that the vehicle can tell a lost ACK from a new command."""
         p = [float(x) for x in params] + [0.0] * (7 - len(params))
-        self.acks.pop(command, None)
-        self.send(mavlink.MAVLink_command_long_message(self.sysid, 1, command, 0, *p))
+        if confirmation == 0:
+            self.acks.pop(command, None)
+        self.send(mavlink.MAVLink_command_long_message(self.sysid, 1, command, min(confirmation, 255), *p))
 
     def param_set(self, name: str, value: float) -> None:
         self.params.pop(name, None)
@@ -198,10 +202,24 @@ class Station:
     """Links to every vehicle of a scenario; `fly` runs the whole procedure."""
 
     def __init__(self, scenario: Scenario, addresses: dict[int, tuple[str, int]],
-                 log: Callable[[str], None] = lambda s: None) -> None:
+                 log: Callable[[str], None] = lambda s: None, sink: StepSink | None = None) -> None:
         self.scenario = scenario
         self.log = log
+        self.sink = sink
+        """Gets every recorded period and every event (the run's log), if given."""
+        self.t_s = 0.0
+        """Simulation time of the latest frame flown (0 before the flight): the time stamp of events."""
         self.links = [VehicleLink(v.sysid, addresses[v.sysid]) for v in scenario.vehicles]
+
+    def note(self, text: str, level: int = INFO, rec: Recorder | None = None, echo: bool = True) -> None:
+        """An event: to the record (which passes it on to the sink) or else the sink, and, if `echo`,
+        to the operator's log too."""
+        if echo:
+            self.log(text)
+        if rec is not None:
+            rec.event(self.t_s, text, level)
+        elif self.sink is not None:
+            self.sink.event(self.t_s, text, level)
 
     def close(self) -> None:
         for link in self.links:
@@ -233,7 +251,7 @@ class Station:
     def connect(self, timeout_s: float = 5.0) -> None:
         self._wait(lambda lk: lk.heartbeat_wall > 0.0, timeout_s, "waiting for heartbeats",
                    retry=lambda lk: lk.heartbeat(), retry_s=0.5)
-        self.log(f"connected to system ids {', '.join(str(lk.sysid) for lk in self.links)}")
+        self.note(f"connected to system ids {', '.join(str(lk.sysid) for lk in self.links)}")
 
     def configure(self, timeout_s: float = 5.0) -> None:
         tables = {v.sysid: param_table(v, self.scenario.seed) for v in self.scenario.vehicles}
@@ -253,12 +271,19 @@ class Station:
         self._wait(confirmed, timeout_s, "setting parameters", retry=resend, retry_s=0.5)
         self._command_all(mavlink.MAV_CMD_SKEIN_SIM_RESET, timeout_s, "resetting the simulation",
                           float(self.scenario.seed))
+        self.note(f"parameters set and confirmed; simulation reset (seed {self.scenario.seed})", echo=False)
 
     def _command_all(self, command: int, timeout_s: float, what: str, *params: float) -> None:
         for link in self.links:
             link.command_long(command, *params)
-        self._wait(lambda lk: command in lk.acks, timeout_s, what,
-                   retry=lambda lk: lk.command_long(command, *params), retry_s=0.5)
+        attempts = dict.fromkeys((lk.sysid for lk in self.links), 0)
+
+        def retry(lk: VehicleLink) -> None:
+            if attempts[lk.sysid] > 0:  # the first call of _wait's retry comes at once: not a retransmission
+                lk.command_long(command, *params, confirmation=attempts[lk.sysid])
+            attempts[lk.sysid] += 1
+
+        self._wait(lambda lk: command in lk.acks, timeout_s, what, retry=retry, retry_s=0.5)
         refused = [lk.sysid for lk in self.links if lk.acks[command] != mavlink.MAV_RESULT_ACCEPTED]
         if refused:
             raise StationError(f"{what}: refused by system id {', '.join(map(str, refused))}")
@@ -266,6 +291,7 @@ class Station:
     def arm(self, arm: bool = True, timeout_s: float = 5.0) -> None:
         self._command_all(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, timeout_s, "arming" if arm else "disarming",
                           1.0 if arm else 0.0)
+        self.note("armed" if arm else "disarmed", echo=False)
 
     # Flight.
     def fly(self, controller: FormationController, lockstep: bool, duration_s: float,
@@ -274,16 +300,28 @@ class Station:
         sc = self.scenario
         n_ctrl = round(duration_s / sc.control_period_s)
         rec = Recorder([lk.sysid for lk in self.links], [v.role for v in sc.vehicles], controller.leader,
-                       sc.frame, n_ctrl + 1, controller.estimation)
+                       sc.frame, n_ctrl + 1, controller.estimation, self.sink)
+        status = {lk.sysid: lk.system_status for lk in self.links}
+        stopped: set[int] = set()
         step = self._lockstep_frames if lockstep else self._realtime_frames
         t0 = time.monotonic()
         landing: WaypointTrajectory | None = None
         rec_wall: float | None = None
         land_limit = n_ctrl + round(30.0 / sc.control_period_s)
-        for k, t_s, frames_k in step(frame_timeout_s, t0):
+        frames_it = step(frame_timeout_s, t0)
+        while True:
+            try:
+                k, t_s, frames_k = next(frames_it)
+            except StopIteration:
+                break
+            except StationError as exc:  # a lost link: in the log before it ends the flight
+                self.note(str(exc), ERROR, rec, echo=False)  # the command line prints it
+                raise
+            self.t_s = t_s
+            self._vehicle_events(rec, status)
             meas = np.stack([f.meas for f in frames_k])
             if k == n_ctrl + 1 and landing is None:
-                landing = self._landing_path(controller, meas, t_s)
+                landing = self._landing_path(controller, meas, t_s, rec)
             out = controller.update(t_s, meas)
             if k <= n_ctrl:
                 rec.append(t_s, meas, out, np.stack([f.true_accel for f in frames_k]),
@@ -297,6 +335,9 @@ class Station:
             for link, f, row in zip(self.links, frames_k, out, strict=True):
                 if landing is not None and f.meas[2] < 0.05:
                     link.wrench(f.time_usec, 0.0, np.zeros(3))  # touch-down: stop the rotors
+                    if link.sysid not in stopped:
+                        stopped.add(link.sysid)
+                        self.note(f"system id {link.sysid}: landed, rotors stopped", INFO, rec, echo=False)
                 else:
                     link.wrench(f.time_usec, row[O_THRUST], row[O_THRUST + 1:O_THRUST + 4])
         self.arm(False)
@@ -304,7 +345,23 @@ class Station:
         out_rec.meta["flight_wall_s"] = rec_wall if rec_wall is not None else time.monotonic() - t0
         return out_rec
 
-    def _landing_path(self, controller: FormationController, meas: np.ndarray, t_s: float) -> WaypointTrajectory:
+    def _vehicle_events(self, rec: Recorder, status: dict[int, int]) -> None:
+        """What the vehicles said since the last frame: STATUSTEXT (failsafes, refusals) and state changes."""
+        for lk in self.links:
+            while lk.statustext:
+                severity, text = lk.statustext.pop(0)
+                # MAV_SEVERITY: 0-3 emergency..error, 4 warning, 5-6 notice/info, 7 debug.
+                level = ERROR if severity <= 3 else WARNING if severity == 4 else INFO if severity <= 6 else DEBUG
+                self.note(f"system id {lk.sysid}: {text}", level, rec, echo=False)
+            if lk.system_status != status[lk.sysid]:
+                status[lk.sysid] = lk.system_status
+                entry = mavlink.enums["MAV_STATE"].get(lk.system_status)
+                name = entry.name.removeprefix("MAV_STATE_") if entry is not None else str(lk.system_status)
+                level = WARNING if lk.system_status >= mavlink.MAV_STATE_CRITICAL else INFO
+                self.note(f"system id {lk.sysid}: state {name}", level, rec, echo=False)
+
+    def _landing_path(self, controller: FormationController, meas: np.ndarray, t_s: float,
+                      rec: Recorder | None = None) -> WaypointTrajectory:
         """After the scenario: the leader descends at 0.5 m/s where it is; followers keep formation,
         their targets lifted to the ground as they come down."""
         p = meas[controller.leader, 0:3].copy()
@@ -312,7 +369,7 @@ class Station:
         ground[2] = -0.3  # aim below the ground so that touch-down is firm
         path = WaypointTrajectory([t_s, t_s + max(p[2] + 0.3, 0.1) / 0.5], [p, ground])
         controller.set_trajectory(path)
-        self.log("scenario done: landing")
+        self.note("scenario done: landing", INFO, rec)
         return path
 
     def _lockstep_frames(self, timeout_s: float, t0: float):

@@ -293,6 +293,10 @@ class Link:
                 pass
 
 
+RESET_DUPLICATE_S = 5.0
+"""A retransmitted SIM_RESET this soon after one was executed is acknowledged, not executed again."""
+
+
 class VehicleEndpoint:
     """The MAVLink face of one vehicle: dispatches what arrives, sends telemetry and status.
 
@@ -310,6 +314,7 @@ class VehicleEndpoint:
         self.on_reset = on_reset
         self.limiter = ReportLimiter()
         self.frame: list[Payload] = []
+        self._last_reset_wall = -math.inf
         self.frame_us: int | None = None
         self.prev_frame_us: int | None = None
         self.has_command = False
@@ -447,7 +452,11 @@ class VehicleEndpoint:
         elif cmd == mavlink.MAV_CMD_SKEIN_SIM_RESET:
             if p1 == -1.0 or (math.isfinite(p1) and p1 == int(p1) and 0 <= p1 <= 2**24):
                 self._ack(m, mavlink.MAV_RESULT_ACCEPTED)
-                self.on_reset(None if p1 == -1.0 else int(p1))
+                # A retransmission (confirmation > 0, MAVLink's command protocol) of a reset done moments
+                # ago only lost its ACK: resetting again would undo what the ground did since (arming).
+                if not (m.confirmation > 0 and now - self._last_reset_wall < RESET_DUPLICATE_S):
+                    self._last_reset_wall = now
+                    self.on_reset(None if p1 == -1.0 else int(p1))
             else:
                 self._bad_command(m, now)
         elif cmd == mavlink.MAV_CMD_SKEIN_FAILSAFE_CLEAR:

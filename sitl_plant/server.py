@@ -50,10 +50,10 @@ from sitl_plant.autopilot import SEV_WARNING, Autopilot
 from sitl_plant.config import PlantConfig
 from sitl_plant.link import VehicleEndpoint, frame_payloads
 from sitl_plant.plant import Plant
-from sitl_plant.wind import NoWind, PaperWind
+from sitl_plant.wind import NoWind, PaperWind, WindParams
 
 if TYPE_CHECKING:
-    from sitl_plant.zenoh_wind import WindParams, ZenohWind
+    from sitl_plant.zenoh_wind import ZenohWind
 
 BROADCAST_WAIT_S = 5.0
 """Lockstep: how long a reset waits for the wind broadcast's models before flying the fallback."""

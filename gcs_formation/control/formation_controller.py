@@ -10,10 +10,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from gcs_formation.control.backstepping import N_MEM, N_OUT, formation_step
+from gcs_formation.control.backstepping import N_MEM, N_OUT, O_REST, formation_step
 from gcs_formation.control.gains import pack_gains
 from gcs_formation.scenario import Scenario
 from gcs_formation.trajectory import WaypointTrajectory
+from mavlink_dialect.frames import rotation_body_to_world
 from sitl_plant.params import pack_params
 
 
@@ -22,6 +23,7 @@ class FormationController:
         self.scenario = scenario
         self.estimation = estimation
         self.feedforward = scenario.feedforward if feedforward is None else feedforward
+        self.assembly_s = scenario.assembly_s
         self.leader = scenario.leader_index
         self.h = scenario.control_period_s
         self.yaw_only = scenario.frame == "yaw"
@@ -39,6 +41,10 @@ class FormationController:
         self.out = np.zeros((self.n, N_OUT))
         self.L_d = np.zeros((self.n, 3))
         self.dL_d = np.zeros((self.n, 3))
+        self._L_cmd = np.zeros((self.n, 3))
+        self._dL_cmd = np.zeros((self.n, 3))
+        self._assembly: dict[int, tuple[float, np.ndarray]] = {}
+        self._updated = False
         self.p_ref = np.zeros(3)
         self.v_ref = np.zeros(3)
         self.a_ref = np.zeros(3)
@@ -51,16 +57,50 @@ class FormationController:
             raise ValueError("the leader has no formation offset")
         self.offsets[i] = offsets
 
-    def references(self, t_s: float) -> None:
+    def references(self, t_s: float, meas: np.ndarray | None = None) -> None:
+        """The leader's reference and the followers' L_d (the scenario's, as recorded and scored), and
+        what the followers are commanded: L_d itself, or during the assembly a minimum-jerk blend
+        from where each follower started to L_d (a smooth, exact reference instead of a step)."""
         self.p_ref, self.v_ref, self.a_ref = self.trajectory.sample_acc(t_s)
         for i, off in enumerate(self.offsets):
             if off is not None:
                 self.L_d[i], self.dL_d[i] = off.sample(t_s)
+        self._L_cmd[:] = self.L_d
+        self._dL_cmd[:] = self.dL_d
+        if self.assembly_s <= 0.0 or meas is None:
+            return
+        lead = meas[self.leader]
+        R = rotation_body_to_world(*((0.0, 0.0, lead[8]) if self.yaw_only else lead[6:9]))
+        for i in range(self.n):
+            if i == self.leader:
+                continue
+            if i not in self._assembly:
+                # Each follower's assembly starts when it leaves the ground, from where it is then.
+                if self._updated and self.out[i, O_REST] < 0.5:
+                    self._assembly[i] = (t_s, R.T @ (lead[0:3] - meas[i, 0:3]))
+                else:
+                    self._L_cmd[i] = R.T @ (lead[0:3] - meas[i, 0:3])
+                    self._dL_cmd[i] = 0.0
+                    continue
+            t0, start = self._assembly[i]
+            u = (t_s - t0) / self.assembly_s
+            if u < 1.0:
+                sb, ds = _min_jerk(max(u, 0.0))
+                gap = self.L_d[i] - start
+                self._L_cmd[i] = start + sb * gap
+                self._dL_cmd[i] = sb * self.dL_d[i] + ds / self.assembly_s * gap
 
     def update(self, t_s: float, meas: np.ndarray) -> np.ndarray:
         """One control period: meas rows are pos_enu, vel_enu, euler, omega_flu per vehicle."""
-        self.references(t_s)
-        formation_step(np.ascontiguousarray(meas, dtype=np.float64), self.leader, self.p_ref, self.v_ref,
-                       self.a_ref, self.yaw_ref_rad, 0.0, self.L_d, self.dL_d, self.yaw_only, self.estimation,
-                       self.feedforward, self.mem, self._G, self._P, self.h, self.out)
+        meas = np.ascontiguousarray(meas, dtype=np.float64)
+        self.references(t_s, meas)
+        formation_step(meas, self.leader, self.p_ref, self.v_ref, self.a_ref, self.yaw_ref_rad, 0.0, self._L_cmd,
+                       self._dL_cmd, self.yaw_only, self.estimation, self.feedforward, self.mem, self._G, self._P,
+                       self.h, self.out)
+        self._updated = True
         return self.out
+
+
+def _min_jerk(u: float) -> tuple[float, float]:
+    """s(u) = 10u^3 - 15u^4 + 6u^5 and its derivative, for u in [0, 1]."""
+    return u**3 * (10.0 - 15.0 * u + 6.0 * u * u), 30.0 * u * u * (1.0 - 2.0 * u + u * u)
