@@ -142,6 +142,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--plots", metavar="DIR", help="write the paper's figures (Figs. 3-9) as PNG into DIR")
     p.add_argument("--csv", metavar="DIR", help="write each vehicle's time series as CSV into DIR")
     p.set_defaults(func=cmd_review)
+    # The run, bus and operator commands, and the studies, register their own subcommands.
+    from gcs_formation import cli_ops, cli_study
+
+    cli_ops.add_commands(sub, common)
+    cli_study.add_commands(sub, common)
     return ap
 
 

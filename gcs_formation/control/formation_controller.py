@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from gcs_formation.control.backstepping import N_MEM, N_OUT, O_REST, formation_step
-from gcs_formation.control.gains import pack_gains
+from gcs_formation.control.gains import G_CLEAR, pack_gains
 from gcs_formation.scenario import Scenario
 from gcs_formation.trajectory import WaypointTrajectory
 from mavlink_dialect.frames import rotation_body_to_world
@@ -37,6 +37,8 @@ class FormationController:
         self.reset()
 
     def reset(self) -> None:
+        self._G = np.stack([pack_gains(v.gains, v.role == "leader") for v in self.scenario.vehicles])
+        self._clearance = self._G[:, G_CLEAR].copy()
         self.mem = np.zeros((self.n, N_MEM))
         self.out = np.zeros((self.n, N_OUT))
         self.L_d = np.zeros((self.n, 3))
@@ -84,8 +86,11 @@ class FormationController:
                     continue
             t0, start = self._assembly[i]
             u = (t_s - t0) / self.assembly_s
+            sb, ds = _min_jerk(min(max(u, 0.0), 1.0))
+            # The take-off clearance fades out with the assembly: then only the ground itself lifts a
+            # desired point (SPEC 5a), so a formation that the leader's tilt swings low stays as it is.
+            self._G[i, G_CLEAR] = self._clearance[i] * (1.0 - sb)
             if u < 1.0:
-                sb, ds = _min_jerk(max(u, 0.0))
                 gap = self.L_d[i] - start
                 self._L_cmd[i] = start + sb * gap
                 self._dL_cmd[i] = sb * self.dL_d[i] + ds / self.assembly_s * gap
