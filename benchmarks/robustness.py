@@ -13,22 +13,15 @@ import argparse
 import itertools
 import json
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import replace
 
 from gcs_formation.metrics import summarize
-from gcs_formation.scenario import Scenario, load_scenario
+from gcs_formation.scenario import load_scenario
 from gcs_formation.simulate import simulate
-
-
-def varied(s: Scenario, mass: float, wind: float) -> Scenario:
-    vs = tuple(replace(v, true_params=v.true_params.varied(mass, mass),
-                       wind=replace(v.wind, speed_mps=v.wind.speed_mps * wind)) for v in s.vehicles)
-    return replace(s, vehicles=vs)
 
 
 def one(args: tuple[str, str, float, float]) -> dict:
     name, frame, mass, wind = args
-    s = varied(load_scenario(name).with_frame(frame), mass, wind)
+    s = load_scenario(name).with_frame(frame).varied(mass, wind)
     summary = summarize(simulate(s)[0], s.name, 0.0, s.metrics_from_s)
     lead, *fol = summary["vehicles"]
     return {"frame": frame, "mass_factor": mass, "wind_factor": wind,

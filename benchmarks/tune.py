@@ -19,7 +19,6 @@ from concurrent.futures import ProcessPoolExecutor
 from dataclasses import replace
 
 import numpy as np
-from robustness import varied
 
 from gcs_formation.control.gains import Gains
 from gcs_formation.metrics import summarize
@@ -70,7 +69,7 @@ def score(args: tuple[Scenario, dict[str, float]]) -> tuple[float, dict]:
     g = apply(base.vehicles[0].gains, x)
     worst, detail = 0.0, {}
     for frame, (mass, wind) in itertools.product(("full", "yaw"), SPREAD):
-        s = varied(with_gains(base, g, x).with_frame(frame), mass, wind)
+        s = with_gains(base, g, x).with_frame(frame).varied(mass, wind)
         summary = summarize(simulate(s)[0], s.name, 0.0, s.metrics_from_s)
         lead, *fol = summary["vehicles"]
         rms = max(max(v["rms_error_m"]) for v in fol)

@@ -70,6 +70,14 @@ class Scenario:
     def steps_per_control(self) -> int:
         return round(self.control_period_s / self.physics_dt_s)
 
+    def varied(self, mass_factor: float = 1.0, wind_factor: float = 1.0) -> Scenario:
+        """Every vehicle's true mass and inertias times mass_factor (on top of its own variation), and
+        its wind speed times wind_factor: a corner of a robustness spread. The controller's nominal
+        parameters stay as they are."""
+        vs = tuple(replace(v, true_params=v.true_params.varied(mass_factor, mass_factor),
+                           wind=replace(v.wind, speed_mps=v.wind.speed_mps * wind_factor)) for v in self.vehicles)
+        return replace(self, vehicles=vs)
+
     def with_frame(self, frame: str) -> Scenario:
         if frame not in ("full", "yaw"):
             raise ScenarioError(f"frame: must be 'full' or 'yaw', got {frame!r}")

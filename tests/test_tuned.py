@@ -1,0 +1,84 @@
+"""Issue 8: the tuned mode (`paper-tuned`): blended references, feed-forward, the centimetre claims."""
+
+import itertools
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from gcs_formation.metrics import summarize
+from gcs_formation.scenario import load_scenario
+from gcs_formation.simulate import simulate
+from gcs_formation.trajectory import WaypointTrajectory
+
+PAPER_PATH = ([0.0, 4.0, 8.0, 14.0, 17.0], [[0, 0, 0], [1, 0, 1], [1, 1, 1], [0, 1, 1], [0, 0, 1]])
+
+
+@pytest.mark.parametrize("blend", [0.5, 1.0, 1.449])
+def test_blended_reference_is_continuous_and_passes_near_every_waypoint(blend):
+    w = WaypointTrajectory(*PAPER_PATH, blend_s=blend)
+    ts = np.arange(-0.5, 20.0, 0.0005)
+    samples = [w.sample_acc(t) for t in ts]
+    P = np.array([s[0] for s in samples])
+    V = np.array([s[1] for s in samples])
+    A = np.array([s[2] for s in samples])
+    # Continuous velocity: no step anywhere (a corner without blending jumps by ~0.35 m/s).
+    assert np.abs(np.diff(V, axis=0)).max() < 2e-3
+    # The velocity really is the position's derivative, the acceleration the velocity's.
+    np.testing.assert_allclose(np.gradient(P, ts, axis=0)[2:-2], V[2:-2], atol=1e-5)
+    np.testing.assert_allclose(np.gradient(V, ts, axis=0)[2:-2], A[2:-2], atol=1e-3)
+    # Bounded acceleration: the minimum-jerk peak 1.875 |dv| / blend.
+    dv_max = max(np.linalg.norm(np.diff(np.vstack([np.zeros(3), w._vel, np.zeros(3)]), axis=0), axis=1))
+    assert np.abs(A).max() <= 1.875 * dv_max / blend + 1e-9
+    # Within its stated distance of every waypoint, and that distance is what the formula says.
+    dist = [np.linalg.norm(w.sample(t)[0] - p) for t, p in zip(w.times_s, w.points, strict=True)]
+    assert max(dist) <= w.corner_deviation_m + 1e-12
+    assert w.corner_deviation_m == pytest.approx(max(dist), rel=1e-9)
+    # Outside the windows it is the straight path.
+    p_lin, v_lin = WaypointTrajectory(*PAPER_PATH).sample(6.0)
+    np.testing.assert_allclose(w.sample(6.0)[0], p_lin, atol=1e-12)
+    np.testing.assert_allclose(w.sample(6.0)[1], v_lin, atol=1e-12)
+
+
+def test_no_blend_is_the_papers_path():
+    w = WaypointTrajectory(*PAPER_PATH)
+    assert w.corner_deviation_m == 0.0
+    assert w.sample_acc(4.0)[2].tolist() == [0.0, 0.0, 0.0]
+
+
+def _worst(summary):
+    lead, *fol = summary["vehicles"]
+    return max(lead["rms_error_m"]), max(max(v["rms_error_m"]) for v in fol), max(max(v["max_error_m"]) for v in fol)
+
+
+@pytest.mark.parametrize("frame", ["full", "yaw"])
+def test_paper_tuned_holds_the_formation_to_the_centimetre(frame):
+    s = load_scenario("paper-tuned").with_frame(frame)
+    rec, _ = simulate(s)
+    summary = summarize(rec, s.name, 0.0, s.metrics_from_s)
+    lead_rms, fol_rms, fol_max = _worst(summary)
+    assert lead_rms <= 0.01 and fol_rms <= 0.02 and fol_max <= 0.10, (lead_rms, fol_rms, fol_max)
+    assert not any(v["saturated"] for v in summary["vehicles"][1:])
+
+
+def test_feedforward_on_and_off_both_fly():
+    s = load_scenario("paper-tuned")
+    worst = {}
+    for ff in (True, False):
+        summary = summarize(simulate(replace(s, feedforward=ff))[0], s.name, 0.0, s.metrics_from_s)
+        worst[ff] = _worst(summary)
+        assert worst[ff][1] < 0.1, (ff, worst[ff])
+    assert worst[True][0] < worst[False][0]  # the leader tracks better with its reference fed forward
+
+
+def test_robustness_spread_in_the_yaw_frame():
+    """True mass and inertia +-10 %, wind +-20 %: the same result within 20 % (README: the full-attitude
+    frame at +20 % wind is the documented exception)."""
+    base = load_scenario("paper-tuned").with_frame("yaw")
+    nominal = _worst(summarize(simulate(base)[0], base.name, 0.0, base.metrics_from_s))[1]
+    for mass, wind in itertools.product((0.9, 1.1), (0.8, 1.2)):
+        s = base.varied(mass, wind)
+        summary = summarize(simulate(s)[0], s.name, 0.0, s.metrics_from_s)
+        worst = _worst(summary)[1]
+        assert abs(worst / nominal - 1.0) <= 0.2, (mass, wind, worst, nominal)
+        assert not any(v["saturated"] for v in summary["vehicles"][1:])
