@@ -26,7 +26,7 @@ from gcs_formation.scenario import Scenario, VehicleSpec
 from gcs_formation.trajectory import WaypointTrajectory
 from mavlink_dialect import frames, mavlink
 
-SPIN_S = 0.002
+SPIN_S = 0.0005
 """Lockstep: poll without blocking this long before sleeping in select. A blocked process takes tens
 of microseconds to wake on a datagram, which, twice per period, would dominate the handshake."""
 
