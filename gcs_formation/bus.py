@@ -29,7 +29,7 @@ import time
 import tomllib
 import uuid
 from collections import OrderedDict
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, ClassVar
@@ -401,16 +401,19 @@ def parse_reply(data: bytes) -> Reply:
 
 # --- the station's side ----------------------------------------------------------------------------
 
-Update = TrajectoryUpdate | OffsetsUpdate | Command
+Update = TrajectoryUpdate | OffsetsUpdate | Command | WindModel
 
 
 class StationBus:
     """The ground station's end of the bus. Zenoh callbacks validate and queue; `poll()` hands the
     control loop what arrived since the last call. Bad payloads are refused and reported; nothing
-    reaches the controller unless valid."""
+    reaches the controller unless valid.
+
+    `wind_sysids`: also watch the wind broadcast of these vehicles, so that the station can log it;
+    each distinct model is handed over once (the service repeats them at 2 Hz)."""
 
     def __init__(self, session: zenoh.Session, run_id: str, report: Callable[[str], None] | None = None,
-                 keep_replies: int = 128) -> None:
+                 keep_replies: int = 128, wind_sysids: Sequence[int] = ()) -> None:
         self.keys = Keys(run_id)
         self._session = session
         self._owns_session = False
@@ -426,6 +429,8 @@ class StationBus:
         self._subs = [session.declare_subscriber(self.keys.trajectory, self._on_trajectory),
                       session.declare_subscriber(self.keys.offsets, self._on_offsets),
                       session.declare_subscriber(self.keys.command, self._on_command)]
+        self._winds_seen: set[bytes] = set()
+        self._subs += [session.declare_subscriber(self.keys.wind(s), self._on_wind) for s in wind_sysids]
         self._token = session.liveliness().declare_token(self.keys.alive("station", str(session.info.zid())))
 
     @classmethod
@@ -474,6 +479,24 @@ class StationBus:
         update = self._receive(sample, parse_offsets)
         if update is not None:
             self._queue.put(update)
+
+    def _on_wind(self, sample: zenoh.Sample) -> None:
+        if sample.kind != zenoh.SampleKind.PUT:
+            return
+        key = str(sample.key_expr)
+        data = sample.payload.to_bytes()
+        with self._lock:
+            if data in self._winds_seen:
+                return
+        try:
+            model = parse_wind(data, int(key.rsplit("/", 1)[1]))
+        except (PayloadError, ValueError) as exc:
+            self._report(f"bus: refused a wind payload on {key}: {exc}", topic=key)
+            return
+        with self._lock:
+            if len(self._winds_seen) < 4096:  # bounded: a flood of distinct models is not remembered forever
+                self._winds_seen.add(data)
+        self._queue.put(model)
 
     def _on_command(self, sample: zenoh.Sample) -> None:
         if sample.kind != zenoh.SampleKind.PUT:
