@@ -55,6 +55,11 @@
       <field type="uint32_t" name="saturated_commands">Commands beyond what the rotors can produce, applied saturated.</field>
       <field type="uint32_t" name="refused_commands">Commands refused, e.g. while disarmed or in failsafe.</field>
       <field type="uint32_t" name="unknown_messages">Valid frames of message types the vehicle does not handle.</field>
+      <extensions/>
+      <field type="uint32_t" name="unsigned_frames">Signing on: valid frames refused because they were not signed (MAVLink 1 included). Not counted in rx_frames.</field>
+      <field type="uint32_t" name="bad_signatures">Signing on: valid frames refused because their signature does not match the vehicle's key. Not counted in rx_frames.</field>
+      <field type="uint32_t" name="replayed_frames">Signing on: correctly signed frames refused as replays (timestamp not newer than the last of their stream, or a new stream more than a minute behind). Not counted in rx_frames.</field>
+      <field type="uint32_t" name="injected_losses">Datagrams dropped on purpose by the plant's loss option (--loss-rate, fault injection for tests), received and sent.</field>
     </message>
   </messages>
 </mavlink>

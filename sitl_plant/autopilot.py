@@ -29,6 +29,9 @@ from sitl_plant.plant import Plant
 from sitl_plant.rotors import allocate, rotor_thrusts
 from sitl_plant.wind import WindParams
 
+STATE_LIMIT = 1e12
+"""Beyond this magnitude (m, m/s, rad, rad/s, rotor units) a state component has diverged."""
+
 # STATUSTEXT severities (MAV_SEVERITY values, the same as syslog's).
 SEV_EMERGENCY, SEV_CRITICAL, SEV_WARNING, SEV_NOTICE, SEV_INFO = 0, 2, 4, 5, 6
 
@@ -319,13 +322,15 @@ class Autopilot:
     def after_step(self) -> None:
         """After the physics of one control period: state sanity, touchdown, failsafe landing."""
         x = self.plant.state[self.i]
-        if not np.isfinite(x).all():
-            # Should not happen; never let NaN reach the wire or the next step. Back to the last
-            # finite state, at rest, rotors stopped.
+        biggest = np.abs(x).max()
+        if not biggest <= STATE_LIMIT:  # NaN fails the comparison too
+            # Should not happen; never let NaN reach the wire or the next step. A numerically diverging
+            # state (e.g. absurd parameters) goes the same way before it leaves float32's range. Back to
+            # the last good state, at rest, rotors stopped.
             x[:] = self._last_good
             x[VEL:VEL + 3] = 0.0
             x[OMG:OMG + 3] = 0.0
-            self._emergency("non-finite plant state")
+            self._emergency("non-finite plant state" if not np.isfinite(biggest) else "plant state diverged")
             return
         g = self.gains
         grounded = x[POS + 2] <= 1e-9 and self.on_ground()

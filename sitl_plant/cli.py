@@ -3,9 +3,12 @@
     sitl-plant --listen 127.0.0.1:14560                 one nominal vehicle, sysid 1, real time
     sitl-plant --lockstep --listen 127.0.0.1:14560 --vehicle sysid=2,port=14561,x=0.5,y=0.5
     sitl-plant --config fleet.toml                      see sitl_plant/config.py for the schema
+    sitl-plant --listen 127.0.0.1:14560 --signing-key-file vehicle1.key     MAVLink 2 signing on
 
 Command-line values override the file's top-level keys; --listen/--vehicle vehicles are added to
-the file's. Bad configuration: one line on stderr naming the key, exit code 2.
+the file's. --signing-key-file is the key of every vehicle that does not name its own
+(`signing_key_file` in its [[vehicle]] table or --vehicle spec). Bad configuration: one line on
+stderr naming the key, exit code 2. Keys are never printed: a key id (a hash) names them.
 """
 
 from __future__ import annotations
@@ -14,9 +17,21 @@ import argparse
 import signal
 import sys
 import threading
+from dataclasses import replace
+from pathlib import Path
 from typing import Any, NoReturn
 
-from sitl_plant.config import ConfigError, PlantConfig, config_from_dict, load_toml, parse_address, parse_vehicle_spec
+from mavlink_dialect.signing import key_file_warning, key_id
+from sitl_plant.config import (
+    MAX_LOSS_RATE,
+    ConfigError,
+    PlantConfig,
+    config_from_dict,
+    load_toml,
+    parse_address,
+    parse_vehicle_spec,
+    signing_key_from,
+)
 from sitl_plant.zenoh_common import add_zenoh_arguments, zenoh_requested
 
 
@@ -51,6 +66,14 @@ def _parser() -> _Parser:
     p.add_argument("--telemetry-rate", type=float, metavar="HZ",
                    help="real-time telemetry rate, Hz (default: every control period)")
     p.add_argument("--bind", metavar="HOST", help="default host of the vehicles (default 127.0.0.1)")
+    p.add_argument("--signing-key-file", metavar="PATH",
+                   help="MAVLink 2 signing: the key (64 hex characters; make one with python -m "
+                        "mavlink_dialect.signing keygen PATH) of every vehicle without its own; telemetry is "
+                        "signed, unsigned/wrongly signed/replayed frames are refused")
+    p.add_argument("--loss-rate", type=float, metavar="P",
+                   help=f"fault injection for tests: drop each datagram received and sent with probability P "
+                        f"(0..{MAX_LOSS_RATE:g}, default 0)")
+    p.add_argument("--loss-seed", type=int, metavar="N", help="seed of --loss-rate's generators (default 0)")
     add_zenoh_arguments(p)  # with any endpoint given, the vehicles fly the wind broadcast of --run-id
     return p
 
@@ -61,8 +84,16 @@ def build_config(args: argparse.Namespace) -> PlantConfig:
         raise ConfigError("vehicle: expected [[vehicle]] tables")
     vehicles: list[Any] = list(d.get("vehicle", []))
     labels = [f"vehicle[{i}]" for i in range(len(vehicles))]
+    base_dirs: list[Path | None] = [Path(args.config).parent if args.config else None] * len(vehicles)
+    # Checked first, so that a bad key file is named by the option that gave it.
+    default_key = signing_key_from(args.signing_key_file, "--signing-key-file") if args.signing_key_file else None
+    if args.loss_rate is not None and not 0.0 <= args.loss_rate <= MAX_LOSS_RATE:
+        raise ConfigError(f"--loss-rate: must be in 0..{MAX_LOSS_RATE:g}, got {args.loss_rate}")
+    if args.loss_seed is not None and not 0 <= args.loss_seed < 2**32:
+        raise ConfigError(f"--loss-seed: must be in 0..{2**32 - 1}, got {args.loss_seed}")
     for key, value in (("lockstep", args.lockstep), ("seed", args.seed), ("physics_dt_s", args.physics_dt),
-                       ("control_period_s", args.control_period), ("bind", args.bind)):
+                       ("control_period_s", args.control_period), ("bind", args.bind),
+                       ("loss_rate", args.loss_rate), ("loss_seed", args.loss_seed)):
         if value is not None:
             d[key] = value
     if args.telemetry_rate is not None:
@@ -104,6 +135,7 @@ def build_config(args: argparse.Namespace) -> PlantConfig:
             table["command_timeout_s"] = args.command_timeout
         vehicles.append(table)
         labels.append("--listen")
+        base_dirs.append(None)
     else:
         given = [k for k, v in per_listen.items() if v is not None]
         if given:
@@ -116,8 +148,14 @@ def build_config(args: argparse.Namespace) -> PlantConfig:
                 raise ConfigError(f"{key}.{required}: required")
         vehicles.append(table)
         labels.append(key)
+        base_dirs.append(None)
     d["vehicle"] = vehicles
-    return config_from_dict(d, labels)
+    cfg = config_from_dict(d, labels, base_dirs)
+    if default_key is not None:
+        key, path = default_key
+        cfg = replace(cfg, vehicles=tuple(v if v.signing_key is not None else
+                                          replace(v, signing_key=key, signing_key_file=path) for v in cfg.vehicles))
+    return cfg
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -128,6 +166,11 @@ def main(argv: list[str] | None = None) -> int:
         print(f"sitl-plant: error: {exc}", file=sys.stderr)
         return 2
     from sitl_plant.server import Server  # after validation: importing compiles/loads numba kernels
+
+    for path in sorted({v.signing_key_file for v in cfg.vehicles if v.signing_key_file}):
+        warning = key_file_warning(path)
+        if warning:
+            print(f"sitl-plant: warning: {warning}", file=sys.stderr, flush=True)
 
     wind = None
     if zenoh_requested(args):
@@ -158,8 +201,12 @@ def main(argv: list[str] | None = None) -> int:
     for ep in server.endpoints:
         host, port = ep.address
         out = f", out {ep.cfg.out[0]}:{ep.cfg.out[1]}" if ep.cfg.out else ""
-        print(f"sitl-plant: vehicle sysid {ep.sysid} on udp {host}:{port}{out}", flush=True)
-    print(f"sitl-plant: running ({mode}, control period {cfg.control_period_s:g} s)", flush=True)
+        key = ep.cfg.signing_key
+        signed = f", signed (key id {key_id(key)})" if key is not None else ""
+        print(f"sitl-plant: vehicle sysid {ep.sysid} on udp {host}:{port}{out}{signed}", flush=True)
+    loss = (f", dropping {cfg.loss_rate * 100:g}% of datagrams each way (seed {cfg.loss_seed})"
+            if cfg.loss_rate > 0 else "")
+    print(f"sitl-plant: running ({mode}, control period {cfg.control_period_s:g} s{loss})", flush=True)
     try:
         server.run(stop)
     finally:

@@ -14,6 +14,9 @@ TOML schema (every key optional; units SI, world ENU, body FLU as inside the pro
     lockstep_spin_s = 0.0005    # lockstep: poll without sleeping this long before blocking (latency)
     seed = 0                    # wind noise seed, shared by the process's vehicles
     bind = "127.0.0.1"          # default host of every vehicle
+    loss_rate = 0.0             # fault injection (tests): drop each datagram in and out with this
+                                # probability, 0..0.5
+    loss_seed = 0               # seed of the loss generators (per vehicle and direction)
 
     [[vehicle]]                 # one table per vehicle; none = one nominal vehicle, sysid 1, port 14560
     sysid = 1                   # 1..255, unique
@@ -22,6 +25,8 @@ TOML schema (every key optional; units SI, world ENU, body FLU as inside the pro
     port = 14560                # 0 = any free port (printed at start-up)
     out = "127.0.0.1:14550"     # also push everything to this address
     command_timeout_s = 0.5     # real-time failsafe (FS_TIMEOUT)
+    signing_key_file = "k.key"  # MAVLink 2 signing on (mavlink_dialect/signing.py): 64 hex characters;
+                                # a relative path is relative to this TOML file
     mass_factor = 1.0           # true mass / nominal (paper: 1.05)
     inertia_factor = 1.0
     [vehicle.params]            # any VehicleParams field, e.g. mass_kg = 1.3, aero_centre_flu_m = [..]
@@ -37,6 +42,7 @@ from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
+from mavlink_dialect.signing import KeyFileError, load_key
 from sitl_plant.params import InitialState, VehicleParams
 from sitl_plant.wind import WindParams
 
@@ -62,6 +68,10 @@ class VehicleConfig:
     initial: InitialState = field(default_factory=InitialState)
     wind: WindParams = CALM
     command_timeout_s: float = 0.5
+    signing_key: bytes | None = field(default=None, repr=False)
+    """MAVLink 2 signing key (32 bytes); None: signing off. Never in a repr, message or log."""
+    signing_key_file: str | None = None
+    """Where the key came from (for messages; relative paths resolved)."""
 
 
 @dataclass(frozen=True)
@@ -77,6 +87,9 @@ class PlantConfig:
     keepalive_s: float = 0.2
     lockstep_spin_s: float = 0.0005
     seed: int = 0
+    loss_rate: float = 0.0
+    """Fault injection: probability of dropping each datagram received or sent (0..0.5)."""
+    loss_seed: int = 0
 
     @property
     def steps_per_control(self) -> int:
@@ -89,9 +102,10 @@ class PlantConfig:
 
 _TOP_KEYS = {"lockstep", "physics_dt_s", "control_period_s", "telemetry_period_s", "heartbeat_period_s",
              "status_period_s", "hud_period_s", "keepalive_s", "lockstep_spin_s", "seed", "bind",
-             "vehicle"}
+             "loss_rate", "loss_seed", "vehicle"}
 _VEHICLE_KEYS = {"sysid", "compid", "host", "port", "out", "command_timeout_s", "mass_factor",
-                 "inertia_factor", "params", "initial", "wind"}
+                 "inertia_factor", "params", "initial", "wind", "signing_key_file"}
+MAX_LOSS_RATE = 0.5
 
 
 def _number(value: Any, key: str, lo: float | None = None, hi: float | None = None,
@@ -148,7 +162,18 @@ def _dataclass_from(cls: type, table: dict[str, Any], key: str, base: Any = None
         raise ConfigError(f"{key}: {exc}") from None
 
 
-def _vehicle(table: dict[str, Any], key: str, default_host: str) -> VehicleConfig:
+def signing_key_from(path: Any, key: str, base_dir: Path | None = None) -> tuple[bytes, str]:
+    """(key, file name) of a key file; a relative path is taken relative to base_dir."""
+    if not isinstance(path, str) or not path:
+        raise ConfigError(f"{key}: expected a file name, got {path!r}")
+    full = Path(path) if base_dir is None or Path(path).is_absolute() else base_dir / path
+    try:
+        return load_key(full), str(full)
+    except KeyFileError as exc:
+        raise ConfigError(f"{key}: {exc}") from None
+
+
+def _vehicle(table: dict[str, Any], key: str, default_host: str, base_dir: Path | None) -> VehicleConfig:
     for k in table:
         if k not in _VEHICLE_KEYS:
             raise ConfigError(f"{key}.{k}: unknown key (known: {', '.join(sorted(_VEHICLE_KEYS))})")
@@ -182,6 +207,9 @@ def _vehicle(table: dict[str, Any], key: str, default_host: str) -> VehicleConfi
     host = table.get("host", default_host)
     if not isinstance(host, str) or not host:
         raise ConfigError(f"{key}.host: expected a host name or address, got {host!r}")
+    signing_key, signing_file = None, None
+    if "signing_key_file" in table:
+        signing_key, signing_file = signing_key_from(table["signing_key_file"], f"{key}.signing_key_file", base_dir)
     return VehicleConfig(
         sysid=_integer(table.get("sysid", 1), f"{key}.sysid", 1, 255),
         compid=_integer(table.get("compid", 1), f"{key}.compid", 1, 255),
@@ -189,12 +217,15 @@ def _vehicle(table: dict[str, Any], key: str, default_host: str) -> VehicleConfi
         port=_integer(table.get("port", DEFAULT_PORT), f"{key}.port", 0, 65535),
         out=out, params=params, initial=initial, wind=wind,
         command_timeout_s=_number(table.get("command_timeout_s", 0.5), f"{key}.command_timeout_s",
-                                  0.0, 3600.0, lo_open=True))
+                                  0.0, 3600.0, lo_open=True),
+        signing_key=signing_key, signing_key_file=signing_file)
 
 
-def config_from_dict(d: dict[str, Any], vehicle_keys: list[str] | None = None) -> PlantConfig:
+def config_from_dict(d: dict[str, Any], vehicle_keys: list[str] | None = None,
+                     base_dirs: list[Path | None] | None = None) -> PlantConfig:
     """Validate a TOML-shaped dict. `vehicle_keys` names each vehicle table in error messages
-    (default 'vehicle[i]'), so that command-line vehicles are reported by their option."""
+    (default 'vehicle[i]'), so that command-line vehicles are reported by their option;
+    `base_dirs[i]` is where vehicle i's relative key file path starts (default: the working directory)."""
     for k in d:
         if k not in _TOP_KEYS:
             raise ConfigError(f"{k}: unknown key (known: {', '.join(sorted(_TOP_KEYS))})")
@@ -219,7 +250,8 @@ def config_from_dict(d: dict[str, Any], vehicle_keys: list[str] | None = None) -
     if not isinstance(raw_vehicles, list) or not raw_vehicles:
         raise ConfigError("vehicle: expected one or more [[vehicle]] tables")
     labels = vehicle_keys or [f"vehicle[{i}]" for i in range(len(raw_vehicles))]
-    vehicles = [_vehicle(_table(v, labels[i]), labels[i], bind) for i, v in enumerate(raw_vehicles)]
+    dirs = base_dirs or [None] * len(raw_vehicles)
+    vehicles = [_vehicle(_table(v, labels[i]), labels[i], bind, dirs[i]) for i, v in enumerate(raw_vehicles)]
     seen_sys: dict[int, str] = {}
     seen_addr: dict[tuple[str, int], str] = {}
     for label, v in zip(labels, vehicles, strict=True):
@@ -237,7 +269,9 @@ def config_from_dict(d: dict[str, Any], vehicle_keys: list[str] | None = None) -
         hud_period_s=_number(d.get("hud_period_s", 0.1), "hud_period_s", 0.0, 60.0),
         keepalive_s=_number(d.get("keepalive_s", 0.2), "keepalive_s", 0.001, 60.0, lo_open=True),
         lockstep_spin_s=_number(d.get("lockstep_spin_s", 0.0005), "lockstep_spin_s", 0.0, 0.1),
-        seed=_integer(d.get("seed", 0), "seed", 0, 2**24))
+        seed=_integer(d.get("seed", 0), "seed", 0, 2**24),
+        loss_rate=_number(d.get("loss_rate", 0.0), "loss_rate", 0.0, MAX_LOSS_RATE),
+        loss_seed=_integer(d.get("loss_seed", 0), "loss_seed", 0, 2**32 - 1))
 
 
 def load_toml(path: str | Path) -> dict[str, Any]:
@@ -251,8 +285,8 @@ def load_toml(path: str | Path) -> dict[str, Any]:
 
 
 def parse_vehicle_spec(spec: str, key: str) -> dict[str, Any]:
-    """`--vehicle sysid=2,port=14561,x=1,y=0.5,yaw=0,mass_factor=1.05,wind_speed=5,out=HOST:PORT`
-    -> a [[vehicle]] table. x, y, z (ENU m) and yaw (ENU rad) set the initial state; wind_speed,
+    """`--vehicle sysid=2,port=14561,x=1,y=0.5,yaw=0,mass_factor=1.05,wind_speed=5,out=HOST:PORT,
+    signing_key_file=PATH` -> a [[vehicle]] table. x, y, z (ENU m) and yaw (ENU rad) set the initial state; wind_speed,
     wind_dir (rad) the wind; any VehicleParams field name (e.g. mass_kg) a parameter."""
     table: dict[str, Any] = {}
     param_names = {f.name for f in fields(VehicleParams)}
@@ -262,7 +296,7 @@ def parse_vehicle_spec(spec: str, key: str) -> dict[str, Any]:
         k = k.strip()
         if not sep:
             raise ConfigError(f"{key}: expected KEY=VALUE, got {item!r}")
-        if k in ("host", "out"):
+        if k in ("host", "out", "signing_key_file"):
             table[k] = v
             continue
         try:
@@ -284,6 +318,6 @@ def parse_vehicle_spec(spec: str, key: str) -> dict[str, Any]:
             table.setdefault("params", {})[k] = num
         else:
             raise ConfigError(f"{key}.{k}: unknown key (known: sysid, compid, port, host, out, x, y, z, yaw, "
-                              "wind_speed, wind_dir, mass_factor, inertia_factor, command_timeout_s, or a "
-                              "VehicleParams field)")
+                              "wind_speed, wind_dir, mass_factor, inertia_factor, command_timeout_s, "
+                              "signing_key_file, or a VehicleParams field)")
     return table

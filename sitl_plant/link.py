@@ -7,17 +7,28 @@ last valid frame to its port, and can also push everything to a fixed `out` addr
 Parsing is per datagram (a MAVLink frame never spans UDP datagrams): frames are cut out by their
 magic byte and length and decoded by the generated `mavlink.MAVLink`; garbage, bad CRCs, truncated
 frames and unknown incompatibility flags count as bad frames (a contiguous bad stretch once) and
-never raise. Only datagrams with at least one valid frame change the reply address.
+never raise. Only datagrams with at least one valid frame change the reply address, and a datagram's
+messages are handled before the next datagram is read, so answers go to whoever asked.
+
+Signing (a key configured): every frame sent is signed, and every valid frame received must pass
+`mavlink_dialect.signing.LinkSigning.verify`; unsigned, wrongly signed and replayed frames are
+refused, counted and reported (rate-limited STATUSTEXT), and never change the reply address.
+
+Loss injection (`loss_rate` > 0, for fault tests): each datagram received or sent is dropped with
+that probability, from seeded generators per vehicle and direction.
 """
 
 from __future__ import annotations
 
 import math
+import random
 import socket
 import struct
+import sys
 import time
-from collections.abc import Callable
-from dataclasses import dataclass, fields
+import traceback
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -33,9 +44,11 @@ from mavlink_dialect.frames import (
     flu_to_frd,
     frd_to_flu,
 )
+from mavlink_dialect.signing import IFLAG_SIGNED, LinkSigning, Verdict
 from sitl_plant.autopilot import (
     PARAM_INDEX,
     PARAMS,
+    SEV_CRITICAL,
     SEV_NOTICE,
     SEV_WARNING,
     AttitudeSetpoint,
@@ -61,12 +74,18 @@ _STATUS_OF = {VehicleStatus.STANDBY: mavlink.MAV_STATE_STANDBY, VehicleStatus.AC
 _SENSORS = (mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
             | mavlink.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION | mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS)
 _U16, _U32 = 0xFFFF, 0xFFFFFFFF
+_FLT_MAX = float(np.finfo(np.float32).max)
+
+
+def _f32(v: float) -> float:
+    """A finite value as the wire's float32 can carry it (beyond its range: the largest float32)."""
+    return min(max(float(v), -_FLT_MAX), _FLT_MAX)
 
 
 @dataclass
 class LinkStats:
-    """Receiver counters, cumulative since start (SKEIN_LINK_STATS, plus stale lockstep commands,
-    which are also counted as refused)."""
+    """Receiver counters, cumulative since start. The SKEIN_LINK_STATS fields have its field names;
+    stale lockstep commands (also counted as refused), datagrams read and internal errors are local."""
 
     rx_frames: int = 0
     bad_frames: int = 0
@@ -75,7 +94,35 @@ class LinkStats:
     saturated_commands: int = 0
     refused_commands: int = 0
     unknown_messages: int = 0
+    unsigned_frames: int = 0
+    bad_signatures: int = 0
+    replayed_frames: int = 0
+    injected_losses: int = 0
     stale_commands: int = 0
+    rx_datagrams: int = 0
+    """Datagrams read from the socket, before loss injection."""
+    internal_errors: int = 0
+    """Messages whose handler raised (a bug: reported, with its traceback on stderr once per type)."""
+
+
+_STATS_FIELDS = mavlink.MAVLink_skein_link_stats_message.fieldnames[1:]
+_REFUSAL_COUNTER = {Verdict.UNSIGNED: "unsigned_frames", Verdict.BAD_SIGNATURE: "bad_signatures",
+                    Verdict.REPLAYED: "replayed_frames"}
+
+
+class LossInjector:
+    """Drops datagrams with probability `rate`, reproducibly per (seed, system id, direction)."""
+
+    def __init__(self, rate: float, seed: int, sysid: int) -> None:
+        self.rate = rate
+        self._rx = random.Random(f"skein-loss:{seed}:{sysid}:rx")
+        self._tx = random.Random(f"skein-loss:{seed}:{sysid}:tx")
+
+    def drop_rx(self) -> bool:
+        return self._rx.random() < self.rate
+
+    def drop_tx(self) -> bool:
+        return self._tx.random() < self.rate
 
 
 class ReportLimiter:
@@ -103,6 +150,38 @@ class ReportLimiter:
                 self._last[kind] = now
                 out.append((sev, f"x{n} {text}"))
         return out
+
+
+_REFUSAL_LABEL = {Verdict.UNSIGNED: "unsigned", Verdict.BAD_SIGNATURE: "bad sig", Verdict.REPLAYED: "replayed"}
+
+
+class RefusalReport:
+    """STATUSTEXT for frames refused by signing: at most one per `interval_s`. A lone refusal names
+    the message and its sender; more are summed up by reason."""
+
+    def __init__(self, interval_s: float = 1.0) -> None:
+        self.interval_s = interval_s
+        self.pending: dict[Verdict, int] = {}
+        self._first: tuple[Verdict, str] | None = None
+        self._last = -math.inf
+
+    def add(self, verdict: Verdict, msg: Message) -> None:
+        if not self.pending:
+            self._first = verdict, f"{msg.get_type()} from {msg.get_srcSystem()}"
+        self.pending[verdict] = self.pending.get(verdict, 0) + 1
+
+    def text(self, now: float) -> str | None:
+        """The report due now, if any (then pending is cleared)."""
+        if not self.pending or now - self._last < self.interval_s:
+            return None
+        self._last = now
+        if sum(self.pending.values()) == 1 and self._first is not None:
+            verdict, what = self._first
+            text = f"refused {_REFUSAL_LABEL[verdict]} {what}"
+        else:
+            text = "refused " + ", ".join(f"{n} {_REFUSAL_LABEL[v]}" for v, n in self.pending.items())
+        self.pending.clear()
+        return text
 
 
 def quaternion_to_euler(q: list[float]) -> tuple[float, float, float]:
@@ -145,9 +224,21 @@ def frame_payloads(plant: Plant, autopilots: list[Autopilot]) -> tuple[int, list
     eacc = euler_rates_enu_to_ned(truth[:, T_EULER_ACCEL:T_EULER_ACCEL + 3]).ravel().tolist()
     rotors = S[:, ROT:ROT + 4].ravel().tolist()
     t_us = round(plant.steps * plant.physics_dt_s * 1e6)
+    cols = (*world, *body, eul, rates, eacc, rotors, [a[0] for a in applied])
+    flags = [(plant.saturated_rotors(i), autopilots[i].on_ground()) for i in range(n)]
+    try:
+        return t_us, _pack_frames(n, t_us, cols, flags)
+    except OverflowError:
+        # A diverging state can pass float32's range a step before the autopilot stops it: send the
+        # largest float32 then (the checks below the wire see a huge value) rather than die. Off the hot path.
+        clamped = tuple([min(max(v, -_FLT_MAX), _FLT_MAX) for v in col] for col in cols)
+        return t_us, _pack_frames(n, t_us, clamped, flags)
+
+
+def _pack_frames(n: int, t_us: int, cols: tuple[list[float], ...], flags: list[tuple[int, bool]]
+                 ) -> list[list[Payload]]:
+    pos, vel, wind, force, acc, tau_aero, tau_app, eul, rates, eacc, rotors, thrust = cols
     t_ms = (t_us // 1000) & _U32
-    pos, vel, wind, force, acc = world
-    tau_aero, tau_app = body
     att, lpn, gt = _ATT.unpacker.pack, _LPN.unpacker.pack, _GT.unpacker.pack
     out = []
     for i in range(n):
@@ -156,17 +247,17 @@ def frame_payloads(plant: Plant, autopilots: list[Autopilot]) -> tuple[int, list
             (_ATT.id, _ATT.crc_extra, att(t_ms, *eul[a:b], *rates[a:b])),
             (_LPN.id, _LPN.crc_extra, lpn(t_ms, *pos[a:b], *vel[a:b])),
             (_GT.id, _GT.crc_extra, gt(t_us, *wind[a:b], *force[a:b], *tau_aero[a:b], *rotors[4 * i:4 * i + 4],
-                                       *acc[a:b], *eacc[a:b], applied[i][0], *tau_app[a:b],
-                                       plant.saturated_rotors(i), autopilots[i].on_ground())),
+                                       *acc[a:b], *eacc[a:b], thrust[i], *tau_app[a:b], *flags[i])),
         ])
-    return t_us, out
+    return out
 
 
 class Link:
-    """A UDP socket speaking MAVLink 2 for one system id: parse datagrams, pack and send."""
+    """A UDP socket speaking MAVLink 2 for one system id: parse datagrams, pack and send; signed
+    when `signing` is given, lossy when `loss` is."""
 
     def __init__(self, host: str, port: int, out: Address | None, sysid: int, compid: int,
-                 stats: LinkStats) -> None:
+                 stats: LinkStats, signing: LinkSigning | None = None, loss: LossInjector | None = None) -> None:
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
             self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
@@ -179,37 +270,46 @@ class Link:
         self.out = out
         self.peer: Address | None = None
         self.stats = stats
+        self.signing = signing
+        self.loss = loss
+        # The decoder never holds the key: signatures are judged by `signing.verify` (its order of
+        # checks and its counters), not by pymavlink's check_signature.
         self.mav = mavlink.MAVLink(None, sysid, compid)
         self.mav.robust_parsing = True
+        self.tx = self.mav
+        """Packs what is sent (sequence numbers, system id; signs when signing is on)."""
+        if signing is not None:
+            self.tx = mavlink.MAVLink(None, sysid, compid)
+            signing.attach(self.tx)
 
     def close(self) -> None:
         self.sock.close()
 
-    def receive(self, max_datagrams: int) -> tuple[list[Message], bool]:
-        """Messages of up to max_datagrams waiting datagrams (bounded work per call, so a flood
-        cannot stall the loop); and whether the reply address changed."""
-        msgs: list[Message] = []
-        new_peer = False
+    def receive(self, max_datagrams: int) -> Iterator[tuple[Address, bytes]]:
+        """Up to max_datagrams waiting datagrams (source, bytes). Bounded in count and in wall time,
+        the caller's handling included, so a flood cannot stall the loop."""
         deadline = time.monotonic() + _RECEIVE_BUDGET_S
+        stats, loss = self.stats, self.loss
         for _ in range(max_datagrams):
             try:
                 data, addr = self.sock.recvfrom(_MAX_DATAGRAM)
             except (BlockingIOError, InterruptedError):
-                break
+                return
             except OSError:  # e.g. ICMP port unreachable reported on a later recv: not ours to fix
                 continue
-            got = self._decode(data)
-            if got:
-                msgs.extend(got)
-                # Unknown ids carry no checkable CRC: garbage could look like one. Not a sender to answer.
-                if addr != self.peer and any(not isinstance(m, mavlink.MAVLink_unknown) for m in got):
-                    self.peer, new_peer = addr, True
+            stats.rx_datagrams += 1
+            if loss is not None and loss.drop_rx():
+                stats.injected_losses += 1
+                continue
+            yield addr, data
             if time.monotonic() > deadline:
-                break
-        return msgs, new_peer
+                return
 
-    def _decode(self, data: bytes) -> list[Message]:
+    def decode(self, data: bytes) -> tuple[list[Message], list[tuple[Verdict, Message]]]:
+        """The accepted messages of one datagram, and (signing on) the refused ones with why."""
         out: list[Message] = []
+        refused: list[tuple[Verdict, Message]] = []
+        signing = self.signing
         i, n = 0, len(data)
         bad = False
         failures = 0
@@ -227,8 +327,9 @@ class Link:
                 continue
             msg = None
             if ok_flags and i + total <= n:
+                frame = bytearray(data[i:i + total])
                 try:
-                    msg = self.mav.decode(bytearray(data[i:i + total]))
+                    msg = self.mav.decode(frame)
                 except Exception:  # MAVError, or anything odd the generated decoder trips on
                     msg = None
             if msg is None:
@@ -241,11 +342,18 @@ class Link:
             if bad:
                 self.stats.bad_frames += 1
                 bad = False
-            out.append(msg)
             i += total
+            if signing is not None:
+                verdict = signing.verify(frame)
+                if verdict is not Verdict.ACCEPTED:
+                    counter = _REFUSAL_COUNTER[verdict]
+                    setattr(self.stats, counter, getattr(self.stats, counter) + 1)
+                    refused.append((verdict, msg))
+                    continue
+            out.append(msg)
         if bad:
             self.stats.bad_frames += 1
-        return out
+        return out, refused
 
     def destinations(self) -> list[Address]:
         dest = [self.peer] if self.peer is not None else []
@@ -254,26 +362,32 @@ class Link:
         return dest
 
     def pack(self, msgid: int, crc_extra: int, payload: bytes) -> bytes:
-        """MAVLink 2 frame (unsigned), byte for byte what pymavlink's pack makes; next sequence number."""
+        """MAVLink 2 frame, byte for byte what pymavlink's pack makes (signed too); next sequence number."""
         body = payload.rstrip(b"\x00") or payload[:1]  # MAVLink 2 drops trailing zeros, keeps one byte
-        mav = self.mav
-        head = _HEADER.pack(0xFD, len(body), 0, 0, mav.seq, mav.srcSystem, mav.srcComponent, msgid & 0xFFFF,
-                            msgid >> 16)
-        mav.seq = (mav.seq + 1) & 0xFF
+        tx, signing = self.tx, self.signing
+        head = _HEADER.pack(0xFD, len(body), 0 if signing is None else IFLAG_SIGNED, 0, tx.seq, tx.srcSystem,
+                            tx.srcComponent, msgid & 0xFFFF, msgid >> 16)
+        tx.seq = (tx.seq + 1) & 0xFF
         frame = head + body
-        return frame + _CRC.pack(mavlink.x25crc(frame[1:] + bytes((crc_extra,))).crc)
+        frame += _CRC.pack(mavlink.x25crc(frame[1:] + bytes((crc_extra,))).crc)
+        return frame if signing is None else frame + signing.signature(frame)
+
+    def _sendto(self, buf: bytes, dest: list[Address]) -> None:
+        loss = self.loss
+        for a in dest:
+            if loss is not None and loss.drop_tx():
+                self.stats.injected_losses += 1
+                continue
+            try:  # noqa: SIM105 (hot path: a bare try is cheaper than contextlib.suppress)
+                self.sock.sendto(buf, a)
+            except OSError:  # full buffer or unreachable peer: telemetry is best effort
+                pass
 
     def send_payloads(self, payloads: list[Payload]) -> None:
         """Like `send`, from packed payloads (the telemetry frame)."""
         dest = self.destinations()
-        if not dest:
-            return
-        buf = b"".join([self.pack(*p) for p in payloads])
-        for a in dest:
-            try:  # noqa: SIM105 (hot path: a bare try is cheaper than contextlib.suppress)
-                self.sock.sendto(buf, a)
-            except OSError:
-                pass
+        if dest:
+            self._sendto(b"".join([self.pack(*p) for p in payloads]), dest)
 
     def send(self, msgs: list[Message]) -> None:
         """Pack messages (consecutive sequence numbers) into one datagram per destination."""
@@ -281,16 +395,11 @@ class Link:
         if not dest:
             return
         parts = []
-        mav = self.mav
+        tx = self.tx
         for m in msgs:
-            parts.append(m.pack(mav))
-            mav.seq = (mav.seq + 1) & 0xFF
-        buf = b"".join(parts)
-        for a in dest:
-            try:  # noqa: SIM105 (hot path: a bare try is cheaper than contextlib.suppress)
-                self.sock.sendto(buf, a)
-            except OSError:  # full buffer or unreachable peer: telemetry is best effort
-                pass
+            parts.append(m.pack(tx))
+            tx.seq = (tx.seq + 1) & 0xFF
+        self._sendto(b"".join(parts), dest)
 
 
 RESET_DUPLICATE_S = 5.0
@@ -304,15 +413,19 @@ class VehicleEndpoint:
     command, `prev_frame_us` the one before, `has_command` whether the command has arrived."""
 
     def __init__(self, cfg: VehicleConfig, autopilot: Autopilot, lockstep: bool,
-                 on_reset: Callable[[int | None], None]) -> None:
+                 on_reset: Callable[[int | None], None], loss_rate: float = 0.0, loss_seed: int = 0) -> None:
         self.cfg = cfg
         self.ap = autopilot
         self.sysid, self.compid = cfg.sysid, cfg.compid
         self.stats = LinkStats()
-        self.link = Link(cfg.host, cfg.port, cfg.out, cfg.sysid, cfg.compid, self.stats)
+        self.signing = LinkSigning(cfg.signing_key) if cfg.signing_key is not None else None
+        loss = LossInjector(loss_rate, loss_seed, cfg.sysid) if loss_rate > 0 else None
+        self.link = Link(cfg.host, cfg.port, cfg.out, cfg.sysid, cfg.compid, self.stats, self.signing, loss)
         self.lockstep = lockstep
         self.on_reset = on_reset
         self.limiter = ReportLimiter()
+        self.refusals = RefusalReport()
+        self._traced: set[str] = set()
         self.frame: list[Payload] = []
         self._last_reset_wall = -math.inf
         self.frame_us: int | None = None
@@ -344,9 +457,23 @@ class VehicleEndpoint:
     # --- receiving -------------------------------------------------------------------------------
 
     def poll(self, now: float, max_datagrams: int = 64) -> None:
-        msgs, new_peer = self.link.receive(max_datagrams)
-        for m in msgs:
-            self.handle(m, now)
+        link = self.link
+        new_peer = False
+        for addr, data in link.receive(max_datagrams):
+            msgs, refused = link.decode(data)
+            for verdict, m in refused:
+                self.refusals.add(verdict, m)
+            if not msgs:
+                continue
+            # Unknown ids carry no checkable CRC: garbage could look like one. Not a sender to answer.
+            if addr != link.peer and any(not isinstance(m, mavlink.MAVLink_unknown) for m in msgs):
+                link.peer, new_peer = addr, True
+            for m in msgs:
+                self.handle(m, now)
+        if self.refusals.pending:
+            text = self.refusals.text(now)
+            if text:
+                self.statustext(SEV_WARNING, text)
         if new_peer and self.lockstep and self.frame and not self.has_command:
             self.resend_frame(now)  # a new ground station should not wait for the keep-alive
         self.flush_events(now)
@@ -365,7 +492,15 @@ class VehicleEndpoint:
             self.stats.wrong_target += 1
             self._report("target", SEV_WARNING, f"ignored {msg.get_type()} for system {target}", now)
             return
-        handler(msg, now)
+        try:
+            handler(msg, now)
+        except Exception as exc:  # a bug must not let one frame stop the vehicle: counted, shown, survived
+            self.stats.internal_errors += 1
+            kind = msg.get_type()
+            if kind not in self._traced:
+                self._traced.add(kind)
+                traceback.print_exc(file=sys.stderr)
+            self._report(f"internal:{kind}", SEV_CRITICAL, f"internal error on {kind}: {type(exc).__name__}", now)
 
     def _report(self, kind: str, severity: int, text: str, now: float) -> None:
         r = self.limiter.report(kind, severity, text, now)
@@ -576,8 +711,7 @@ class VehicleEndpoint:
     def _link_stats(self) -> Message:
         s = self.stats
         t_us = round(self.ap.plant.steps * self.ap.plant.physics_dt_s * 1e6)
-        return mavlink.MAVLink_skein_link_stats_message(
-            t_us, *(getattr(s, f.name) & _U32 for f in fields(LinkStats) if f.name != "stale_commands"))
+        return mavlink.MAVLink_skein_link_stats_message(t_us, *(getattr(s, name) & _U32 for name in _STATS_FIELDS))
 
     def _autopilot_version(self) -> Message:
         caps = mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
@@ -590,15 +724,18 @@ class VehicleEndpoint:
     def send_status(self, now: float, load_permille: int) -> None:
         for r in self.limiter.flush(now):
             self.statustext(*r)
+        text = self.refusals.text(now)
+        if text:
+            self.statustext(SEV_WARNING, text)
         self.link.send([self._sys_status(load_permille), self._link_stats()])
 
     def send_hud(self) -> None:
         x = self.ap.plant.state[self.ap.i]
         heading = round(math.degrees(float(euler_enu_to_ned(x[EUL:EUL + 3])[2]))) % 360
         thrust, _ = self.ap.plant.applied(self.ap.i)
-        throttle = round(100.0 * thrust / self.ap.params.thrust_max_n)
-        self.link.send([mavlink.MAVLink_vfr_hud_message(0.0, float(math.hypot(x[VEL], x[VEL + 1])), heading,
-                                                        throttle, float(x[POS + 2]), float(x[VEL + 2]))])
+        throttle = min(max(round(100.0 * thrust / self.ap.params.thrust_max_n), 0), 100)
+        self.link.send([mavlink.MAVLink_vfr_hud_message(0.0, _f32(math.hypot(x[VEL], x[VEL + 1])), heading,
+                                                        throttle, _f32(x[POS + 2]), _f32(x[VEL + 2]))])
 
     def notify(self, severity: int, text: str) -> None:
         """A process-level event (reset, overload) for this vehicle's ground station."""

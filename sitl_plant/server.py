@@ -34,7 +34,9 @@ Lockstep handshake
    keep their wall-clock rates and may arrive between frames; there is no wall-clock failsafe.
 6. MAV_CMD_SKEIN_SIM_RESET: COMMAND_ACK first, then every vehicle of the process back to its initial
    state, disarmed, sim time 0, wind reseeded; the frames of t = 0 follow (no previous frame).
-Two lockstep runs with the same configuration, seed and commands produce bit-identical frames.
+Two lockstep runs with the same configuration, seed and commands produce bit-identical frames, also
+through the loss option (`loss_rate`): a lost frame or command costs one keep-alive (step 5), and a
+repeated command is a duplicate (step 4). With signing on, only a correctly signed command counts.
 """
 
 from __future__ import annotations
@@ -83,7 +85,8 @@ class Server:
         self.endpoints: list[VehicleEndpoint] = []
         for v, ap in zip(cfg.vehicles, self.autopilots, strict=True):
             try:
-                self.endpoints.append(VehicleEndpoint(v, ap, cfg.lockstep, self.request_reset))
+                self.endpoints.append(VehicleEndpoint(v, ap, cfg.lockstep, self.request_reset, cfg.loss_rate,
+                                                     cfg.loss_seed))
             except OSError as exc:
                 self.close()
                 raise OSError(exc.errno, f"vehicle sysid {v.sysid}: cannot bind udp {v.host}:{v.port}: "

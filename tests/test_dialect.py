@@ -68,6 +68,17 @@ SPEC: dict[str, tuple[int, list[tuple[str, str, int]]]] = {
         ],
     ),
 }
+# MAVLink 2 extension fields (after <extensions/>), in declaration order: on the wire after the sorted
+# fields, unsorted, and not part of CRC_EXTRA, so older receivers still parse the message.
+EXTENSIONS: dict[str, list[tuple[str, str, int]]] = {
+    "SKEIN_LINK_STATS": [
+        (name, "uint32_t", 0) for name in ("unsigned_frames", "bad_signatures", "replayed_frames", "injected_losses")
+    ],
+}
+
+
+def _all_fields(name: str) -> list[tuple[str, str, int]]:
+    return SPEC[name][1] + EXTENSIONS.get(name, [])
 
 _TYPE_SIZE = {"uint64_t": 8, "float": 4, "uint32_t": 4, "uint8_t": 1}
 
@@ -102,6 +113,10 @@ SAMPLES: dict[str, dict[str, Any]] = {
         "saturated_commands": 123_456,
         "refused_commands": 9,
         "unknown_messages": 1,
+        "unsigned_frames": 5,
+        "bad_signatures": 4_000_000_001,
+        "replayed_frames": 6,
+        "injected_losses": 65_536,
     },
 }
 
@@ -119,7 +134,7 @@ def _load(path: Path, name: str) -> ModuleType:
 
 
 def _wire_order(fields: list[tuple[str, str, int]]) -> list[tuple[str, str, int]]:
-    """MAVLink 2 wire order: stable sort by element size, largest first (no extension fields here)."""
+    """MAVLink 2 wire order of the non-extension fields: stable sort by element size, largest first."""
     return sorted(fields, key=lambda f: -_TYPE_SIZE[f[1]])
 
 
@@ -164,11 +179,12 @@ def test_message_definitions(regenerated: Path, name: str) -> None:
         cls = _msg_class(module, name)
         assert cls.id == msg_id == getattr(module, f"MAVLINK_MSG_ID_{name}")
         assert cls.msgname == name
-        assert cls.fieldnames == [f[0] for f in fields]
-        assert cls.fieldtypes == [f[1] for f in fields]
+        ext = EXTENSIONS.get(name, [])
+        assert cls.fieldnames == [f[0] for f in fields + ext]
+        assert cls.fieldtypes == [f[1] for f in fields + ext]
         # mavgen lists array_lengths in wire order (ordered_fieldnames), unlike fieldnames/fieldtypes.
-        assert cls.ordered_fieldnames == [f[0] for f in _wire_order(fields)]
-        assert cls.array_lengths == [f[2] for f in _wire_order(fields)]
+        assert cls.ordered_fieldnames == [f[0] for f in _wire_order(fields) + ext]
+        assert cls.array_lengths == [f[2] for f in _wire_order(fields) + ext]
         assert cls.crc_extra == _expected_crc_extra(name, fields)
         assert module.mavlink_map[msg_id] is cls
     committed, new = _msg_class(mavlink, name), _msg_class(fresh, name)
@@ -244,7 +260,7 @@ def _parse_all(data: bytes, byte_by_byte: bool = False) -> list[Any]:
 
 
 def _random_fields(name: str, rng: np.random.Generator) -> dict[str, Any]:
-    _, fields = SPEC[name]
+    fields = _all_fields(name)
     out: dict[str, Any] = {}
     for fname, ftype, alen in fields:
         if ftype == "float":
@@ -323,7 +339,7 @@ def _c_program() -> str:
     ]
     for name in SPEC:  # declaration order = send order = sequence numbers 0, 1, 2
         args = []
-        for fname, ftype, alen in SPEC[name][1]:
+        for fname, ftype, alen in _all_fields(name):
             value = SAMPLES[name][fname]
             if alen:
                 lines.append(

@@ -6651,22 +6651,22 @@ class MAVLink_skein_link_stats_message(MAVLink_message):
 
     id = MAVLINK_MSG_ID_SKEIN_LINK_STATS
     msgname = "SKEIN_LINK_STATS"
-    fieldnames = ["time_usec", "rx_frames", "bad_frames", "wrong_target", "bad_values", "saturated_commands", "refused_commands", "unknown_messages"]
-    ordered_fieldnames = ["time_usec", "rx_frames", "bad_frames", "wrong_target", "bad_values", "saturated_commands", "refused_commands", "unknown_messages"]
-    fieldtypes = ["uint64_t", "uint32_t", "uint32_t", "uint32_t", "uint32_t", "uint32_t", "uint32_t", "uint32_t"]
+    fieldnames = ["time_usec", "rx_frames", "bad_frames", "wrong_target", "bad_values", "saturated_commands", "refused_commands", "unknown_messages", "unsigned_frames", "bad_signatures", "replayed_frames", "injected_losses"]
+    ordered_fieldnames = ["time_usec", "rx_frames", "bad_frames", "wrong_target", "bad_values", "saturated_commands", "refused_commands", "unknown_messages", "unsigned_frames", "bad_signatures", "replayed_frames", "injected_losses"]
+    fieldtypes = ["uint64_t", "uint32_t", "uint32_t", "uint32_t", "uint32_t", "uint32_t", "uint32_t", "uint32_t", "uint32_t", "uint32_t", "uint32_t", "uint32_t"]
     fielddisplays_by_name: Dict[str, str] = {}
     fieldenums_by_name: Dict[str, str] = {}
     fieldunits_by_name: Dict[str, str] = {"time_usec": "us"}
-    native_format = bytearray(b"<QIIIIIII")
-    orders = [0, 1, 2, 3, 4, 5, 6, 7]
-    lengths = [1, 1, 1, 1, 1, 1, 1, 1]
-    array_lengths = [0, 0, 0, 0, 0, 0, 0, 0]
+    native_format = bytearray(b"<QIIIIIIIIIII")
+    orders = [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11]
+    lengths = [1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1]
+    array_lengths = [0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0]
     crc_extra = 100
-    unpacker = struct.Struct("<QIIIIIII")
+    unpacker = struct.Struct("<QIIIIIIIIIII")
     instance_field = None
     instance_offset = -1
 
-    def __init__(self, time_usec: int, rx_frames: int, bad_frames: int, wrong_target: int, bad_values: int, saturated_commands: int, refused_commands: int, unknown_messages: int):
+    def __init__(self, time_usec: int, rx_frames: int, bad_frames: int, wrong_target: int, bad_values: int, saturated_commands: int, refused_commands: int, unknown_messages: int, unsigned_frames: int = 0, bad_signatures: int = 0, replayed_frames: int = 0, injected_losses: int = 0):
         MAVLink_message.__init__(self, MAVLink_skein_link_stats_message.id, MAVLink_skein_link_stats_message.msgname)
         self._fieldnames = MAVLink_skein_link_stats_message.fieldnames
         self._instance_field = MAVLink_skein_link_stats_message.instance_field
@@ -6679,9 +6679,13 @@ class MAVLink_skein_link_stats_message(MAVLink_message):
         self.saturated_commands = saturated_commands
         self.refused_commands = refused_commands
         self.unknown_messages = unknown_messages
+        self.unsigned_frames = unsigned_frames
+        self.bad_signatures = bad_signatures
+        self.replayed_frames = replayed_frames
+        self.injected_losses = injected_losses
 
     def pack(self, mav: "MAVLink", force_mavlink1: bool = False) -> bytes:
-        return self._pack(mav, self.crc_extra, self.unpacker.pack(self.time_usec, self.rx_frames, self.bad_frames, self.wrong_target, self.bad_values, self.saturated_commands, self.refused_commands, self.unknown_messages), force_mavlink1=force_mavlink1)
+        return self._pack(mav, self.crc_extra, self.unpacker.pack(self.time_usec, self.rx_frames, self.bad_frames, self.wrong_target, self.bad_values, self.saturated_commands, self.refused_commands, self.unknown_messages, self.unsigned_frames, self.bad_signatures, self.replayed_frames, self.injected_losses), force_mavlink1=force_mavlink1)
 
 
 # Define name on the class for backwards compatibility (it is now msgname).
@@ -17439,7 +17443,7 @@ class MAVLink(object):
         """
         self.send(self.skein_ground_truth_encode(time_usec, wind_ned, force_aero_ned, torque_aero_frd, rotor_speed, accel_ned, euler_accel, thrust_applied, torque_applied_frd, saturated_rotors, on_ground), force_mavlink1=force_mavlink1)
 
-    def skein_link_stats_encode(self, time_usec: int, rx_frames: int, bad_frames: int, wrong_target: int, bad_values: int, saturated_commands: int, refused_commands: int, unknown_messages: int) -> MAVLink_skein_link_stats_message:
+    def skein_link_stats_encode(self, time_usec: int, rx_frames: int, bad_frames: int, wrong_target: int, bad_values: int, saturated_commands: int, refused_commands: int, unknown_messages: int, unsigned_frames: int = 0, bad_signatures: int = 0, replayed_frames: int = 0, injected_losses: int = 0) -> MAVLink_skein_link_stats_message:
         """
         Vehicle to ground, 1 Hz: counters of the vehicle's MAVLink receiver,
         cumulative since the vehicle process started (uint32, wrap
@@ -17453,11 +17457,15 @@ class MAVLink(object):
         saturated_commands        : Commands beyond what the rotors can produce, applied saturated. (type:uint32_t)
         refused_commands          : Commands refused, e.g. while disarmed or in failsafe. (type:uint32_t)
         unknown_messages          : Valid frames of message types the vehicle does not handle. (type:uint32_t)
+        unsigned_frames           : Signing on: valid frames refused because they were not signed (MAVLink 1 included). Not counted in rx_frames. (type:uint32_t)
+        bad_signatures            : Signing on: valid frames refused because their signature does not match the vehicle's key. Not counted in rx_frames. (type:uint32_t)
+        replayed_frames           : Signing on: correctly signed frames refused as replays (timestamp not newer than the last of their stream, or a new stream more than a minute behind). Not counted in rx_frames. (type:uint32_t)
+        injected_losses           : Datagrams dropped on purpose by the plant's loss option (--loss-rate, fault injection for tests), received and sent. (type:uint32_t)
 
         """
-        return MAVLink_skein_link_stats_message(time_usec, rx_frames, bad_frames, wrong_target, bad_values, saturated_commands, refused_commands, unknown_messages)
+        return MAVLink_skein_link_stats_message(time_usec, rx_frames, bad_frames, wrong_target, bad_values, saturated_commands, refused_commands, unknown_messages, unsigned_frames, bad_signatures, replayed_frames, injected_losses)
 
-    def skein_link_stats_send(self, time_usec: int, rx_frames: int, bad_frames: int, wrong_target: int, bad_values: int, saturated_commands: int, refused_commands: int, unknown_messages: int, force_mavlink1: bool = False) -> None:
+    def skein_link_stats_send(self, time_usec: int, rx_frames: int, bad_frames: int, wrong_target: int, bad_values: int, saturated_commands: int, refused_commands: int, unknown_messages: int, unsigned_frames: int = 0, bad_signatures: int = 0, replayed_frames: int = 0, injected_losses: int = 0, force_mavlink1: bool = False) -> None:
         """
         Vehicle to ground, 1 Hz: counters of the vehicle's MAVLink receiver,
         cumulative since the vehicle process started (uint32, wrap
@@ -17471,9 +17479,13 @@ class MAVLink(object):
         saturated_commands        : Commands beyond what the rotors can produce, applied saturated. (type:uint32_t)
         refused_commands          : Commands refused, e.g. while disarmed or in failsafe. (type:uint32_t)
         unknown_messages          : Valid frames of message types the vehicle does not handle. (type:uint32_t)
+        unsigned_frames           : Signing on: valid frames refused because they were not signed (MAVLink 1 included). Not counted in rx_frames. (type:uint32_t)
+        bad_signatures            : Signing on: valid frames refused because their signature does not match the vehicle's key. Not counted in rx_frames. (type:uint32_t)
+        replayed_frames           : Signing on: correctly signed frames refused as replays (timestamp not newer than the last of their stream, or a new stream more than a minute behind). Not counted in rx_frames. (type:uint32_t)
+        injected_losses           : Datagrams dropped on purpose by the plant's loss option (--loss-rate, fault injection for tests), received and sent. (type:uint32_t)
 
         """
-        self.send(self.skein_link_stats_encode(time_usec, rx_frames, bad_frames, wrong_target, bad_values, saturated_commands, refused_commands, unknown_messages), force_mavlink1=force_mavlink1)
+        self.send(self.skein_link_stats_encode(time_usec, rx_frames, bad_frames, wrong_target, bad_values, saturated_commands, refused_commands, unknown_messages, unsigned_frames, bad_signatures, replayed_frames, injected_losses), force_mavlink1=force_mavlink1)
 
     def sys_status_encode(self, onboard_control_sensors_present: int, onboard_control_sensors_enabled: int, onboard_control_sensors_health: int, load: int, voltage_battery: int, current_battery: int, battery_remaining: int, drop_rate_comm: int, errors_comm: int, errors_count1: int, errors_count2: int, errors_count3: int, errors_count4: int, onboard_control_sensors_present_extended: int = 0, onboard_control_sensors_enabled_extended: int = 0, onboard_control_sensors_health_extended: int = 0) -> MAVLink_sys_status_message:
         """
