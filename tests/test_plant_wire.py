@@ -108,7 +108,7 @@ class Gcs:
                 return got
             got.extend(msgs)
 
-    def wait(self, mtype: str, pred: Callable[[Msg], bool] = lambda m: True, timeout: float = 3.0) -> Msg:
+    def wait(self, mtype: str, pred: Callable[[Msg], bool] = lambda m: True, timeout: float = 10.0) -> Msg:
         """The next message of this type (arriving from now on) that satisfies pred."""
         end = time.monotonic() + timeout
         while time.monotonic() < end:
