@@ -1,7 +1,9 @@
 """`gcs-formation`: the operator's command line.
 
-    gcs-formation simulate --scenario paper [--no-estimation] [--frame full|yaw] [--json] [--log FILE.mcap]
+    gcs-formation simulate --scenario paper [--no-estimation] [--controller NAME] [--frame full|yaw] [--json]
+                           [--log FILE.mcap]
     gcs-formation fly --scenario paper [--lockstep] [--vehicle SYSID=HOST:PORT ...] [--json] [--log FILE.mcap]
+                      [--bus] [--run-id RUN] [--zenoh-listen EP] [--zenoh-connect EP] [--zenoh-router EP]
     gcs-formation review FILE.mcap [FILE2.mcap ...] [--json] [--plots DIR] [--csv DIR]
 
 Errors are one line on stderr and a non-zero exit (2: bad input, 1: the flight failed), never a
@@ -13,17 +15,26 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
+import os
+import signal
 import sys
+import threading
 import time
 from typing import Any
 
+from gcs_formation.control.registry import DEFAULT_CONTROLLER, resolve_controller
 from gcs_formation.scenario import Scenario, ScenarioError, _parse_address, load_scenario
+from sitl_plant.zenoh_common import add_zenoh_arguments
 
 
 def _load(args: argparse.Namespace) -> Scenario:
     scenario = load_scenario(args.scenario)
     if args.frame:
         scenario = scenario.with_frame(args.frame)
+    if getattr(args, "controller", None):  # the hook of cli_study: every path flies scenario.controller
+        scenario = scenario.with_controller(args.controller)
+    if scenario.controller != DEFAULT_CONTROLLER:
+        return scenario  # the HOSM gain check concerns the HOSM only
     for v in scenario.vehicles:
         for warning in v.gains.hosm_violations():
             print(f"gcs-formation: warning: system id {v.sysid}: {warning}", file=sys.stderr)
@@ -45,7 +56,10 @@ def _open_log(args: argparse.Namespace, scenario: Scenario, command: str) -> con
         return contextlib.nullcontext()
     from gcs_formation.log import open_log
 
-    return open_log(args.log, scenario, not args.no_estimation, command, duration_s=args.duration)
+    spec = resolve_controller(scenario.controller, not args.no_estimation)
+    if scenario.controller != DEFAULT_CONTROLLER:
+        command = f"{command} --controller {spec.name}"
+    return open_log(args.log, scenario, spec.estimates, command, duration_s=args.duration)
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
@@ -86,25 +100,54 @@ def cmd_fly(args: argparse.Namespace) -> int:
         if not args.json:
             print(msg, file=sys.stderr)
 
-    with _open_log(args, scenario, "fly") as sink:
-        station = Station(scenario, addresses, log=log, sink=sink)
-        try:
-            station.connect(args.connect_timeout)
-            station.configure()
-            station.arm(True)
-            log("armed: flying " + ("in lockstep" if args.lockstep else "in real time"))
-            ctrl = FormationController(scenario, estimation=not args.no_estimation)
-            wall0 = time.perf_counter()
-            duration = scenario.duration_s if args.duration is None else args.duration
-            rec = station.fly(ctrl, lockstep=args.lockstep, duration_s=duration)
-            wall = time.perf_counter() - wall0
-        finally:
-            station.close()
+    def progress(p: dict) -> None:  # for `run`: one JSON object per line on stderr
+        print(json.dumps(p), file=sys.stderr, flush=True)
+
+    if threading.current_thread() is threading.main_thread():
+        # SIGTERM (`run` stopping its children) unwinds like Ctrl-C, so the log is closed, not cut.
+        signal.signal(signal.SIGTERM, _interrupt)
+    with _open_log(args, scenario, "fly") as sink, contextlib.ExitStack() as stack:
+        ops = _open_operations(args, scenario, stack)
+        spin = {} if args.lockstep_spin is None else {"spin_s": args.lockstep_spin}
+        station = Station(scenario, addresses, log=log, sink=sink, ops=ops, **spin)
+        stack.callback(station.close)
+        if ops is not None:
+            log(f"operator bus: run id {args.run_id!r}")
+        station.connect(args.connect_timeout)
+        station.configure()
+        station.arm(True)
+        log("armed: flying " + ("in lockstep" if args.lockstep else "in real time"))
+        ctrl = FormationController(scenario, estimation=not args.no_estimation)
+        wall0 = time.perf_counter()
+        duration = scenario.duration_s if args.duration is None else args.duration
+        rec = station.fly(ctrl, lockstep=args.lockstep, duration_s=duration,
+                          progress=progress if args.progress else None)
+        wall = time.perf_counter() - wall0
         summary = summarize(rec, scenario.name, wall, scenario.metrics_from_s)
         if sink is not None:
             sink.finish(wall, summary)
     _print_summary(summary, args.json)
     return 0
+
+
+def _interrupt(signum: int, frame: object) -> None:
+    raise KeyboardInterrupt
+
+
+def _open_operations(args: argparse.Namespace, scenario: Scenario, stack: contextlib.ExitStack) -> Any:
+    """The station's operator bus (`--bus` or any --zenoh-* endpoint), or None. It listens on
+    tcp/127.0.0.1:7448 unless told otherwise, and watches the scenario's wind broadcast (for the log)."""
+    from sitl_plant.zenoh_common import zenoh_requested
+
+    if not (args.bus or zenoh_requested(args)):
+        return None
+    from gcs_formation.bus import STATION_ENDPOINT, config_from_args
+    from gcs_formation.ops import Operations
+
+    ops = Operations.open(config_from_args(args, listen=[STATION_ENDPOINT]), args.run_id,
+                          wind_sysids=[v.sysid for v in scenario.vehicles])
+    stack.callback(ops.close)
+    return ops
 
 
 def cmd_review(args: argparse.Namespace) -> int:
@@ -135,6 +178,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--lockstep", action="store_true", help="advance the plants one control period per command")
     p.add_argument("--vehicle", action="append", metavar="SYSID=HOST:PORT", help="a vehicle's address")
     p.add_argument("--connect-timeout", type=float, default=5.0, help="seconds to wait for heartbeats")
+    p.add_argument("--bus", action="store_true",
+                   help="open the operator bus (Zenoh: status, commands, trajectory and offsets updates) on its "
+                        "default endpoint; implied by any --zenoh-* option")
+    p.add_argument("--progress", action="store_true", help="print progress as JSON lines on stderr (for `run`)")
+    p.add_argument("--lockstep-spin", type=float, metavar="S",
+                   help="lockstep: poll without blocking this long before sleeping (default 0.0005 s)")
+    add_zenoh_arguments(p)
     p.set_defaults(func=cmd_fly)
     p = sub.add_parser("review", help="summary, the paper's figures and CSV time series from MCAP logs")
     p.add_argument("logs", nargs="+", metavar="FILE.mcap", help="one log, or several to compare (overlaid)")
@@ -163,15 +213,19 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("gcs-formation: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # `... | head`: the reader has gone, which is no error of ours
+        sys.stdout = open(os.devnull, "w")  # noqa: SIM115 (the interpreter's final flush must not fail)
+        return 0
     except Exception as exc:
         from gcs_formation.log import LogError
         from gcs_formation.station import StationError
+        from sitl_plant.zenoh_common import BusConfigError, BusError
 
-        if isinstance(exc, LogError):  # a log that cannot be read or written: bad input
+        if isinstance(exc, LogError | BusConfigError):  # a log that cannot be read or written, bad bus settings
             print(f"gcs-formation: error: {exc}", file=sys.stderr)
             return 2
 
-        kind = "error" if isinstance(exc, StationError) else f"internal error ({type(exc).__name__})"
+        kind = "error" if isinstance(exc, StationError | BusError) else f"internal error ({type(exc).__name__})"
         print(f"gcs-formation: {kind}: {exc}", file=sys.stderr)
         return 1
 

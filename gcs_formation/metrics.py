@@ -28,6 +28,17 @@ def tracking_errors(rec: FlightRecord) -> np.ndarray:
     return err
 
 
+def formation_errors(meas: np.ndarray, leader: int, L_d: np.ndarray, yaw_only: bool) -> np.ndarray:
+    """(N,): each follower's |L - L_d| at one instant, in the formation frame (as `tracking_errors`);
+    NaN for the leader. What the station's status and progress show."""
+    lead = meas[leader]
+    R = rotation_body_to_world(*((0.0, 0.0, lead[8]) if yaw_only else lead[6:9]))
+    L = (lead[0:3] - meas[:, 0:3]) @ R  # rows: R^T (P_L - P_F)
+    err = np.linalg.norm(L - L_d, axis=1)
+    err[leader] = np.nan
+    return err
+
+
 def _rms(a: np.ndarray) -> list[float]:
     return [float(x) for x in np.sqrt(np.mean(a**2, axis=0))] if len(a) else [math.nan] * a.shape[1]
 

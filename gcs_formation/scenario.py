@@ -9,12 +9,19 @@ from __future__ import annotations
 
 import math
 import tomllib
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass, field, fields, replace
 from importlib import resources
 from pathlib import Path
 from typing import Any
 
 from gcs_formation.control.gains import Gains
+from gcs_formation.control.registry import (
+    DEFAULT_CONTROLLER,
+    EsoGains,
+    PidGains,
+    UnknownControllerError,
+    get_controller,
+)
 from gcs_formation.trajectory import WaypointTrajectory
 from sitl_plant.params import InitialState, VehicleParams
 from sitl_plant.wind import WindParams
@@ -61,6 +68,10 @@ class Scenario:
     blend of this duration (the formation assembles smoothly); 0: L_d from the start (the paper)."""
     source: str = ""
     """The TOML text the scenario came from (kept as log metadata)."""
+    controller: str = DEFAULT_CONTROLLER
+    """Which controller flies it (`control.registry.CONTROLLERS`); every path picks it up."""
+    pid: PidGains = field(default_factory=PidGains)
+    eso: EsoGains = field(default_factory=EsoGains)
 
     @property
     def leader_index(self) -> int:
@@ -82,6 +93,13 @@ class Scenario:
         if frame not in ("full", "yaw"):
             raise ScenarioError(f"frame: must be 'full' or 'yaw', got {frame!r}")
         return replace(self, frame=frame)
+
+    def with_controller(self, name: str) -> Scenario:
+        try:
+            get_controller(name)
+        except UnknownControllerError as exc:
+            raise ScenarioError(f"controller: {exc}") from None
+        return replace(self, controller=name)
 
 
 def _fail(path: str, msg: str) -> ScenarioError:
@@ -175,7 +193,7 @@ def _waypoints(items: Any, key: str, path: str, blend_s: float = 0.0) -> Waypoin
 _VEHICLE_KEYS = {"sysid", "role", "initial", "params", "nominal", "mass_variation", "inertia_variation", "wind",
                  "gains", "offset_m", "offsets", "address"}
 _TOP_KEYS = {"name", "duration_s", "seed", "frame", "metrics_from_s", "rates", "trajectory", "defaults",
-             "gains", "vehicles", "feedforward", "assembly_s"}
+             "gains", "vehicles", "feedforward", "assembly_s", "controller", "pid", "eso"}
 
 
 def _vehicle(v: Any, i: int, defaults: dict, gains_default: Gains) -> VehicleSpec:
@@ -274,6 +292,11 @@ def parse_scenario(text: str, name: str = "scenario") -> Scenario:
     seed = doc.get("seed", 0)
     if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 2**24:
         raise _fail("seed", f"must be an integer from 0 to 2^24 - 1, got {seed!r}")
+    controller = doc.get("controller", DEFAULT_CONTROLLER)
+    try:
+        get_controller(controller)
+    except UnknownControllerError as exc:
+        raise _fail("controller", str(exc)) from None
     scen_name = doc.get("name", name)
     if not isinstance(scen_name, str):
         raise _fail("name", f"must be a string, got {scen_name!r}")
@@ -284,7 +307,9 @@ def parse_scenario(text: str, name: str = "scenario") -> Scenario:
         seed=seed, physics_dt_s=1.0 / physics_hz, control_period_s=1.0 / control_hz,
         metrics_from_s=_number(doc.get("metrics_from_s", 3.0), "metrics_from_s", lo=0.0),
         feedforward=_flag(doc.get("feedforward", False), "feedforward"),
-        assembly_s=_number(doc.get("assembly_s", 0.0), "assembly_s", lo=0.0, hi=600.0), source=text)
+        assembly_s=_number(doc.get("assembly_s", 0.0), "assembly_s", lo=0.0, hi=600.0), source=text,
+        controller=controller, pid=_dataclass_overrides(PidGains, PidGains(), doc.get("pid", {}), "pid"),
+        eso=_dataclass_overrides(EsoGains, EsoGains(), doc.get("eso", {}), "eso"))
 
 
 def load_scenario(name_or_path: str) -> Scenario:

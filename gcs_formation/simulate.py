@@ -36,9 +36,10 @@ def simulate(scenario: Scenario, estimation: bool = True, duration_s: float | No
     n_ctrl = round(duration / scenario.control_period_s)
     sub = scenario.steps_per_control
     rec = Recorder([v.sysid for v in scenario.vehicles], [v.role for v in scenario.vehicles],
-                   ctrl.leader, scenario.frame, n_ctrl + 1, estimation, sink)
+                   ctrl.leader, scenario.frame, n_ctrl + 1, ctrl.estimation, sink)
     rec.event(0.0, f"in-process simulation: {len(scenario.vehicles)} vehicles, {duration:g} s, "
-                   f"estimation {'on' if estimation else 'off'}")
+                   f"estimation {'on' if ctrl.estimation else 'off'}"
+                   + ("" if ctrl.controller in ("backstepping-hosm", "backstepping") else f", {ctrl.controller}"))
     true_accel = np.empty((plant.n, 6))
     wall0 = time.perf_counter()
     for k in range(n_ctrl + 1):

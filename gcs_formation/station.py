@@ -16,19 +16,31 @@ import socket
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from gcs_formation.control.backstepping import O_THRUST
 from gcs_formation.control.formation_controller import FormationController
+from gcs_formation.metrics import formation_errors
 from gcs_formation.record import DEBUG, ERROR, INFO, WARNING, FlightRecord, Recorder, StepSink
 from gcs_formation.scenario import Scenario, VehicleSpec
 from gcs_formation.trajectory import WaypointTrajectory
 from mavlink_dialect import frames, mavlink
 
+if TYPE_CHECKING:
+    from gcs_formation.ops import Operations
+
 SPIN_S = 0.0005
 """Lockstep: poll without blocking this long before sleeping in select. A blocked process takes tens
 of microseconds to wake on a datagram, which, twice per period, would dominate the handshake."""
+
+LINK_TIMEOUT_S = 3.0
+"""A vehicle whose last heartbeat is older than this (wall) is shown with its link down."""
+PROGRESS_EVERY = 50
+"""Control periods between two progress reports (0.1 s of simulated time at 500 Hz)."""
+_MODES = {mavlink.MAV_STATE_STANDBY: "standby", mavlink.MAV_STATE_ACTIVE: "active",
+          mavlink.MAV_STATE_CRITICAL: "failsafe", mavlink.MAV_STATE_EMERGENCY: "emergency"}
 
 GCS_SYSID = 255
 GCS_COMPID = 190  # MAV_COMP_ID_MISSIONPLANNER
@@ -202,13 +214,25 @@ class Station:
     """Links to every vehicle of a scenario; `fly` runs the whole procedure."""
 
     def __init__(self, scenario: Scenario, addresses: dict[int, tuple[str, int]],
-                 log: Callable[[str], None] = lambda s: None, sink: StepSink | None = None) -> None:
+                 log: Callable[[str], None] = lambda s: None, sink: StepSink | None = None,
+                 ops: Operations | None = None, spin_s: float = SPIN_S) -> None:
         self.scenario = scenario
+        self.spin_s = spin_s
+        """Lockstep: how long to poll without blocking before sleeping (SPIN_S; 0 when the processes
+        outnumber the cores, where spinning takes the CPU from the work)."""
         self.log = log
         self.sink = sink
         """Gets every recorded period and every event (the run's log), if given."""
+        self.ops = ops
+        """The operator bus (status, commands, trajectory and offsets updates), if given."""
+        self._rec: Recorder | None = None
+        if ops is not None:
+            ops.note = lambda text, level: self.note(text, level, self._rec, echo=False)
         self.t_s = 0.0
         """Simulation time of the latest frame flown (0 before the flight): the time stamp of events."""
+        self.state = "connecting"
+        """What the station is doing, as its status says: connecting, configuring, arming, flying,
+        holding, landing, disarming, landed."""
         self.links = [VehicleLink(v.sysid, addresses[v.sysid]) for v in scenario.vehicles]
 
     def note(self, text: str, level: int = INFO, rec: Recorder | None = None, echo: bool = True) -> None:
@@ -235,6 +259,10 @@ class Station:
         deadline = time.monotonic() + timeout_s
         next_retry = 0.0
         while True:
+            if self.ops is not None:
+                self.ops.idle(self.state)
+                if self.ops.status_due():
+                    self.ops.publish(self.status())
             pending = [lk for lk in self.links if not done(lk)]
             if not pending:
                 return
@@ -249,11 +277,17 @@ class Station:
             self._poll(0.02)
 
     def connect(self, timeout_s: float = 5.0) -> None:
-        self._wait(lambda lk: lk.heartbeat_wall > 0.0, timeout_s, "waiting for heartbeats",
-                   retry=lambda lk: lk.heartbeat(), retry_s=0.5)
+        self.state = "connecting"
+        def hello(lk: VehicleLink) -> None:
+            lk.heartbeat()
+            # Ask for its heartbeat now rather than wait up to a second for its 1 Hz one.
+            lk.command_long(mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_HEARTBEAT)
+
+        self._wait(lambda lk: lk.heartbeat_wall > 0.0, timeout_s, "waiting for heartbeats", retry=hello, retry_s=0.5)
         self.note(f"connected to system ids {', '.join(str(lk.sysid) for lk in self.links)}")
 
     def configure(self, timeout_s: float = 5.0) -> None:
+        self.state = "configuring"
         tables = {v.sysid: param_table(v, self.scenario.seed) for v in self.scenario.vehicles}
         for link in self.links:
             for name, value in tables[link.sysid].items():
@@ -271,6 +305,11 @@ class Station:
         self._wait(confirmed, timeout_s, "setting parameters", retry=resend, retry_s=0.5)
         self._command_all(mavlink.MAV_CMD_SKEIN_SIM_RESET, timeout_s, "resetting the simulation",
                           float(self.scenario.seed))
+        # A plant acknowledges a reset before it executes it, and a process hosting several vehicles
+        # resets all of them on each one's request: an ARM sent on the last ACK could be read before
+        # that last reset and be undone by it. A plant sends no frame between an ACK and its reset,
+        # and the ACK cleared the older frames: once every vehicle has sent one, every reset is done.
+        self._wait(lambda lk: bool(lk.frames), timeout_s, "waiting for the first frames after the reset")
         self.note(f"parameters set and confirmed; simulation reset (seed {self.scenario.seed})", echo=False)
 
     def _command_all(self, command: int, timeout_s: float, what: str, *params: float) -> None:
@@ -289,16 +328,47 @@ class Station:
             raise StationError(f"{what}: refused by system id {', '.join(map(str, refused))}")
 
     def arm(self, arm: bool = True, timeout_s: float = 5.0) -> None:
+        self.state = "arming" if arm else "disarming"
         self._command_all(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, timeout_s, "arming" if arm else "disarming",
                           1.0 if arm else 0.0)
+        for lk in self.links:  # accepted by every vehicle: known now, before their next heartbeat says so
+            lk.armed = arm
         self.note("armed" if arm else "disarmed", echo=False)
+
+    # Status.
+    def status(self, meas: np.ndarray | None = None, controller: FormationController | None = None
+               ) -> dict[str, Any]:
+        """The `skein.status` body: the station's state and each vehicle's link, arming, mode, position
+        and formation error (followers, in flight)."""
+        now = time.monotonic()
+        err = None
+        if meas is not None and controller is not None:
+            err = formation_errors(meas, controller.leader, controller.L_d, controller.yaw_only)
+        vehicles = []
+        for i, (lk, v) in enumerate(zip(self.links, self.scenario.vehicles, strict=True)):
+            if meas is not None:
+                pos = meas[i, 0:3]
+            elif lk.frame is not None:
+                pos = lk.frame.meas[0:3]
+            else:
+                pos = np.asarray(v.initial.pos_enu_m, dtype=np.float64)
+            e = None if err is None or v.role == "leader" or not math.isfinite(err[i]) else float(err[i])
+            vehicles.append({"sysid": lk.sysid, "role": v.role,
+                             "link_ok": lk.heartbeat_wall > 0.0 and now - lk.heartbeat_wall < LINK_TIMEOUT_S,
+                             "armed": lk.armed, "mode": _MODES.get(lk.system_status, f"state {lk.system_status}"),
+                             "pos_enu_m": [float(x) for x in pos], "formation_error_m": e})
+        return {"t_s": float(self.t_s), "state": self.state, "vehicles": vehicles}
 
     # Flight.
     def fly(self, controller: FormationController, lockstep: bool, duration_s: float,
-            progress: Callable[[float], None] | None = None, frame_timeout_s: float = 3.0) -> FlightRecord:
-        """Fly the scenario, then land every vehicle and disarm. Returns the record of the scenario part."""
+            progress: Callable[[dict[str, Any]], None] | None = None, frame_timeout_s: float = 3.0) -> FlightRecord:
+        """Fly the scenario, then land every vehicle and disarm. Returns the record of the scenario part
+        (up to the operator's `land` when it comes first). `progress` gets {t_s, state, worst_error_m}
+        every PROGRESS_EVERY periods."""
         sc = self.scenario
         n_ctrl = round(duration_s / sc.control_period_s)
+        end_k = n_ctrl
+        """The last recorded period: the scenario's end, or the period of the operator's land."""
         rec = Recorder([lk.sysid for lk in self.links], [v.role for v in sc.vehicles], controller.leader,
                        sc.frame, n_ctrl + 1, controller.estimation, self.sink)
         status = {lk.sysid: lk.system_status for lk in self.links}
@@ -307,7 +377,10 @@ class Station:
         t0 = time.monotonic()
         landing: WaypointTrajectory | None = None
         rec_wall: float | None = None
-        land_limit = n_ctrl + round(30.0 / sc.control_period_s)
+        land_s = round(30.0 / sc.control_period_s)
+        self.state = "flying"
+        self._rec = rec
+        ops = self.ops
         frames_it = step(frame_timeout_s, t0)
         while True:
             try:
@@ -320,18 +393,20 @@ class Station:
             self.t_s = t_s
             self._vehicle_events(rec, status)
             meas = np.stack([f.meas for f in frames_k])
-            if k == n_ctrl + 1 and landing is None:
+            if ops is not None:
+                ops.service(controller, t_s, landing is not None)
+                if ops.land_requested and landing is None and end_k > k:
+                    end_k = k  # this period is the last one recorded; the landing starts with the next
+                if landing is None:
+                    self.state = ops.state
+            if k == end_k + 1 and landing is None:
                 landing = self._landing_path(controller, meas, t_s, rec)
+                self.state = "landing"
             out = controller.update(t_s, meas)
-            if k <= n_ctrl:
-                rec.append(t_s, meas, out, np.stack([f.true_accel for f in frames_k]),
-                           np.stack([f.wind_enu for f in frames_k]), controller.p_ref, controller.L_d)
-                if progress is not None and k % 50 == 0:
-                    progress(t_s)
-            elif k == n_ctrl + 1:
-                rec_wall = time.monotonic() - t0
-            elif all(f.on_ground for f in frames_k) or k > land_limit:
+            if k > end_k + 1 and (all(f.on_ground for f in frames_k) or k > end_k + land_s):
                 break
+            if k == end_k + 1:
+                rec_wall = time.monotonic() - t0
             for link, f, row in zip(self.links, frames_k, out, strict=True):
                 if landing is not None and f.meas[2] < 0.05:
                     link.wrench(f.time_usec, 0.0, np.zeros(3))  # touch-down: stop the rotors
@@ -340,7 +415,22 @@ class Station:
                         self.note(f"system id {link.sysid}: landed, rotors stopped", INFO, rec, echo=False)
                 else:
                     link.wrench(f.time_usec, row[O_THRUST], row[O_THRUST + 1:O_THRUST + 4])
+            # The rest comes after the commands are out: in lockstep the plants step meanwhile (the
+            # record and its log are a fifth of the station's work per period).
+            if k <= end_k:
+                rec.append(t_s, meas, out, np.stack([f.true_accel for f in frames_k]),
+                           np.stack([f.wind_enu for f in frames_k]), controller.p_ref, controller.L_d)
+            if progress is not None and k % PROGRESS_EVERY == 0:
+                err = formation_errors(meas, controller.leader, controller.L_d, controller.yaw_only)
+                worst = float(np.nanmax(err)) if np.isfinite(err).any() else math.nan
+                progress({"t_s": t_s, "state": self.state, "worst_error_m": worst if math.isfinite(worst) else None})
+            if ops is not None and ops.status_due():
+                ops.publish(self.status(meas, controller))
+        self._rec = None  # the events after the flight go to the log alone
         self.arm(False)
+        self.state = "landed"
+        if ops is not None:
+            ops.publish(self.status())
         out_rec = rec.finish()
         out_rec.meta["flight_wall_s"] = rec_wall if rec_wall is not None else time.monotonic() - t0
         return out_rec
@@ -395,7 +485,7 @@ class Station:
                     for lk in missing:
                         lk.resend_last()
                     last_cmd_wall = now
-                if now - spin_from > SPIN_S:
+                if now - spin_from > self.spin_s:
                     select.select([lk.sock for lk in missing], [], [], 0.05)
             frames_k = [lk.frames.pop(usec) for lk in self.links]
             yield k, usec / 1e6, frames_k

@@ -83,17 +83,22 @@ def run_wind_service(scenario: Scenario | None, run_id: str, zenoh_cfg: zenoh.Co
             session.close()
 
 
-def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="gcs-formation wind", description="Broadcast a scenario's wind models.")
-    p.add_argument("--scenario", required=True, help="built-in name or TOML path")
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """The service's options (also those of `gcs-formation wind`)."""
+    p.add_argument("--scenario", default="paper", help="built-in name or TOML path (default paper)")
     p.add_argument("--rate-hz", type=float, default=2.0, help="re-publication rate (default 2)")
     p.add_argument("--from-t", type=float, default=0.0, help="simulated time from which the models apply")
     add_zenoh_arguments(p)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="gcs-formation wind", description="Broadcast a scenario's wind models.")
+    add_arguments(p)
     return p
 
 
-def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+def serve(args: argparse.Namespace) -> int:
+    """Run the service from parsed options until SIGTERM or SIGINT; the exit code."""
     stop = threading.Event()
     if threading.current_thread() is threading.main_thread():
         for sig in (signal.SIGTERM, signal.SIGINT):
@@ -113,6 +118,10 @@ def main(argv: list[str] | None = None) -> int:
         print(f"gcs-formation wind: {exc}", file=sys.stderr)
         return 1
     return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    return serve(build_parser().parse_args(argv))
 
 
 if __name__ == "__main__":

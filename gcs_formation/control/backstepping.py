@@ -9,7 +9,9 @@ Every vehicle runs the same cascade, compiled with numba; only the position loop
     rate (PI, model inversion, minus delta_hat_angles)                    -> U2..U4 as body torque
     prioritised allocation (keep thrust, then roll/pitch, then yaw)       -> (thrust, torque) sent
 
-It knows only nominal parameters. Per-vehicle memory is a float array with the M_* layout, the
+delta_hat is the HOSM's (the paper), the linear ESO's (`eso.py`) or zero, an integer mode of
+`inner_loops`. The position loops (`position_setpoint`) are the formation law of every controller,
+`pid.py`'s too. It knows only nominal parameters. Per-vehicle memory is a float array with the M_* layout, the
 output a float array with the O_* layout; `FormationController` is the typed system around them.
 Measurements are rows of 12: pos_enu, vel_enu, euler (roll, pitch, yaw; ENU/FLU), omega_flu.
 """
@@ -21,6 +23,7 @@ import math
 import numpy as np
 from numba import njit
 
+from gcs_formation.control.eso import eso_step
 from gcs_formation.control.filters import filter2_reset, filter2_step
 from gcs_formation.control.gains import (
     G_AMAX,
@@ -48,6 +51,7 @@ from gcs_formation.control.gains import (
     G_WINDUP,
 )
 from gcs_formation.control.hosm import hosm_step
+from gcs_formation.control.registry import C_ESO_W, EST_HOSM, EST_NONE
 from gcs_formation.formation import (
     euler_rates,
     follower_desired_velocity,
@@ -166,9 +170,12 @@ def nominal_accel(meas: np.ndarray, deta: np.ndarray, thrust: float, tau: np.nda
 
 @njit(cache=True)
 def inner_loops(meas: np.ndarray, V_d: np.ndarray, v_base: np.ndarray, a_base: np.ndarray, psi_d: float,
-                dpsi_d: float, estimation: bool, mem: np.ndarray, g: np.ndarray, p: np.ndarray, h: float,
-                out: np.ndarray) -> None:
-    """Velocity, thrust/attitude reference, attitude, rate loops, HOSM and allocation.
+                dpsi_d: float, estimator: int, mem: np.ndarray, g: np.ndarray, c: np.ndarray, p: np.ndarray,
+                h: float, out: np.ndarray) -> None:
+    """Velocity, thrust/attitude reference, attitude, rate loops, estimator and allocation.
+
+    The estimator is a pluggable step (`registry.EST_*`): none, HOSM (gains in g) or the linear ESO
+    (bandwidths in the controller row c); either way xi holds (estimate of s, estimate of delta).
 
     dV_d/dt = a_base + (filtered derivative of V_d - v_base): with feed-forward, v_base and a_base
     are the reference's (or the leader's) velocity and acceleration, known exactly, so the filter
@@ -190,12 +197,15 @@ def inner_loops(meas: np.ndarray, V_d: np.ndarray, v_base: np.ndarray, a_base: n
     xi = mem[M_XI:M_XI + 12]
     # f_bar at the new state under the input held since the last update: implicit in the state.
     f_bar = nominal_accel(meas, deta, mem[M_THRUST], mem[M_TAU:M_TAU + 3], mem[M_OMR], p)
-    if resting or not estimation:
+    if resting or estimator == EST_NONE:
         xi[0:6] = s
         xi[6:12] = 0.0
-    else:
+    elif estimator == EST_HOSM:
         for j in range(6):
             hosm_step(xi, j, 6, s[j], f_bar[j], g[G_L1 + j], g[G_L2 + j], h)
+    else:
+        for j in range(6):
+            eso_step(xi, j, 6, s[j], f_bar[j], c[C_ESO_W + j], h)
     dhat = xi[6:12]
     sat_before = _saturated_before(mem)
 
@@ -288,25 +298,35 @@ def inner_loops(meas: np.ndarray, V_d: np.ndarray, v_base: np.ndarray, a_base: n
 
 
 @njit(cache=True)
+def position_setpoint(meas: np.ndarray, i: int, leader: int, dpsi_L: float, p_ref: np.ndarray, v_ref: np.ndarray,
+                      psi_ref: float, dpsi_ref: float, L_d: np.ndarray, dL_d: np.ndarray, yaw_only: bool,
+                      feedforward: bool, mem: np.ndarray, g: np.ndarray, h: float,
+                      out: np.ndarray) -> tuple[np.ndarray, np.ndarray, float, float]:
+    """The formation law for vehicle i, shared by every controller: its desired velocity V_d (leader:
+    track P_ref; follower: the exact V_F,d law), the velocity v_base its dV_d/dt filter leaves out,
+    and the yaw it follows (psi_d, dpsi_d)."""
+    lead = meas[leader]
+    if i == leader:
+        V_d = leader_position_loop(meas[i], p_ref, v_ref, mem, g, h, out)
+        return V_d, v_ref if feedforward else np.zeros(3), psi_ref, dpsi_ref
+    V_d = follower_position_loop(meas[i], lead, L_d, dL_d, yaw_only, mem, g, h, out)
+    return V_d, lead[3:6] if feedforward else np.zeros(3), lead[8], dpsi_L
+
+
+@njit(cache=True)
 def formation_step(meas: np.ndarray, leader: int, p_ref: np.ndarray, v_ref: np.ndarray, a_ref: np.ndarray,
                    psi_ref: float, dpsi_ref: float, L_d: np.ndarray, dL_d: np.ndarray, yaw_only: bool,
-                   estimation: bool, feedforward: bool, mem: np.ndarray, G: np.ndarray, P: np.ndarray, h: float,
-                   out: np.ndarray) -> None:
-    """One control update of the whole formation: rows of meas/L_d/mem/G/P/out are vehicles.
+                   estimator: int, feedforward: bool, mem: np.ndarray, G: np.ndarray, C: np.ndarray, P: np.ndarray,
+                   h: float, out: np.ndarray) -> None:
+    """One control update of the whole formation: rows of meas/L_d/mem/G/C/P/out are vehicles.
 
     With feed-forward the leader's reference acceleration enters every vehicle's dV_d/dt directly
     (the followers' desired velocity is the leader's plus a smooth correction)."""
     lead = meas[leader]
     dpsi_L = euler_rates(lead[6:9], lead[9:12])[2]
-    zero = np.zeros(3)
+    a_base = a_ref if feedforward else np.zeros(3)
     for i in range(meas.shape[0]):
-        if i == leader:
-            V_d = leader_position_loop(meas[i], p_ref, v_ref, mem[i], G[i], h, out[i])
-            v_base = v_ref if feedforward else zero
-            inner_loops(meas[i], V_d, v_base, a_ref if feedforward else zero, psi_ref, dpsi_ref, estimation,
-                        mem[i], G[i], P[i], h, out[i])
-        else:
-            V_d = follower_position_loop(meas[i], lead, L_d[i], dL_d[i], yaw_only, mem[i], G[i], h, out[i])
-            v_base = lead[3:6] if feedforward else zero
-            inner_loops(meas[i], V_d, v_base, a_ref if feedforward else zero, lead[8], dpsi_L, estimation,
-                        mem[i], G[i], P[i], h, out[i])
+        V_d, v_base, psi_d, dpsi_d = position_setpoint(meas, i, leader, dpsi_L, p_ref, v_ref, psi_ref, dpsi_ref,
+                                                       L_d[i], dL_d[i], yaw_only, feedforward, mem[i], G[i], h,
+                                                       out[i])
+        inner_loops(meas[i], V_d, v_base, a_base, psi_d, dpsi_d, estimator, mem[i], G[i], C[i], P[i], h, out[i])

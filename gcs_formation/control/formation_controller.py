@@ -2,16 +2,20 @@
 
     update(t_s, meas (N, 12)) -> out (N, N_OUT)   # out[:, O_THRUST:O_THRUST + 4] is the command
 
-It wraps the compiled `backstepping.formation_step`, samples the leader's reference and the
-followers' offsets, and owns the per-vehicle memory. Both `simulate` and the ground station use it.
+It wraps a compiled fleet step (`backstepping.formation_step` or `pid.formation_step`, with the
+estimator mode of `control.registry`), samples the leader's reference and the followers' offsets,
+and owns the per-vehicle memory. Both `simulate` and the ground station use it, and both fly the
+scenario's `controller` unless told otherwise.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from gcs_formation.control.backstepping import N_MEM, N_OUT, O_REST, formation_step
+from gcs_formation.control import backstepping, pid
+from gcs_formation.control.backstepping import N_OUT, O_REST
 from gcs_formation.control.gains import G_CLEAR, pack_gains
+from gcs_formation.control.registry import LAW_PID, pack_controller_gains, resolve_controller
 from gcs_formation.scenario import Scenario
 from gcs_formation.trajectory import WaypointTrajectory
 from mavlink_dialect.frames import rotation_body_to_world
@@ -19,9 +23,17 @@ from sitl_plant.params import pack_params
 
 
 class FormationController:
-    def __init__(self, scenario: Scenario, estimation: bool = True, feedforward: bool | None = None) -> None:
+    def __init__(self, scenario: Scenario, estimation: bool = True, feedforward: bool | None = None,
+                 controller: str | None = None) -> None:
+        """controller: a `registry.CONTROLLERS` name (default: the scenario's); estimation False flies its
+        variant without an estimator (backstepping-hosm -> backstepping)."""
         self.scenario = scenario
-        self.estimation = estimation
+        self.spec = resolve_controller(scenario.controller if controller is None else controller, estimation)
+        self.controller = self.spec.name
+        self.estimation = self.spec.estimates
+        law = pid if self.spec.law == LAW_PID else backstepping
+        self._step = law.formation_step
+        self._n_mem = law.N_MEM
         self.feedforward = scenario.feedforward if feedforward is None else feedforward
         self.assembly_s = scenario.assembly_s
         self.leader = scenario.leader_index
@@ -31,6 +43,7 @@ class FormationController:
         self.n = len(vs)
         self._G = np.stack([pack_gains(v.gains, v.role == "leader") for v in vs])
         self._P = pack_params([v.nominal_params for v in vs])
+        self._C = np.stack([pack_controller_gains(self.spec, scenario.pid, scenario.eso) for _ in vs])
         self.trajectory: WaypointTrajectory = scenario.trajectory
         self.offsets: list[WaypointTrajectory | None] = [v.offsets for v in vs]
         self.yaw_ref_rad = scenario.yaw_ref_rad
@@ -39,7 +52,7 @@ class FormationController:
     def reset(self) -> None:
         self._G = np.stack([pack_gains(v.gains, v.role == "leader") for v in self.scenario.vehicles])
         self._clearance = self._G[:, G_CLEAR].copy()
-        self.mem = np.zeros((self.n, N_MEM))
+        self.mem = np.zeros((self.n, self._n_mem))
         self.out = np.zeros((self.n, N_OUT))
         self.L_d = np.zeros((self.n, 3))
         self.dL_d = np.zeros((self.n, 3))
@@ -99,9 +112,9 @@ class FormationController:
         """One control period: meas rows are pos_enu, vel_enu, euler, omega_flu per vehicle."""
         meas = np.ascontiguousarray(meas, dtype=np.float64)
         self.references(t_s, meas)
-        formation_step(meas, self.leader, self.p_ref, self.v_ref, self.a_ref, self.yaw_ref_rad, 0.0, self._L_cmd,
-                       self._dL_cmd, self.yaw_only, self.estimation, self.feedforward, self.mem, self._G, self._P,
-                       self.h, self.out)
+        self._step(meas, self.leader, self.p_ref, self.v_ref, self.a_ref, self.yaw_ref_rad, 0.0, self._L_cmd,
+                   self._dL_cmd, self.yaw_only, self.spec.estimator, self.feedforward, self.mem, self._G, self._C,
+                   self._P, self.h, self.out)
         self._updated = True
         return self.out
 

@@ -1,0 +1,368 @@
+"""`gcs-formation run`: every part of a SITL run as its own process, supervised.
+
+    plants          `sitl-plant`, one process per vehicle (or N vehicles per process), MAVLink on
+                    UDP 127.0.0.1:<free port> each; they fly the wind broadcast
+    wind service    `gcs-formation wind`: the scenario's wind models over Zenoh
+    ground station  `gcs-formation fly` with the operator bus: it flies, logs and prints the summary
+
+Zenoh (embedded, the default): peers with explicit loopback endpoints, no scouting. The wind
+service listens on a free TCP port, the plants and the station connect to it; the station listens
+for operators on tcp/127.0.0.1:7448 when that port is free (so that `gcs-formation status` works
+from another terminal without options), else on a free port. With a router every process is its
+client instead and nobody listens.
+
+The launcher shows progress from the station's progress lines, relays the station's summary, and
+stops every child it started: at the end, on Ctrl-C or SIGTERM, or as soon as one of them fails (it
+then raises `LaunchError` naming the child and its last words). On Linux each child also gets
+SIGTERM from the kernel if the launcher itself dies (PR_SET_PDEATHSIG), so even a SIGKILLed `run`
+leaves nothing behind.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import datetime as _dt
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from collections import deque
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO, Any
+
+from gcs_formation.scenario import Scenario
+from sitl_plant.zenoh_common import DEFAULT_RUN_ID, STATION_ENDPOINT
+
+STOP_GRACE_S = 5.0
+"""After SIGTERM, how long a child may take to close its files before it is killed."""
+POLL_S = 0.05
+
+# Run in the child between fork and exec (as `python -c`): ask the kernel for SIGTERM when the
+# launcher dies, give up if it already has, then become the real child (same pid).
+_DIE_WITH_PARENT = ("import ctypes, os, sys; ctypes.CDLL(None).prctl(1, 15); "
+                    "os.getppid() == int(sys.argv[1]) or sys.exit(143); os.execv(sys.argv[2], sys.argv[2:])")
+
+
+class LaunchError(RuntimeError):
+    """The run cannot go on; the message names the child at fault and why."""
+
+
+def free_port(kind: int = socket.SOCK_DGRAM) -> int:
+    with socket.socket(socket.AF_INET, kind) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def port_free(port: int, kind: int = socket.SOCK_STREAM) -> bool:
+    with socket.socket(socket.AF_INET, kind) as s:
+        try:
+            s.bind(("127.0.0.1", port))
+        except OSError:
+            return False
+    return True
+
+
+def default_log_path(scenario: Scenario, directory: str | Path = "runs") -> Path:
+    """runs/<scenario>-<local time>.mcap (seconds; a suffix if that name is taken)."""
+    stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
+    d = Path(directory)
+    path = d / f"{scenario.name}-{stamp}.mcap"
+    n = 1
+    while path.exists():
+        n += 1
+        path = d / f"{scenario.name}-{stamp}-{n}.mcap"
+    return path
+
+
+@dataclass
+class Child:
+    """One process of the run: its command line and, once started, what it said."""
+
+    name: str
+    args: list[str]
+    on_line: Callable[[str], None] | None = None
+    """Called with each line the child writes on stderr (from a reader thread)."""
+    capture_stdout: bool = False
+    proc: subprocess.Popen[str] | None = None
+    stderr_tail: deque[str] = field(default_factory=lambda: deque(maxlen=20))
+    stdout_lines: list[str] = field(default_factory=list)
+    readers: list[threading.Thread] = field(default_factory=list)
+
+    @property
+    def pid(self) -> int | None:
+        return self.proc.pid if self.proc is not None else None
+
+    def exit_reason(self) -> str:
+        assert self.proc is not None and self.proc.returncode is not None
+        code = self.proc.returncode
+        if code < 0:
+            with contextlib.suppress(ValueError):
+                return f"killed by {signal.Signals(-code).name}"
+            return f"killed by signal {-code}"
+        return f"exited with code {code}"
+
+    def last_words(self) -> str:
+        for t in self.readers:  # the child has exited: its pipes end soon
+            t.join(1.0)
+        lines = [ln for ln in self.stderr_tail if ln and not ln.startswith("{")]
+        return lines[-1] if lines else "(no message)"
+
+
+@dataclass
+class RunPlan:
+    """What `run` starts: command lines, so that the plan can be shown, tested and reused."""
+
+    plants: list[Child]
+    wind: Child
+    station: Child
+    addresses: dict[int, tuple[str, int]]
+    run_id: str
+    station_endpoint: str | None
+    """Where operators connect (embedded mode); None with a router."""
+    router: str | None
+    log: Path | None
+    plant_config: str = ""
+    """A TOML document given to every plant with --config (written out when the run starts), or ""."""
+
+    @property
+    def children(self) -> list[Child]:
+        return [*self.plants, self.wind, self.station]
+
+
+def plan_run(scenario_arg: str, scenario: Scenario, *, lockstep: bool = True, estimation: bool = True,
+             log: str | Path | None = None, frame: str | None = None, duration_s: float | None = None,
+             vehicles_per_plant: int = 1, router: str | None = None, station_listen: str | None = None,
+             run_id: str = DEFAULT_RUN_ID, connect_timeout_s: float = 60.0, cores: int | None = None) -> RunPlan:
+    """Ports, processes and their command lines for one run of `scenario` (`scenario_arg`: the name or
+    path the children load it from; `cores`: os.cpu_count() unless given)."""
+    if vehicles_per_plant < 1:
+        raise ValueError(f"vehicles per plant must be >= 1, got {vehicles_per_plant}")
+    py = sys.executable
+    if router is not None:
+        plant_bus = station_bus = wind_bus = ["--zenoh-router", router, "--run-id", run_id]
+        station_ep = None
+    else:
+        wind_ep = f"tcp/127.0.0.1:{free_port(socket.SOCK_STREAM)}"
+        default_port = int(STATION_ENDPOINT.rsplit(":", 1)[1])
+        station_ep = station_listen or (STATION_ENDPOINT if port_free(default_port)
+                                        else f"tcp/127.0.0.1:{free_port(socket.SOCK_STREAM)}")
+        wind_bus = ["--zenoh-listen", wind_ep, "--run-id", run_id]
+        plant_bus = ["--zenoh-connect", wind_ep, "--run-id", run_id]
+        station_bus = ["--zenoh-listen", station_ep, "--zenoh-connect", wind_ep, "--run-id", run_id]
+    addresses = {v.sysid: ("127.0.0.1", free_port()) for v in scenario.vehicles}
+    sysids = [v.sysid for v in scenario.vehicles]
+    plants = []
+    for start in range(0, len(sysids), vehicles_per_plant):
+        group = sysids[start:start + vehicles_per_plant]
+        args = [py, "-m", "sitl_plant.cli", "--listen", f"127.0.0.1:{addresses[group[0]][1]}",
+                "--sysid", str(group[0]), "--physics-dt", repr(scenario.physics_dt_s),
+                "--control-period", repr(scenario.control_period_s), *plant_bus]
+        for sysid in group[1:]:
+            args += ["--vehicle", f"sysid={sysid},port={addresses[sysid][1]}"]
+        if lockstep:
+            args.append("--lockstep")
+        ids = ", ".join(map(str, group))
+        plants.append(Child(f"plant (system id{'s' if len(group) > 1 else ''} {ids})", args))
+    wind = Child("wind service", [py, "-m", "gcs_formation.cli", "wind", "--scenario", scenario_arg, *wind_bus])
+    station = [py, "-m", "gcs_formation.cli", "fly", "--scenario", scenario_arg, "--json", "--progress",
+               "--connect-timeout", repr(connect_timeout_s), *station_bus]
+    if lockstep:
+        station.append("--lockstep")
+    if not estimation:
+        station.append("--no-estimation")
+    if frame:
+        station += ["--frame", frame]
+    if duration_s is not None:
+        station += ["--duration", repr(duration_s)]
+    if log is not None:
+        station += ["--log", str(log)]
+    for sysid, (host, port) in addresses.items():
+        station += ["--vehicle", f"{sysid}={host}:{port}"]
+    # Lockstep: polling without blocking saves a wake-up per hop while every process has a core to
+    # itself; with more processes than cores the plants' spinning takes the CPU from the work (the paper
+    # on 2 cores: 3 plant processes fly 1.5x faster when the plants block and the station alone spins).
+    spin_plants = len(plants) + 1 <= (cores or os.cpu_count() or 1)
+    return RunPlan(plants, wind, Child("ground station", station, capture_stdout=True), addresses, run_id,
+                   station_ep, router, Path(log) if log is not None else None,
+                   plant_config="" if spin_plants or not lockstep else "lockstep_spin_s = 0.0\n")
+
+
+class Supervisor:
+    """Starts children, watches them, and always stops them (SIGTERM, then SIGKILL)."""
+
+    def __init__(self) -> None:
+        self.children: list[Child] = []
+
+    def start(self, child: Child, extra: Sequence[str] = ()) -> Child:
+        """Start `child` (its args, then `extra`) with its stderr (and stdout if captured) read by threads."""
+        args = [*child.args, *extra]
+        if sys.platform == "linux":
+            args = [sys.executable, "-c", _DIE_WITH_PARENT, str(os.getpid()), *args]
+        env = {**os.environ, "PYTHONUNBUFFERED": "1"}  # progress lines as they are written
+        # A session of its own: the terminal's Ctrl-C reaches the launcher only, which stops the
+        # children in order (the station closes its log) instead of all dying at once.
+        child.proc = subprocess.Popen(args, stdin=subprocess.DEVNULL,
+                                      stdout=subprocess.PIPE if child.capture_stdout else subprocess.DEVNULL,
+                                      stderr=subprocess.PIPE, text=True, env=env, start_new_session=True)
+        self.children.append(child)
+        assert child.proc.stderr is not None
+        streams: list[tuple[IO[str], Callable[[str], None]]] = [(child.proc.stderr, lambda ln: _on_stderr(child, ln))]
+        if child.capture_stdout:
+            assert child.proc.stdout is not None
+            streams.append((child.proc.stdout, child.stdout_lines.append))
+        for stream, sink in streams:
+            t = threading.Thread(target=_drain, args=(stream, sink), name=f"drain {child.name}", daemon=True)
+            t.start()
+            child.readers.append(t)
+        return child
+
+    def failed(self, ignore: Child | None = None) -> Child | None:
+        """The first child (other than `ignore`) that has exited, if any."""
+        for c in self.children:
+            if c is not ignore and c.proc is not None and c.proc.poll() is not None:
+                return c
+        return None
+
+    def stop_all(self) -> None:
+        """SIGTERM to every child still running, then SIGKILL to those still there after STOP_GRACE_S."""
+        with _ignoring_interrupts():  # a second Ctrl-C (or SIGTERM) must not cut the clean-up short
+            for c in self.children:
+                if c.proc is not None and c.proc.poll() is None:
+                    with contextlib.suppress(ProcessLookupError):
+                        c.proc.send_signal(signal.SIGTERM)
+            deadline = time.monotonic() + STOP_GRACE_S
+            for c in self.children:
+                if c.proc is None:
+                    continue
+                try:
+                    c.proc.wait(timeout=max(deadline - time.monotonic(), 0.1))
+                except subprocess.TimeoutExpired:
+                    with contextlib.suppress(ProcessLookupError):
+                        c.proc.kill()
+                    c.proc.wait(timeout=STOP_GRACE_S)
+
+
+def _drain(stream: IO[str], sink: Callable[[str], None]) -> None:
+    with contextlib.suppress(ValueError, OSError):  # the pipe closed under us at shutdown
+        for line in stream:
+            sink(line.rstrip("\n"))
+
+
+def _on_stderr(child: Child, line: str) -> None:
+    child.stderr_tail.append(line)
+    if child.on_line is not None:
+        child.on_line(line)
+
+
+@contextlib.contextmanager
+def _ignoring_interrupts() -> Iterator[None]:
+    """SIGINT and SIGTERM ignored for the duration (main thread only: elsewhere signals cannot be set)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    old = {sig: signal.signal(sig, signal.SIG_IGN) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for sig, handler in old.items():
+            signal.signal(sig, handler)
+
+
+def run(plan: RunPlan, progress: Callable[[dict[str, Any]], None] | None = None, timeout_s: float | None = None,
+        on_started: Callable[[list[Child]], None] | None = None) -> dict[str, Any]:
+    """Start the plan, wait for the station's summary, stop everything. Returns the summary.
+
+    LaunchError when a child fails (named, with its last words) or the run outlasts timeout_s;
+    KeyboardInterrupt passes through, after every child is stopped."""
+    sup = Supervisor()
+    station = plan.station
+
+    def on_line(line: str) -> None:
+        if progress is not None and line.startswith("{"):
+            with contextlib.suppress(ValueError):
+                progress(json.loads(line))
+
+    station.on_line = on_line
+    tmp = tempfile.TemporaryDirectory(prefix="skein-run-")
+    plant_extra: list[str] = []
+    if plan.plant_config:
+        config = Path(tmp.name) / "plant.toml"
+        config.write_text(plan.plant_config)
+        plant_extra = ["--config", str(config)]
+    try:
+        # The wind service first: lockstep plants wait for its models when the station resets them.
+        sup.start(plan.wind)
+        for p in plan.plants:
+            sup.start(p, plant_extra)
+        sup.start(station)
+        if on_started is not None:
+            on_started(sup.children)
+        deadline = None if timeout_s is None else time.monotonic() + timeout_s
+        assert station.proc is not None
+        while True:
+            bad = sup.failed(ignore=station)  # first: a dead plant also makes the station fail soon after
+            if bad is not None:
+                raise LaunchError(f"{bad.name} {bad.exit_reason()}: {bad.last_words()}")
+            if station.proc.poll() is not None:
+                break
+            if deadline is not None and time.monotonic() > deadline:
+                raise LaunchError(f"the run did not finish within {timeout_s:g} s")
+            time.sleep(POLL_S)
+        if station.proc.returncode != 0:
+            raise LaunchError(f"{station.name} {station.exit_reason()}: {station.last_words()}")
+        for t in station.readers:
+            t.join(5.0)
+        try:
+            return json.loads("\n".join(station.stdout_lines))
+        except ValueError:
+            raise LaunchError(f"{station.name} printed no summary: {station.last_words()}") from None
+    finally:
+        sup.stop_all()
+        tmp.cleanup()
+
+
+@dataclass
+class ProgressBar:
+    """One line on stderr: simulated time, the station's state and the worst formation error now and
+    over the scored window (t >= metrics_from_s, before the landing). On a terminal it redraws in
+    place; elsewhere a line every `every_s` of wall time."""
+
+    duration_s: float
+    metrics_from_s: float = 0.0
+    stream: IO[str] = field(default_factory=lambda: sys.stderr)
+    every_s: float = 2.0
+    width: int = 30
+    worst_m: float = 0.0
+    _last_wall: float = -1e9
+    _shown: bool = False
+
+    def __call__(self, p: dict[str, Any]) -> None:
+        t = float(p.get("t_s", 0.0))
+        err = p.get("worst_error_m")
+        if isinstance(err, int | float) and t >= self.metrics_from_s and p.get("state") != "landing":
+            self.worst_m = max(self.worst_m, float(err))
+        tty = self.stream.isatty()
+        now = time.monotonic()
+        if not tty and now - self._last_wall < self.every_s:
+            return
+        self._last_wall = now
+        frac = min(max(t / self.duration_s, 0.0), 1.0) if self.duration_s > 0 else 1.0
+        n = int(self.width * frac)
+        now_cm = f"{100 * err:6.2f}" if isinstance(err, int | float) else "     -"
+        text = (f"[{'#' * n}{'-' * (self.width - n)}] {t:6.2f}/{self.duration_s:g} s  {p.get('state', ''):<8} "
+                f"worst formation error {now_cm} cm (max {100 * self.worst_m:.2f} cm from {self.metrics_from_s:g} s)")
+        self.stream.write(("\r" + text) if tty else (text + "\n"))
+        self.stream.flush()
+        self._shown = True
+
+    def close(self) -> None:
+        if self._shown and self.stream.isatty():
+            self.stream.write("\n")
+            self.stream.flush()
