@@ -169,6 +169,25 @@ def nominal_accel(meas: np.ndarray, deta: np.ndarray, thrust: float, tau: np.nda
 
 
 @njit(cache=True)
+def apply_wrench(u1: float, tau: np.ndarray, resting: bool, mem: np.ndarray, p: np.ndarray, out: np.ndarray) -> bool:
+    """Prioritised allocation of the demanded wrench, and the bookkeeping every controller shares:
+    the applied wrench and net rotor speed (for the next f_bar and gyroscopic term), the cut flag
+    (anti-windup), and the command in the output row. Returns whether anything was cut."""
+    thrust, tau_a, cut = allocate(u1, tau, p)
+    w = mix(thrust, tau_a, p)
+    om = 0.0
+    for k in range(4):
+        om += SPIN_SIGN[k] * w[k]
+    mem[M_CUT] = 1.0 if cut and not resting else 0.0
+    mem[M_THRUST] = thrust
+    mem[M_TAU:M_TAU + 3] = tau_a
+    mem[M_OMR] = om
+    out[O_THRUST] = thrust
+    out[O_TAU:O_TAU + 3] = tau_a
+    return cut
+
+
+@njit(cache=True)
 def inner_loops(meas: np.ndarray, V_d: np.ndarray, v_base: np.ndarray, a_base: np.ndarray, psi_d: float,
                 dpsi_d: float, estimator: int, mem: np.ndarray, g: np.ndarray, c: np.ndarray, p: np.ndarray,
                 h: float, out: np.ndarray) -> None:
@@ -275,18 +294,7 @@ def inner_loops(meas: np.ndarray, V_d: np.ndarray, v_base: np.ndarray, a_base: n
     tau[1] = iyy * dd[1] - deta[0] * deta[2] * (izz - ixx) - ir * deta[0] * om_r
     tau[2] = izz * dd[2] - deta[0] * deta[1] * (ixx - iyy)
 
-    thrust, tau_a, cut = allocate(u1, tau, p)
-    w = mix(thrust, tau_a, p)
-    om = 0.0
-    for k in range(4):
-        om += SPIN_SIGN[k] * w[k]
-    mem[M_CUT] = 1.0 if cut and not resting else 0.0
-    mem[M_THRUST] = thrust
-    mem[M_TAU:M_TAU + 3] = tau_a
-    mem[M_OMR] = om
-
-    out[O_THRUST] = thrust
-    out[O_TAU:O_TAU + 3] = tau_a
+    cut = apply_wrench(u1, tau, resting, mem, p, out)
     out[O_XI1:O_XI1 + 6] = xi[0:6]
     out[O_XI2:O_XI2 + 6] = xi[6:12]
     out[O_FBAR:O_FBAR + 6] = f_bar

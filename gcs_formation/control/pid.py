@@ -42,14 +42,13 @@ from gcs_formation.control.backstepping import (
     O_REST,
     O_SAT,
     O_SIN_D,
-    O_TAU,
-    O_THRUST,
     O_VD,
     O_XI1,
     O_XI2,
     _clamp,
     _integrate,
     _saturated_before,
+    apply_wrench,
     is_resting,
     nominal_accel,
     position_setpoint,
@@ -73,7 +72,6 @@ from gcs_formation.control.registry import (
 )
 from gcs_formation.formation import euler_rates
 from sitl_plant.params import P_CT, P_G, P_IXX, P_IYY, P_IZZ, P_MASS, P_WMAX
-from sitl_plant.rotors import SPIN_SIGN, allocate, mix
 
 # Memory beyond the backstepping's layout (whose integrator, dV_d-filter and held-input slots it shares).
 M_FVEL = N_MEM_BACKSTEPPING          # derivative filters of the measured velocity (3 x 2)
@@ -266,18 +264,7 @@ def pid_inner_loops(meas: np.ndarray, V_d: np.ndarray, v_base: np.ndarray, a_bas
         mem[M_IRATE + a] = ier
         tau[a] = inertia[a] * (c[C_RATE_P + a] * er + ier - c[C_RATE_D + a] * dw)
 
-    thrust, tau_a, cut = allocate(u1, tau, p)
-    w = mix(thrust, tau_a, p)
-    om = 0.0
-    for k in range(4):
-        om += SPIN_SIGN[k] * w[k]
-    mem[M_CUT] = 1.0 if cut and not resting else 0.0
-    mem[M_THRUST] = thrust
-    mem[M_TAU:M_TAU + 3] = tau_a
-    mem[M_OMR] = om
-
-    out[O_THRUST] = thrust
-    out[O_TAU:O_TAU + 3] = tau_a
+    cut = apply_wrench(u1, tau, resting, mem, p, out)
     out[O_XI1:O_XI1 + 3] = vel
     out[O_XI1 + 3:O_XI1 + 6] = deta
     out[O_XI2:O_XI2 + 6] = 0.0
