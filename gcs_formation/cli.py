@@ -3,6 +3,7 @@
     gcs-formation simulate --scenario paper [--no-estimation] [--controller NAME] [--frame full|yaw] [--json]
                            [--log FILE.mcap]
     gcs-formation fly --scenario paper [--lockstep] [--vehicle SYSID=HOST:PORT ...] [--json] [--log FILE.mcap]
+                      [--signing-key-file SYSID=PATH ...]
                       [--bus] [--run-id RUN] [--zenoh-listen EP] [--zenoh-connect EP] [--zenoh-router EP]
     gcs-formation review FILE.mcap [FILE2.mcap ...] [--json] [--plots DIR] [--csv DIR]
 
@@ -95,6 +96,14 @@ def cmd_fly(args: argparse.Namespace) -> int:
     if missing:
         raise ScenarioError(f"no address for system id {', '.join(map(str, missing))} "
                             "(give vehicles.address in the scenario or --vehicle SYSID=HOST:PORT)")
+    keys: dict[int, bytes] = {}
+    for spec in args.signing_key_file or []:
+        from mavlink_dialect.signing import parse_key_spec
+
+        sysid, key = parse_key_spec(spec, "--signing-key-file")  # KeyFileError: one line, no key in it
+        if sysid not in addresses:
+            raise ScenarioError(f"--signing-key-file: system id {sysid} is not a vehicle of the scenario")
+        keys[sysid] = key
 
     def log(msg: str) -> None:
         if not args.json:
@@ -109,7 +118,7 @@ def cmd_fly(args: argparse.Namespace) -> int:
     with _open_log(args, scenario, "fly") as sink, contextlib.ExitStack() as stack:
         ops = _open_operations(args, scenario, stack)
         spin = {} if args.lockstep_spin is None else {"spin_s": args.lockstep_spin}
-        station = Station(scenario, addresses, log=log, sink=sink, ops=ops, **spin)
+        station = Station(scenario, addresses, log=log, sink=sink, ops=ops, signing_keys=keys, **spin)
         stack.callback(station.close)
         if ops is not None:
             log(f"operator bus: run id {args.run_id!r}")
@@ -178,6 +187,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--lockstep", action="store_true", help="advance the plants one control period per command")
     p.add_argument("--vehicle", action="append", metavar="SYSID=HOST:PORT", help="a vehicle's address")
     p.add_argument("--connect-timeout", type=float, default=5.0, help="seconds to wait for heartbeats")
+    p.add_argument("--signing-key-file", action="append", metavar="SYSID=PATH",
+                   help="MAVLink 2 signing key of a vehicle (repeatable): sign to it, take only its signed telemetry")
     p.add_argument("--bus", action="store_true",
                    help="open the operator bus (Zenoh: status, commands, trajectory and offsets updates) on its "
                         "default endpoint; implied by any --zenoh-* option")
@@ -219,9 +230,11 @@ def main(argv: list[str] | None = None) -> int:
     except Exception as exc:
         from gcs_formation.log import LogError
         from gcs_formation.station import StationError
+        from mavlink_dialect.signing import KeyFileError
         from sitl_plant.zenoh_common import BusConfigError, BusError
 
-        if isinstance(exc, LogError | BusConfigError):  # a log that cannot be read or written, bad bus settings
+        # A log that cannot be read or written, bad bus settings, a bad signing key file.
+        if isinstance(exc, LogError | BusConfigError | KeyFileError):
             print(f"gcs-formation: error: {exc}", file=sys.stderr)
             return 2
 

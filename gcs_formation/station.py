@@ -27,6 +27,7 @@ from gcs_formation.record import DEBUG, ERROR, INFO, WARNING, FlightRecord, Reco
 from gcs_formation.scenario import Scenario, VehicleSpec
 from gcs_formation.trajectory import WaypointTrajectory
 from mavlink_dialect import frames, mavlink
+from mavlink_dialect.signing import LinkSigning
 
 if TYPE_CHECKING:
     from gcs_formation.ops import Operations
@@ -37,6 +38,11 @@ of microseconds to wake on a datagram, which, twice per period, would dominate t
 
 LINK_TIMEOUT_S = 3.0
 """A vehicle whose last heartbeat is older than this (wall) is shown with its link down."""
+LOST_LINK_S = 1.0
+"""Real time: a vehicle with no telemetry frame for longer than this (wall) has lost its link. It is
+reported once, is sent nothing more, and the rest of the formation flies on (see `Station.fly`)."""
+LEADER_HOLD_S = 2.0
+"""Real time, the leader lost: the followers hold formation on its last position this long, then land."""
 PROGRESS_EVERY = 50
 """Control periods between two progress reports (0.1 s of simulated time at 500 Hz)."""
 _MODES = {mavlink.MAV_STATE_STANDBY: "standby", mavlink.MAV_STATE_ACTIVE: "active",
@@ -69,11 +75,17 @@ class VehicleLink:
 
     sysid: int
     address: tuple[str, int]
+    signing_key: bytes | None = field(default=None, repr=False)
+    """The vehicle's MAVLink 2 signing key, if it signs: then all we send is signed and only telemetry
+    signed with this key is taken."""
     sock: socket.socket = field(init=False)
+    signing: LinkSigning | None = field(default=None, init=False, repr=False)
     mav: object = field(init=False)
     frame: Frame | None = None
     frames: dict[int, Frame] = field(default_factory=dict)
     heartbeat_wall: float = 0.0
+    frame_wall: float = 0.0
+    """Wall (monotonic) time of the last complete telemetry frame."""
     armed: bool = False
     system_status: int = 0
     params: dict[str, float] = field(default_factory=dict)
@@ -93,6 +105,9 @@ class VehicleLink:
         self.sock.setblocking(False)
         self.mav = mavlink.MAVLink(None, srcSystem=GCS_SYSID, srcComponent=GCS_COMPID)
         self.mav.robust_parsing = True
+        if self.signing_key is not None:
+            self.signing = LinkSigning(self.signing_key)
+            self.signing.attach(self.mav)
 
     def close(self) -> None:
         self.sock.close()
@@ -117,6 +132,9 @@ class VehicleLink:
             except Exception:
                 continue
             for m in msgs:
+                # Signing on: unsigned and forged frames come back as BAD_DATA, unknown ids unverified.
+                if self.signing is not None and not m.get_signed():
+                    continue
                 if m.get_srcSystem() == self.sysid:
                     self._handle(m)
 
@@ -156,6 +174,7 @@ class VehicleLink:
         acc[3:6] = frames.euler_rates_ned_to_enu(gt.euler_accel)
         f = Frame(gt.time_usec, meas, acc, frames.ned_to_enu(gt.wind_ned), bool(gt.on_ground))
         self.frame = f
+        self.frame_wall = time.monotonic()
         self.frames[f.time_usec] = f
         if len(self.frames) > 64:  # only the newest periods matter for the handshake
             for key in sorted(self.frames)[:-32]:
@@ -215,7 +234,8 @@ class Station:
 
     def __init__(self, scenario: Scenario, addresses: dict[int, tuple[str, int]],
                  log: Callable[[str], None] = lambda s: None, sink: StepSink | None = None,
-                 ops: Operations | None = None, spin_s: float = SPIN_S) -> None:
+                 ops: Operations | None = None, spin_s: float = SPIN_S,
+                 signing_keys: dict[int, bytes] | None = None) -> None:
         self.scenario = scenario
         self.spin_s = spin_s
         """Lockstep: how long to poll without blocking before sleeping (SPIN_S; 0 when the processes
@@ -233,7 +253,11 @@ class Station:
         self.state = "connecting"
         """What the station is doing, as its status says: connecting, configuring, arming, flying,
         holding, landing, disarming, landed."""
-        self.links = [VehicleLink(v.sysid, addresses[v.sysid]) for v in scenario.vehicles]
+        keys = signing_keys or {}
+        self.links = [VehicleLink(v.sysid, addresses[v.sysid], keys.get(v.sysid)) for v in scenario.vehicles]
+        self.lost: set[int] = set()
+        """Real-time flight: the system ids whose link was lost (no frame for LOST_LINK_S); never reset
+        within a flight (reconnecting is not built)."""
 
     def note(self, text: str, level: int = INFO, rec: Recorder | None = None, echo: bool = True) -> None:
         """An event: to the record (which passes it on to the sink) or else the sink, and, if `echo`,
@@ -255,7 +279,9 @@ class Station:
             link.poll()
 
     def _wait(self, done: Callable[[VehicleLink], bool], timeout_s: float, what: str,
-              retry: Callable[[VehicleLink], None] | None = None, retry_s: float = 0.25) -> None:
+              retry: Callable[[VehicleLink], None] | None = None, retry_s: float = 0.25,
+              links: list[VehicleLink] | None = None) -> None:
+        links = self.links if links is None else links
         deadline = time.monotonic() + timeout_s
         next_retry = 0.0
         while True:
@@ -263,7 +289,7 @@ class Station:
                 self.ops.idle(self.state)
                 if self.ops.status_due():
                     self.ops.publish(self.status())
-            pending = [lk for lk in self.links if not done(lk)]
+            pending = [lk for lk in links if not done(lk)]
             if not pending:
                 return
             now = time.monotonic()
@@ -312,26 +338,30 @@ class Station:
         self._wait(lambda lk: bool(lk.frames), timeout_s, "waiting for the first frames after the reset")
         self.note(f"parameters set and confirmed; simulation reset (seed {self.scenario.seed})", echo=False)
 
-    def _command_all(self, command: int, timeout_s: float, what: str, *params: float) -> None:
-        for link in self.links:
+    def _command_all(self, command: int, timeout_s: float, what: str, *params: float,
+                     links: list[VehicleLink] | None = None) -> None:
+        links = self.links if links is None else links
+        for link in links:
             link.command_long(command, *params)
-        attempts = dict.fromkeys((lk.sysid for lk in self.links), 0)
+        attempts = dict.fromkeys((lk.sysid for lk in links), 0)
 
         def retry(lk: VehicleLink) -> None:
             if attempts[lk.sysid] > 0:  # the first call of _wait's retry comes at once: not a retransmission
                 lk.command_long(command, *params, confirmation=attempts[lk.sysid])
             attempts[lk.sysid] += 1
 
-        self._wait(lambda lk: command in lk.acks, timeout_s, what, retry=retry, retry_s=0.5)
-        refused = [lk.sysid for lk in self.links if lk.acks[command] != mavlink.MAV_RESULT_ACCEPTED]
+        self._wait(lambda lk: command in lk.acks, timeout_s, what, retry=retry, retry_s=0.5, links=links)
+        refused = [lk.sysid for lk in links if lk.acks[command] != mavlink.MAV_RESULT_ACCEPTED]
         if refused:
             raise StationError(f"{what}: refused by system id {', '.join(map(str, refused))}")
 
     def arm(self, arm: bool = True, timeout_s: float = 5.0) -> None:
+        """Arm or disarm every vehicle whose link is not lost."""
         self.state = "arming" if arm else "disarming"
+        live = [lk for lk in self.links if lk.sysid not in self.lost]
         self._command_all(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, timeout_s, "arming" if arm else "disarming",
-                          1.0 if arm else 0.0)
-        for lk in self.links:  # accepted by every vehicle: known now, before their next heartbeat says so
+                          1.0 if arm else 0.0, links=live)
+        for lk in live:  # accepted by every vehicle: known now, before their next heartbeat says so
             lk.armed = arm
         self.note("armed" if arm else "disarmed", echo=False)
 
@@ -364,7 +394,13 @@ class Station:
             progress: Callable[[dict[str, Any]], None] | None = None, frame_timeout_s: float = 3.0) -> FlightRecord:
         """Fly the scenario, then land every vehicle and disarm. Returns the record of the scenario part
         (up to the operator's `land` when it comes first). `progress` gets {t_s, state, worst_error_m}
-        every PROGRESS_EVERY periods."""
+        every PROGRESS_EVERY periods.
+
+        In real time a vehicle silent for LOST_LINK_S is lost: reported once ("lost link: system id N"),
+        sent nothing more, kept in the controller with its last measurement, left out of the landing and
+        the disarm. If it is the leader, its last position (at rest, level) becomes the formation's
+        reference: the followers hold formation on it for LEADER_HOLD_S, then land under it. Only when
+        every vehicle is lost does the flight fail. In lockstep a silent vehicle still ends the flight."""
         sc = self.scenario
         n_ctrl = round(duration_s / sc.control_period_s)
         end_k = n_ctrl
@@ -379,6 +415,11 @@ class Station:
         rec_wall: float | None = None
         land_s = round(30.0 / sc.control_period_s)
         self.state = "flying"
+        self.lost = set()
+        reported: set[int] = set()
+        lead_sysid = self.links[controller.leader].sysid
+        frozen_lead: np.ndarray | None = None
+        """The leader lost: its last measured state, at rest, is the followers' formation reference."""
         self._rec = rec
         ops = self.ops
         frames_it = step(frame_timeout_s, t0)
@@ -393,6 +434,24 @@ class Station:
             self.t_s = t_s
             self._vehicle_events(rec, status)
             meas = np.stack([f.meas for f in frames_k])
+            for sysid in sorted(self.lost - reported):
+                reported.add(sysid)
+                self.note(f"lost link: system id {sysid}", ERROR, rec)
+                if sysid == lead_sysid:
+                    frozen_lead = meas[controller.leader].copy()
+                    frozen_lead[3:6] = 0.0  # at rest, level, on its last position and yaw
+                    frozen_lead[6:8] = 0.0
+                    frozen_lead[9:12] = 0.0
+                    hold_k = k + round(LEADER_HOLD_S / sc.control_period_s)
+                    if hold_k < end_k:
+                        end_k = hold_k
+                    self.note(f"leader lost: followers hold formation for {LEADER_HOLD_S:g} s, then land",
+                              WARNING, rec)
+            if frozen_lead is not None:
+                meas[controller.leader] = frozen_lead
+                if landing is not None:  # a virtual leader on the landing path leads the followers down
+                    p, v, _ = landing.sample_acc(t_s)
+                    meas[controller.leader, 0:3], meas[controller.leader, 3:6] = p, v
             if ops is not None:
                 ops.service(controller, t_s, landing is not None)
                 if ops.land_requested and landing is None and end_k > k:
@@ -403,11 +462,14 @@ class Station:
                 landing = self._landing_path(controller, meas, t_s, rec)
                 self.state = "landing"
             out = controller.update(t_s, meas)
-            if k > end_k + 1 and (all(f.on_ground for f in frames_k) or k > end_k + land_s):
+            if k > end_k + 1 and (all(f.on_ground for lk, f in zip(self.links, frames_k, strict=True)
+                                      if lk.sysid not in self.lost) or k > end_k + land_s):
                 break
             if k == end_k + 1:
                 rec_wall = time.monotonic() - t0
             for link, f, row in zip(self.links, frames_k, out, strict=True):
+                if link.sysid in self.lost:
+                    continue  # nothing to a lost vehicle: its own failsafe has it
                 if landing is not None and f.meas[2] < 0.05:
                     link.wrench(f.time_usec, 0.0, np.zeros(3))  # touch-down: stop the rotors
                     if link.sysid not in stopped:
@@ -506,9 +568,15 @@ class Station:
                 self._poll(target - now)
             for link in self.links:
                 link.poll()
-            lost = [lk for lk in self.links if lk.frame is None or now - lk.heartbeat_wall > max(timeout_s, 1.5)]
-            if lost:
-                ids = ", ".join(str(lk.sysid) for lk in lost)
+            if any(lk.frame is None for lk in self.links):
+                ids = ", ".join(str(lk.sysid) for lk in self.links if lk.frame is None)
+                raise StationError(f"lost link: no telemetry from system id {ids}")
+            now = time.monotonic()
+            for lk in self.links:
+                if lk.sysid not in self.lost and now - lk.frame_wall > LOST_LINK_S:
+                    self.lost.add(lk.sysid)  # reported by `fly`, stamped with this period's time
+            if len(self.lost) == len(self.links):
+                ids = ", ".join(str(lk.sysid) for lk in self.links)
                 raise StationError(f"lost link: system id {ids} silent")
             yield k, k * h, [lk.frame for lk in self.links]
             k += 1
