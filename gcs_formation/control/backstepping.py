@@ -169,6 +169,16 @@ def nominal_accel(meas: np.ndarray, deta: np.ndarray, thrust: float, tau: np.nda
 
 
 @njit(cache=True)
+def limit_horizontal(a: np.ndarray, a_max: float) -> bool:
+    """Scale the horizontal part of a down to the norm a_max, in place; True when it was limited."""
+    a_h = math.sqrt(a[0] ** 2 + a[1] ** 2)
+    if a_h > a_max:
+        a[0:2] *= a_max / a_h
+        return True
+    return False
+
+
+@njit(cache=True)
 def apply_wrench(u1: float, tau: np.ndarray, resting: bool, mem: np.ndarray, p: np.ndarray, out: np.ndarray) -> bool:
     """Prioritised allocation of the demanded wrench, and the bookkeeping every controller shares:
     the applied wrench and net rotor speed (for the next f_bar and gyroscopic term), the cut flag
@@ -245,10 +255,7 @@ def inner_loops(meas: np.ndarray, V_d: np.ndarray, v_base: np.ndarray, a_base: n
     m = p[P_MASS]
     full = 4.0 * p[P_CT] * p[P_WMAX] ** 2
     # The manoeuvre's horizontal acceleration is limited; the disturbance compensation is not.
-    a_h = math.sqrt(a_d[0] ** 2 + a_d[1] ** 2)
-    acc_sat = a_h > g[G_AMAX]
-    if acc_sat:
-        a_d[0:2] *= g[G_AMAX] / a_h
+    acc_sat = limit_horizontal(a_d, g[G_AMAX])
     a_d -= dhat[0:3]
     fx, fy = a_d[0], a_d[1]
     fz = max(a_d[2] + grav, g[G_FZMIN] * grav)

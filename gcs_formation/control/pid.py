@@ -50,6 +50,7 @@ from gcs_formation.control.backstepping import (
     _saturated_before,
     apply_wrench,
     is_resting,
+    limit_horizontal,
     nominal_accel,
     position_setpoint,
 )
@@ -229,10 +230,7 @@ def pid_inner_loops(meas: np.ndarray, V_d: np.ndarray, v_base: np.ndarray, a_bas
     # Thrust vector: body z along a_sp + g, tilt limited; collective thrust with vertical priority.
     m = p[P_MASS]
     full = 4.0 * p[P_CT] * p[P_WMAX] ** 2
-    a_h = math.sqrt(acc[0] ** 2 + acc[1] ** 2)
-    acc_sat = a_h > g[G_AMAX]
-    if acc_sat:
-        acc[0:2] *= g[G_AMAX] / a_h
+    acc_sat = limit_horizontal(acc, g[G_AMAX])
     fz = max(acc[2] + grav, g[G_FZMIN] * grav)
     bz = np.array([acc[0], acc[1], fz])
     bz /= math.sqrt(bz[0] ** 2 + bz[1] ** 2 + bz[2] ** 2)
