@@ -118,9 +118,16 @@ class Gcs:
         raise AssertionError(f"no {mtype} matching within {timeout} s")
 
     def command(self, cmd: int, *params: float, target: int | None = None) -> Msg:
+        """Send a COMMAND_LONG and return its ACK, sending it again every 2 s (as a ground station does):
+        right after a fuzz storm or a flood the plant's socket buffer may be full, and UDP drops."""
         p = [*params, *[0.0] * (7 - len(params))]
-        self.send(mavlink.MAVLink_command_long_message(self.target if target is None else target, 1, cmd, 0, *p))
-        return self.wait("COMMAND_ACK", lambda m: m.command == cmd)
+        for _ in range(5):
+            self.send(mavlink.MAVLink_command_long_message(self.target if target is None else target, 1, cmd, 0, *p))
+            try:
+                return self.wait("COMMAND_ACK", lambda m: m.command == cmd, timeout=2.0)
+            except AssertionError:
+                continue
+        raise AssertionError(f"no COMMAND_ACK for command {cmd} after 5 tries")
 
     def arm(self, on: bool = True) -> int:
         return self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0 if on else 0.0).result
