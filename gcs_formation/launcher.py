@@ -161,7 +161,7 @@ def plan_run(scenario_arg: str, scenario: Scenario, *, lockstep: bool = True, es
     plants = []
     for start in range(0, len(sysids), vehicles_per_plant):
         group = sysids[start:start + vehicles_per_plant]
-        args = [py, "-m", "sitl_plant.cli", "--listen", f"127.0.0.1:{addresses[group[0]][1]}",
+        args = [py, "-m", "sitl_plant.cli", "--exit-with-parent", "--listen", f"127.0.0.1:{addresses[group[0]][1]}",
                 "--sysid", str(group[0]), "--physics-dt", repr(scenario.physics_dt_s),
                 "--control-period", repr(scenario.control_period_s), *plant_bus]
         for sysid in group[1:]:

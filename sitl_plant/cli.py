@@ -14,9 +14,12 @@ stderr naming the key, exit code 2. Keys are never printed: a key id (a hash) na
 from __future__ import annotations
 
 import argparse
+import os
 import signal
 import sys
 import threading
+import time
+from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
 from typing import Any, NoReturn
@@ -74,6 +77,8 @@ def _parser() -> _Parser:
                    help=f"fault injection for tests: drop each datagram received and sent with probability P "
                         f"(0..{MAX_LOSS_RATE:g}, default 0)")
     p.add_argument("--loss-seed", type=int, metavar="N", help="seed of --loss-rate's generators (default 0)")
+    p.add_argument("--exit-with-parent", action="store_true",
+                   help="exit when the process that started this one dies (for supervisors such as `run`)")
     add_zenoh_arguments(p)  # with any endpoint given, the vehicles fly the wind broadcast of --run-id
     return p
 
@@ -191,6 +196,8 @@ def main(argv: list[str] | None = None) -> int:
             wind.close()
         return 2
     stop = threading.Event()
+    if args.exit_with_parent:
+        threading.Thread(target=_exit_with_parent, args=(os.getppid(),), daemon=True).start()
 
     def _stop(signum: int, frame: object) -> None:
         stop.set()
@@ -211,10 +218,34 @@ def main(argv: list[str] | None = None) -> int:
         server.run(stop)
     finally:
         server.close()
-        if wind is not None:
-            wind.close()
+        if wind is not None and not _close_within(wind.close, CLOSE_TIMEOUT_S):
+            # A Zenoh session whose peers died can hang in close: a stopped plant must still exit.
+            print("sitl-plant: stopped (Zenoh session did not close)", file=sys.stderr, flush=True)
+            os._exit(0)
     print("sitl-plant: stopped", flush=True)
     return 0
+
+
+CLOSE_TIMEOUT_S = 2.0
+PARENT_GRACE_S = 2.0
+
+
+def _exit_with_parent(parent: int) -> None:
+    """Exit, at the latest PARENT_GRACE_S after the parent died. The supervisor's death signal asks
+    for a clean stop first; this is the backstop when a native call (a Zenoh session whose peers
+    died with the parent) keeps the main thread from ever running the signal handler."""
+    while os.getppid() == parent:
+        time.sleep(0.25)
+    time.sleep(PARENT_GRACE_S)
+    os._exit(0)
+
+
+def _close_within(close: Callable[[], None], timeout_s: float) -> bool:
+    """Run close() in a daemon thread; whether it finished within timeout_s."""
+    t = threading.Thread(target=close, daemon=True)
+    t.start()
+    t.join(timeout_s)
+    return not t.is_alive()
 
 
 if __name__ == "__main__":
