@@ -24,12 +24,18 @@ import time
 from typing import Any
 
 from gcs_formation.control.registry import DEFAULT_CONTROLLER, resolve_controller
-from gcs_formation.scenario import Scenario, ScenarioError, _parse_address, load_scenario
+from gcs_formation.scenario import (
+    Scenario,
+    ScenarioError,
+    _parse_address,
+    add_formation_arguments,
+    load_with_formation,
+)
 from sitl_plant.zenoh_common import add_zenoh_arguments
 
 
 def _load(args: argparse.Namespace) -> Scenario:
-    scenario = load_scenario(args.scenario)
+    scenario = load_with_formation(args)
     if args.frame:
         scenario = scenario.with_frame(args.frame)
     if getattr(args, "controller", None):  # the hook of cli_study: every path flies scenario.controller
@@ -178,6 +184,7 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--duration", type=float, help="override the scenario's duration (s)")
         p.add_argument("--json", action="store_true", help="print one JSON summary object on stdout")
         p.add_argument("--log", metavar="FILE.mcap", help="write the run, as it goes, into an MCAP log")
+        add_formation_arguments(p)
 
     p = sub.add_parser("simulate", help="plant and controller in one process, as fast as possible")
     common(p)

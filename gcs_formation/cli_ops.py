@@ -60,6 +60,7 @@ def _err(cmd: str, msg: str) -> None:
 def cmd_run(args: argparse.Namespace) -> int:
     from gcs_formation.cli import _load, _print_summary
     from gcs_formation.launcher import LaunchError, ProgressBar, default_log_path, plan_run, run
+    from gcs_formation.scenario import formation_arguments
     from sitl_plant.zenoh_common import check_run_id, zenoh_config
 
     scenario = _load(args)  # validated here, once: the children load the same file
@@ -77,7 +78,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     lockstep = not args.realtime
     plan = plan_run(args.scenario, scenario, lockstep=lockstep, estimation=not args.no_estimation, log=log,
                     frame=args.frame, duration_s=args.duration, vehicles_per_plant=args.vehicles_per_plant or 1,
-                    router=args.zenoh_router, station_listen=args.zenoh_listen, run_id=args.run_id)
+                    router=args.zenoh_router, station_listen=args.zenoh_listen, run_id=args.run_id,
+                    scenario_options=formation_arguments(args))
     duration = scenario.duration_s if args.duration is None else args.duration
     bar = None if args.json else ProgressBar(duration, scenario.metrics_from_s)
 

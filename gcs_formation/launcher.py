@@ -139,9 +139,11 @@ class RunPlan:
 def plan_run(scenario_arg: str, scenario: Scenario, *, lockstep: bool = True, estimation: bool = True,
              log: str | Path | None = None, frame: str | None = None, duration_s: float | None = None,
              vehicles_per_plant: int = 1, router: str | None = None, station_listen: str | None = None,
-             run_id: str = DEFAULT_RUN_ID, connect_timeout_s: float = 60.0, cores: int | None = None) -> RunPlan:
+             run_id: str = DEFAULT_RUN_ID, connect_timeout_s: float = 60.0, cores: int | None = None,
+             scenario_options: Sequence[str] = ()) -> RunPlan:
     """Ports, processes and their command lines for one run of `scenario` (`scenario_arg`: the name or
-    path the children load it from; `cores`: os.cpu_count() unless given)."""
+    path the children load it from, with `scenario_options`, e.g. a generated formation; `cores`:
+    os.cpu_count() unless given)."""
     if vehicles_per_plant < 1:
         raise ValueError(f"vehicles per plant must be >= 1, got {vehicles_per_plant}")
     py = sys.executable
@@ -170,9 +172,10 @@ def plan_run(scenario_arg: str, scenario: Scenario, *, lockstep: bool = True, es
             args.append("--lockstep")
         ids = ", ".join(map(str, group))
         plants.append(Child(f"plant (system id{'s' if len(group) > 1 else ''} {ids})", args))
-    wind = Child("wind service", [py, "-m", "gcs_formation.cli", "wind", "--scenario", scenario_arg, *wind_bus])
-    station = [py, "-m", "gcs_formation.cli", "fly", "--scenario", scenario_arg, "--json", "--progress",
-               "--connect-timeout", repr(connect_timeout_s), *station_bus]
+    wind = Child("wind service", [py, "-m", "gcs_formation.cli", "wind", "--scenario", scenario_arg,
+                                  *scenario_options, *wind_bus])
+    station = [py, "-m", "gcs_formation.cli", "fly", "--scenario", scenario_arg, *scenario_options, "--json",
+               "--progress", "--connect-timeout", repr(connect_timeout_s), *station_bus]
     if lockstep:
         station.append("--lockstep")
     if not estimation:

@@ -7,6 +7,7 @@ silently falls back to a default. The schema is documented in the README and in 
 
 from __future__ import annotations
 
+import argparse
 import math
 import tomllib
 from dataclasses import dataclass, field, fields, replace
@@ -22,6 +23,7 @@ from gcs_formation.control.registry import (
     UnknownControllerError,
     get_controller,
 )
+from gcs_formation.shapes import SHAPES, ShapeError, formation_offsets
 from gcs_formation.trajectory import WaypointTrajectory
 from sitl_plant.params import InitialState, VehicleParams
 from sitl_plant.wind import WindParams
@@ -93,6 +95,32 @@ class Scenario:
         if frame not in ("full", "yaw"):
             raise ScenarioError(f"frame: must be 'full' or 'yaw', got {frame!r}")
         return replace(self, frame=frame)
+
+    def with_followers(self, n: int, shape: str = "grid", spacing_m: float = 1.0) -> Scenario:
+        """The same scenario with its followers replaced by `n` generated ones in `shape` (shapes.py),
+        `spacing_m` apart. Each is a copy of the scenario's first follower (true and nominal parameters,
+        wind, gains; the leader's if it has none) with its own system id, its slot as L_d, and a start
+        on the ground under its slot at the leader's start (formation frame = the leader's start yaw)."""
+        try:
+            offsets = formation_offsets(shape, n, spacing_m)
+        except ShapeError as exc:
+            raise ScenarioError(str(exc)) from None
+        lead = self.vehicles[self.leader_index]
+        template = next((v for v in self.vehicles if v.role == "follower"), None)
+        if template is None:
+            template = replace(lead, role="follower", gains=Gains())
+        ids = [s for s in range(1, 255) if s != lead.sysid][:n]
+        c, s = math.cos(lead.initial.yaw_rad), math.sin(lead.initial.yaw_rad)
+        p0 = lead.initial.pos_enu_m
+        followers = []
+        for sysid, off in zip(ids, offsets, strict=True):
+            # P_F = P_L - R(yaw) L_d, on the template's ground height.
+            pos = (p0[0] - (c * off[0] - s * off[1]), p0[1] - (s * off[0] + c * off[1]), template.initial.pos_enu_m[2])
+            followers.append(replace(template, sysid=sysid, address=None,
+                                     initial=replace(template.initial, pos_enu_m=tuple(float(x) for x in pos),
+                                                     yaw_rad=lead.initial.yaw_rad),
+                                     offsets=WaypointTrajectory.constant(tuple(float(x) for x in off))))
+        return replace(self, name=f"{self.name}-{shape}{n}", vehicles=(replace(lead, address=None), *followers))
 
     def with_controller(self, name: str) -> Scenario:
         try:
@@ -310,6 +338,29 @@ def parse_scenario(text: str, name: str = "scenario") -> Scenario:
         assembly_s=_number(doc.get("assembly_s", 0.0), "assembly_s", lo=0.0, hi=600.0), source=text,
         controller=controller, pid=_dataclass_overrides(PidGains, PidGains(), doc.get("pid", {}), "pid"),
         eso=_dataclass_overrides(EsoGains, EsoGains(), doc.get("eso", {}), "eso"))
+
+
+def add_formation_arguments(p: argparse.ArgumentParser) -> None:
+    """`--followers N --shape S --spacing M`: a generated formation (`Scenario.with_followers`) for
+    any scenario; `run` passes them on to every child that loads the scenario."""
+    p.add_argument("--followers", type=int, metavar="N", help="replace the followers by N generated ones")
+    p.add_argument("--shape", choices=SHAPES, default="grid", help="shape of the generated formation (grid)")
+    p.add_argument("--spacing", type=float, default=1.0, metavar="M", help="generated formation: spacing (m)")
+
+
+def formation_arguments(args: argparse.Namespace) -> list[str]:
+    """The command-line options that give the same generated formation to a child process."""
+    if getattr(args, "followers", None) is None:
+        return []
+    return ["--followers", str(args.followers), "--shape", args.shape, "--spacing", repr(args.spacing)]
+
+
+def load_with_formation(args: argparse.Namespace) -> Scenario:
+    """`args.scenario`, with the generated formation of `add_formation_arguments` applied."""
+    scenario = load_scenario(args.scenario)
+    if getattr(args, "followers", None) is not None:
+        scenario = scenario.with_followers(args.followers, args.shape, args.spacing)
+    return scenario
 
 
 def load_scenario(name_or_path: str) -> Scenario:

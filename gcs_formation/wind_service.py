@@ -18,7 +18,7 @@ from collections.abc import Callable, Sequence
 
 import zenoh
 
-from gcs_formation.scenario import Scenario, ScenarioError, load_scenario
+from gcs_formation.scenario import Scenario, ScenarioError, add_formation_arguments, load_with_formation
 from sitl_plant.zenoh_common import (
     WIND_ENDPOINT,
     BusError,
@@ -88,6 +88,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scenario", default="paper", help="built-in name or TOML path (default paper)")
     p.add_argument("--rate-hz", type=float, default=2.0, help="re-publication rate (default 2)")
     p.add_argument("--from-t", type=float, default=0.0, help="simulated time from which the models apply")
+    add_formation_arguments(p)
     add_zenoh_arguments(p)
 
 
@@ -104,7 +105,7 @@ def serve(args: argparse.Namespace) -> int:
         for sig in (signal.SIGTERM, signal.SIGINT):
             signal.signal(sig, lambda *_: stop.set())
     try:
-        scenario = load_scenario(args.scenario)
+        scenario = load_with_formation(args)
         if not args.from_t >= 0.0:
             raise ScenarioError(f"--from-t: must be >= 0, got {args.from_t}")
         cfg = config_from_args(args, listen=[WIND_ENDPOINT])
