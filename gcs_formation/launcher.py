@@ -55,9 +55,19 @@ class LaunchError(RuntimeError):
 
 
 def free_port(kind: int = socket.SOCK_DGRAM) -> int:
-    with socket.socket(socket.AF_INET, kind) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+    return free_ports(1, kind)[0]
+
+
+def free_ports(n: int, kind: int = socket.SOCK_DGRAM) -> list[int]:
+    """n distinct free ports of 127.0.0.1: all held open while they are picked, so that the kernel
+    cannot hand out the same one twice."""
+    with contextlib.ExitStack() as stack:
+        ports = []
+        for _ in range(n):
+            s = stack.enter_context(socket.socket(socket.AF_INET, kind))
+            s.bind(("127.0.0.1", 0))
+            ports.append(s.getsockname()[1])
+        return ports
 
 
 def port_free(port: int, kind: int = socket.SOCK_STREAM) -> bool:
@@ -158,7 +168,8 @@ def plan_run(scenario_arg: str, scenario: Scenario, *, lockstep: bool = True, es
         wind_bus = ["--zenoh-listen", wind_ep, "--run-id", run_id]
         plant_bus = ["--zenoh-connect", wind_ep, "--run-id", run_id]
         station_bus = ["--zenoh-listen", station_ep, "--zenoh-connect", wind_ep, "--run-id", run_id]
-    addresses = {v.sysid: ("127.0.0.1", free_port()) for v in scenario.vehicles}
+    ports = free_ports(len(scenario.vehicles))
+    addresses = {v.sysid: ("127.0.0.1", port) for v, port in zip(scenario.vehicles, ports, strict=True)}
     sysids = [v.sysid for v in scenario.vehicles]
     plants = []
     for start in range(0, len(sysids), vehicles_per_plant):
