@@ -1,0 +1,500 @@
+"""A batch MAVLink 2 codec for the few hot messages, byte-identical to pymavlink, 10-100x faster.
+
+pymavlink packs a message in a few microseconds and parses one in about eight: at a hundred vehicles
+and 100 Hz that is most of a core. Here whole fleets are packed and parsed per call: payloads are
+numpy structured arrays in wire order (one record per vehicle), and the byte loops (CRC-16/MCRF4XX
+with crc_extra, headers, MAVLink 2 trailing-zero truncation, frame scanning) are numba kernels.
+
+Single source of truth: every layout (msg id, crc_extra, wire-order fields and types, array lengths,
+payload length with extensions) is read at run time from the mavgen-generated pymavlink classes
+(``mavlink_dialect.generated.skein``), so a change to ``skein.xml`` plus regeneration is all a message
+needs; nothing is written per message here.
+
+    from mavlink_dialect import fastcodec as fc, mavlink
+    ATT = fc.MessageLayout.of(mavlink.MAVLink_attitude_message)
+    att = ATT.records(n); att["roll"] = ...                       # fill, one row per vehicle
+    buf, off = fc.pack_frames([(ATT, att), (LPN, lpn)], seq, sysid, compid)
+    for i in range(n): sock.sendto(memoryview(buf)[off[i]:off[i + 1]], addr[i])
+
+    index = fc.scan(datagrams, known, offsets)                    # offsets: datagram bounds
+    att = fc.extract(datagrams, index, index.rows(ATT.msgid), ATT)
+    rest = ~index.ok                                              # route to pymavlink / count
+
+Limits: only unsigned MAVLink 2 frames are packed (signed links keep packing with pymavlink and
+`mavlink_dialect.signing`); `scan` reports signed frames (``signed``, signature included in
+``length``) but never verifies signatures, so a caller on a signed link must verify each frame.
+MAVLink 1 frames are recognised and stepped over, but left to pymavlink.
+
+Numba compiles each kernel on its first call (seconds) and caches it on disk (``cache=True``);
+importing this module compiles nothing. Call `warm_up` before a real-time loop.
+"""
+
+from __future__ import annotations
+
+import functools
+import re
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+from enum import IntEnum
+
+import numpy as np
+from numba import njit
+from numpy.typing import ArrayLike
+
+__all__ = ["FrameIndex", "FrameStatus", "KnownMessages", "MessageLayout", "extract", "pack_frames", "scan",
+           "warm_up"]
+
+MAGIC_V2 = 0xFD
+MAGIC_V1 = 0xFE
+HEADER_V2 = 10
+HEADER_V1 = 6
+SIGNATURE_LEN = 13
+MAX_FAILURES = 32
+"""Failed frame starts tried per datagram before the rest of it is skipped (as `sitl_plant.link`)."""
+
+
+class FrameStatus(IntEnum):
+    """What `scan` made of a stretch of bytes. pymavlink decodes OK, MAVLINK1 and UNKNOWN_ID rows (the
+    last as ``MAVLink_unknown``) and refuses the others."""
+
+    OK = 0
+    """A complete MAVLink 2 frame of a known id, CRC (with crc_extra) good; maybe signed (not verified)."""
+    MAVLINK1 = 1
+    """A complete MAVLink 1 frame pymavlink would decode (known id and good CRC, or an unknown id)."""
+    UNKNOWN_ID = 2
+    """A complete MAVLink 2 frame whose id is not in the `KnownMessages` (CRC not checkable)."""
+    BAD_CRC = 3
+    BAD_FLAGS = 4
+    """MAVLink 2 incompatibility flags other than signing: pymavlink refuses them."""
+    TRUNCATED = 5
+    """The frame runs past its datagram (``length`` is what is there)."""
+    GARBAGE = 6
+    """Bytes up to the next 0xFD/0xFE."""
+    SKIPPED = 7
+    """The rest of a datagram after MAX_FAILURES failed frame starts (hostile input): not scanned."""
+
+
+# Plain ints for the kernels (numba freezes globals at compile time).
+_OK, _V1, _UNKNOWN, _BAD_CRC, _BAD_FLAGS, _TRUNCATED, _GARBAGE, _SKIPPED = (int(s) for s in FrameStatus)
+
+# --- layouts, from the generated module ----------------------------------------------------------
+
+_NUMPY_OF_CODE = {"B": "u1", "b": "i1", "H": "<u2", "h": "<i2", "I": "<u4", "i": "<i4", "Q": "<u8", "q": "<i8",
+                  "f": "<f4", "d": "<f8"}
+_CODE_OF_TYPE = {"uint8_t": "B", "int8_t": "b", "uint16_t": "H", "int16_t": "h", "uint32_t": "I", "int32_t": "i",
+                 "uint64_t": "Q", "int64_t": "q", "float": "f", "double": "d"}
+_TOKEN = re.compile(r"(\d*)([a-zA-Z])")
+
+
+def _wire_dtype(msg_class: type) -> np.dtype:
+    """The payload's structured dtype, from the class's struct format (the wire layout pymavlink packs),
+    checked field by field against its names, C types and array lengths."""
+    fmt: str = msg_class.unpacker.format
+    names: list[str] = msg_class.ordered_fieldnames
+    ctype = dict(zip(msg_class.fieldnames, msg_class.fieldtypes, strict=True))
+    tokens = _TOKEN.findall(fmt[1:])
+    if fmt[0] != "<" or "".join(c + k for c, k in tokens) != fmt[1:] or len(tokens) != len(names):
+        raise ValueError(f"{msg_class.msgname}: unexpected struct format {fmt!r}")
+    fields: list[tuple] = []
+    for name, (count, code), alen in zip(names, tokens, msg_class.array_lengths, strict=True):
+        n = int(count) if count else 0
+        t = ctype[name]
+        if code in "sc":  # char[n] packs as one 'ns' bytes field, a lone char as 'c'
+            ok = t == "char" and n == alen
+            fields.append((name, f"S{max(n, 1)}"))
+        else:
+            ok = _CODE_OF_TYPE.get(t) == code and n == alen
+            fields.append((name, _NUMPY_OF_CODE[code], (n,)) if n else (name, _NUMPY_OF_CODE[code]))
+        if not ok:
+            raise ValueError(f"{msg_class.msgname}.{name}: format {count}{code} disagrees with {t}[{alen}]")
+    dtype = np.dtype(fields)  # packed: no alignment padding, as on the wire
+    if dtype.itemsize != msg_class.unpacker.size or dtype.itemsize > 255:
+        raise ValueError(f"{msg_class.msgname}: payload of {dtype.itemsize} bytes, struct says "
+                         f"{msg_class.unpacker.size}")
+    return dtype
+
+
+@dataclass(frozen=True)
+class MessageLayout:
+    """One message type as the codec sees it. ``dtype`` is the payload in wire order, little endian;
+    ``dtype.itemsize`` is the full payload length (extensions included). Char arrays are ``S<n>``
+    fields (bytes, trailing NULs dropped on read, as pymavlink does); arrays are subarray fields."""
+
+    name: str
+    msgid: int
+    crc_extra: int
+    dtype: np.dtype
+
+    @classmethod
+    def of(cls, msg_class: type) -> MessageLayout:
+        """The layout of a generated ``MAVLink_<name>_message`` class (cached: one object per class)."""
+        return _layout_of(msg_class)
+
+    def records(self, n: int) -> np.ndarray:
+        """A zeroed structured array of n payloads to fill (one per vehicle)."""
+        return np.zeros(n, self.dtype)
+
+
+@functools.cache
+def _layout_of(msg_class: type) -> MessageLayout:
+    return MessageLayout(msg_class.msgname, int(msg_class.id), int(msg_class.crc_extra), _wire_dtype(msg_class))
+
+
+@dataclass(frozen=True, eq=False)
+class KnownMessages:
+    """Per known msgid (sorted ``ids``), its ``crc_extra`` and full payload ``length``: what `scan` needs
+    to check a CRC, in arrays numba can search.
+
+    There is no minimum length: MAVLink 2 truncation makes any length from 0 up valid, pymavlink pads
+    whatever it gets (MAVLink 1 too), and mavgen's Python output does not say where extensions begin
+    (the only hint, crc_extra over a prefix of the fields, is ambiguous for some messages). Longer
+    payloads than ``length`` are accepted, as pymavlink does (a newer dialect's extensions)."""
+
+    ids: np.ndarray
+    crc_extra: np.ndarray
+    length: np.ndarray
+
+    @classmethod
+    def of(cls, msg_classes: Iterable[type] | None = None) -> KnownMessages:
+        """The table for these generated message classes; None: every message of the Skein dialect."""
+        if msg_classes is None:
+            return _dialect_known()
+        table = sorted({int(c.id): (int(c.crc_extra), int(c.unpacker.size)) for c in msg_classes}.items())
+        ids = np.array([k for k, _ in table], np.int64)
+        crc = np.array([v[0] for _, v in table], np.int64)
+        length = np.array([v[1] for _, v in table], np.int64)
+        for a in (ids, crc, length):
+            a.flags.writeable = False
+        return cls(ids, crc, length)
+
+
+@functools.cache
+def _dialect_known() -> KnownMessages:
+    from mavlink_dialect import mavlink
+
+    return KnownMessages.of(mavlink.mavlink_map.values())
+
+
+@dataclass(frozen=True, eq=False)
+class FrameIndex:
+    """What `scan` found, one row per frame or rejected stretch, in buffer order. Every array has one
+    entry per row:
+
+    - ``start``, ``length``: the bytes (signature included); ``datagram``: which datagram they are in;
+    - ``msgid`` (-1 when the header is cut), ``sysid``, ``compid``, ``seq`` (0 when cut): from the header,
+      also for rejected frames (diagnostics);
+    - ``signed``: incompatibility flag 1; ``status``: a `FrameStatus`; ``ok``: status is OK.
+    """
+
+    start: np.ndarray
+    length: np.ndarray
+    msgid: np.ndarray
+    sysid: np.ndarray
+    compid: np.ndarray
+    seq: np.ndarray
+    signed: np.ndarray
+    ok: np.ndarray
+    status: np.ndarray
+    datagram: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.start.size)
+
+    def rows(self, msgid: int) -> np.ndarray:
+        """The rows of the good frames of one message id, in buffer order (for `extract`)."""
+        return np.flatnonzero(self.ok & (self.msgid == msgid))
+
+
+# --- kernels -------------------------------------------------------------------------------------
+
+
+@njit(cache=True)
+def _crc(buf: np.ndarray, lo: int, hi: int, crc: int) -> int:
+    """CRC-16/MCRF4XX (MAVLink's X.25) of buf[lo:hi], continuing from crc (0xFFFF to start)."""
+    for k in range(lo, hi):
+        tmp = (buf[k] ^ crc) & 0xFF
+        tmp = (tmp ^ (tmp << 4)) & 0xFF
+        crc = ((crc >> 8) ^ (tmp << 8) ^ (tmp << 3) ^ (tmp >> 4)) & 0xFFFF
+    return crc
+
+
+@njit(cache=True)
+def _crc_byte(b: int, crc: int) -> int:
+    tmp = (b ^ crc) & 0xFF
+    tmp = (tmp ^ (tmp << 4)) & 0xFF
+    return ((crc >> 8) ^ (tmp << 8) ^ (tmp << 3) ^ (tmp >> 4)) & 0xFFFF
+
+
+@njit(cache=True)
+def _pack_kernel(payloads: np.ndarray, meta: np.ndarray, seq: np.ndarray, sysid: np.ndarray,
+                 compid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Frames for payloads[i] (the parts' payloads side by side); meta[j] = (offset, length, msgid,
+    crc_extra) of part j. Mirrors pymavlink's MAVLink_message._pack for unsigned MAVLink 2."""
+    n = payloads.shape[0]
+    parts = meta.shape[0]
+    width = 0
+    for j in range(parts):
+        width += meta[j, 1]
+    out = np.empty(n * (width + 12 * parts), np.uint8)
+    offsets = np.empty(n + 1, np.int64)
+    pos = 0
+    for i in range(n):
+        offsets[i] = pos
+        s = np.int64(seq[i])
+        for j in range(parts):
+            off, length, msgid, crc_extra = meta[j, 0], meta[j, 1], meta[j, 2], meta[j, 3]
+            while length > 1 and payloads[i, off + length - 1] == 0:  # MAVLink 2 truncation, >= 1 byte kept
+                length -= 1
+            out[pos] = 0xFD
+            out[pos + 1] = length
+            out[pos + 2] = 0  # incompat flags: unsigned
+            out[pos + 3] = 0
+            out[pos + 4] = (s + j) & 0xFF
+            out[pos + 5] = sysid[i]
+            out[pos + 6] = compid[i]
+            out[pos + 7] = msgid & 0xFF
+            out[pos + 8] = (msgid >> 8) & 0xFF
+            out[pos + 9] = (msgid >> 16) & 0xFF
+            for k in range(length):
+                out[pos + 10 + k] = payloads[i, off + k]
+            end = pos + 10 + length
+            crc = _crc_byte(crc_extra, _crc(out, pos + 1, end, 0xFFFF))
+            out[end] = crc & 0xFF
+            out[end + 1] = crc >> 8
+            pos = end + 2
+        seq[i] = (s + parts) & 0xFF
+    offsets[n] = pos
+    return out[:pos], offsets
+
+
+@njit(cache=True)
+def _lookup(ids: np.ndarray, msgid: int) -> int:
+    """Index of msgid in the sorted ids, or -1."""
+    lo, hi = 0, ids.size
+    while lo < hi:
+        mid = (lo + hi) >> 1
+        if ids[mid] < msgid:
+            lo = mid + 1
+        else:
+            hi = mid
+    return lo if lo < ids.size and ids[lo] == msgid else -1
+
+
+@njit(cache=True)
+def _scan_kernel(buf: np.ndarray, bounds: np.ndarray, ids: np.ndarray, crc_extra: np.ndarray,
+                 max_failures: int, capacity: int) -> tuple:
+    """`scan`'s loop, per datagram buf[bounds[d]:bounds[d + 1]], as `sitl_plant.link.Link.decode` walks one:
+    garbage is skipped to the next magic byte; a frame pymavlink would decode is stepped over; any other
+    frame start is a failure, and the search goes on one byte later, up to max_failures + 1 of them."""
+    start = np.empty(capacity, np.int64)
+    length = np.empty(capacity, np.int32)
+    msgids = np.empty(capacity, np.int32)
+    sysid = np.empty(capacity, np.uint8)
+    compid = np.empty(capacity, np.uint8)
+    seq = np.empty(capacity, np.uint8)
+    signed = np.empty(capacity, np.bool_)
+    status = np.empty(capacity, np.int8)
+    datagram = np.empty(capacity, np.int32)
+    for d in range(bounds.size - 1):
+        if bounds[d] > bounds[d + 1] or bounds[d] < 0 or bounds[d + 1] > buf.size:
+            raise ValueError("datagram offsets must be non-decreasing and within the buffer")
+    r = 0
+    for d in range(bounds.size - 1):
+        i, end = bounds[d], bounds[d + 1]
+        failures = 0
+        while i < end:
+            b = buf[i]
+            if b != MAGIC_V2 and b != MAGIC_V1:
+                j = i + 1
+                while j < end and buf[j] != MAGIC_V2 and buf[j] != MAGIC_V1:
+                    j += 1
+                start[r], length[r], msgids[r], status[r], datagram[r] = i, j - i, -1, _GARBAGE, d
+                sysid[r], compid[r], seq[r], signed[r] = 0, 0, 0, False
+                r += 1
+                i = j
+                continue
+            avail = end - i
+            total = avail + 1  # unknown length: truncated
+            mid, sy, co, sq, sig = -1, 0, 0, 0, False
+            st = _TRUNCATED
+            if b == MAGIC_V2:
+                if avail >= 3:
+                    flags = buf[i + 2]
+                    sig = (flags & 1) != 0
+                    total = HEADER_V2 + 2 + buf[i + 1] + (SIGNATURE_LEN if sig else 0)
+                    if avail >= HEADER_V2:
+                        sq, sy, co = buf[i + 4], buf[i + 5], buf[i + 6]
+                        mid = np.int64(buf[i + 7]) | (np.int64(buf[i + 8]) << 8) | (np.int64(buf[i + 9]) << 16)
+                    if flags & 0xFE:
+                        st = _BAD_FLAGS
+                    elif total <= avail:
+                        k = _lookup(ids, mid)
+                        if k < 0:
+                            st = _UNKNOWN
+                        else:
+                            e = i + HEADER_V2 + buf[i + 1]
+                            crc = _crc_byte(crc_extra[k], _crc(buf, i + 1, e, 0xFFFF))
+                            st = _OK if crc == (np.int64(buf[e]) | (np.int64(buf[e + 1]) << 8)) else _BAD_CRC
+            elif avail >= 2:
+                total = HEADER_V1 + 2 + buf[i + 1]
+                if avail >= HEADER_V1:
+                    sq, sy, co, mid = buf[i + 2], buf[i + 3], buf[i + 4], buf[i + 5]
+                if total <= avail:
+                    k = _lookup(ids, mid)
+                    if k < 0:
+                        st = _V1  # pymavlink returns MAVLink_unknown without a CRC check
+                    else:
+                        e = i + HEADER_V1 + buf[i + 1]
+                        crc = _crc_byte(crc_extra[k], _crc(buf, i + 1, e, 0xFFFF))
+                        st = _V1 if crc == (np.int64(buf[e]) | (np.int64(buf[e + 1]) << 8)) else _BAD_CRC
+            start[r], length[r], msgids[r], status[r], datagram[r] = i, min(total, avail), mid, st, d
+            sysid[r], compid[r], seq[r], signed[r] = sy, co, sq, sig
+            r += 1
+            if st == _OK or st == _V1 or st == _UNKNOWN:  # noqa: SIM109 (numba: no tuple `in`)
+                i += total
+                continue
+            failures += 1
+            i += 1  # resync one byte on: the length byte itself may be what is corrupt
+            if failures > max_failures:
+                if i < end:
+                    start[r], length[r], msgids[r], status[r], datagram[r] = i, end - i, -1, _SKIPPED, d
+                    sysid[r], compid[r], seq[r], signed[r] = 0, 0, 0, False
+                    r += 1
+                break
+    return (start[:r], length[:r], msgids[:r], sysid[:r], compid[:r], seq[:r], signed[:r], status[:r] == _OK,
+            status[:r], datagram[:r])
+
+
+@njit(cache=True)
+def _extract_kernel(buf: np.ndarray, start: np.ndarray, msgid: np.ndarray, status: np.ndarray, rows: np.ndarray,
+                    want: int, itemsize: int) -> np.ndarray:
+    out = np.zeros((rows.size, itemsize), np.uint8)  # zeros: what MAVLink 2 truncation dropped
+    for r in range(rows.size):
+        row = rows[r]
+        if row < 0 or row >= start.size:
+            raise IndexError("row out of range of the index")
+        if status[row] != _OK or msgid[row] != want:
+            raise ValueError("row is not a good frame of this message (status OK and the layout's msgid)")
+        s = start[row]
+        if s + HEADER_V2 + 2 > buf.size or buf[s] != MAGIC_V2 or s + HEADER_V2 + 2 + buf[s + 1] > buf.size:
+            raise ValueError("the buffer is not the one that was scanned")
+        n = min(np.int64(buf[s + 1]), itemsize)  # longer (newer extensions): cut, as pymavlink does
+        for k in range(n):
+            out[r, k] = buf[s + HEADER_V2 + k]
+    return out
+
+
+# --- API -----------------------------------------------------------------------------------------
+
+
+def _readonly(a: np.ndarray) -> np.ndarray:
+    """A read-only view: kernels then see one array type whatever the caller holds (numba compiles, and
+    caches, one specialisation per type)."""
+    if a.flags.writeable:
+        a = a.view()
+        a.flags.writeable = False
+    return a
+
+
+def _u8_vector(x: ArrayLike, n: int, what: str) -> np.ndarray:
+    a = np.asarray(x)
+    if a.dtype != np.uint8:
+        if a.dtype.kind not in "iu" or (a.size and (a.min() < 0 or a.max() > 255)):
+            raise ValueError(f"{what} must be integers in 0..255")
+        a = a.astype(np.uint8)
+    return _readonly(np.ascontiguousarray(np.broadcast_to(a, (n,))))
+
+
+def pack_frames(parts: Sequence[tuple[MessageLayout, np.ndarray]], seq: np.ndarray, sysid: ArrayLike,
+                compid: ArrayLike) -> tuple[bytes, np.ndarray]:
+    """One datagram per vehicle i: a MAVLink 2 frame per part (``parts[j][1][i]`` is vehicle i's record of
+    message j, in that order) with sequence numbers seq[i], seq[i] + 1, ... (mod 256).
+
+    Returns (buffer, offsets): datagram i is ``buffer[offsets[i]:offsets[i + 1]]``. ``seq`` (uint8, one
+    per vehicle) is advanced in place by ``len(parts)``; ``sysid`` and ``compid`` are per vehicle or one
+    value for all. Byte-identical to pymavlink's ``msg.pack(mav)`` for each frame with that seq, sysid and
+    compid. Unsigned frames only: a signed link packs with pymavlink (`mavlink_dialect.signing`)."""
+    if not isinstance(seq, np.ndarray) or seq.dtype != np.uint8 or seq.ndim != 1 or not seq.flags.writeable:
+        raise TypeError("seq must be a writable 1-D uint8 array (advanced in place)")
+    n = seq.shape[0]
+    blocks = []
+    meta = np.empty((len(parts), 4), np.int64)
+    off = 0
+    for j, (layout, rec) in enumerate(parts):
+        if not isinstance(rec, np.ndarray) or rec.dtype != layout.dtype or rec.shape != (n,):
+            raise TypeError(f"part {j}: expected {n} records of {layout.name}'s dtype")
+        size = layout.dtype.itemsize
+        blocks.append(np.ascontiguousarray(rec).view(np.uint8).reshape(n, size))
+        meta[j] = off, size, layout.msgid, layout.crc_extra
+        off += size
+    if not blocks:
+        return b"", np.zeros(n + 1, np.int64)
+    payloads = blocks[0] if len(blocks) == 1 else np.concatenate(blocks, axis=1)
+    seq_c = seq if seq.flags.c_contiguous else np.ascontiguousarray(seq)
+    out, offsets = _pack_kernel(_readonly(payloads), _readonly(meta), seq_c, _u8_vector(sysid, n, "sysid"),
+                                _u8_vector(compid, n, "compid"))
+    if seq_c is not seq:
+        seq[:] = seq_c
+    return out.tobytes(), offsets
+
+
+def _as_bytes_array(buf: bytes | bytearray | memoryview | np.ndarray) -> np.ndarray:
+    """A read-only uint8 view (one kernel signature whatever the caller holds; no copy)."""
+    if isinstance(buf, np.ndarray):
+        if buf.dtype != np.uint8 or buf.ndim != 1:
+            raise TypeError("a buffer array must be 1-D uint8")
+        return _readonly(np.ascontiguousarray(buf))
+    return _readonly(np.frombuffer(buf, np.uint8))
+
+
+def scan(buf: bytes | bytearray | memoryview | np.ndarray, known: KnownMessages | None = None,
+         offsets: ArrayLike | None = None, max_failures: int = MAX_FAILURES) -> FrameIndex:
+    """Every MAVLink frame and rejected stretch in a buffer of one or many concatenated datagrams.
+
+    ``offsets`` (N + 1, as `pack_frames` returns) bounds the datagrams: frames never span them and each
+    gets its own failure budget; None: the buffer is one datagram. ``known``: ids whose CRC is checked
+    (None: the whole Skein dialect); other ids come out UNKNOWN_ID. A frame is OK when pymavlink would
+    decode it as that known MAVLink 2 message (signatures are flagged, not verified). The walk is
+    `sitl_plant.link.Link.decode`'s: garbage skipped to the next 0xFD/0xFE, after a failed frame start
+    one byte on, and after ``max_failures`` of them the rest of the datagram is SKIPPED, so work and
+    rows stay linear in the input, whatever it is."""
+    a = _as_bytes_array(buf)
+    k = known if known is not None else _dialect_known()
+    if offsets is None:
+        bounds = np.array([0, a.size], np.int64)
+    else:
+        bounds = np.ascontiguousarray(offsets, dtype=np.int64)
+        if bounds.ndim != 1 or bounds.size < 1:
+            raise ValueError("offsets must be 1-D with at least one entry")
+    if max_failures < 0:
+        raise ValueError("max_failures must be >= 0")
+    nd = bounds.size - 1
+    # Rows: accepted frames are >= 8 bytes, at most max_failures + 1 failures and one SKIPPED per
+    # datagram, and garbage rows only between the others; and never more rows than bytes.
+    capacity = min(a.size, a.size // 4 + nd * (2 * max_failures + 4))
+    return FrameIndex(*_scan_kernel(a, bounds, k.ids, k.crc_extra, max_failures, capacity))
+
+
+def extract(buf: bytes | bytearray | memoryview | np.ndarray, index: FrameIndex, rows: ArrayLike,
+            layout: MessageLayout) -> np.ndarray:
+    """The payloads of the given rows of ``index`` (scanned from this ``buf``; all OK frames of
+    ``layout``'s msgid, e.g. ``index.rows(layout.msgid)``), zero-padded back to full length (MAVLink 2
+    truncation), as a structured array of ``layout.dtype``. ValueError for any other row."""
+    r = np.ascontiguousarray(rows, dtype=np.int64)
+    if r.ndim != 1:
+        raise ValueError("rows must be 1-D")
+    out = _extract_kernel(_as_bytes_array(buf), index.start, index.msgid, index.status, r, layout.msgid,
+                          layout.dtype.itemsize)
+    return out.view(layout.dtype).reshape(r.size)
+
+
+def warm_up() -> None:
+    """Load (or, the first time, compile: seconds) every kernel, so no real-time loop pays for it."""
+    from mavlink_dialect import mavlink
+
+    layout = MessageLayout.of(mavlink.MAVLink_heartbeat_message)
+    rec = layout.records(2)
+    buf, offsets = pack_frames([(layout, rec), (layout, rec)], np.zeros(2, np.uint8), 1, 1)
+    index = scan(buf, None, offsets)
+    extract(buf, index, index.rows(layout.msgid), layout)
+    scan(bytearray(buf))
