@@ -175,10 +175,16 @@ def _dialect_known() -> KnownMessages:
     return KnownMessages.of(mavlink.mavlink_map.values())
 
 
+INDEX_DTYPE = np.dtype([("start", "<i8"), ("length", "<i4"), ("msgid", "<i4"), ("datagram", "<i4"),
+                        ("sysid", "u1"), ("compid", "u1"), ("seq", "u1"), ("signed", "?"), ("ok", "?"),
+                        ("status", "i1")])
+"""One row of a `FrameIndex` (one structured array: the kernel returns one object, not ten)."""
+
+
 @dataclass(frozen=True, eq=False)
 class FrameIndex:
-    """What `scan` found, one row per frame or rejected stretch, in buffer order. Every array has one
-    entry per row:
+    """What `scan` found, one row per frame or rejected stretch, in buffer order. ``table`` holds the rows
+    (`INDEX_DTYPE`); each column is also an attribute, one entry per row:
 
     - ``start``, ``length``: the bytes (signature included); ``datagram``: which datagram they are in;
     - ``msgid`` (-1 when the header is cut), ``sysid``, ``compid``, ``seq`` (0 when cut): from the header,
@@ -186,66 +192,94 @@ class FrameIndex:
     - ``signed``: incompatibility flag 1; ``status``: a `FrameStatus`; ``ok``: status is OK.
     """
 
-    start: np.ndarray
-    length: np.ndarray
-    msgid: np.ndarray
-    sysid: np.ndarray
-    compid: np.ndarray
-    seq: np.ndarray
-    signed: np.ndarray
-    ok: np.ndarray
-    status: np.ndarray
-    datagram: np.ndarray
+    table: np.ndarray
+
+    start = property(lambda self: self.table["start"])
+    length = property(lambda self: self.table["length"])
+    msgid = property(lambda self: self.table["msgid"])
+    datagram = property(lambda self: self.table["datagram"])
+    sysid = property(lambda self: self.table["sysid"])
+    compid = property(lambda self: self.table["compid"])
+    seq = property(lambda self: self.table["seq"])
+    signed = property(lambda self: self.table["signed"])
+    ok = property(lambda self: self.table["ok"])
+    status = property(lambda self: self.table["status"])
 
     def __len__(self) -> int:
-        return int(self.start.size)
+        return int(self.table.size)
 
     def rows(self, msgid: int) -> np.ndarray:
         """The rows of the good frames of one message id, in buffer order (for `extract`)."""
-        return np.flatnonzero(self.ok & (self.msgid == msgid))
+        return _rows_kernel(self.table, msgid)
 
 
 # --- kernels -------------------------------------------------------------------------------------
 
 
+def _crc_tables() -> np.ndarray:
+    """T[k][x]: CRC-16/MCRF4XX register (from 0) after byte x then k zero bytes; slice-by-8 tables."""
+    t = np.zeros((8, 256), np.int64)
+    for x in range(256):
+        tmp = (x ^ (x << 4)) & 0xFF
+        t[0, x] = ((tmp << 8) ^ (tmp << 3) ^ (tmp >> 4)) & 0xFFFF
+    for k in range(1, 8):
+        t[k] = (t[k - 1] >> 8) ^ t[0, t[k - 1] & 0xFF]
+    return t
+
+
+_T = _crc_tables()
+
+
 @njit(cache=True)
 def _crc(buf: np.ndarray, lo: int, hi: int, crc: int) -> int:
-    """CRC-16/MCRF4XX (MAVLink's X.25) of buf[lo:hi], continuing from crc (0xFFFF to start)."""
-    for k in range(lo, hi):
-        tmp = (buf[k] ^ crc) & 0xFF
-        tmp = (tmp ^ (tmp << 4)) & 0xFF
-        crc = ((crc >> 8) ^ (tmp << 8) ^ (tmp << 3) ^ (tmp >> 4)) & 0xFFFF
+    """CRC-16/MCRF4XX (MAVLink's X.25) of buf[lo:hi], continuing from crc (0xFFFF to start). Eight bytes
+    per step (slice-by-8: the CRC is linear, so 8 table look-ups run in parallel): 3x the bytewise loop."""
+    T = _T
+    k = lo
+    while k + 8 <= hi:
+        x = crc ^ (np.int64(buf[k]) | (np.int64(buf[k + 1]) << 8))
+        crc = (T[7, x & 0xFF] ^ T[6, x >> 8] ^ T[5, buf[k + 2]] ^ T[4, buf[k + 3]] ^ T[3, buf[k + 4]]
+               ^ T[2, buf[k + 5]] ^ T[1, buf[k + 6]] ^ T[0, buf[k + 7]])
+        k += 8
+    while k < hi:
+        crc = (crc >> 8) ^ T[0, (crc ^ buf[k]) & 0xFF]
+        k += 1
     return crc
 
 
 @njit(cache=True)
 def _crc_byte(b: int, crc: int) -> int:
-    tmp = (b ^ crc) & 0xFF
-    tmp = (tmp ^ (tmp << 4)) & 0xFF
-    return ((crc >> 8) ^ (tmp << 8) ^ (tmp << 3) ^ (tmp >> 4)) & 0xFFFF
+    return (crc >> 8) ^ _T[0, (crc ^ b) & 0xFF]
 
 
 @njit(cache=True)
 def _pack_kernel(payloads: np.ndarray, meta: np.ndarray, seq: np.ndarray, sysid: np.ndarray,
                  compid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Frames for payloads[i] (the parts' payloads side by side); meta[j] = (offset, length, msgid,
-    crc_extra) of part j. Mirrors pymavlink's MAVLink_message._pack for unsigned MAVLink 2."""
-    n = payloads.shape[0]
+    """Frames of n vehicles; payloads holds the parts one after the other (part j: n records of meta[j, 0]
+    bytes), meta[j] = (length, msgid, crc_extra). Mirrors pymavlink's MAVLink_message._pack, unsigned
+    MAVLink 2."""
+    n = seq.size
     parts = meta.shape[0]
     width = 0
     for j in range(parts):
-        width += meta[j, 1]
+        width += meta[j, 0]
+    if payloads.size != n * width:
+        raise ValueError("payloads do not match the parts")
     out = np.empty(n * (width + 12 * parts), np.uint8)
     offsets = np.empty(n + 1, np.int64)
     pos = 0
     for i in range(n):
         offsets[i] = pos
         s = np.int64(seq[i])
+        base = 0
         for j in range(parts):
-            off, length, msgid, crc_extra = meta[j, 0], meta[j, 1], meta[j, 2], meta[j, 3]
-            while length > 1 and payloads[i, off + length - 1] == 0:  # MAVLink 2 truncation, >= 1 byte kept
+            size, msgid, crc_extra = meta[j, 0], meta[j, 1], meta[j, 2]
+            src = base + i * size
+            base += n * size
+            length = size
+            while length > 1 and payloads[src + length - 1] == 0:  # MAVLink 2 truncation, >= 1 byte kept
                 length -= 1
-            out[pos] = 0xFD
+            out[pos] = MAGIC_V2
             out[pos + 1] = length
             out[pos + 2] = 0  # incompat flags: unsigned
             out[pos + 3] = 0
@@ -255,9 +289,8 @@ def _pack_kernel(payloads: np.ndarray, meta: np.ndarray, seq: np.ndarray, sysid:
             out[pos + 7] = msgid & 0xFF
             out[pos + 8] = (msgid >> 8) & 0xFF
             out[pos + 9] = (msgid >> 16) & 0xFF
-            for k in range(length):
-                out[pos + 10 + k] = payloads[i, off + k]
-            end = pos + 10 + length
+            out[pos + HEADER_V2:pos + HEADER_V2 + length] = payloads[src:src + length]
+            end = pos + HEADER_V2 + length
             crc = _crc_byte(crc_extra, _crc(out, pos + 1, end, 0xFFFF))
             out[end] = crc & 0xFF
             out[end + 1] = crc >> 8
@@ -281,23 +314,31 @@ def _lookup(ids: np.ndarray, msgid: int) -> int:
 
 
 @njit(cache=True)
+def _put(t: np.ndarray, r: int, start: int, length: int, msgid: int, datagram: int, sysid: int, compid: int,
+         seq: int, signed: bool, status: int) -> None:
+    row = t[r]
+    row.start = start
+    row.length = length
+    row.msgid = msgid
+    row.datagram = datagram
+    row.sysid = sysid
+    row.compid = compid
+    row.seq = seq
+    row.signed = signed
+    row.ok = status == _OK
+    row.status = status
+
+
+@njit(cache=True)
 def _scan_kernel(buf: np.ndarray, bounds: np.ndarray, ids: np.ndarray, crc_extra: np.ndarray,
-                 max_failures: int, capacity: int) -> tuple:
+                 max_failures: int, capacity: int) -> np.ndarray:
     """`scan`'s loop, per datagram buf[bounds[d]:bounds[d + 1]], as `sitl_plant.link.Link.decode` walks one:
     garbage is skipped to the next magic byte; a frame pymavlink would decode is stepped over; any other
     frame start is a failure, and the search goes on one byte later, up to max_failures + 1 of them."""
-    start = np.empty(capacity, np.int64)
-    length = np.empty(capacity, np.int32)
-    msgids = np.empty(capacity, np.int32)
-    sysid = np.empty(capacity, np.uint8)
-    compid = np.empty(capacity, np.uint8)
-    seq = np.empty(capacity, np.uint8)
-    signed = np.empty(capacity, np.bool_)
-    status = np.empty(capacity, np.int8)
-    datagram = np.empty(capacity, np.int32)
     for d in range(bounds.size - 1):
         if bounds[d] > bounds[d + 1] or bounds[d] < 0 or bounds[d + 1] > buf.size:
             raise ValueError("datagram offsets must be non-decreasing and within the buffer")
+    t = np.empty(capacity, INDEX_DTYPE)
     r = 0
     for d in range(bounds.size - 1):
         i, end = bounds[d], bounds[d + 1]
@@ -308,8 +349,7 @@ def _scan_kernel(buf: np.ndarray, bounds: np.ndarray, ids: np.ndarray, crc_extra
                 j = i + 1
                 while j < end and buf[j] != MAGIC_V2 and buf[j] != MAGIC_V1:
                     j += 1
-                start[r], length[r], msgids[r], status[r], datagram[r] = i, j - i, -1, _GARBAGE, d
-                sysid[r], compid[r], seq[r], signed[r] = 0, 0, 0, False
+                _put(t, r, i, j - i, -1, d, 0, 0, 0, False, _GARBAGE)
                 r += 1
                 i = j
                 continue
@@ -347,8 +387,7 @@ def _scan_kernel(buf: np.ndarray, bounds: np.ndarray, ids: np.ndarray, crc_extra
                         e = i + HEADER_V1 + buf[i + 1]
                         crc = _crc_byte(crc_extra[k], _crc(buf, i + 1, e, 0xFFFF))
                         st = _V1 if crc == (np.int64(buf[e]) | (np.int64(buf[e + 1]) << 8)) else _BAD_CRC
-            start[r], length[r], msgids[r], status[r], datagram[r] = i, min(total, avail), mid, st, d
-            sysid[r], compid[r], seq[r], signed[r] = sy, co, sq, sig
+            _put(t, r, i, min(total, avail), mid, d, sy, co, sq, sig, st)
             r += 1
             if st == _OK or st == _V1 or st == _UNKNOWN:  # noqa: SIM109 (numba: no tuple `in`)
                 i += total
@@ -357,52 +396,72 @@ def _scan_kernel(buf: np.ndarray, bounds: np.ndarray, ids: np.ndarray, crc_extra
             i += 1  # resync one byte on: the length byte itself may be what is corrupt
             if failures > max_failures:
                 if i < end:
-                    start[r], length[r], msgids[r], status[r], datagram[r] = i, end - i, -1, _SKIPPED, d
-                    sysid[r], compid[r], seq[r], signed[r] = 0, 0, 0, False
+                    _put(t, r, i, end - i, -1, d, 0, 0, 0, False, _SKIPPED)
                     r += 1
                 break
-    return (start[:r], length[:r], msgids[:r], sysid[:r], compid[:r], seq[:r], signed[:r], status[:r] == _OK,
-            status[:r], datagram[:r])
+    return t[:r]
 
 
 @njit(cache=True)
-def _extract_kernel(buf: np.ndarray, start: np.ndarray, msgid: np.ndarray, status: np.ndarray, rows: np.ndarray,
-                    want: int, itemsize: int) -> np.ndarray:
-    out = np.zeros((rows.size, itemsize), np.uint8)  # zeros: what MAVLink 2 truncation dropped
+def _rows_kernel(t: np.ndarray, msgid: int) -> np.ndarray:
+    out = np.empty(t.size, np.int64)
+    k = 0
+    for r in range(t.size):
+        if t[r].ok and t[r].msgid == msgid:
+            out[k] = r
+            k += 1
+    return out[:k]
+
+
+@njit(cache=True)
+def _extract_kernel(buf: np.ndarray, t: np.ndarray, rows: np.ndarray, want: int, itemsize: int) -> np.ndarray:
+    out = np.zeros(rows.size * itemsize, np.uint8)  # zeros: what MAVLink 2 truncation dropped
     for r in range(rows.size):
         row = rows[r]
-        if row < 0 or row >= start.size:
+        if row < 0 or row >= t.size:
             raise IndexError("row out of range of the index")
-        if status[row] != _OK or msgid[row] != want:
-            raise ValueError("row is not a good frame of this message (status OK and the layout's msgid)")
-        s = start[row]
+        if not t[row].ok or t[row].msgid != want:
+            raise ValueError("row is not a good frame of this message (ok, and the layout's msgid)")
+        s = t[row].start
         if s + HEADER_V2 + 2 > buf.size or buf[s] != MAGIC_V2 or s + HEADER_V2 + 2 + buf[s + 1] > buf.size:
             raise ValueError("the buffer is not the one that was scanned")
         n = min(np.int64(buf[s + 1]), itemsize)  # longer (newer extensions): cut, as pymavlink does
-        for k in range(n):
-            out[r, k] = buf[s + HEADER_V2 + k]
+        out[r * itemsize:r * itemsize + n] = buf[s + HEADER_V2:s + HEADER_V2 + n]
     return out
 
 
 # --- API -----------------------------------------------------------------------------------------
 
 
-def _readonly(a: np.ndarray) -> np.ndarray:
-    """A read-only view: kernels then see one array type whatever the caller holds (numba compiles, and
-    caches, one specialisation per type)."""
-    if a.flags.writeable:
-        a = a.view()
-        a.flags.writeable = False
-    return a
-
-
 def _u8_vector(x: ArrayLike, n: int, what: str) -> np.ndarray:
+    """A writable contiguous uint8 vector of n (one kernel signature whatever the caller passes)."""
+    if isinstance(x, np.ndarray) and x.dtype == np.uint8 and x.shape == (n,) and x.flags.c_contiguous \
+            and x.flags.writeable:
+        return x
+    if isinstance(x, int | np.integer) and 0 <= x <= 255:
+        a = np.empty(n, np.uint8)
+        a.fill(x)  # faster than np.full for small n
+        return a
     a = np.asarray(x)
-    if a.dtype != np.uint8:
-        if a.dtype.kind not in "iu" or (a.size and (a.min() < 0 or a.max() > 255)):
-            raise ValueError(f"{what} must be integers in 0..255")
-        a = a.astype(np.uint8)
-    return _readonly(np.ascontiguousarray(np.broadcast_to(a, (n,))))
+    if a.dtype.kind not in "iu" or (a.size and (a.min() < 0 or a.max() > 255)):
+        raise ValueError(f"{what} must be integers in 0..255")
+    return np.array(np.broadcast_to(a, (n,)), np.uint8)
+
+
+_META: dict[tuple[int, ...], tuple[tuple[MessageLayout, ...], np.ndarray]] = {}
+
+
+def _meta(layouts: tuple[MessageLayout, ...]) -> np.ndarray:
+    """(length, msgid, crc_extra) per part, cached per sequence of layouts."""
+    key = tuple(map(id, layouts))
+    hit = _META.get(key)
+    if hit is not None and all(a is b for a, b in zip(hit[0], layouts, strict=True)):
+        return hit[1]
+    meta = np.array([(lay.dtype.itemsize, lay.msgid, lay.crc_extra) for lay in layouts], np.int64).reshape(-1, 3)
+    if len(_META) > 256:
+        _META.clear()
+    _META[key] = layouts, meta
+    return meta
 
 
 def pack_frames(parts: Sequence[tuple[MessageLayout, np.ndarray]], seq: np.ndarray, sysid: ArrayLike,
@@ -418,33 +477,36 @@ def pack_frames(parts: Sequence[tuple[MessageLayout, np.ndarray]], seq: np.ndarr
         raise TypeError("seq must be a writable 1-D uint8 array (advanced in place)")
     n = seq.shape[0]
     blocks = []
-    meta = np.empty((len(parts), 4), np.int64)
-    off = 0
     for j, (layout, rec) in enumerate(parts):
         if not isinstance(rec, np.ndarray) or rec.dtype != layout.dtype or rec.shape != (n,):
             raise TypeError(f"part {j}: expected {n} records of {layout.name}'s dtype")
-        size = layout.dtype.itemsize
-        blocks.append(np.ascontiguousarray(rec).view(np.uint8).reshape(n, size))
-        meta[j] = off, size, layout.msgid, layout.crc_extra
-        off += size
+        blocks.append(rec.view(np.uint8) if rec.flags.c_contiguous else np.ascontiguousarray(rec).view(np.uint8))
     if not blocks:
         return b"", np.zeros(n + 1, np.int64)
-    payloads = blocks[0] if len(blocks) == 1 else np.concatenate(blocks, axis=1)
-    seq_c = seq if seq.flags.c_contiguous else np.ascontiguousarray(seq)
-    out, offsets = _pack_kernel(_readonly(payloads), _readonly(meta), seq_c, _u8_vector(sysid, n, "sysid"),
-                                _u8_vector(compid, n, "compid"))
+    payloads = blocks[0] if len(blocks) == 1 else np.concatenate(blocks)
+    if not payloads.flags.writeable:
+        payloads = payloads.copy()
+    seq_c = seq if seq.flags.c_contiguous else seq.copy()
+    out, offsets = _pack_kernel(payloads, _meta(tuple(lay for lay, _ in parts)), seq_c,
+                                _u8_vector(sysid, n, "sysid"), _u8_vector(compid, n, "compid"))
     if seq_c is not seq:
         seq[:] = seq_c
     return out.tobytes(), offsets
 
 
 def _as_bytes_array(buf: bytes | bytearray | memoryview | np.ndarray) -> np.ndarray:
-    """A read-only uint8 view (one kernel signature whatever the caller holds; no copy)."""
+    """A read-only uint8 array over buf, no copy (read-only always: one kernel signature)."""
     if isinstance(buf, np.ndarray):
         if buf.dtype != np.uint8 or buf.ndim != 1:
             raise TypeError("a buffer array must be 1-D uint8")
-        return _readonly(np.ascontiguousarray(buf))
-    return _readonly(np.frombuffer(buf, np.uint8))
+        a = np.ascontiguousarray(buf)
+        if not a.flags.writeable:
+            return a
+        a = a.view()
+    else:
+        a = np.frombuffer(buf, np.uint8)  # a new array object: its flag is ours to clear
+    a.flags.writeable = False
+    return a
 
 
 def scan(buf: bytes | bytearray | memoryview | np.ndarray, known: KnownMessages | None = None,
@@ -463,16 +525,19 @@ def scan(buf: bytes | bytearray | memoryview | np.ndarray, known: KnownMessages 
     if offsets is None:
         bounds = np.array([0, a.size], np.int64)
     else:
-        bounds = np.ascontiguousarray(offsets, dtype=np.int64)
+        bounds = offsets if isinstance(offsets, np.ndarray) and offsets.dtype == np.int64 and \
+            offsets.flags.c_contiguous else np.ascontiguousarray(offsets, dtype=np.int64)
         if bounds.ndim != 1 or bounds.size < 1:
             raise ValueError("offsets must be 1-D with at least one entry")
+        if not bounds.flags.writeable:
+            bounds = bounds.copy()
     if max_failures < 0:
         raise ValueError("max_failures must be >= 0")
     nd = bounds.size - 1
     # Rows: accepted frames are >= 8 bytes, at most max_failures + 1 failures and one SKIPPED per
     # datagram, and garbage rows only between the others; and never more rows than bytes.
     capacity = min(a.size, a.size // 4 + nd * (2 * max_failures + 4))
-    return FrameIndex(*_scan_kernel(a, bounds, k.ids, k.crc_extra, max_failures, capacity))
+    return FrameIndex(_scan_kernel(a, bounds, k.ids, k.crc_extra, max_failures, capacity))
 
 
 def extract(buf: bytes | bytearray | memoryview | np.ndarray, index: FrameIndex, rows: ArrayLike,
@@ -480,12 +545,12 @@ def extract(buf: bytes | bytearray | memoryview | np.ndarray, index: FrameIndex,
     """The payloads of the given rows of ``index`` (scanned from this ``buf``; all OK frames of
     ``layout``'s msgid, e.g. ``index.rows(layout.msgid)``), zero-padded back to full length (MAVLink 2
     truncation), as a structured array of ``layout.dtype``. ValueError for any other row."""
-    r = np.ascontiguousarray(rows, dtype=np.int64)
+    r = rows if isinstance(rows, np.ndarray) and rows.dtype == np.int64 and rows.flags.c_contiguous \
+        and rows.flags.writeable else np.array(rows, dtype=np.int64)
     if r.ndim != 1:
         raise ValueError("rows must be 1-D")
-    out = _extract_kernel(_as_bytes_array(buf), index.start, index.msgid, index.status, r, layout.msgid,
-                          layout.dtype.itemsize)
-    return out.view(layout.dtype).reshape(r.size)
+    return _extract_kernel(_as_bytes_array(buf), index.table, r, layout.msgid,
+                           layout.dtype.itemsize).view(layout.dtype)
 
 
 def warm_up() -> None:
@@ -497,4 +562,3 @@ def warm_up() -> None:
     buf, offsets = pack_frames([(layout, rec), (layout, rec)], np.zeros(2, np.uint8), 1, 1)
     index = scan(buf, None, offsets)
     extract(buf, index, index.rows(layout.msgid), layout)
-    scan(bytearray(buf))

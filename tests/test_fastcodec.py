@@ -447,7 +447,7 @@ def test_fuzz_never_raises_and_never_passes_a_bad_frame() -> None:
     index = fc.scan(b"".join(fuzzed), KNOWN, offsets)
     for d in rng.choice(len(fuzzed), 200, replace=False):
         sel = index.datagram == d
-        part = fc.FrameIndex(*(getattr(index, f)[sel] for f in fc.FrameIndex.__dataclass_fields__))
+        part = fc.FrameIndex(index.table[sel])
         assert _rows(part, int(offsets[d])) == _rows(fc.scan(fuzzed[d], KNOWN))
     for lay in map(fc.MessageLayout.of, HOT):  # extract never trips on what scan passed
         fc.extract(b"".join(fuzzed), index, index.rows(lay.msgid), lay)
@@ -455,7 +455,7 @@ def test_fuzz_never_raises_and_never_passes_a_bad_frame() -> None:
 
 def test_import_compiles_nothing_and_warm_up_loads_everything() -> None:
     code = ("import mavlink_dialect.fastcodec as f\n"
-            "ks = (f._pack_kernel, f._scan_kernel, f._extract_kernel)\n"
+            "ks = (f._pack_kernel, f._scan_kernel, f._rows_kernel, f._extract_kernel)\n"
             "assert not any(k.signatures for k in ks)\n"
             "f.warm_up()\n"
             "assert all(len(k.signatures) == 1 for k in ks), [k.signatures for k in ks]\n")
