@@ -1,7 +1,8 @@
-"""A batch MAVLink 2 codec for the few hot messages, byte-identical to pymavlink, 10-100x faster.
+"""A batch MAVLink 2 codec for the few hot messages: byte-identical to pymavlink, much faster on batches.
 
 pymavlink packs a message in a few microseconds and parses one in about eight: at a hundred vehicles
-and 100 Hz that is most of a core. Here whole fleets are packed and parsed per call: payloads are
+and 100 Hz that is most of a core. Here whole fleets are packed and parsed per call (a few us per call,
+a fraction of a us per frame; `benchmarks/bench_codec.py` has the figures): payloads are
 numpy structured arrays in wire order (one record per vehicle), and the byte loops (CRC-16/MCRF4XX
 with crc_extra, headers, MAVLink 2 trailing-zero truncation, frame scanning) are numba kernels.
 
@@ -16,8 +17,9 @@ needs; nothing is written per message here.
     buf, off = fc.pack_frames([(ATT, att), (LPN, lpn)], seq, sysid, compid)
     for i in range(n): sock.sendto(memoryview(buf)[off[i]:off[i + 1]], addr[i])
 
-    index = fc.scan(datagrams, known, offsets)                    # offsets: datagram bounds
-    att = fc.extract(datagrams, index, index.rows(ATT.msgid), ATT)
+    buf, offsets = fc.join_datagrams(received)                   # or one datagram, offsets None
+    index = fc.scan(buf, known, offsets)
+    att = fc.extract(buf, index, index.rows(ATT.msgid), ATT)      # att["roll"][k]: row k's roll
     rest = ~index.ok                                              # route to pymavlink / count
 
 Limits: only unsigned MAVLink 2 frames are packed (signed links keep packing with pymavlink and
@@ -41,8 +43,8 @@ import numpy as np
 from numba import njit
 from numpy.typing import ArrayLike
 
-__all__ = ["FrameIndex", "FrameStatus", "KnownMessages", "MessageLayout", "extract", "pack_frames", "scan",
-           "warm_up"]
+__all__ = ["INDEX_DTYPE", "FrameIndex", "FrameStatus", "KnownMessages", "MessageLayout", "extract",
+           "join_datagrams", "pack_frames", "scan", "warm_up"]
 
 MAGIC_V2 = 0xFD
 MAGIC_V1 = 0xFE
@@ -181,6 +183,13 @@ INDEX_DTYPE = np.dtype([("start", "<i8"), ("length", "<i4"), ("msgid", "<i4"), (
 """One row of a `FrameIndex` (one structured array: the kernel returns one object, not ten)."""
 
 
+def _column(name: str) -> property:
+    def get(self: FrameIndex) -> np.ndarray:
+        return self.table[name]  # a view: no copy
+
+    return property(get, doc=f"The {name} of every row (a view of ``table``).")
+
+
 @dataclass(frozen=True, eq=False)
 class FrameIndex:
     """What `scan` found, one row per frame or rejected stretch, in buffer order. ``table`` holds the rows
@@ -194,16 +203,16 @@ class FrameIndex:
 
     table: np.ndarray
 
-    start = property(lambda self: self.table["start"])
-    length = property(lambda self: self.table["length"])
-    msgid = property(lambda self: self.table["msgid"])
-    datagram = property(lambda self: self.table["datagram"])
-    sysid = property(lambda self: self.table["sysid"])
-    compid = property(lambda self: self.table["compid"])
-    seq = property(lambda self: self.table["seq"])
-    signed = property(lambda self: self.table["signed"])
-    ok = property(lambda self: self.table["ok"])
-    status = property(lambda self: self.table["status"])
+    start = _column("start")
+    length = _column("length")
+    msgid = _column("msgid")
+    datagram = _column("datagram")
+    sysid = _column("sysid")
+    compid = _column("compid")
+    seq = _column("seq")
+    signed = _column("signed")
+    ok = _column("ok")
+    status = _column("status")
 
     def __len__(self) -> int:
         return int(self.table.size)
@@ -507,6 +516,13 @@ def _as_bytes_array(buf: bytes | bytearray | memoryview | np.ndarray) -> np.ndar
         a = np.frombuffer(buf, np.uint8)  # a new array object: its flag is ours to clear
     a.flags.writeable = False
     return a
+
+
+def join_datagrams(datagrams: Sequence[bytes | bytearray | memoryview]) -> tuple[bytes, np.ndarray]:
+    """Datagrams received one by one as one buffer and its bounds, for one `scan` of them all."""
+    offsets = np.zeros(len(datagrams) + 1, np.int64)
+    np.cumsum([len(d) for d in datagrams], out=offsets[1:])
+    return b"".join(datagrams), offsets
 
 
 def scan(buf: bytes | bytearray | memoryview | np.ndarray, known: KnownMessages | None = None,

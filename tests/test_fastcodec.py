@@ -239,8 +239,8 @@ def _pymavlink_datagrams(rng: np.random.Generator, n: int, classes: list[type]) 
 def test_scan_and_extract_give_pymavlink_values(classes: list[type]) -> None:
     rng = np.random.default_rng(len(classes))
     grams, _ = _pymavlink_datagrams(rng, 400, classes)
-    buf = b"".join(grams)
-    offsets = np.cumsum([0, *map(len, grams)])
+    buf, offsets = fc.join_datagrams(grams)
+    assert buf == b"".join(grams) and list(offsets) == list(np.cumsum([0, *map(len, grams)]))
     for data in (buf, bytearray(buf), memoryview(buf), np.frombuffer(buf, np.uint8)):
         index = fc.scan(data, KNOWN, offsets)
         assert index.ok.all() and (index.status == S.OK).all() and not index.signed.any()
@@ -454,9 +454,27 @@ def test_fuzz_never_raises_and_never_passes_a_bad_frame() -> None:
 
 
 def test_import_compiles_nothing_and_warm_up_loads_everything() -> None:
-    code = ("import mavlink_dialect.fastcodec as f\n"
-            "ks = (f._pack_kernel, f._scan_kernel, f._rows_kernel, f._extract_kernel)\n"
-            "assert not any(k.signatures for k in ks)\n"
-            "f.warm_up()\n"
-            "assert all(len(k.signatures) == 1 for k in ks), [k.signatures for k in ks]\n")
+    """After warm_up, no call of any ordinary kind compiles again (a real-time loop never waits on numba)."""
+    code = """
+import numpy as np
+import mavlink_dialect.fastcodec as f
+from mavlink_dialect import mavlink
+ks = (f._pack_kernel, f._scan_kernel, f._rows_kernel, f._extract_kernel)
+assert not any(k.signatures for k in ks)
+f.warm_up()
+att = f.MessageLayout.of(mavlink.MAVLink_attitude_message)
+rec = att.records(4)
+ro = rec.copy()
+ro.flags.writeable = False
+seq = np.zeros(8, np.uint8)[::2]
+for sysid in (1, np.arange(4), np.arange(4, dtype=np.uint8), [1, 2, 3, 4]):
+    buf, off = f.pack_frames([(att, rec), (att, ro[::-1])], seq, sysid, np.uint8(1))
+writable = np.frombuffer(bytearray(buf), np.uint8)
+for data in (buf, bytearray(buf), memoryview(buf), np.frombuffer(buf, np.uint8), writable, writable[::-1][::-1]):
+    for offsets in (None, off, list(off), off.astype(np.int32)):
+        index = f.scan(data, None, offsets)
+        f.extract(data, index, list(index.rows(att.msgid)), att)
+        f.extract(data, index, index.rows(att.msgid).astype(np.int32), att)
+assert all(len(k.signatures) == 1 for k in ks), [k.signatures for k in ks]
+"""
     subprocess.run([sys.executable, "-c", code], cwd=ROOT, check=True, timeout=120)
