@@ -21,6 +21,9 @@ as on the slow path.
 from __future__ import annotations
 
 import selectors
+import socket
+import struct
+import sys
 import time
 from typing import TYPE_CHECKING
 
@@ -41,6 +44,9 @@ MAX_DATAGRAMS_PER_LINK = 16
 """Per poll: a link flooding the station cannot starve the others or the control loop."""
 KEEP_FRAMES = 32
 """Frames kept per link for the lockstep handshake (only the newest periods matter)."""
+_SO_TIMESTAMPNS = 35 if sys.platform == "linux" else None
+"""Linux: the kernel stamps each datagram's arrival (CLOCK_REALTIME, ns); Python has no name for it."""
+_TIMESPEC = struct.Struct("qq")
 
 
 class FleetIO:
@@ -57,6 +63,19 @@ class FleetIO:
         self._sel = selectors.DefaultSelector()
         for i, lk in enumerate(links):
             self._sel.register(lk.sock, selectors.EVENT_READ, i)
+        self.stamped = False
+        """Receive times are the kernel's (SO_TIMESTAMPNS), not the time of our read."""
+        if _SO_TIMESTAMPNS is not None:
+            try:
+                for lk in self.fast:
+                    lk.sock.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
+                self.stamped = True
+            except OSError:
+                pass
+        self.frame_rx = np.zeros(len(links))
+        """Per link: when the datagram of its newest fast-path frame arrived (time.time() clock)."""
+        self.sent_at = 0.0
+        """When the last `send_wrenches` batch was out (time.time() clock)."""
         self._sysid = np.array([lk.sysid for lk in links], dtype=np.int64)
         self._fast_mask = np.array([lk.signing is None for lk in links])
         self.frames_decoded = 0
@@ -74,8 +93,11 @@ class FleetIO:
         if not ready:
             return 0
         now = time.monotonic()
+        wall = time.time()
         chunks: list[bytes] = []
         owner: list[int] = []
+        rx: list[float] = []
+        stamped = self.stamped
         links = self.links
         for key, _ in ready:
             i = key.data
@@ -86,18 +108,26 @@ class FleetIO:
             sock = lk.sock
             for _ in range(MAX_DATAGRAMS_PER_LINK):
                 try:
-                    data = sock.recv(65536)
+                    if stamped:
+                        data, anc, _, _ = sock.recvmsg(65536, 64)
+                        t = wall
+                        for _level, _kind, stamp in anc:
+                            sec, ns = _TIMESPEC.unpack_from(stamp)
+                            t = sec + ns * 1e-9
+                    else:
+                        data, t = sock.recv(65536), wall
                 except (BlockingIOError, InterruptedError):
                     break
                 except OSError:  # ICMP port unreachable from an earlier send: UDP semantics
                     continue
                 chunks.append(data)
                 owner.append(i)
+                rx.append(t)
         if chunks:
-            self._decode(chunks, np.array(owner, dtype=np.int64), now)
+            self._decode(chunks, np.array(owner, dtype=np.int64), now, np.array(rx))
         return len(chunks)
 
-    def _decode(self, chunks: list[bytes], owner: np.ndarray, now: float) -> None:
+    def _decode(self, chunks: list[bytes], owner: np.ndarray, now: float, rx: np.ndarray) -> None:
         buf = b"".join(chunks)
         offsets = np.zeros(len(chunks) + 1, dtype=np.int64)
         np.cumsum([len(c) for c in chunks], out=offsets[1:])
@@ -118,6 +148,7 @@ class FleetIO:
         if g.size:
             hot[g] = hot[g - 1] = hot[g - 2] = True
             self._frames(buf, index, g, link_of_row[g], now)
+            self.frame_rx[link_of_row[g]] = rx[index.datagram[g]]
         # The rest, one frame at a time, through pymavlink (rare: heartbeats, parameters, acks, text).
         rest = np.flatnonzero(~hot & mine & (index.status <= int(fc.FrameStatus.UNKNOWN_ID)))
         links = self.links
@@ -191,3 +222,4 @@ class FleetIO:
             data = buf[off_l[j]:off_l[j + 1]]
             lk._last_cmd = data
             lk._send_bytes(data)
+        self.sent_at = time.time()

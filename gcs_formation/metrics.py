@@ -67,7 +67,7 @@ def summarize(rec: FlightRecord, scenario: str, wall_time_s: float, metrics_from
             "peak_tilt_deg": float(tilt.max()) if len(tilt) else math.nan,
             "saturated": bool(rec.saturated[win, i].any()),
         })
-    return {
+    out = {
         "scenario": scenario,
         "estimation": bool(rec.estimation),
         "sim_time_s": float(rec.t_s[-1]) if len(rec.t_s) else 0.0,
@@ -75,6 +75,9 @@ def summarize(rec: FlightRecord, scenario: str, wall_time_s: float, metrics_from
         "metrics_from_s": float(metrics_from_s),
         "vehicles": vehicles,
     }
+    if "realtime" in rec.meta:  # a real-time SITL flight: how the station kept its periods (timing.py)
+        out["realtime"] = rec.meta["realtime"]
+    return out
 
 
 def format_summary(summary: dict) -> str:
@@ -84,6 +87,11 @@ def format_summary(summary: dict) -> str:
              f"(metrics from {summary['metrics_from_s']:g} s)",
              f"{'sysid':>5} {'role':<8} {'rms x/y/z (cm)':<22} {'max x/y/z (cm)':<22} "
              f"{'final x/y/z (cm)':<22} {'est rms (m/s^2)':<20} {'tilt':>6} sat"]
+    rt = summary.get("realtime")
+    if rt is not None:
+        lines.insert(1, f"real time: {100 * rt['deadlines_met']:.2f} % of {rt['periods']} control periods met; "
+                        f"telemetry-to-command latency p50 {rt['p50_latency_ms']:.2f} ms, "
+                        f"p99 {rt['p99_latency_ms']:.2f} ms, max {rt['max_latency_ms']:.2f} ms")
     for v in summary["vehicles"]:
         def cm(xs: list[float]) -> str:
             return " ".join(f"{100 * x:6.2f}" for x in xs)

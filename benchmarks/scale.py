@@ -1,0 +1,188 @@
+"""Issue 7: swarm scale. One command, three targets, and a scaling table.
+
+    python benchmarks/scale.py --json      # the three targets, one JSON object, in under a minute
+    python benchmarks/scale.py             # the targets and the scaling table (1 to 200 vehicles),
+                                           # and its plot, docs/figures/scale.png
+    python benchmarks/scale.py --realtime-only | --table-only
+
+Targets:
+
+- real time: 1 leader + 100 followers (`swarm21 --followers 100 --shape grid`, 100 Hz control,
+  1 kHz physics), one `sitl-plant` process hosting the 101 vehicles, the ground station in this
+  process: share of control periods met, p99 telemetry-to-command latency, and whether the formation
+  held (every follower within 10 cm RMS and 30 cm of its slot after take-off, no link lost);
+- lockstep, 1 leader + 20 followers (`swarm21`, 500 Hz control): simulated s per wall s;
+- lockstep, the paper scenario, plant and ground station in separate processes: simulated s per wall s.
+
+The scaling table gives the cost of one control period against the number of vehicles, in-process
+(physics and controller) and over MAVLink in lockstep (one plant process + the station), with the
+anchors' published real-time factors beside it. Wall times cover the flight (not connecting,
+configuring or landing).
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import math
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from gcs_formation.control.formation_controller import FormationController  # noqa: E402
+from gcs_formation.metrics import summarize  # noqa: E402
+from gcs_formation.scenario import Scenario, load_scenario  # noqa: E402
+from gcs_formation.simulate import simulate  # noqa: E402
+from gcs_formation.station import Station  # noqa: E402
+from tests.sitl_helpers import plant_process  # noqa: E402
+
+ANCHORS = [
+    ("ArduPilot SITL (1 vehicle per process)", 1, 20.0),
+    ("PX4 + Gazebo", 4, 0.2),
+    ("gym-pybullet-drones", 1, 15.5),
+    ("gym-pybullet-drones", 10, 2.1),
+]
+"""(simulator, vehicles, real-time factor) as the issue quotes their published figures."""
+
+STABLE_RMS_M = 0.10
+STABLE_MAX_M = 0.30
+
+
+def at_rate(s: Scenario, control_hz: float) -> Scenario:
+    return replace(s, control_period_s=1.0 / control_hz)
+
+
+def swarm(n_vehicles: int, control_hz: float = 500.0) -> Scenario:
+    base = at_rate(load_scenario("swarm21"), control_hz)
+    return base if n_vehicles == 21 and control_hz == 500.0 else base.with_followers(n_vehicles - 1, "grid", 1.0)
+
+
+def fly_sitl(s: Scenario, duration_s: float, lockstep: bool, vehicles_per_process: int | None = None):
+    """Plant process(es) + this process's station; returns (record, summary)."""
+    sysids = [v.sysid for v in s.vehicles]
+    per = vehicles_per_process or len(sysids)
+    extra = ["--control-period", repr(s.control_period_s), "--physics-dt", repr(s.physics_dt_s)]
+    with contextlib.ExitStack() as stack:
+        addresses: dict[int, tuple[str, int]] = {}
+        for i in range(0, len(sysids), per):
+            addresses.update(stack.enter_context(plant_process(sysids[i:i + per], lockstep=lockstep, extra=extra)))
+        station = Station(s, addresses)
+        stack.callback(station.close)
+        station.connect(30.0)
+        station.configure(30.0)
+        station.arm(True, 30.0)
+        rec = station.fly(FormationController(s), lockstep=lockstep, duration_s=duration_s)
+    return rec, summarize(rec, s.name, rec.meta["flight_wall_s"], s.metrics_from_s)
+
+
+def realtime_target(duration_s: float = 10.0) -> dict:
+    s = swarm(101, control_hz=100.0)
+    rec, summary = fly_sitl(s, duration_s, lockstep=False)
+    rt = rec.meta.get("realtime", {})
+    followers = [v for v in summary["vehicles"] if v["role"] == "follower"]
+    worst_rms = max(max(v["rms_error_m"]) for v in followers)
+    worst_max = max(max(v["max_error_m"]) for v in followers)
+    stable = (all(math.isfinite(x) for x in (worst_rms, worst_max)) and worst_rms < STABLE_RMS_M
+              and worst_max < STABLE_MAX_M and not rec.meta.get("lost"))
+    return {"vehicles": len(s.vehicles), "control_hz": 1.0 / s.control_period_s,
+            "deadlines_met": rt.get("deadlines_met", 0.0), "p99_latency_ms": rt.get("p99_latency_ms", math.inf),
+            "stable": bool(stable), "worst_follower_rms_m": worst_rms, "worst_follower_max_m": worst_max,
+            "latency_p50_ms": rt.get("p50_latency_ms"), "latency_max_ms": rt.get("max_latency_ms"),
+            "periods": rt.get("periods")}
+
+
+def lockstep_rtf(s: Scenario, duration_s: float, vehicles_per_process: int | None = None) -> float:
+    rec, summary = fly_sitl(s, duration_s, lockstep=True, vehicles_per_process=vehicles_per_process)
+    return summary["sim_time_s"] / rec.meta["flight_wall_s"]
+
+
+def targets() -> dict:
+    return {"realtime": realtime_target(),
+            "lockstep_21_rtf": lockstep_rtf(swarm(21), 6.0),
+            "lockstep_paper_rtf": lockstep_rtf(load_scenario("paper"), 20.0)}
+
+
+def scaling_rows(counts: tuple[int, ...]) -> list[dict]:
+    rows = []
+    for n in counts:
+        s = swarm(n)
+        sim_s = 1.0
+        _, wall = simulate(s, duration_s=sim_s)
+        periods = round(sim_s / s.control_period_s)
+        rtf_sitl = lockstep_rtf(s, 0.6 if n > 50 else 1.0)
+        rows.append({"vehicles": n, "inprocess_us_per_period": wall / periods * 1e6, "inprocess_rtf": sim_s / wall,
+                     "sitl_us_per_period": s.control_period_s / rtf_sitl * 1e6, "sitl_rtf": rtf_sitl})
+        print(f"  {n} vehicles done", file=sys.stderr)
+    return rows
+
+
+def plot(rows: list[dict], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4.2))
+    n = [r["vehicles"] for r in rows]
+    ax.loglog(n, [r["inprocess_rtf"] for r in rows], "o-", label="Skein in-process (physics + controller)")
+    ax.loglog(n, [r["sitl_rtf"] for r in rows], "s-", label="Skein SITL lockstep (MAVLink/UDP, 2 processes)")
+    for name, count, rtf in ANCHORS:
+        ax.loglog([count], [rtf], "x", markersize=9, label=f"{name}: {rtf:g}x @ {count}")
+    ax.axhline(1.0, color="grey", lw=0.8, ls="--")
+    ax.set_xlabel("vehicles")
+    ax.set_ylabel("real-time factor (sim s / wall s), 500 Hz control")
+    ax.set_title("Cost against vehicle count, 2-core machine")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--json", action="store_true", help="measure the three targets, print one JSON object")
+    ap.add_argument("--realtime-only", action="store_true")
+    ap.add_argument("--table-only", action="store_true")
+    ap.add_argument("--counts", default="1,5,10,21,50,101,200")
+    ap.add_argument("--plot", default=str(ROOT / "docs" / "figures" / "scale.png"))
+    args = ap.parse_args()
+    t0 = time.monotonic()
+    if args.realtime_only:
+        print(json.dumps(realtime_target(), indent=None if args.json else 2))
+        return
+    result = None if args.table_only else targets()
+    if args.json:
+        print(json.dumps({k: result[k] for k in ("realtime", "lockstep_21_rtf", "lockstep_paper_rtf")}))
+        print(f"measured in {time.monotonic() - t0:.0f} s", file=sys.stderr)
+        return
+    if result is not None:
+        rt = result["realtime"]
+        print("| target | measured | goal |\n| --- | --- | --- |")
+        print(f"| real time, {rt['vehicles']} vehicles at {rt['control_hz']:g} Hz: control periods met | "
+              f"{100 * rt['deadlines_met']:.2f} % | >= 99 % |")
+        print(f"| real time: p99 telemetry-to-command latency | {rt['p99_latency_ms']:.2f} ms | < 5 ms |")
+        print(f"| real time: formation stable (worst follower RMS / max) | {rt['stable']} "
+              f"({100 * rt['worst_follower_rms_m']:.1f} / {100 * rt['worst_follower_max_m']:.1f} cm) | stable |")
+        print(f"| lockstep, 21 vehicles at 500 Hz | {result['lockstep_21_rtf']:.2f}x real time | >= 2x |")
+        paper = result["lockstep_paper_rtf"]
+        print(f"| lockstep, paper scenario, plant and station processes | {paper:.2f}x | >= 8x |")
+        print()
+    rows = scaling_rows(tuple(int(c) for c in args.counts.split(",")))
+    print("| vehicles | in-process us/period | in-process RTF | SITL lockstep us/period | SITL RTF |")
+    print("| --- | --- | --- | --- | --- |")
+    for r in rows:
+        print(f"| {r['vehicles']} | {r['inprocess_us_per_period']:.0f} | {r['inprocess_rtf']:.1f}x | "
+              f"{r['sitl_us_per_period']:.0f} | {r['sitl_rtf']:.2f}x |")
+    for name, count, rtf in ANCHORS:
+        print(f"| {count} ({name}, published) | | | | {rtf:g}x |")
+    plot(rows, Path(args.plot))
+    print(f"\nplot: {args.plot}; measured in {time.monotonic() - t0:.0f} s", file=sys.stderr)
+
+
+if __name__ == "__main__":
+    main()
