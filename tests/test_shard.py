@@ -1,0 +1,103 @@
+"""Sharding: the partition of the followers and the leader state shared over Zenoh (loopback)."""
+
+from __future__ import annotations
+
+import os
+import socket
+import time
+from collections.abc import Iterator
+
+import numpy as np
+import pytest
+import zenoh
+
+from gcs_formation.scenario import ScenarioError, load_scenario
+from gcs_formation.shard import (
+    LeaderFeed,
+    LeaderPublisher,
+    LeaderState,
+    encode_leader_state,
+    parse_leader_state,
+    shard_scenario,
+)
+from sitl_plant.zenoh_common import PayloadError, zenoh_config
+
+
+def test_shards_partition_the_followers_and_all_keep_the_leader() -> None:
+    sc = load_scenario("swarm21")
+    parts = [shard_scenario(sc, i, 3) for i in range(3)]
+    lead = sc.vehicles[sc.leader_index].sysid
+    follower_ids = [v.sysid for v in sc.vehicles if v.role == "follower"]
+    seen: list[int] = []
+    for i, p in enumerate(parts):
+        assert p.vehicles[p.leader_index].sysid == lead and p.name == f"swarm21-shard{i}of3"
+        mine = [v.sysid for v in p.vehicles if v.role == "follower"]
+        assert len(mine) in (6, 7)
+        seen += mine
+    assert sorted(seen) == sorted(follower_ids)
+    assert shard_scenario(sc, 0, 1) == sc
+    for bad in ((3, 3), (0, 0), (0, 21)):
+        with pytest.raises(ScenarioError):
+            shard_scenario(sc, *bad)
+
+
+def test_leader_state_round_trip_and_refusals() -> None:
+    st = LeaderState(7, 0.014, np.arange(12.0))
+    back = parse_leader_state(encode_leader_state(st))
+    assert back.k == 7 and back.t_s == 0.014 and np.array_equal(back.meas, st.meas)
+    good = encode_leader_state(st).decode()
+    for bad in (b"not json", good.replace('"k":7', '"k":-1').encode(),
+                good.replace("[0.0,", "[").encode(), good.replace("leader_state", "wind").encode(),
+                good.replace("1.0,", '"x",').encode(), good.replace('"version":1', '"version":9').encode()):
+        with pytest.raises(PayloadError):
+            parse_leader_state(bad)
+
+
+def _free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture()
+def sessions() -> Iterator[tuple[zenoh.Session, zenoh.Session]]:
+    ep = f"tcp/127.0.0.1:{_free_port()}"
+    a = zenoh.open(zenoh_config(listen=[ep]))
+    b = zenoh.open(zenoh_config(connect=[ep]))
+    try:
+        deadline = time.monotonic() + 5
+        while not list(a.info.peers_zid()):
+            assert time.monotonic() < deadline
+            time.sleep(0.01)
+        yield a, b
+    finally:
+        b.close()
+        a.close()
+
+
+def test_the_feed_gets_every_period_and_refuses_garbage(sessions: tuple[zenoh.Session, zenoh.Session]) -> None:
+    a, b = sessions
+    run = f"shard{os.getpid()}"
+    reports: list[str] = []
+    feed = LeaderFeed(b, run, report=reports.append)
+    pub = LeaderPublisher(a, run)
+    raw = a.declare_publisher(f"skein/{run}/leader/state")
+    try:
+        deadline = time.monotonic() + 5
+        while feed.latest is None:  # declarations take a moment to propagate
+            assert time.monotonic() < deadline
+            pub.put(0, 0.0, np.zeros(12))
+            time.sleep(0.02)
+        raw.put(b'{"schema": "skein.leader_state", "version": 1, "k": 5}')
+        for k in range(1, 40):
+            pub.put(k, k * 0.002, np.full(12, float(k)))
+        st = feed.wait_for(39, 5.0)
+        assert st is not None and st.k == 39 and np.all(st.meas == 39.0)
+        assert feed.wait_for(17, 0.1).t_s == pytest.approx(0.034)
+        assert feed.wait_for(1000, 0.05) is None
+        assert feed.latest.k == 39
+        assert any("refused a leader state" in r for r in reports)
+    finally:
+        raw.undeclare()
+        pub.close()
+        feed.close()
