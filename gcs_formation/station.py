@@ -40,7 +40,20 @@ LINK_TIMEOUT_S = 3.0
 """A vehicle whose last heartbeat is older than this (wall) is shown with its link down."""
 LOST_LINK_S = 1.0
 """Real time: a vehicle with no telemetry frame for longer than this (wall) has lost its link. It is
-reported once, is sent nothing more, and the rest of the formation flies on (see `Station.fly`)."""
+reported once, is sent nothing but a heartbeat a second, and the rest of the formation flies on (see
+`Station.fly`)."""
+LOST_HEARTBEAT_S = 1.0
+"""Real time: how often a lost vehicle gets a heartbeat, so that a restarted plant (which answers whoever
+sends to its port) learns where the station is and its telemetry comes back."""
+RESTART_CLOCK_S = 0.5
+"""Real time: telemetry that comes back with a clock this far (s) from the vehicle's old one (its last
+frame time plus the wall time since) is from a restarted plant; closer, the plant kept running."""
+RESTORE_RETRY_S = 0.5
+RESTORE_TRIES = 10
+"""A restarted plant's parameters are re-sent every RESTORE_RETRY_S until confirmed, this many times."""
+JUMP_M = 1.0
+"""Lockstep: a position change larger than this (m) from one control period to the next is no flight
+(500 m/s at 500 Hz): the plant's state jumped under us (restarted or reset by someone else)."""
 LEADER_HOLD_S = 2.0
 """Real time, the leader lost: the followers hold formation on its last position this long, then land."""
 PROGRESS_EVERY = 50
@@ -67,6 +80,28 @@ class Frame:
     """accel_enu (3), Euler accelerations (3)."""
     wind_enu: np.ndarray
     on_ground: bool
+
+
+@dataclass
+class LostVehicle:
+    """A vehicle lost in a real-time flight: what the controller keeps of it, and what became of it."""
+
+    frame: Frame
+    """Its last frame before the loss: the controller keeps this measurement, whatever comes later."""
+    wall: float
+    """When that frame arrived (monotonic)."""
+    back: bool = False
+    """Its telemetry came back (reported once)."""
+    restarted: bool = False
+    """It came back from a restarted plant (its clock jumped): disarmed, its parameters lost."""
+    back_wall: float = 0.0
+    """When its telemetry came back (monotonic)."""
+    restoring: bool = False
+    """After a restart: its parameters are being sent again (until confirmed, or RESTORE_TRIES)."""
+    params: dict[str, float] = field(default_factory=dict)
+    """The parameters sent again and not yet confirmed."""
+    next_try: float = 0.0
+    tries: int = 0
 
 
 @dataclass
@@ -211,6 +246,10 @@ class VehicleLink:
             self._send_bytes(self._last_cmd)
 
 
+def _same_param(sent: float, value: float) -> bool:
+    return math.isclose(sent, value, rel_tol=1e-6, abs_tol=1e-6)
+
+
 def param_table(v: VehicleSpec, seed: int) -> dict[str, float]:
     """The plant parameters that make a vehicle the scenario's: true physics, initial state, wind."""
     p, w, init = v.true_params, v.wind, v.initial
@@ -256,8 +295,17 @@ class Station:
         keys = signing_keys or {}
         self.links = [VehicleLink(v.sysid, addresses[v.sysid], keys.get(v.sysid)) for v in scenario.vehicles]
         self.lost: set[int] = set()
-        """Real-time flight: the system ids whose link was lost (no frame for LOST_LINK_S); never reset
-        within a flight (reconnecting is not built)."""
+        """Real-time flight: the system ids whose link was lost (no frame for LOST_LINK_S, or a clock
+        that went back); out of the formation for the rest of the flight, even when they come back."""
+        self.restarted: set[int] = set()
+        """Real-time flight: the lost vehicles that came back from a restarted plant (reported, their
+        parameters re-sent, left disarmed)."""
+        self._lost_info: dict[int, LostVehicle] = {}
+        self._back: list[int] = []
+        """Lost vehicles whose telemetry came back, for `fly` to report."""
+        self._next_heartbeat = 0.0
+        self._tick: Callable[[], None] = lambda: None
+        """The log's `tick` (closes its chunk on wall time), called every period and while waiting."""
 
     def note(self, text: str, level: int = INFO, rec: Recorder | None = None, echo: bool = True) -> None:
         """An event: to the record (which passes it on to the sink) or else the sink, and, if `echo`,
@@ -400,7 +448,14 @@ class Station:
         sent nothing more, kept in the controller with its last measurement, left out of the landing and
         the disarm. If it is the leader, its last position (at rest, level) becomes the formation's
         reference: the followers hold formation on it for LEADER_HOLD_S, then land under it. Only when
-        every vehicle is lost does the flight fail. In lockstep a silent vehicle still ends the flight."""
+        every vehicle is lost does the flight fail. A lost vehicle gets a heartbeat a second; if its
+        telemetry comes back it is reported ("link back: system id N (restarted)" when its clock jumped)
+        and stays out of the formation: a restarted plant gets its parameters again and stays disarmed
+        on the ground; one that kept running is in its own failsafe.
+
+        In lockstep a silent vehicle still ends the flight, and so does one whose state jumped (a frame
+        older than the flight, or a position jump no flight makes in one period): StationError
+        "system id N: state jumped (plant restarted?)"."""
         sc = self.scenario
         n_ctrl = round(duration_s / sc.control_period_s)
         end_k = n_ctrl
@@ -416,6 +471,9 @@ class Station:
         land_s = round(30.0 / sc.control_period_s)
         self.state = "flying"
         self.lost = set()
+        self.restarted = set()
+        self._lost_info, self._back = {}, []
+        self._tick = getattr(self.sink, "tick", None) or (lambda: None)
         reported: set[int] = set()
         lead_sysid = self.links[controller.leader].sysid
         frozen_lead: np.ndarray | None = None
@@ -447,6 +505,8 @@ class Station:
                         end_k = hold_k
                     self.note(f"leader lost: followers hold formation for {LEADER_HOLD_S:g} s, then land",
                               WARNING, rec)
+            if self._lost_info:
+                self._service_lost(rec)
             if frozen_lead is not None:
                 meas[controller.leader] = frozen_lead
                 if landing is not None:  # a virtual leader on the landing path leads the followers down
@@ -488,6 +548,7 @@ class Station:
                 progress({"t_s": t_s, "state": self.state, "worst_error_m": worst if math.isfinite(worst) else None})
             if ops is not None and ops.status_due():
                 ops.publish(self.status(meas, controller))
+            self._tick()
         self._rec = None  # the events after the flight go to the log alone
         self.arm(False)
         self.state = "landed"
@@ -525,10 +586,13 @@ class Station:
         return path
 
     def _lockstep_frames(self, timeout_s: float, t0: float):
-        """Yield (k, t_s, frames) in lockstep: frame k of every vehicle, one period apart."""
+        """Yield (k, t_s, frames) in lockstep: frame k of every vehicle, one period apart. A vehicle
+        whose state jumps (a frame older than the previous period's, as from a restarted plant, or a
+        position jump of more than JUMP_M in one period) ends the flight: StationError naming it."""
         h_us = round(self.scenario.control_period_s * 1e6)
         k = 0
         last_cmd_wall = time.monotonic()
+        previous: list[Frame] | None = None
         while True:
             usec = k * h_us
             spin_from = time.monotonic()
@@ -539,6 +603,12 @@ class Station:
                 missing = [lk for lk in self.links if usec not in lk.frames]
                 if not missing:
                     break
+                for lk in missing:
+                    # The newest frame may repeat the previous period's (a keep-alive), never go further back.
+                    if lk.frame is not None and lk.frame.time_usec < usec - h_us:
+                        raise StationError(f"system id {lk.sysid}: state jumped (plant restarted?): telemetry for "
+                                           f"t = {lk.frame.time_usec / 1e6:.3f} s while flying t = "
+                                           f"{usec / 1e6:.3f} s")
                 now = time.monotonic()
                 if now > deadline:
                     ids = ", ".join(str(lk.sysid) for lk in missing)
@@ -548,16 +618,23 @@ class Station:
                         lk.resend_last()
                     last_cmd_wall = now
                 if now - spin_from > self.spin_s:
+                    self._tick()
                     select.select([lk.sock for lk in missing], [], [], 0.05)
             frames_k = [lk.frames.pop(usec) for lk in self.links]
+            if previous is not None:
+                self._check_continuity(previous, frames_k)
+            previous = frames_k
             yield k, usec / 1e6, frames_k
             last_cmd_wall = time.monotonic()
             k += 1
 
     def _realtime_frames(self, timeout_s: float, t0: float):
-        """Yield the newest frame of every vehicle once per control period of wall time."""
+        """Yield the newest frame of every vehicle once per control period of wall time (a lost vehicle's
+        last frame before the loss); marks lost vehicles and those whose telemetry came back."""
         h = self.scenario.control_period_s
         k = 0
+        last: dict[int, tuple[Frame, float]] = {}
+        """Each live vehicle's frame (and its arrival) of the previous period: a restart's clock goes back."""
         start = time.monotonic()
         while True:
             target = start + k * h
@@ -573,10 +650,93 @@ class Station:
                 raise StationError(f"lost link: no telemetry from system id {ids}")
             now = time.monotonic()
             for lk in self.links:
-                if lk.sysid not in self.lost and now - lk.frame_wall > LOST_LINK_S:
-                    self.lost.add(lk.sysid)  # reported by `fly`, stamped with this period's time
+                f, lost = lk.frame, self._lost_info.get(lk.sysid)
+                if lost is None:
+                    prev = last.get(lk.sysid)
+                    if now - lk.frame_wall > LOST_LINK_S:
+                        self._lose(lk.sysid, LostVehicle(f, lk.frame_wall))  # reported by `fly`, at this period
+                    elif prev is not None and f.time_usec < prev[0].time_usec:
+                        # Its clock went back without a silence long enough to be lost: a restarted plant.
+                        self._lose(lk.sysid, LostVehicle(prev[0], prev[1], back=True, restarted=True))
+                        self._back.append(lk.sysid)
+                    else:
+                        last[lk.sysid] = (f, lk.frame_wall)
+                elif not lost.back and lk.frame_wall > lost.wall:
+                    lost.back = True
+                    expected_us = lost.frame.time_usec + (lk.frame_wall - lost.wall) * 1e6
+                    lost.restarted = abs(f.time_usec - expected_us) > RESTART_CLOCK_S * 1e6
+                    self._back.append(lk.sysid)
             if len(self.lost) == len(self.links):
                 ids = ", ".join(str(lk.sysid) for lk in self.links)
                 raise StationError(f"lost link: system id {ids} silent")
-            yield k, k * h, [lk.frame for lk in self.links]
+            if not self._lost_info:
+                yield k, k * h, [lk.frame for lk in self.links]
+            else:
+                if now >= self._next_heartbeat:  # so that a restarted plant learns where we are
+                    self._next_heartbeat = now + LOST_HEARTBEAT_S
+                    for lk in self.links:
+                        if lk.sysid in self._lost_info and not self._lost_info[lk.sysid].back:
+                            lk.heartbeat()
+                yield k, k * h, [self._lost_info[lk.sysid].frame if lk.sysid in self._lost_info else lk.frame
+                                 for lk in self.links]
             k += 1
+
+    def _lose(self, sysid: int, lost: LostVehicle) -> None:
+        self.lost.add(sysid)
+        self._lost_info[sysid] = lost
+
+    def _check_continuity(self, previous: list[Frame], frames_k: list[Frame]) -> None:
+        """Lockstep: no vehicle moved more than JUMP_M between two consecutive periods."""
+        for lk, a, b in zip(self.links, previous, frames_k, strict=True):
+            d = b.meas[0:3] - a.meas[0:3]
+            moved = math.sqrt(float(d @ d))
+            if not moved <= JUMP_M:  # NaN too
+                raise StationError(f"system id {lk.sysid}: state jumped (plant restarted?): moved {moved:.3g} m "
+                                   f"in one control period at t = {b.time_usec / 1e6:.3f} s")
+
+    def _service_lost(self, rec: Recorder) -> None:
+        """Real time: report lost vehicles whose telemetry came back, and re-send a restarted plant's
+        parameters until it confirms them. They stay out of the formation, as they are: a restarted
+        plant is disarmed on the ground (it is never re-armed nor reset, which would reset every vehicle
+        of its process), one that kept running is in its own failsafe."""
+        specs = {v.sysid: v for v in self.scenario.vehicles}
+        now = time.monotonic()
+        while self._back:
+            sysid = self._back.pop(0)
+            lost = self._lost_info[sysid]
+            lost.back_wall = now
+            if lost.restarted:
+                self.restarted.add(sysid)
+                lost.params = param_table(specs[sysid], self.scenario.seed)
+                lost.restoring = True
+                # Its heartbeat now, not in up to a second: the report of the restore says if it is armed.
+                link = next(lk for lk in self.links if lk.sysid == sysid)
+                link.command_long(mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_HEARTBEAT)
+                self.note(f"link back: system id {sysid} (restarted): its parameters are sent again; it stays "
+                          "out of the formation", WARNING, rec)
+            else:
+                self.note(f"link back: system id {sysid} (not restarted: in its failsafe); it stays out of the "
+                          "formation", WARNING, rec)
+        for lk in self.links:
+            lost = self._lost_info.get(lk.sysid)
+            if lost is None or not lost.restoring:
+                continue
+            if lost.tries > 0:  # sent (which forgot the old plant's answers): what has it confirmed since?
+                lost.params = {name: value for name, value in lost.params.items()
+                               if not (name in lk.params and _same_param(lk.params[name], value))}
+            if not lost.params:
+                if lk.heartbeat_wall > lost.back_wall:  # else its (requested) heartbeat is still to come
+                    lost.restoring = False
+                    state = "armed (not by this station)" if lk.armed else "disarmed"
+                    self.note(f"system id {lk.sysid}: parameters restored and confirmed; it is {state}, out of "
+                              "the formation", INFO, rec)
+            elif now >= lost.next_try:
+                if lost.tries >= RESTORE_TRIES:
+                    lost.restoring = False
+                    self.note(f"system id {lk.sysid}: {len(lost.params)} parameters not confirmed after the "
+                              "restart; giving up", WARNING, rec)
+                    continue
+                for name, value in lost.params.items():
+                    lk.param_set(name, value)
+                lost.tries += 1
+                lost.next_try = now + RESTORE_RETRY_S

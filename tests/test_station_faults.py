@@ -7,23 +7,23 @@ from __future__ import annotations
 
 import contextlib
 import json
-import os
-import signal
 import subprocess
 import sys
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from gcs_formation.control.formation_controller import FormationController
+from gcs_formation.log import open_log, read_log
 from gcs_formation.metrics import formation_errors
-from gcs_formation.record import FlightRecord
+from gcs_formation.record import ERROR, FlightRecord
 from gcs_formation.scenario import load_scenario
-from gcs_formation.station import LEADER_HOLD_S, LOST_LINK_S, Station
+from gcs_formation.station import LEADER_HOLD_S, LOST_LINK_S, Frame, Station, StationError, param_table
 from mavlink_dialect.signing import write_key_file
 from tests.sitl_helpers import free_udp_ports, plant_process
 
@@ -84,23 +84,44 @@ def test_bad_station_key_file_exits_2_with_one_line(tmp_path: Path, content: str
 # --- lost links in real time --------------------------------------------------------------------------
 
 
-@contextlib.contextmanager
-def plants_one_per_vehicle(sysids: list[int]) -> Iterator[tuple[dict[int, tuple[str, int]], dict[int, int]]]:
-    """A real-time plant process per vehicle; yields ({sysid: address}, {sysid: pid}); all stopped by pid."""
-    ports = free_udp_ports(len(sysids))
-    procs: dict[int, subprocess.Popen[bytes]] = {}
-    try:
-        for sysid, port in zip(sysids, ports, strict=True):
-            procs[sysid] = subprocess.Popen([sys.executable, "-m", "sitl_plant.cli", "--listen", f"127.0.0.1:{port}",
-                                             "--sysid", str(sysid)], cwd=ROOT, stdout=subprocess.DEVNULL,
-                                            stderr=subprocess.DEVNULL)
-        yield ({s: ("127.0.0.1", p) for s, p in zip(sysids, ports, strict=True)},
-               {s: p.pid for s, p in procs.items()})
-    finally:
-        for proc in procs.values():
+@dataclass
+class Plants:
+    """One plant process per vehicle on loopback; `kill` and `restart` act on one by its pid, and every
+    process started here (restarts included) is stopped at the end."""
+
+    sysids: list[int]
+    lockstep: bool = False
+    extra: Callable[[int], list[str]] = lambda sysid: []
+    """Extra plant options for a system id."""
+    addresses: dict[int, tuple[str, int]] = field(default_factory=dict)
+    procs: dict[int, subprocess.Popen[bytes]] = field(default_factory=dict)
+    started: list[subprocess.Popen[bytes]] = field(default_factory=list)
+
+    @property
+    def pids(self) -> dict[int, int]:
+        return {s: p.pid for s, p in self.procs.items()}
+
+    def start(self, sysid: int) -> None:
+        args = [sys.executable, "-m", "sitl_plant.cli", "--listen", f"127.0.0.1:{self.addresses[sysid][1]}",
+                "--sysid", str(sysid), *(["--lockstep"] if self.lockstep else []), *self.extra(sysid)]
+        proc = subprocess.Popen(args, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        self.procs[sysid] = proc
+        self.started.append(proc)
+
+    def kill(self, sysid: int) -> None:
+        self.procs[sysid].kill()  # SIGKILL: no clean-up of its own
+
+    def restart(self, sysid: int) -> None:
+        """A new plant process on the same UDP port (nominal, disarmed, its parameters lost), once the
+        old one is gone."""
+        self.procs[sysid].wait(timeout=5)
+        self.start(sysid)
+
+    def stop(self) -> None:
+        for proc in self.started:
             if proc.poll() is None:
                 proc.terminate()
-        for proc in procs.values():
+        for proc in self.started:
             try:
                 proc.wait(timeout=5)
             except subprocess.TimeoutExpired:
@@ -108,33 +129,57 @@ def plants_one_per_vehicle(sysids: list[int]) -> Iterator[tuple[dict[int, tuple[
                 proc.wait(timeout=5)
 
 
-def _fly_and_kill(victim: int, duration_s: float, kill_at_s: float = 2.0
+@contextlib.contextmanager
+def plants_one_per_vehicle(sysids: list[int], lockstep: bool = False,
+                           extra: Callable[[int], list[str]] = lambda sysid: []) -> Iterator[Plants]:
+    """A plant process per vehicle (real time unless `lockstep`); all stopped by pid at the end."""
+    plants = Plants(list(sysids), lockstep, extra)
+    plants.addresses = {s: ("127.0.0.1", p) for s, p in zip(sysids, free_udp_ports(len(sysids)), strict=True)}
+    try:
+        for sysid in sysids:
+            plants.start(sysid)
+        yield plants
+    finally:
+        plants.stop()
+
+
+def _fly_and_kill(victim: int, duration_s: float, kill_at_s: float = 2.0, restart: bool = False
                   ) -> tuple[Station, FlightRecord, list[tuple[float, str]], float]:
     """Fly the paper scenario in real time, one plant per vehicle; SIGKILL `victim`'s plant at `kill_at_s`
-    of flight. Returns the station, its record, its (t_s, text) log and the flight time of the kill."""
+    of flight (and, if `restart`, start a new one on its port once the loss is reported). Returns the
+    station, its record, its (t_s, text) log and the flight time of the kill."""
     s = load_scenario("paper")
     events: list[tuple[float, str]] = []
     killed: list[float] = []
-    with plants_one_per_vehicle([1, 2, 3]) as (addresses, pids):
-        station = Station(s, addresses, log=lambda text: events.append((station.t_s, text)))
+    with plants_one_per_vehicle([1, 2, 3]) as plants:
+        station = Station(s, plants.addresses, log=lambda text: events.append((station.t_s, text)))
         flying = threading.Event()
 
         def killer() -> None:
             deadline = time.monotonic() + 25.0
             while time.monotonic() < deadline and not flying.is_set():
                 if station.state == "flying" and station.t_s >= kill_at_s:
-                    os.kill(pids[victim], signal.SIGKILL)
+                    plants.kill(victim)
                     killed.append(station.t_s)
+                    break
+                time.sleep(0.005)
+            # A new process on its port once the station reports the loss: its start-up takes the CPU
+            # from the station, whose real-time loop then lags and would stamp the loss (measured in wall
+            # time) early in simulated time.
+            while restart and killed and time.monotonic() < deadline and not flying.is_set():
+                if victim in station.lost:
+                    plants.restart(victim)
                     return
                 time.sleep(0.005)
 
         thread = threading.Thread(target=killer, daemon=True)
+        ctrl = FormationController(s)  # before arming: in real time the failsafe counts from the arming
         try:
             station.connect(10.0)
             station.configure()
             station.arm()
             thread.start()
-            rec = station.fly(FormationController(s), lockstep=False, duration_s=duration_s)
+            rec = station.fly(ctrl, lockstep=False, duration_s=duration_s)
         finally:
             flying.set()
             thread.join(5.0)
@@ -185,3 +230,102 @@ def test_the_leader_lost_in_flight_followers_hold_then_land() -> None:
     # Then they landed and were disarmed.
     assert [lk.armed for lk in station.links[1:]] == [False, False]
     assert all(lk.frame is not None and lk.frame.on_ground for lk in station.links[1:])
+
+
+# --- a plant restarted ----------------------------------------------------------------------------------
+
+
+def test_a_restarted_plant_is_reported_given_its_parameters_and_kept_out() -> None:
+    """Real time: follower 3's plant SIGKILLed in flight and at once started again on the same port."""
+    station, rec, events, kill_t = _fly_and_kill(victim=3, duration_s=10.0, restart=True)
+    _lost_report(events, 3, kill_t)
+    texts = [text for _, text in events]
+    back = [i for i, text in enumerate(texts) if text.startswith("link back")]
+    assert len(back) == 1 and texts[back[0]].startswith("link back: system id 3 (restarted)"), texts
+    assert back[0] > texts.index("lost link: system id 3")
+    assert station.lost == {3} and station.restarted == {3}
+    # The new plant got the scenario's parameters back, confirmed, and is left disarmed on the ground.
+    lk = station.links[2]
+    table = param_table(station.scenario.vehicles[2], station.scenario.seed)
+    assert all(lk.params.get(name) == pytest.approx(value, rel=1e-6, abs=1e-6) for name, value in table.items())
+    assert any(text.startswith("system id 3: parameters restored and confirmed; it is disarmed") for text in texts)
+    assert lk.armed is False and lk.frame is not None and lk.frame.on_ground
+    # The rest flew on as if nothing happened: the leader on its path, follower 2 in formation.
+    np.testing.assert_allclose(rec.meas[-1, 0, 0:3], rec.p_ref[-1], atol=0.3)
+    assert formation_errors(rec.meas[-1], 0, rec.offsets[-1], False)[1] < 0.3
+    # The controller kept follower 3's last measurement before the loss: no jump to the new plant's state.
+    i = int(np.searchsorted(rec.t_s, kill_t + LOST_LINK_S + 0.3))
+    assert np.abs(rec.meas[i:, 2] - rec.meas[i, 2]).max() == 0.0
+    assert [x.armed for x in station.links[:2]] == [False, False]
+
+
+def test_lockstep_refuses_to_go_on_with_a_restarted_plant(tmp_path: Path) -> None:
+    """Lockstep: a plant SIGKILLed and started again answers with a t = 0 frame; the flight stops, named."""
+    s = load_scenario("paper")
+    path = tmp_path / "restart.mcap"
+    killed: list[float] = []
+    with plants_one_per_vehicle([1, 2, 3], lockstep=True) as plants, \
+            open_log(path, s, True, "fly", duration_s=4.0) as logger:
+        station = Station(s, plants.addresses, sink=logger)
+        done = threading.Event()
+
+        def killer() -> None:
+            deadline = time.monotonic() + 40.0
+            while time.monotonic() < deadline and not done.is_set():
+                if station.state == "flying" and station.t_s >= 1.0:
+                    plants.kill(3)
+                    killed.append(station.t_s)
+                    plants.restart(3)
+                    return
+                time.sleep(0.002)
+
+        thread = threading.Thread(target=killer, daemon=True)
+        try:
+            station.connect(10.0)
+            station.configure()
+            station.arm()
+            thread.start()
+            with pytest.raises(StationError, match=r"^system id 3: state jumped \(plant restarted\?\)") as exc:
+                # Long enough for the new process to come up on a loaded machine (else: "lost link").
+                station.fly(FormationController(s), lockstep=True, duration_s=4.0, frame_timeout_s=30.0)
+        finally:
+            done.set()
+            thread.join(5.0)
+            station.close()
+    assert killed and "telemetry for t = 0.000 s" in str(exc.value)
+    log = read_log(path)  # the log says why the flight stopped
+    assert any(e.text == str(exc.value) and e.level == ERROR for e in log.events)
+    assert len(log.record.t_s) >= round(killed[0] / s.control_period_s)
+
+
+def _frame(t_us: int, pos: tuple[float, float, float]) -> Frame:
+    meas = np.zeros(12)
+    meas[0:3] = pos
+    return Frame(t_us, meas, np.zeros(6), np.zeros(3), False)
+
+
+def test_lockstep_refuses_a_frame_from_the_past_or_a_position_jump() -> None:
+    """The two checks without processes: frames put in the links by hand (nothing listens on port 9)."""
+    s = load_scenario("paper")
+    h_us = round(s.control_period_s * 1e6)
+    station = Station(s, {v.sysid: ("127.0.0.1", 9) for v in s.vehicles})
+    try:
+        for lk in station.links:
+            for k in range(2):
+                lk.frames[k * h_us] = _frame(k * h_us, (0.0, 0.0, 0.01 * k))
+        station.links[1].frames[h_us] = _frame(h_us, (3.0, 0.0, 0.0))  # 3 m in one period
+        frames_it = station._lockstep_frames(1.0, time.monotonic())
+        assert next(frames_it)[0] == 0
+        with pytest.raises(StationError, match=r"^system id 2: state jumped \(plant restarted\?\): moved 3 m"):
+            next(frames_it)
+        # A frame older than the previous period while waiting for the next one: a plant started again.
+        for lk in station.links:
+            lk.frames = {k * h_us: _frame(k * h_us, (0.0, 0.0, 0.0)) for k in range(2)}
+        station.links[2].frame = _frame(0, (0.0, 0.0, 0.0))
+        frames_it = station._lockstep_frames(1.0, time.monotonic())
+        assert [next(frames_it)[0], next(frames_it)[0]] == [0, 1]
+        with pytest.raises(StationError, match=r"^system id 3: state jumped \(plant restarted\?\): telemetry for "
+                                               r"t = 0\.000 s while flying t = 0\.004 s"):
+            next(frames_it)
+    finally:
+        station.close()
