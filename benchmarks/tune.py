@@ -3,10 +3,12 @@
     python benchmarks/tune.py [--iterations 60] [--seed 1] [--workers 2] [--json]
 
 Random search in log space around the current gains, then coordinate refinement of the best.
-A candidate is scored on both formation frames (full and yaw) by the worst follower's RMS error on
-any axis over [3, 20] s, with penalties for a largest error above 10 cm, for any rotor or tilt
-limit reached after 3 s, and for a leader RMS above 1 cm. Prints the best gains as a TOML [gains]
-table to paste into gcs_formation/scenarios/paper-tuned.toml.
+A candidate flies both formation frames (full and yaw) at every corner of the robustness spread
+(true mass and inertia x0.9, 1, 1.1; wind x0.8, 1, 1.2: 18 runs). Its score is the worst run's
+follower RMS error on any axis over [3, 20] s, plus penalties: for a largest error above 10 cm, for
+any rotor or tilt limit reached after 3 s, for a leader RMS above 1 cm, and for a run whose RMS is
+more than 15 % away from its frame's nominal run (the requirement is 20 %). Prints the best gains
+as a TOML [gains] table to paste into gcs_formation/scenarios/paper-tuned.toml.
 """
 
 from __future__ import annotations
@@ -34,9 +36,12 @@ SEARCH = {"assembly_s": 0.2, "blend_s": 0.2,
           "pos_k": 0.4, "pos_k0": 0.8, "vel_k": 0.4, "vel_k0": 0.8, "vd_filter_radps": 0.5,
           "leader_vd_filter_radps": 0.5, "att_k": 0.4, "rate_k": 0.3, "rate_max_radps": 0.5,
           "sin_filter_radps": 0.4, "accel_max_mps2": 0.4,
-          "ground_clearance_m": 0.4, "ground_ramp": 0.5}
-SPREAD = ((1.0, 1.0), (1.1, 1.0), (0.9, 1.2), (1.1, 1.2))
-"""(mass and inertia factor, wind factor) corners each candidate flies: the tuned set must be robust."""
+          "ground_clearance_m": 0.4, "ground_ramp": 0.5, "windup_error_m": 0.5}
+SPREAD = tuple(itertools.product((1.0, 0.9, 1.1), (1.0, 0.8, 1.2)))
+"""(mass and inertia factor, wind factor) corners each candidate flies, nominal first: the tuned set
+must be robust (`benchmarks/robustness.py` measures the same corners)."""
+RATIO_MARGIN = 0.15
+"""Penalised distance of a corner's RMS from its frame's nominal run (the requirement: 0.2)."""
 
 
 def with_gains(s: Scenario, g: Gains, x: dict[str, float] | None = None) -> Scenario:
@@ -68,20 +73,25 @@ def score(args: tuple[Scenario, dict[str, float]]) -> tuple[float, dict]:
     base, x = args
     g = apply(base.vehicles[0].gains, x)
     worst, detail = 0.0, {}
-    for frame, (mass, wind) in itertools.product(("full", "yaw"), SPREAD):
-        s = with_gains(base, g, x).with_frame(frame).varied(mass, wind)
-        summary = summarize(simulate(s)[0], s.name, 0.0, s.metrics_from_s)
-        lead, *fol = summary["vehicles"]
-        rms = max(max(v["rms_error_m"]) for v in fol)
-        peak = max(max(v["max_error_m"]) for v in fol)
-        penalty = 10.0 * max(peak - 0.10, 0.0) + 10.0 * max(max(lead["rms_error_m"]) - 0.01, 0.0)
-        penalty += 0.05 * sum(v["saturated"] for v in summary["vehicles"])
-        if not all(math.isfinite(r) for v in summary["vehicles"] for r in v["rms_error_m"]):
-            penalty += 1e3
-        worst = max(worst, rms + penalty)
-        detail[f"{frame} mass x{mass:g} wind x{wind:g}"] = {
-            "follower_rms_m": rms, "follower_max_m": peak, "leader_rms_m": max(lead["rms_error_m"]),
-                         "saturated": [v["saturated"] for v in summary["vehicles"]]}
+    for frame in ("full", "yaw"):
+        nominal = None
+        for mass, wind in SPREAD:
+            s = with_gains(base, g, x).with_frame(frame).varied(mass, wind)
+            summary = summarize(simulate(s)[0], s.name, 0.0, s.metrics_from_s)
+            lead, *fol = summary["vehicles"]
+            rms = max(max(v["rms_error_m"]) for v in fol)
+            peak = max(max(v["max_error_m"]) for v in fol)
+            nominal = rms if nominal is None else nominal  # SPREAD starts with the nominal corner
+            ratio = rms / nominal if nominal > 0 else math.inf
+            penalty = 10.0 * max(peak - 0.10, 0.0) + 10.0 * max(max(lead["rms_error_m"]) - 0.01, 0.0)
+            penalty += 0.05 * sum(v["saturated"] for v in summary["vehicles"])
+            penalty += 0.05 * max(abs(ratio - 1.0) - RATIO_MARGIN, 0.0)
+            if not all(math.isfinite(r) for v in summary["vehicles"] for r in v["rms_error_m"]):
+                penalty += 1e3
+            worst = max(worst, rms + penalty)
+            detail[f"{frame} mass x{mass:g} wind x{wind:g}"] = {
+                "follower_rms_m": rms, "follower_max_m": peak, "leader_rms_m": max(lead["rms_error_m"]),
+                "ratio_to_nominal": ratio, "saturated": [v["saturated"] for v in summary["vehicles"]]}
     return worst, detail
 
 

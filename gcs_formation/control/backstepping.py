@@ -30,7 +30,9 @@ from gcs_formation.control.gains import (
     G_ATT_K,
     G_ATT_K0,
     G_CLEAR,
+    G_FLOOR,
     G_FZMIN,
+    G_HOLD,
     G_L1,
     G_L2,
     G_POS_K,
@@ -136,10 +138,10 @@ def follower_position_loop(meas: np.ndarray, leader: np.ndarray, L_d: np.ndarray
                            out: np.ndarray) -> np.ndarray:
     """e = L - L_d in the leader frame; V_F,d = V_L + R_L (K e + K0 I_e - dL_d - w_L x L)."""
     R_L, w_L = leader_frame(leader[6:9], leader[9:12], yaw_only)
-    L_d2, dL_d2, _ = lift_above_ground(leader[0:3], leader[3:6], R_L, w_L, L_d, dL_d, g[G_CLEAR])
+    L_d2, dL_d2, _ = lift_above_ground(leader[0:3], leader[3:6], R_L, w_L, L_d, dL_d, max(g[G_CLEAR], g[G_FLOOR]))
     L = formation_distance(leader[0:3], R_L, meas[0:3])
     e = L - L_d2
-    hold = (is_resting(meas) or _saturated_before(mem) or mem[M_VCSAT] > 0.5
+    hold = (is_resting(meas) or _saturated_before(mem) or mem[M_VCSAT] > 0.5 or g[G_HOLD] > 0.5
             or math.sqrt(e[0] ** 2 + e[1] ** 2 + e[2] ** 2) > g[G_WINDUP])
     corr = np.empty(3)
     for a in range(3):
@@ -226,9 +228,16 @@ def inner_loops(meas: np.ndarray, V_d: np.ndarray, v_base: np.ndarray, a_base: n
     xi = mem[M_XI:M_XI + 12]
     # f_bar at the new state under the input held since the last update: implicit in the state.
     f_bar = nominal_accel(meas, deta, mem[M_THRUST], mem[M_TAU:M_TAU + 3], mem[M_OMR], p)
+    # Thrust ramp on the ground (ground_ramp > 0, the tuned mode): while resting and asked to climb,
+    # the demanded vertical acceleration rises at ground_ramp m/s^3 until lift-off. With an estimator
+    # the ramp is its vertical estimate (the vehicle is heavier than believed until it lifts off),
+    # which it then keeps refining; without one, the vertical velocity integrator (below).
+    ramp = resting and g[G_RAMP] > 0.0 and vel[2] - V_d[2] < 0.0
     if resting or estimator == EST_NONE:
         xi[0:6] = s
+        dz = xi[8] - g[G_RAMP] * h if ramp and estimator != EST_NONE else 0.0
         xi[6:12] = 0.0
+        xi[8] = dz
     elif estimator == EST_HOSM:
         for j in range(6):
             hosm_step(xi, j, 6, s[j], f_bar[j], g[G_L1 + j], g[G_L2 + j], h)
@@ -236,7 +245,9 @@ def inner_loops(meas: np.ndarray, V_d: np.ndarray, v_base: np.ndarray, a_base: n
         for j in range(6):
             eso_step(xi, j, 6, s[j], f_bar[j], c[C_ESO_W + j], h)
     dhat = xi[6:12]
-    sat_before = _saturated_before(mem)
+    # During the tuned mode's assembly (G_HOLD) the velocity integrators hold too: the lag behind a
+    # known, fast reference is a transient, not a disturbance to remember (the estimator has that).
+    hold_vel = _saturated_before(mem) or g[G_HOLD] > 0.5
 
     # Velocity loop.
     grav = p[P_G]
@@ -244,11 +255,10 @@ def inner_loops(meas: np.ndarray, V_d: np.ndarray, v_base: np.ndarray, a_base: n
     for a in range(3):
         dvd = a_base[a] + filter2_step(mem, M_FVD + 2 * a, V_d[a] - v_base[a], g[G_VD_W], h)
         ev = vel[a] - V_d[a]
-        # On the ground every integrator holds (SPEC 5a); with ground_ramp > 0 the vertical one runs,
-        # upwards only and ground_ramp times faster, so that a vehicle heavier than the controller
-        # believes still lifts off when its target does not climb.
-        ramp = resting and a == 2 and ev < 0.0 and g[G_RAMP] > 0.0
-        iev = _integrate(mem, M_IVEL + a, ev * (g[G_RAMP] if ramp else 1.0), h, (resting and not ramp) or sat_before)
+        # On the ground every integrator holds (SPEC 5a), but for the thrust ramp without an estimator.
+        iramp = ramp and a == 2 and estimator == EST_NONE
+        iev = _integrate(mem, M_IVEL + a, -g[G_RAMP] / g[G_VEL_K0 + a] if iramp else ev, h,
+                         (resting and not iramp) or hold_vel)
         a_d[a] = dvd - g[G_VEL_K + a] * ev - g[G_VEL_K0 + a] * iev
 
     # Thrust and attitude reference for any yaw (Eq. 33-34, 54).
@@ -314,34 +324,39 @@ def inner_loops(meas: np.ndarray, V_d: np.ndarray, v_base: np.ndarray, a_base: n
 
 @njit(cache=True)
 def position_setpoint(meas: np.ndarray, i: int, leader: int, dpsi_L: float, p_ref: np.ndarray, v_ref: np.ndarray,
-                      psi_ref: float, dpsi_ref: float, L_d: np.ndarray, dL_d: np.ndarray, yaw_only: bool,
-                      feedforward: bool, mem: np.ndarray, g: np.ndarray, h: float,
+                      psi_ref: float, dpsi_ref: float, L_d: np.ndarray, dL_d: np.ndarray, v_off: np.ndarray,
+                      yaw_only: bool, feedforward: bool, mem: np.ndarray, g: np.ndarray, h: float,
                       out: np.ndarray) -> tuple[np.ndarray, np.ndarray, float, float]:
     """The formation law for vehicle i, shared by every controller: its desired velocity V_d (leader:
     track P_ref; follower: the exact V_F,d law), the velocity v_base its dV_d/dt filter leaves out,
-    and the yaw it follows (psi_d, dpsi_d)."""
+    and the yaw it follows (psi_d, dpsi_d). v_off: the part of the commanded offset's world velocity
+    whose derivative is fed forward (see `formation_step`); the filter leaves it out too."""
     lead = meas[leader]
     if i == leader:
         V_d = leader_position_loop(meas[i], p_ref, v_ref, mem, g, h, out)
         return V_d, v_ref if feedforward else np.zeros(3), psi_ref, dpsi_ref
     V_d = follower_position_loop(meas[i], lead, L_d, dL_d, yaw_only, mem, g, h, out)
-    return V_d, lead[3:6] if feedforward else np.zeros(3), lead[8], dpsi_L
+    return V_d, (lead[3:6] if feedforward else np.zeros(3)) - v_off, lead[8], dpsi_L
 
 
 @njit(cache=True)
 def formation_step(meas: np.ndarray, leader: int, p_ref: np.ndarray, v_ref: np.ndarray, a_ref: np.ndarray,
-                   psi_ref: float, dpsi_ref: float, L_d: np.ndarray, dL_d: np.ndarray, yaw_only: bool,
-                   estimator: int, feedforward: bool, mem: np.ndarray, G: np.ndarray, C: np.ndarray, P: np.ndarray,
-                   h: float, out: np.ndarray) -> None:
-    """One control update of the whole formation: rows of meas/L_d/mem/G/C/P/out are vehicles.
+                   psi_ref: float, dpsi_ref: float, L_d: np.ndarray, dL_d: np.ndarray, off_ff: np.ndarray,
+                   yaw_only: bool, estimator: int, feedforward: bool, mem: np.ndarray, G: np.ndarray, C: np.ndarray,
+                   P: np.ndarray, h: float, out: np.ndarray) -> None:
+    """One control update of the whole formation: rows of meas/L_d/off_ff/mem/G/C/P/out are vehicles.
 
     With feed-forward the leader's reference acceleration enters every vehicle's dV_d/dt directly
-    (the followers' desired velocity is the leader's plus a smooth correction)."""
+    (the followers' desired velocity is the leader's plus a smooth correction). A follower's
+    commanded world offset P_L - P_F,d may also move in a known way (the tuned mode's assembly, its
+    own reference, fed forward with or without the leader's motion): off_ff[i] holds that motion's
+    world velocity (0:3) and its exact derivative (3:6), which enter v_base and a_base with a minus
+    sign. Zeros (the paper) change nothing."""
     lead = meas[leader]
     dpsi_L = euler_rates(lead[6:9], lead[9:12])[2]
-    a_base = a_ref if feedforward else np.zeros(3)
     for i in range(meas.shape[0]):
         V_d, v_base, psi_d, dpsi_d = position_setpoint(meas, i, leader, dpsi_L, p_ref, v_ref, psi_ref, dpsi_ref,
-                                                       L_d[i], dL_d[i], yaw_only, feedforward, mem[i], G[i], h,
-                                                       out[i])
+                                                       L_d[i], dL_d[i], off_ff[i, 0:3], yaw_only, feedforward,
+                                                       mem[i], G[i], h, out[i])
+        a_base = (a_ref if feedforward else np.zeros(3)) - off_ff[i, 3:6]
         inner_loops(meas[i], V_d, v_base, a_base, psi_d, dpsi_d, estimator, mem[i], G[i], C[i], P[i], h, out[i])

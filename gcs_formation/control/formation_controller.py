@@ -14,11 +14,11 @@ import numpy as np
 
 from gcs_formation.control import backstepping, pid
 from gcs_formation.control.backstepping import N_OUT, O_REST
-from gcs_formation.control.gains import G_CLEAR, pack_gains
+from gcs_formation.control.gains import G_CLEAR, G_HOLD, pack_gains
 from gcs_formation.control.registry import LAW_PID, pack_controller_gains, resolve_controller
+from gcs_formation.formation import leader_frame
 from gcs_formation.scenario import Scenario
 from gcs_formation.trajectory import WaypointTrajectory
-from mavlink_dialect.frames import rotation_body_to_world
 from sitl_plant.params import pack_params
 
 
@@ -58,7 +58,9 @@ class FormationController:
         self.dL_d = np.zeros((self.n, 3))
         self._L_cmd = np.zeros((self.n, 3))
         self._dL_cmd = np.zeros((self.n, 3))
+        self._off_ff = np.zeros((self.n, 6))
         self._assembly: dict[int, tuple[float, np.ndarray]] = {}
+        """Follower -> (lift-off time, world offset P_L - P_F then)."""
         self._updated = False
         self.p_ref = np.zeros(3)
         self.v_ref = np.zeros(3)
@@ -75,50 +77,70 @@ class FormationController:
     def references(self, t_s: float, meas: np.ndarray | None = None) -> None:
         """The leader's reference and the followers' L_d (the scenario's, as recorded and scored), and
         what the followers are commanded: L_d itself, or during the assembly a minimum-jerk blend
-        from where each follower started to L_d (a smooth, exact reference instead of a step)."""
+        from where each follower started to its slot (a smooth, exact reference instead of a step).
+
+        The blend is anchored in the world, not in the leader's frame: the commanded world offset is
+        D(t) = (1 - s) D0 + s R_L L_d, with D0 = P_L - P_F at lift-off. A blend in the leader's frame
+        would swing with the leader's take-off tilt (in the full-attitude frame 10-20 deg within a
+        second, which moves a point 1.4 m away by 0.25-0.5 m) while the follower is still far from
+        its slot; anchored, only the s R_L L_d part turns with the leader. The blend's own velocity
+        and acceleration, s' (R_L L_d - D0) and its exact derivative, are fed forward (`off_ff`)."""
         self.p_ref, self.v_ref, self.a_ref = self.trajectory.sample_acc(t_s)
         for i, off in enumerate(self.offsets):
             if off is not None:
                 self.L_d[i], self.dL_d[i] = off.sample(t_s)
         self._L_cmd[:] = self.L_d
         self._dL_cmd[:] = self.dL_d
+        self._off_ff[:] = 0.0
         if self.assembly_s <= 0.0 or meas is None:
             return
         lead = meas[self.leader]
-        R = rotation_body_to_world(*((0.0, 0.0, lead[8]) if self.yaw_only else lead[6:9]))
+        R, w = leader_frame(lead[6:9], lead[9:12], self.yaw_only)
         for i in range(self.n):
             if i == self.leader:
                 continue
             if i not in self._assembly:
                 # Each follower's assembly starts when it leaves the ground, from where it is then.
                 if self._updated and self.out[i, O_REST] < 0.5:
-                    self._assembly[i] = (t_s, R.T @ (lead[0:3] - meas[i, 0:3]))
+                    self._assembly[i] = (t_s, lead[0:3] - meas[i, 0:3])
                 else:
                     self._L_cmd[i] = R.T @ (lead[0:3] - meas[i, 0:3])
                     self._dL_cmd[i] = 0.0
                     continue
-            t0, start = self._assembly[i]
-            u = (t_s - t0) / self.assembly_s
-            sb, ds = _min_jerk(min(max(u, 0.0), 1.0))
-            # The take-off clearance fades out with the assembly: then only the ground itself lifts a
-            # desired point (SPEC 5a), so a formation that the leader's tilt swings low stays as it is.
+            t0, D0 = self._assembly[i]
+            # The formation is assembled by t = assembly_s whenever a follower lifts off (a heavier one
+            # lifts off later), so that the tail of the blend does not move with the lift-off time.
+            T = max(self.assembly_s - t0, 0.5 * self.assembly_s)
+            u = (t_s - t0) / T
+            sb, ds, dds = _min_jerk(min(max(u, 0.0), 1.0))
+            # The take-off clearance fades out with the assembly: then only the floor (gains
+            # ground_floor_m; SPEC 5a: the ground) lifts a desired point that the leader's tilt swings low.
             self._G[i, G_CLEAR] = self._clearance[i] * (1.0 - sb)
+            # Integrators of the position and velocity loops hold while the blend runs.
+            self._G[i, G_HOLD] = 1.0 if u < 1.0 else 0.0
             if u < 1.0:
-                gap = self.L_d[i] - start
-                self._L_cmd[i] = start + sb * gap
-                self._dL_cmd[i] = sb * self.dL_d[i] + ds / self.assembly_s * gap
+                ds, dds = ds / T, dds / T**2
+                s0 = R.T @ D0  # D0 in the formation frame
+                gap = self.L_d[i] - s0
+                self._L_cmd[i] = s0 + sb * gap
+                # d/dt (R^T D0) = -w x R^T D0: the anchored part turns backwards in the leader frame.
+                self._dL_cmd[i] = sb * self.dL_d[i] + ds * gap - (1.0 - sb) * np.cross(w, s0)
+                RLd = R @ self.L_d[i]
+                self._off_ff[i, 0:3] = ds * (RLd - D0)
+                self._off_ff[i, 3:6] = dds * (RLd - D0) + ds * (R @ (np.cross(w, self.L_d[i]) + self.dL_d[i]))
 
     def update(self, t_s: float, meas: np.ndarray) -> np.ndarray:
         """One control period: meas rows are pos_enu, vel_enu, euler, omega_flu per vehicle."""
         meas = np.ascontiguousarray(meas, dtype=np.float64)
         self.references(t_s, meas)
         self._step(meas, self.leader, self.p_ref, self.v_ref, self.a_ref, self.yaw_ref_rad, 0.0, self._L_cmd,
-                   self._dL_cmd, self.yaw_only, self.spec.estimator, self.feedforward, self.mem, self._G, self._C,
-                   self._P, self.h, self.out)
+                   self._dL_cmd, self._off_ff, self.yaw_only, self.spec.estimator, self.feedforward, self.mem,
+                   self._G, self._C, self._P, self.h, self.out)
         self._updated = True
         return self.out
 
 
-def _min_jerk(u: float) -> tuple[float, float]:
-    """s(u) = 10u^3 - 15u^4 + 6u^5 and its derivative, for u in [0, 1]."""
-    return u**3 * (10.0 - 15.0 * u + 6.0 * u * u), 30.0 * u * u * (1.0 - 2.0 * u + u * u)
+def _min_jerk(u: float) -> tuple[float, float, float]:
+    """s(u) = 10u^3 - 15u^4 + 6u^5 and its first two derivatives, for u in [0, 1]."""
+    return (u**3 * (10.0 - 15.0 * u + 6.0 * u * u), 30.0 * u * u * (1.0 - 2.0 * u + u * u),
+            60.0 * u * (1.0 - 3.0 * u + 2.0 * u * u))

@@ -43,9 +43,14 @@ class Gains:
     ground_clearance_m: float = 1e-9
     """Followers' desired points are lifted to at least this altitude (SPEC 5a: the ground, z = 0;
     the tuned mode lifts them higher so that followers take off and close in at once)."""
+    ground_floor_m: float = 0.0
+    """0: a follower's desired point is lifted only to the ground (SPEC 5a). > 0: to at least this
+    altitude all flight long (the tuned mode), so that a formation the leader's tilt swings low
+    yields a little height instead of putting the follower on the ground, where it cannot slide."""
     ground_ramp: float = 0.0
-    """0: every integrator holds on the ground (SPEC 5a). > 0: the vertical velocity integrator runs
-    upwards on the ground, this many times faster (a thrust ramp to lift-off)."""
+    """0: every integrator holds on the ground (SPEC 5a). > 0: on the ground, while the vertical loop
+    asks to climb, its integrator ramps the demanded acceleration up at this rate (m/s^3) until
+    lift-off, so that a vehicle heavier than the controller believes still lifts off, and soon."""
     accel_max_mps2: float = 100.0
     """Limit on the horizontal desired acceleration (norm). The default never binds (the paper has
     no such limit); lower, it keeps large transients inside the attitude loops' linear range."""
@@ -57,10 +62,10 @@ class Gains:
             n = {"hosm_l1": 6, "hosm_l2": 6, "hosm_delta_rate_bound": 6}.get(f.name, 3) if isinstance(v, tuple) else 1
             if len(vals) != n:
                 raise ValueError(f"gains.{f.name} needs {n} values, got {len(vals)}")
-            lo_ok = (lambda x: x >= 0) if f.name == "ground_ramp" else (lambda x: x > 0)
+            zero_ok = f.name in ("ground_ramp", "ground_floor_m")
+            lo_ok = (lambda x: x >= 0) if zero_ok else (lambda x: x > 0)
             if not all(isinstance(x, int | float) and math.isfinite(x) and lo_ok(x) for x in vals):
-                raise ValueError(f"gains.{f.name} must be finite and {'>=' if f.name == 'ground_ramp' else '>'} 0, "
-                                 f"got {v!r}")
+                raise ValueError(f"gains.{f.name} must be finite and {'>=' if zero_ok else '>'} 0, got {v!r}")
         if not self.thrust_min_frac < self.thrust_max_frac <= 1.0:
             raise ValueError("gains: need 0 < thrust_min_frac < thrust_max_frac <= 1")
         if self.tilt_max_deg >= 90.0:
@@ -84,8 +89,10 @@ class Gains:
 G_POS_K, G_POS_K0, G_VEL_K, G_VEL_K0, G_ATT_K, G_ATT_K0, G_RATE_K, G_RATE_K0 = 0, 3, 6, 9, 12, 15, 18, 21
 G_L1, G_L2 = 24, 30
 G_VD_W, G_SIN_W, G_RATE_W, G_VCORR, G_RATE_MAX, G_TILT, G_TMIN, G_TMAX, G_FZMIN, G_WINDUP, G_AMAX = range(36, 47)
-G_CLEAR, G_RAMP = 47, 48
-N_GAINS = 49
+G_CLEAR, G_RAMP, G_FLOOR = 47, 48, 49
+G_HOLD = 50
+"""Not a gain: 1 while the tuned mode's assembly runs (set by `FormationController`), 0 otherwise."""
+N_GAINS = 51
 
 
 def pack_gains(g: Gains, leader: bool) -> np.ndarray:
@@ -113,4 +120,6 @@ def pack_gains(g: Gains, leader: bool) -> np.ndarray:
     out[G_AMAX] = g.accel_max_mps2
     out[G_CLEAR] = g.ground_clearance_m
     out[G_RAMP] = g.ground_ramp
+    out[G_FLOOR] = g.ground_floor_m
+    out[G_HOLD] = 0.0
     return out

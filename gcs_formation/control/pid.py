@@ -223,8 +223,9 @@ def pid_inner_loops(meas: np.ndarray, V_d: np.ndarray, v_base: np.ndarray, a_bas
         ev = V_d[a] - vel[a]
         # The ground rules of the backstepping (SPEC 5a): integrators hold at rest, except the optional
         # upward thrust ramp.
-        ramp = resting and a == 2 and ev > 0.0 and g[G_RAMP] > 0.0
-        iev = _integrate(mem, M_IVEL + a, ev * (g[G_RAMP] if ramp else 1.0), h, (resting and not ramp) or sat_before)
+        ramp = resting and a == 2 and ev > 0.0 and g[G_RAMP] > 0.0 and c[C_VEL_I + a] > 0.0
+        iev = _integrate(mem, M_IVEL + a, g[G_RAMP] / c[C_VEL_I + a] if ramp else ev, h,
+                         (resting and not ramp) or sat_before)
         acc[a] = ff + c[C_VEL_P + a] * ev + c[C_VEL_I + a] * iev - c[C_VEL_D + a] * dv
 
     # Thrust vector: body z along a_sp + g, tilt limited; collective thrust with vertical priority.
@@ -276,15 +277,15 @@ def pid_inner_loops(meas: np.ndarray, V_d: np.ndarray, v_base: np.ndarray, a_bas
 
 @njit(cache=True)
 def formation_step(meas: np.ndarray, leader: int, p_ref: np.ndarray, v_ref: np.ndarray, a_ref: np.ndarray,
-                   psi_ref: float, dpsi_ref: float, L_d: np.ndarray, dL_d: np.ndarray, yaw_only: bool,
-                   estimator: int, feedforward: bool, mem: np.ndarray, G: np.ndarray, C: np.ndarray, P: np.ndarray,
-                   h: float, out: np.ndarray) -> None:
+                   psi_ref: float, dpsi_ref: float, L_d: np.ndarray, dL_d: np.ndarray, off_ff: np.ndarray,
+                   yaw_only: bool, estimator: int, feedforward: bool, mem: np.ndarray, G: np.ndarray, C: np.ndarray,
+                   P: np.ndarray, h: float, out: np.ndarray) -> None:
     """`backstepping.formation_step` with the PID cascade below the same formation law (estimator unused)."""
     lead = meas[leader]
     dpsi_L = euler_rates(lead[6:9], lead[9:12])[2]
-    a_base = a_ref if feedforward else np.zeros(3)
     for i in range(meas.shape[0]):
         V_d, v_base, psi_d, dpsi_d = position_setpoint(meas, i, leader, dpsi_L, p_ref, v_ref, psi_ref, dpsi_ref,
-                                                       L_d[i], dL_d[i], yaw_only, feedforward, mem[i], G[i], h,
-                                                       out[i])
+                                                       L_d[i], dL_d[i], off_ff[i, 0:3], yaw_only, feedforward,
+                                                       mem[i], G[i], h, out[i])
+        a_base = (a_ref if feedforward else np.zeros(3)) - off_ff[i, 3:6]
         pid_inner_loops(meas[i], V_d, v_base, a_base, psi_d, dpsi_d, mem[i], G[i], C[i], P[i], h, out[i])
