@@ -16,14 +16,18 @@ Metadata records: `skein.run` (written first: the scenario TOML and what the run
 are simulation time in ns. Floats are written in their shortest round-trip form (orjson), so the
 reader gets the very float64 values back; a non-finite value is written as null and read as NaN.
 
-Chunks are zstd-compressed and closed every `flush_every_s` of simulated time, so a crashed run's
-file is readable (`read_log`, truncated=True) up to its last closed chunk.
+Chunks are zstd-compressed and closed every `flush_every_s` of simulated time or `flush_wall_s` of
+wall time, whichever comes first (0.5 s each by default), and at every warning or error, so a crashed
+or killed run's file is readable (`read_log`, truncated=True) up to its last closed chunk: it loses
+half a second of the run (and a period). The wall-time bound needs the owner to call `tick()` while it writes
+nothing (the station does, every control period and while it waits for telemetry).
 """
 
 from __future__ import annotations
 
 import datetime as _dt
 import json
+import time
 from dataclasses import dataclass, field
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
@@ -193,7 +197,7 @@ def run_metadata(scenario: Scenario, estimation: bool, command: str, duration_s:
 
 def open_log(path: str | Path, scenario: Scenario, estimation: bool, command: str, duration_s: float | None = None,
              **options: Any) -> McapLogger:
-    """The run's log (a StepSink); `options` go to McapLogger (viz_every, flush_every_s, compression)."""
+    """The run's log (a StepSink); `options` go to McapLogger (viz_every, flush_every_s, flush_wall_s, compression)."""
     return McapLogger(path, run_metadata(scenario, estimation, command, duration_s), **options)
 
 
@@ -203,7 +207,7 @@ class McapLogger:
     error as the run's status."""
 
     def __init__(self, path: str | Path, meta: dict[str, str], viz_every: int = 10, flush_every_s: float = 0.5,
-                 compression: CompressionType = CompressionType.ZSTD) -> None:
+                 compression: CompressionType = CompressionType.ZSTD, flush_wall_s: float = 0.5) -> None:
         self.path = Path(path)
         try:
             self._file = open(self.path, "wb")  # noqa: SIM115 (closed by finish)
@@ -213,6 +217,9 @@ class McapLogger:
         self.viz_every = max(int(viz_every), 1)
         self._flush_every = max(round(flush_every_s / float(meta["control_period_s"])), 1)
         self._last_flush = 0
+        self._flush_wall = float(flush_wall_s)
+        self._open_since: float | None = None
+        """Wall time (monotonic) of the oldest message not yet in a closed chunk; None when all are."""
         self._steps = 0
         self.last_t_s = 0.0
         self.closed = False
@@ -259,9 +266,24 @@ class McapLogger:
             self._viz(rec, k, ns)
         self._steps = k + 1
         self.last_t_s = t
+        if self._open_since is None:
+            self._open_since = time.monotonic()
         if k + 1 - self._last_flush >= self._flush_every:
-            self._writer.flush()  # closes the chunk: a crash from here on loses at most flush_every_s
-            self._last_flush = k + 1
+            self._flush()  # a crash from here on loses at most flush_every_s of simulated time
+        else:
+            self.tick()  # ... or flush_wall_s of wall time, when the run is slower than real time
+
+    def tick(self) -> None:
+        """Close the open chunk if its oldest message is `flush_wall_s` old (wall). Cheap: call it often."""
+        if self._open_since is not None and time.monotonic() - self._open_since >= self._flush_wall:
+            self._flush()
+
+    def _flush(self) -> None:
+        if self.closed:
+            return
+        self._writer.flush()  # closes the chunk and flushes the file to the OS (what SIGKILL cannot undo)
+        self._last_flush = self._steps
+        self._open_since = None
 
     def _viz(self, rec: FlightRecord, k: int, ns: int) -> None:
         """The decimated Foxglove channels: what its 3D panel shows when it opens the file."""
@@ -296,14 +318,18 @@ class McapLogger:
         self._writer.add_message(self._ch_events, ns, orjson.dumps({
             "timestamp": _stamp(ns), "level": int(level), "message": text, "name": "skein", "file": "", "line": 0}),
             ns)
+        if self._open_since is None:
+            self._open_since = time.monotonic()
         if level >= WARNING:
-            self._writer.flush()  # rare, and what one most wants to read after a crash
+            self._flush()  # rare, and what one most wants to read after a crash
+        else:
+            self.tick()
 
     def finish(self, wall_time_s: float | None = None, summary: dict | None = None, status: str = "ok") -> None:
         """Write the end record and close the file (once; later calls do nothing)."""
         if self.closed:
             return
-        self._writer.flush()  # the end record comes after every step in the file
+        self._flush()  # the end record comes after every step in the file
         end = {"status": status, "steps": str(self._steps), "last_t_s": repr(self.last_t_s)}
         if wall_time_s is not None:
             end["wall_time_s"] = repr(float(wall_time_s))

@@ -81,7 +81,9 @@ class StepSink(Protocol):
     """Where a Recorder streams its rows and events as they happen (e.g. `log.McapLogger`).
 
     The Recorder never closes its sink: whoever made the sink owns it, because a run's events go on
-    before and after the recorded part (connecting, landing)."""
+    before and after the recorded part (connecting, landing). A sink may also have `tick()`, which
+    the station calls every control period and while it waits, so that a log closes its chunk on
+    wall time even when nothing is written (`log.McapLogger.tick`)."""
 
     def step(self, rec: FlightRecord, k: int) -> None:
         """Row k of `rec` has just been written."""

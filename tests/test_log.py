@@ -332,3 +332,72 @@ with open_log({str(path)!r}, s, True, "simulate", duration_s={DURATION}) as log:
     K = len(log.record.t_s)
     assert 1000 <= K <= 1201  # chunks close every 250 periods (0.5 s)
     assert_same_record(run[1], log.record, upto=K)  # the same deterministic flight as the module's run
+
+
+def test_a_chunk_closes_after_half_a_second_of_wall_time_even_when_nothing_more_is_written(tmp_path):
+    """A run slower than real time (or one that waits): `tick` closes the chunk on wall time."""
+    import time
+
+    from gcs_formation.control.backstepping import N_OUT
+
+    s = load_scenario("paper")
+    path = tmp_path / "slow.mcap"
+    with McapLogger(path, run_metadata(s, True, "test"), flush_every_s=100.0, flush_wall_s=0.3) as logger:
+        r = Recorder([1, 2, 3], ["leader", "follower", "follower"], 0, "full", 8, True, logger)
+        for k in range(5):
+            r.append(k * 0.002, np.zeros((3, 12)), np.zeros((3, N_OUT)), None, None, np.zeros(3), np.zeros((3, 3)))
+        logger.event(0.008, "an info event")
+        logger.tick()
+        assert len(read_log(path).record.t_s) == 0  # still in the open chunk
+        time.sleep(0.35)
+        logger.tick()  # nothing new written, but the chunk is 0.3 s old: closed
+        seen = read_log(path)
+        assert seen.truncated and len(seen.record.t_s) == 5 and seen.events[-1].text == "an info event"
+        logger.finish()
+
+
+KILL_AT_S = 3.0
+"""Simulated time at which the `fly` process is killed."""
+
+
+@pytest.mark.parametrize("lockstep", [True, False], ids=["lockstep", "realtime"])
+def test_a_fly_process_killed_mid_flight_loses_at_most_one_second(tmp_path, lockstep):
+    """SIGKILL a real `gcs-formation fly` (the recorder) in flight: its log reads up to its last chunk,
+    which reaches to within 1 s of the kill. The kill's simulated time is bounded by the station's own
+    progress lines (one every 0.1 s of simulated time, flushed as written)."""
+    import signal
+    import subprocess
+    import sys
+
+    from tests.sitl_helpers import plant_process
+
+    path = tmp_path / "killed-fly.mcap"
+    with plant_process([1, 2, 3], lockstep=lockstep) as addresses:
+        args = [sys.executable, "-m", "gcs_formation.cli", "fly", "--scenario", "paper", "--log", str(path),
+                "--progress", "--json", "--connect-timeout", "20", *(["--lockstep"] if lockstep else [])]
+        for sysid, (host, port) in addresses.items():
+            args += ["--vehicle", f"{sysid}={host}:{port}"]
+        proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        progress: list[float] = []
+        try:
+            assert proc.stderr is not None
+            for line in proc.stderr:  # bounded: the flight lasts 20 s of simulated time at most
+                if line.startswith("{"):
+                    progress.append(json.loads(line)["t_s"])
+                    if progress[-1] >= KILL_AT_S:
+                        proc.send_signal(signal.SIGKILL)
+                        break
+            _, rest = proc.communicate(timeout=30)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait(timeout=10)
+    assert proc.returncode == -signal.SIGKILL and progress and progress[-1] >= KILL_AT_S
+    progress += [json.loads(ln)["t_s"] for ln in rest.splitlines() if ln.startswith("{")]
+    killed_before_s = max(progress) + 0.1 + 0.002  # the next progress line (and its period) never came out
+    log = read_log(path)
+    assert log.truncated and "did not close its log" in log.message and log.status is None
+    lost_s = killed_before_s - float(log.record.t_s[-1])
+    assert lost_s <= 1.0, lost_s
+    assert "armed" in [e.text for e in log.events]  # the events before the flight are there too
+    print(f"killed at t < {killed_before_s:.3f} s; log up to {log.record.t_s[-1]:.3f} s; lost < {lost_s:.3f} s")
