@@ -19,8 +19,8 @@ reader gets the very float64 values back; a non-finite value is written as null 
 Chunks are zstd-compressed and closed every `flush_every_s` of simulated time or `flush_wall_s` of
 wall time, whichever comes first (0.5 s each by default), and at every warning or error, so a crashed
 or killed run's file is readable (`read_log`, truncated=True) up to its last closed chunk: it loses
-half a second of the run (and a period). The wall-time bound needs the owner to call `tick()` while it writes
-nothing (the station does, every control period and while it waits for telemetry).
+at most half a second of the run (and a period). The wall-time bound needs the owner to call `tick()`
+while it writes nothing (the station does, every control period and while it waits for telemetry).
 """
 
 from __future__ import annotations
