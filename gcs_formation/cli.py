@@ -89,6 +89,10 @@ def cmd_fly(args: argparse.Namespace) -> int:
     from gcs_formation.station import Station
 
     scenario = _load(args)
+    if args.shards != 1 or args.shard != 0:
+        from gcs_formation.shard import shard_scenario
+
+        scenario = shard_scenario(scenario, args.shard, args.shards)
     addresses: dict[int, tuple[str, int]] = {}
     for v in scenario.vehicles:
         if v.address is not None:
@@ -98,7 +102,8 @@ def cmd_fly(args: argparse.Namespace) -> int:
         if not sysid_s.isdigit() or not addr:
             raise ScenarioError(f"--vehicle {item!r}: expected SYSID=HOST:PORT")
         addresses[int(sysid_s)] = _parse_address(addr, f"--vehicle {item}")
-    missing = [v.sysid for v in scenario.vehicles if v.sysid not in addresses]
+    missing = [v.sysid for v in scenario.vehicles if v.sysid not in addresses
+               and not (args.shard > 0 and v.role == "leader")]  # a shard > 0 does not fly the leader
     if missing:
         raise ScenarioError(f"no address for system id {', '.join(map(str, missing))} "
                             "(give vehicles.address in the scenario or --vehicle SYSID=HOST:PORT)")
@@ -122,9 +127,12 @@ def cmd_fly(args: argparse.Namespace) -> int:
         # SIGTERM (`run` stopping its children) unwinds like Ctrl-C, so the log is closed, not cut.
         signal.signal(signal.SIGTERM, _interrupt)
     with _open_log(args, scenario, "fly") as sink, contextlib.ExitStack() as stack:
-        ops = _open_operations(args, scenario, stack)
+        shard = _open_shard(args, scenario, stack)
+        ops = _open_operations(args, scenario, stack) if args.shard == 0 else None
+        if args.shards > 1 and args.shard == 0:
+            shard["leader_pub"] = _leader_publisher(ops, args, stack)
         spin = {} if args.lockstep_spin is None else {"spin_s": args.lockstep_spin}
-        station = Station(scenario, addresses, log=log, sink=sink, ops=ops, signing_keys=keys, **spin)
+        station = Station(scenario, addresses, log=log, sink=sink, ops=ops, signing_keys=keys, **spin, **shard)
         stack.callback(station.close)
         if ops is not None:
             log(f"operator bus: run id {args.run_id!r}")
@@ -132,6 +140,7 @@ def cmd_fly(args: argparse.Namespace) -> int:
         ctrl = FormationController(scenario, estimation=not args.no_estimation)
         station.connect(args.connect_timeout)
         station.configure()
+        station.wait_for_leader()
         station.arm(True)
         log("armed: flying " + ("in lockstep" if args.lockstep else "in real time"))
         wall0 = time.perf_counter()
@@ -148,6 +157,31 @@ def cmd_fly(args: argparse.Namespace) -> int:
 
 def _interrupt(signum: int, frame: object) -> None:
     raise KeyboardInterrupt
+
+
+def _open_shard(args: argparse.Namespace, scenario: Scenario, stack: contextlib.ExitStack) -> dict[str, Any]:
+    """`fly --shard I --shards N` (N > 1), for I > 0: the leader's state from shard 0 over Zenoh."""
+    if args.shards == 1 or args.shard == 0:
+        return {}
+    from gcs_formation.shard import LeaderFeed
+    from sitl_plant.zenoh_common import config_from_args, open_session
+
+    session = open_session(config_from_args(args))
+    stack.callback(session.close)
+    feed = LeaderFeed(session, args.run_id, report=lambda s: print(f"gcs-formation: {s}", file=sys.stderr))
+    stack.callback(feed.close)
+    return {"leader_feed": feed}
+
+
+def _leader_publisher(ops: Any, args: argparse.Namespace, stack: contextlib.ExitStack) -> Any:
+    """Shard 0 of several: the leader's state to the others, on the operator bus's session."""
+    from gcs_formation.shard import LeaderPublisher
+
+    if ops is None:
+        raise ScenarioError("--shards: shard 0 needs the Zenoh bus (--bus or a --zenoh-* option)")
+    pub = LeaderPublisher(ops.bus._session, args.run_id)
+    stack.callback(pub.close)
+    return pub
 
 
 def _open_operations(args: argparse.Namespace, scenario: Scenario, stack: contextlib.ExitStack) -> Any:
@@ -201,6 +235,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="open the operator bus (Zenoh: status, commands, trajectory and offsets updates) on its "
                         "default endpoint; implied by any --zenoh-* option")
     p.add_argument("--progress", action="store_true", help="print progress as JSON lines on stderr (for `run`)")
+    p.add_argument("--shards", type=int, default=1, metavar="N",
+                   help="fly as one of N ground-station shards (the followers split round robin; see shard.py)")
+    p.add_argument("--shard", type=int, default=0, metavar="I",
+                   help="with --shards: this shard's index; 0 flies the leader and publishes its state over Zenoh")
     p.add_argument("--lockstep-spin", type=float, metavar="S",
                    help="lockstep: poll without blocking this long before sleeping (default 0.0005 s)")
     add_zenoh_arguments(p)

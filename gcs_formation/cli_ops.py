@@ -69,6 +69,10 @@ def cmd_run(args: argparse.Namespace) -> int:
         zenoh_config(router=args.zenoh_router)  # bad endpoints are bad input, before anything starts
     if args.zenoh_listen is not None:
         zenoh_config(listen=[args.zenoh_listen])
+    if args.gcs_shards != 1:
+        from gcs_formation.shard import shard_scenario
+
+        shard_scenario(scenario, 0, args.gcs_shards)  # ScenarioError (one line) if it cannot be split
     if args.vehicles_per_plant is not None and args.vehicles_per_plant < 1:
         _err("run", f"error: --vehicles-per-plant must be >= 1, got {args.vehicles_per_plant}")
         return 2
@@ -79,7 +83,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     plan = plan_run(args.scenario, scenario, lockstep=lockstep, estimation=not args.no_estimation, log=log,
                     frame=args.frame, duration_s=args.duration, vehicles_per_plant=args.vehicles_per_plant or 1,
                     router=args.zenoh_router, station_listen=args.zenoh_listen, run_id=args.run_id,
-                    scenario_options=formation_arguments(args))
+                    scenario_options=formation_arguments(args), gcs_shards=args.gcs_shards)
     duration = scenario.duration_s if args.duration is None else args.duration
     bar = None if args.json else ProgressBar(duration, scenario.metrics_from_s)
 
@@ -279,6 +283,9 @@ def add_commands(sub: argparse._SubParsersAction, common: Callable[[argparse.Arg
     p.add_argument("--vehicles-per-plant", type=int, metavar="N", help="vehicles hosted by each plant process "
                                                                        "(default 1: one process per vehicle)")
     p.add_argument("--timeout", type=float, metavar="S", help="stop the run if it lasts longer than S (wall)")
+    p.add_argument("--gcs-shards", type=int, default=1, metavar="N",
+                   help="N ground-station processes, each flying its share of the followers (shard 0 the leader "
+                        "too, shared with the others over Zenoh); default 1")
     g = p.add_argument_group("Zenoh bus (embedded by default: peers on loopback, explicit endpoints)")
     g.add_argument("--run-id", default="default", help="the run's key prefix skein/RUN/ (default: default)")
     g.add_argument("--zenoh-router", metavar="tcp/HOST:PORT", help="every process a client of this router instead")

@@ -58,11 +58,11 @@ class FleetIO:
         self._frame_cls = Frame
         self._src = (src_sysid, src_compid)
         self.links = links
-        self.fast = [lk for lk in links if lk.signing is None]
-        self.slow = [lk for lk in links if lk.signing is not None]
+        self.fast = [lk for lk in links if lk.signing is None and lk.sock is not None]
         self._sel = selectors.DefaultSelector()
         for i, lk in enumerate(links):
-            self._sel.register(lk.sock, selectors.EVENT_READ, i)
+            # A link without a socket (shard.RemoteLeaderLink) wakes the selector through its feed.
+            self._sel.register(lk.sock if lk.sock is not None else lk.feed.wake, selectors.EVENT_READ, i)
         self.stamped = False
         """Receive times are the kernel's (SO_TIMESTAMPNS), not the time of our read."""
         if _SO_TIMESTAMPNS is not None:
@@ -102,7 +102,7 @@ class FleetIO:
         for key, _ in ready:
             i = key.data
             lk = links[i]
-            if lk.signing is not None:
+            if lk.signing is not None or lk.sock is None:
                 lk.poll()
                 continue
             sock = lk.sock
@@ -197,9 +197,9 @@ class FleetIO:
         """THRUST_TORQUE_TARGET to links[idx[j]]: time_usec[j], wrench[j] = (thrust N, torque FLU N.m).
         Each link keeps its packed command for `VehicleLink.resend_last` (the lockstep duplicate)."""
         links = self.links
-        fast = [j for j, i in enumerate(idx) if links[i].signing is None]
+        fast = [j for j, i in enumerate(idx) if links[i].signing is None and links[i].sock is not None]
         for j, i in enumerate(idx):
-            if links[i].signing is not None:
+            if links[i].signing is not None or links[i].sock is None:
                 links[i].wrench(time_usec[j], float(wrench[j, 0]), wrench[j, 1:4])
         if not fast:
             return

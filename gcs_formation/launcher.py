@@ -38,6 +38,7 @@ from pathlib import Path
 from typing import IO, Any
 
 from gcs_formation.scenario import Scenario
+from gcs_formation.shard import shard_scenario
 from sitl_plant.zenoh_common import DEFAULT_RUN_ID, STATION_ENDPOINT
 
 STOP_GRACE_S = 5.0
@@ -140,20 +141,25 @@ class RunPlan:
     log: Path | None
     plant_config: str = ""
     """A TOML document given to every plant with --config (written out when the run starts), or ""."""
+    shards: list[Child] = field(default_factory=list)
+    """`--gcs-shards N`: the ground-station shards 1..N-1 (`station` is shard 0, which flies the leader)."""
 
     @property
     def children(self) -> list[Child]:
-        return [*self.plants, self.wind, self.station]
+        return [*self.plants, self.wind, self.station, *self.shards]
 
 
 def plan_run(scenario_arg: str, scenario: Scenario, *, lockstep: bool = True, estimation: bool = True,
              log: str | Path | None = None, frame: str | None = None, duration_s: float | None = None,
              vehicles_per_plant: int = 1, router: str | None = None, station_listen: str | None = None,
              run_id: str = DEFAULT_RUN_ID, connect_timeout_s: float = 60.0, cores: int | None = None,
-             scenario_options: Sequence[str] = ()) -> RunPlan:
+             scenario_options: Sequence[str] = (), gcs_shards: int = 1) -> RunPlan:
     """Ports, processes and their command lines for one run of `scenario` (`scenario_arg`: the name or
     path the children load it from, with `scenario_options`, e.g. a generated formation; `cores`:
-    os.cpu_count() unless given)."""
+    os.cpu_count() unless given; `gcs_shards`: ground-station processes, each flying its share of the
+    followers, shard 0 the leader too; every plant process hosts the vehicles of one shard only)."""
+    if gcs_shards < 1:
+        raise ValueError(f"--gcs-shards must be >= 1, got {gcs_shards}")
     if vehicles_per_plant < 1:
         raise ValueError(f"vehicles per plant must be >= 1, got {vehicles_per_plant}")
     py = sys.executable
@@ -170,10 +176,13 @@ def plan_run(scenario_arg: str, scenario: Scenario, *, lockstep: bool = True, es
         station_bus = ["--zenoh-listen", station_ep, "--zenoh-connect", wind_ep, "--run-id", run_id]
     ports = free_ports(len(scenario.vehicles))
     addresses = {v.sysid: ("127.0.0.1", port) for v, port in zip(scenario.vehicles, ports, strict=True)}
-    sysids = [v.sysid for v in scenario.vehicles]
+    # A plant process resets all its vehicles on any one's SIM_RESET: each shard has its own processes.
+    groups = []
+    for s in range(gcs_shards):
+        ids = [v.sysid for v in shard_scenario(scenario, s, gcs_shards).vehicles if s == 0 or v.role != "leader"]
+        groups += [ids[i:i + vehicles_per_plant] for i in range(0, len(ids), vehicles_per_plant)]
     plants = []
-    for start in range(0, len(sysids), vehicles_per_plant):
-        group = sysids[start:start + vehicles_per_plant]
+    for group in groups:
         args = [py, "-m", "sitl_plant.cli", "--exit-with-parent", "--listen", f"127.0.0.1:{addresses[group[0]][1]}",
                 "--sysid", str(group[0]), "--physics-dt", repr(scenario.physics_dt_s),
                 "--control-period", repr(scenario.control_period_s), *plant_bus]
@@ -202,10 +211,49 @@ def plan_run(scenario_arg: str, scenario: Scenario, *, lockstep: bool = True, es
     # Lockstep: polling without blocking saves a wake-up per hop while every process has a core to
     # itself; with more processes than cores the plants' spinning takes the CPU from the work (the paper
     # on 2 cores: 3 plant processes fly 1.5x faster when the plants block and the station alone spins).
-    spin_plants = len(plants) + 1 <= (cores or os.cpu_count() or 1)
+    spin_plants = len(plants) + gcs_shards <= (cores or os.cpu_count() or 1)
+    shards = []
+    if gcs_shards > 1:
+        station += ["--shards", str(gcs_shards), "--shard", "0"]
+        # Shard 0 listens where operators connect: the other shards take the leader's state from there.
+        shard_bus = (["--zenoh-router", router, "--run-id", run_id] if router is not None else
+                     ["--zenoh-connect", station_ep, "--zenoh-connect", wind_ep, "--run-id", run_id])
+        for s in range(1, gcs_shards):
+            args = [a for a in station if a != "--progress"]
+            args = _replace_bus(args, station_bus, shard_bus)
+            args[args.index("--shard") + 1] = str(s)
+            if log is not None:
+                args[args.index("--log") + 1] = str(shard_log(Path(log), s))
+            shards.append(Child(f"ground station shard {s}", args, capture_stdout=True))
     return RunPlan(plants, wind, Child("ground station", station, capture_stdout=True), addresses, run_id,
                    station_ep, router, Path(log) if log is not None else None,
-                   plant_config="" if spin_plants or not lockstep else "lockstep_spin_s = 0.0\n")
+                   plant_config="" if spin_plants or not lockstep else "lockstep_spin_s = 0.0\n", shards=shards)
+
+
+def shard_log(log: Path, shard: int) -> Path:
+    """The log of ground-station shard `shard` > 0 of a run logging to `log`: <stem>-shard<k>.mcap."""
+    return log.with_name(f"{log.stem}-shard{shard}{log.suffix}")
+
+
+def _replace_bus(args: list[str], old: list[str], new: list[str]) -> list[str]:
+    i = next(i for i in range(len(args)) if args[i:i + len(old)] == old)
+    return [*args[:i], *new, *args[i + len(old):]]
+
+
+def merge_summaries(summaries: list[dict[str, Any]]) -> dict[str, Any]:
+    """One summary of a sharded run: shard 0's (the leader and its followers), with every other
+    shard's followers added, in system-id order, and the slowest shard's wall time."""
+    out = dict(summaries[0])
+    vehicles = list(out["vehicles"])
+    for other in summaries[1:]:
+        vehicles += [v for v in other["vehicles"] if v["role"] != "leader"]
+    out["vehicles"] = sorted(vehicles, key=lambda v: (v["role"] != "leader", v["sysid"]))
+    out["wall_time_s"] = max(s["wall_time_s"] for s in summaries)
+    out["scenario"] = out["scenario"].rsplit("-shard", 1)[0]
+    if len(summaries) > 1:
+        out["shards"] = [{k: s[k] for k in ("scenario", "wall_time_s") if k in s}
+                         | ({"realtime": s["realtime"]} if "realtime" in s else {}) for s in summaries]
+    return out
 
 
 class Supervisor:
@@ -315,28 +363,35 @@ def run(plan: RunPlan, progress: Callable[[dict[str, Any]], None] | None = None,
         sup.start(plan.wind)
         for p in plan.plants:
             sup.start(p, plant_extra)
-        sup.start(station)
+        stations = [station, *plan.shards]
+        for st in stations:
+            sup.start(st)
         if on_started is not None:
             on_started(sup.children)
         deadline = None if timeout_s is None else time.monotonic() + timeout_s
-        assert station.proc is not None
         while True:
-            bad = sup.failed(ignore=station)  # first: a dead plant also makes the station fail soon after
+            # First the others: a dead plant also makes a station fail soon after.
+            bad = next((c for c in sup.children if c not in stations and c.proc is not None
+                        and c.proc.poll() is not None), None)
             if bad is not None:
                 raise LaunchError(f"{bad.name} {bad.exit_reason()}: {bad.last_words()}")
-            if station.proc.poll() is not None:
+            failed = next((st for st in stations if st.proc is not None and st.proc.poll() not in (None, 0)), None)
+            if failed is not None:
+                raise LaunchError(f"{failed.name} {failed.exit_reason()}: {failed.last_words()}")
+            if all(st.proc is not None and st.proc.poll() is not None for st in stations):
                 break
             if deadline is not None and time.monotonic() > deadline:
                 raise LaunchError(f"the run did not finish within {timeout_s:g} s")
             time.sleep(POLL_S)
-        if station.proc.returncode != 0:
-            raise LaunchError(f"{station.name} {station.exit_reason()}: {station.last_words()}")
-        for t in station.readers:
-            t.join(5.0)
-        try:
-            return json.loads("\n".join(station.stdout_lines))
-        except ValueError:
-            raise LaunchError(f"{station.name} printed no summary: {station.last_words()}") from None
+        summaries = []
+        for st in stations:
+            for t in st.readers:
+                t.join(5.0)
+            try:
+                summaries.append(json.loads("\n".join(st.stdout_lines)))
+            except ValueError:
+                raise LaunchError(f"{st.name} printed no summary: {st.last_words()}") from None
+        return merge_summaries(summaries)
     finally:
         sup.stop_all()
         tmp.cleanup()

@@ -14,8 +14,10 @@ every shard's commands anyway); in real time it flies the newest, and a leader s
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
+import socket
 import threading
 import time
 from collections.abc import Callable
@@ -79,7 +81,11 @@ class LeaderPublisher:
     """Shard 0's end: `put` every control period."""
 
     def __init__(self, session: zenoh.Session, run_id: str) -> None:
-        self._pub = session.declare_publisher(leader_state_key(Keys(run_id)))
+        # Never dropped under load (Zenoh's default for puts): a lockstep shard waits for every period.
+        self._pub = session.declare_publisher(leader_state_key(Keys(run_id)),
+                                              congestion_control=zenoh.CongestionControl.BLOCK,
+                                              reliability=zenoh.Reliability.RELIABLE,
+                                              priority=zenoh.Priority.REAL_TIME)
 
     def put(self, k: int, t_s: float, meas: np.ndarray) -> None:
         self._pub.put(encode_leader_state(LeaderState(k, t_s, meas)))
@@ -93,14 +99,19 @@ class LeaderFeed:
     Bad payloads are refused with a rate-limited report and never replace a good state."""
 
     def __init__(self, session: zenoh.Session, run_id: str, report: Callable[[str], None] | None = None,
-                 keep: int = 64) -> None:
+                 keep: int = 1 << 20) -> None:
         self._lock = threading.Condition()
         self._by_k: dict[int, LeaderState] = {}
+        self._drained = -1
         self._keep = keep
         self.latest: LeaderState | None = None
         self.latest_wall = -math.inf
         """time.monotonic() of the newest state's arrival."""
         self._report = Reporter(report, logging.getLogger(__name__))
+        self._wake_w, self.wake = socket.socketpair()
+        """`wake` becomes readable on every new state: a station can sleep in select on it too."""
+        self._wake_w.setblocking(False)
+        self.wake.setblocking(False)
         self._sub = session.declare_subscriber(leader_state_key(Keys(run_id)), self._on_sample)
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
@@ -118,9 +129,26 @@ class LeaderFeed:
                 self.latest = state
                 self.latest_wall = time.monotonic()
             self._lock.notify_all()
+        try:  # noqa: SIM105 (a full wake-up buffer already wakes the reader)
+            self._wake_w.send(b"\x00")
+        except OSError:
+            pass
+
+    def drain(self) -> list[LeaderState]:
+        """Every state not yet drained, oldest first (and clear the wake-up)."""
+        with contextlib.suppress(OSError):
+            while self.wake.recv(4096):
+                pass
+        with self._lock:
+            out = [self._by_k[k] for k in sorted(self._by_k) if k > self._drained]
+            for st in out:  # handed over: the link keeps what it needs
+                del self._by_k[st.k]
+            if out:
+                self._drained = out[-1].k
+            return out
 
     def wait_for(self, k: int, timeout_s: float) -> LeaderState | None:
-        """The state of period k, waiting up to timeout_s; None if it did not come."""
+        """The state of period k (not yet drained), waiting up to timeout_s; None if it did not come."""
         deadline = time.monotonic() + timeout_s
         with self._lock:
             while k not in self._by_k:
@@ -132,3 +160,60 @@ class LeaderFeed:
 
     def close(self) -> None:
         self._sub.undeclare()
+        self._wake_w.close()
+        self.wake.close()
+
+
+class RemoteLeaderLink:
+    """The leader, seen by a shard that does not fly it: a stand-in for its `VehicleLink` whose frames
+    come from the `LeaderFeed` (time = the publishing shard's period time), so that the station's
+    lockstep and real-time loops, and its lost-link handling, treat it like any other link. It has
+    no MAVLink socket: nothing is ever sent to it, and it is not configured, armed or landed here."""
+
+    remote = True
+    signing = None
+    sock = None
+
+    def __init__(self, sysid: int, feed: LeaderFeed) -> None:
+        from gcs_formation.station import Frame
+
+        self._frame_cls = Frame
+        self.sysid = sysid
+        self.feed = feed
+        self.frame: Frame | None = None
+        self.frames: dict[int, Frame] = {}
+        self.frame_wall = 0.0
+        self.heartbeat_wall = 0.0
+        self.armed = True
+        self.system_status = 4  # MAV_STATE_ACTIVE: flown by shard 0
+        self.statustext: list[tuple[int, str]] = []
+        self.params: dict[str, float] = {}
+        self.acks: dict[int, int] = {}
+        self.keep = 64
+        """Frames kept: the newest few in real time; in lockstep (set by the station) every one not yet
+        flown, since shard 0 may run ahead of this shard."""
+
+    def poll(self) -> None:
+        states = self.feed.drain()
+        if not states:
+            return
+        now = time.monotonic()
+        for st in states:
+            f = self._frame_cls(round(st.t_s * 1e6), st.meas, np.full(6, np.nan), np.full(3, np.nan),
+                                bool(st.meas[2] < 0.02))
+            self.frames[f.time_usec] = f
+            self.frame = f
+        self.frame_wall = self.heartbeat_wall = now
+        if len(self.frames) > 2 * self.keep:
+            for key in sorted(self.frames)[:-self.keep]:
+                del self.frames[key]
+
+    def close(self) -> None:
+        pass
+
+    # Nothing goes to the leader from here: shard 0 commands it.
+    def wrench(self, *args: object) -> None:
+        pass
+
+    def resend_last(self) -> None:
+        pass

@@ -3,7 +3,8 @@
 Per period the station records, for each live vehicle, the telemetry-to-command latency: from the
 kernel's arrival stamp of the datagram holding the frame it used to the moment the whole batch of
 commands was sent. A period is met when every live vehicle had a frame newer than the one of the
-period before (nothing stale was flown) and the commands were out by the period's deadline.
+period before (nothing stale was flown) and every command was out within one control period of
+the telemetry it answers (before the plant's next frame).
 """
 
 from __future__ import annotations
@@ -22,13 +23,13 @@ class DeadlineStats:
     stale: int = 0
     """Periods flown with at least one vehicle's frame not renewed since the period before."""
     late: int = 0
-    """Periods whose commands went out after the deadline."""
+    """Periods with a command out more than a control period after its telemetry."""
     _latency_s: list[np.ndarray] = field(default_factory=list, repr=False)
 
-    def add(self, sent_at: float, frame_rx: np.ndarray, fresh: bool, deadline: float) -> None:
-        """`sent_at`, `deadline` and the live vehicles' `frame_rx` on one clock (time.time())."""
+    def add(self, sent_at: float, frame_rx: np.ndarray, fresh: bool, period_s: float) -> None:
+        """`sent_at` and the live vehicles' `frame_rx` on one clock (time.time())."""
         self.periods += 1
-        on_time = sent_at <= deadline
+        on_time = not frame_rx.size or sent_at - float(frame_rx.min()) <= period_s
         self.stale += not fresh
         self.late += not on_time
         self.met += fresh and on_time

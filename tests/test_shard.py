@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import json
 import os
 import socket
+import subprocess
+import sys
 import time
 from collections.abc import Iterator
 
@@ -101,3 +104,30 @@ def test_the_feed_gets_every_period_and_refuses_garbage(sessions: tuple[zenoh.Se
         raw.undeclare()
         pub.close()
         feed.close()
+
+
+def _run(*args: str) -> dict:
+    r = subprocess.run([sys.executable, "-m", "gcs_formation.cli", "run", "--scenario", "swarm21", "--followers", "4",
+                        "--vehicles-per-plant", "5", "--duration", "2.5", "--json", "--no-log", "--zenoh-listen",
+                        f"tcp/127.0.0.1:{_free_port()}", "--run-id", f"sh{os.getpid()}-{len(args)}", *args],
+                       capture_output=True, text=True, timeout=150)
+    assert r.returncode == 0, r.stderr
+    return json.loads(r.stdout)
+
+
+def test_a_sharded_lockstep_run_flies_exactly_as_the_unsharded_one() -> None:
+    """Two ground-station processes, the followers split between them, the leader's state shared over
+    Zenoh: in lockstep every vehicle's numbers are the one-station run's, to the bit."""
+    one = _run()
+    two = _run("--gcs-shards", "2")
+    assert two["scenario"] == one["scenario"] == "swarm21-grid4"
+    assert [s["scenario"] for s in two["shards"]] == ["swarm21-grid4-shard0of2", "swarm21-grid4-shard1of2"]
+    assert [v["sysid"] for v in two["vehicles"]] == [v["sysid"] for v in one["vehicles"]] == [1, 2, 3, 4, 5]
+    for a, b in zip(one["vehicles"], two["vehicles"], strict=True):
+        assert a["rms_error_m"] == b["rms_error_m"] and a["max_error_m"] == b["max_error_m"], (a, b)
+
+
+def test_too_many_shards_is_a_clear_error() -> None:
+    r = subprocess.run([sys.executable, "-m", "gcs_formation.cli", "run", "--scenario", "paper", "--gcs-shards", "3",
+                        "--no-log"], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "gcs-shards" in r.stderr and "Traceback" not in r.stderr
