@@ -20,10 +20,11 @@ from enum import Enum
 from typing import Protocol
 
 import numpy as np
+from numba import njit
 
 from mavlink_dialect.frames import enu_to_ned, euler_enu_to_ned, euler_ned_to_enu, ned_to_enu, rotation_body_to_world
 from sitl_plant.config import VehicleConfig
-from sitl_plant.dynamics import EUL, OMG, POS, VEL, resting
+from sitl_plant.dynamics import EUL, N_STATE, OMG, POS, VEL, resting
 from sitl_plant.params import InitialState, VehicleParams, pack_params
 from sitl_plant.plant import Plant
 from sitl_plant.rotors import allocate, rotor_thrusts
@@ -165,14 +166,56 @@ PARAMS: tuple[ParamDef, ...] = (
 PARAM_INDEX = {d.name: i for i, d in enumerate(PARAMS)}
 
 
+class Board:
+    """What the per-period checks read of every vehicle of a plant, as fleet arrays (row = vehicle):
+    `Fleet` checks them all in one compiled call, and only the vehicles it flags run Python. Written
+    only through the `Autopilot` properties of the same names."""
+
+    def __init__(self, n: int) -> None:
+        self.armed = np.zeros(n, dtype=np.bool_)
+        self.failsafe = np.zeros(n, dtype=np.bool_)
+        self.attitude = np.zeros(n, dtype=np.bool_)
+        """Source is ATTITUDE: the onboard attitude controller runs every control period."""
+        self.airborne = np.zeros(n, dtype=np.bool_)
+        self.last_command_wall = np.full(n, -math.inf)
+        self.command_timeout_s = np.zeros(n)
+        self.airborne_m = np.zeros(n)
+        self.last_good = np.zeros((n, N_STATE))
+        """The state after the last sane control period (restored when the state goes non-finite)."""
+
+
+def _mirrored(name: str) -> property:
+    """An `Autopilot` attribute mirrored into its `Board` row: read from the object (cheap, per
+    message), written to both."""
+    attr = "_" + name
+
+    def get(self: Autopilot) -> bool:
+        return getattr(self, attr)  # type: ignore[no-any-return]
+
+    def set_(self: Autopilot, value: bool) -> None:
+        setattr(self, attr, value)
+        getattr(self.board, name)[self.i] = value
+
+    return property(get, set_)
+
+
 class Autopilot:
     """Onboard logic of vehicle `index` of `plant`. Call `control` before and `after_step` after every
-    control period's physics; everything else is driven by messages."""
+    control period's physics (or `Fleet.control` / `Fleet.after_step` for all vehicles at once);
+    everything else is driven by messages. `board` is the fleet's (default: one of its own)."""
+
+    armed = _mirrored("armed")
+    failsafe = _mirrored("failsafe")
+    airborne = _mirrored("airborne")
+    last_command_wall = _mirrored("last_command_wall")
+    command_timeout_s = _mirrored("command_timeout_s")
 
     def __init__(self, plant: Plant, index: int, cfg: VehicleConfig, env: Environment,
-                 control_period_s: float, gains: AttitudeGains | None = None) -> None:
+                 control_period_s: float, gains: AttitudeGains | None = None, board: Board | None = None) -> None:
         self.plant, self.i, self.env = plant, index, env
+        self.board = board if board is not None else Board(plant.n)
         self.gains = gains or AttitudeGains()
+        self.board.airborne_m[index] = self.gains.airborne_m
         self.control_period_s = control_period_s
         self.wind: WindParams = cfg.wind
         self.command_timeout_s = cfg.command_timeout_s
@@ -198,8 +241,26 @@ class Autopilot:
         self._hold_yaw = 0.0
         self._ground_s = 0.0
         self.plant.stop_rotors(self.i)
-        self._last_good = self.plant.state[self.i].copy()
+        self._last_good = self.plant.state[self.i]
         self.airborne = self._last_good[POS + 2] > self.gains.airborne_m
+
+    @property
+    def source(self) -> ControlSource:
+        return self._source
+
+    @source.setter
+    def source(self, value: ControlSource) -> None:
+        self._source = value
+        self.board.attitude[self.i] = value is ControlSource.ATTITUDE
+
+    @property
+    def _last_good(self) -> np.ndarray:
+        """This vehicle's row of the board (a view); assigning copies into it."""
+        return self.board.last_good[self.i]
+
+    @_last_good.setter
+    def _last_good(self, value: np.ndarray) -> None:
+        self.board.last_good[self.i] = value
 
     @property
     def status(self) -> VehicleStatus:
@@ -348,7 +409,7 @@ class Autopilot:
             if self._ground_s >= g.landed_s - 1e-9:
                 self.events.append((SEV_NOTICE, "failsafe landing complete"))
                 self.disarm("failsafe")
-        self._last_good = x.copy()
+        self._last_good = x
 
     def _emergency(self, why: str) -> None:
         self.emergency = True
@@ -413,7 +474,7 @@ class Autopilot:
                 self.plant.initial[self.i] = new_init  # used at the next reset
             else:
                 self.plant.place(self.i, new_init)
-                self._last_good = self.plant.state[self.i].copy()
+                self._last_good = self.plant.state[self.i]
                 self.airborne = new_init.pos_enu_m[2] > self.gains.airborne_m
         elif d.kind == "wind":
             try:
@@ -429,3 +490,78 @@ class Autopilot:
             self.command_timeout_s = float(value)
         return None
 
+
+
+# --- the whole fleet at once -------------------------------------------------------------------------
+
+
+@njit(cache=True)
+def _control_attention(armed: np.ndarray, failsafe: np.ndarray, attitude: np.ndarray, last_command_wall: np.ndarray,
+                       timeout_s: np.ndarray, now: float, realtime: bool) -> np.ndarray:
+    """Vehicles whose `Autopilot.control` does something: armed, and in failsafe, flying an attitude
+    setpoint, or (real time) timed out. For the others it returns at once."""
+    out = np.empty(armed.shape[0], dtype=np.int64)
+    k = 0
+    for i in range(armed.shape[0]):
+        if armed[i] and (failsafe[i] or attitude[i] or (realtime and now - last_command_wall[i] > timeout_s[i])):
+            out[k] = i
+            k += 1
+    return out[:k]
+
+
+@njit(cache=True)
+def _after_step_attention(X: np.ndarray, W_cmd: np.ndarray, wind_enu: np.ndarray, P: np.ndarray,
+                          last_good: np.ndarray, airborne: np.ndarray, failsafe: np.ndarray,
+                          airborne_m: np.ndarray, limit: float) -> np.ndarray:
+    """`Autopilot.after_step`'s checks for every vehicle: the ones with something to do (state not
+    sane, touching down, taking off, in failsafe) are returned; the others only keep their state as
+    the last good one, done here."""
+    out = np.empty(X.shape[0], dtype=np.int64)
+    k = 0
+    for i in range(X.shape[0]):
+        x = X[i]
+        sane = True
+        for j in range(x.shape[0]):
+            if not abs(x[j]) <= limit:  # NaN fails the comparison too
+                sane = False
+        attention = not sane or failsafe[i]
+        if not attention:
+            z = x[POS + 2]
+            grounded = z <= 1e-9 and resting(x, W_cmd[i], wind_enu[i], P[i])
+            attention = (airborne[i] and grounded) or (not airborne[i] and z > airborne_m[i])
+        if attention:
+            out[k] = i
+            k += 1
+        else:
+            last_good[i, :] = x
+    return out[:k]
+
+
+class Fleet:
+    """The autopilots of every vehicle of a plant, sharing one `Board`: the per-control-period work
+    (`control`, `after_step`) is one compiled check over the fleet, then Python only for the
+    vehicles that need it (same results as calling each autopilot's method)."""
+
+    def __init__(self, plant: Plant, cfgs: list[VehicleConfig] | tuple[VehicleConfig, ...], env: Environment,
+                 control_period_s: float, gains: AttitudeGains | None = None) -> None:
+        self.plant = plant
+        self.board = Board(plant.n)
+        self.autopilots = [Autopilot(plant, i, c, env, control_period_s, gains, self.board)
+                           for i, c in enumerate(cfgs)]
+
+    def control(self, now: float, realtime: bool) -> None:
+        """`Autopilot.control` of every vehicle."""
+        b = self.board
+        aps = self.autopilots
+        for i in _control_attention(b.armed, b.failsafe, b.attitude, b.last_command_wall, b.command_timeout_s,
+                                    float(now), realtime).tolist():
+            aps[i].control(now, realtime)
+
+    def after_step(self) -> None:
+        """`Autopilot.after_step` of every vehicle."""
+        p, b = self.plant, self.board
+        aps = self.autopilots
+        wind = np.ascontiguousarray(p.wind_now, dtype=np.float64)
+        for i in _after_step_attention(p.state, p.rotor_cmd, wind, p.packed_params, b.last_good, b.airborne,
+                                       b.failsafe, b.airborne_m, STATE_LIMIT).tolist():
+            aps[i].after_step()

@@ -36,7 +36,7 @@ from sitl_plant.params import (
     P_RHO,
     P_TAU_M,
 )
-from sitl_plant.rotors import SPIN_SIGN, wrench
+from sitl_plant.rotors import SPIN_SIGN, saturated_bits, wrench
 
 N_STATE = 16
 POS, VEL, EUL, OMG, ROT = 0, 3, 6, 9, 12
@@ -111,6 +111,15 @@ def resting(x: np.ndarray, w_cmd: np.ndarray, wind_enu: np.ndarray, p: np.ndarra
 
 
 @njit(cache=True)
+def resting_fleet(X: np.ndarray, W_cmd: np.ndarray, wind_enu: np.ndarray, P: np.ndarray) -> np.ndarray:
+    """`resting` for every vehicle."""
+    out = np.empty(X.shape[0], dtype=np.bool_)
+    for i in range(X.shape[0]):
+        out[i] = resting(X[i], W_cmd[i], wind_enu[i], P[i])
+    return out
+
+
+@njit(cache=True)
 def _settle_on_ground(x: np.ndarray) -> None:
     x[POS + 2] = 0.0
     x[VEL:VEL + 3] = 0.0
@@ -154,23 +163,50 @@ def step_fleet(X: np.ndarray, W_cmd: np.ndarray, wind_enu: np.ndarray, P: np.nda
 
 
 @njit(cache=True)
+def _true_row(x: np.ndarray, w_cmd: np.ndarray, wind_enu: np.ndarray, p: np.ndarray, out: np.ndarray) -> bool:
+    """One row of `true_outputs` into out (zeroed); returns whether the vehicle is resting."""
+    f, t = aero_force_torque(x, wind_enu, p)
+    thrust, _ = wrench(x[ROT:ROT + 4], p)
+    rest = resting(x, w_cmd, wind_enu, p)
+    if not rest:
+        dx = derivatives(x, w_cmd, wind_enu, p)
+        out[0:3] = dx[VEL:VEL + 3]
+        out[3:6] = euler_accel(x, dx)
+    out[6:9] = f
+    out[9:12] = t
+    out[12] = thrust
+    return rest
+
+
+@njit(cache=True)
 def true_outputs(X: np.ndarray, W_cmd: np.ndarray, wind_enu: np.ndarray, P: np.ndarray) -> np.ndarray:
     """What only the simulator knows, per vehicle (N, 16): accel_enu (3), euler_accel (3),
     aero force ENU (3), aero torque FLU (3), thrust (1), then 3 unused. Zero accelerations on the
     ground when resting."""
     out = np.zeros((X.shape[0], 16))
     for i in range(X.shape[0]):
-        x = X[i]
-        f, t = aero_force_torque(x, wind_enu[i], P[i])
-        thrust, _ = wrench(x[ROT:ROT + 4], P[i])
-        if not resting(x, W_cmd[i], wind_enu[i], P[i]):
-            dx = derivatives(x, W_cmd[i], wind_enu[i], P[i])
-            out[i, 0:3] = dx[VEL:VEL + 3]
-            out[i, 3:6] = euler_accel(x, dx)
-        out[i, 6:9] = f
-        out[i, 9:12] = t
-        out[i, 12] = thrust
+        _true_row(X[i], W_cmd[i], wind_enu[i], P[i], out[i])
     return out
+
+
+@njit(cache=True)
+def frame_outputs(X: np.ndarray, W_cmd: np.ndarray, wind_enu: np.ndarray, P: np.ndarray
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Everything a telemetry frame needs beyond the state, for every vehicle in one call:
+    `true_outputs`; the wrench the held rotor command produces, rows of (thrust, torque FLU);
+    the saturated-rotor bitmask of the command (`rotors.saturated_bits`); resting on the ground."""
+    n = X.shape[0]
+    truth = np.zeros((n, 16))
+    applied = np.empty((n, 4))
+    saturated = np.empty(n, dtype=np.int64)
+    rest = np.empty(n, dtype=np.bool_)
+    for i in range(n):
+        rest[i] = _true_row(X[i], W_cmd[i], wind_enu[i], P[i], truth[i])
+        thrust, tau = wrench(W_cmd[i], P[i])
+        applied[i, 0] = thrust
+        applied[i, 1:4] = tau
+        saturated[i] = saturated_bits(W_cmd[i], P[i])
+    return truth, applied, saturated, rest
 
 
 @njit(cache=True)

@@ -203,29 +203,30 @@ _HEADER = struct.Struct("<BBBBBBBHB")
 _CRC = struct.Struct("<H")
 
 
-def frame_payloads(plant: Plant, autopilots: list[Autopilot]) -> tuple[int, list[list[Payload]]]:
+def frame_payloads(plant: Plant, autopilots: list[Autopilot] | None = None) -> tuple[int, list[list[Payload]]]:
     """Frame time (us) and, per vehicle, the frame: ATTITUDE, LOCAL_POSITION_NED, SKEIN_GROUND_TRUTH
-    (the last marks the frame's end), stamped with the current simulated time.
+    (the last marks the frame's end), stamped with the current simulated time. (`autopilots` is not
+    needed: on_ground is the plant's `resting`, what `Autopilot.on_ground` reads.)
 
-    This is the lockstep hot path: conversions are done for the whole fleet at once (each numpy
-    call costs microseconds whatever its size) and payloads are packed straight from the values
-    (message objects cost more than the packing itself)."""
+    This is the lockstep hot path: everything is computed for the whole fleet at once (one compiled
+    call for the truth, applied wrench, saturation masks and resting; each numpy call costs
+    microseconds whatever its size) and payloads are packed straight from the values (message
+    objects cost more than the packing itself)."""
     n = plant.n
     S = plant.state
-    truth = plant.truth()
-    applied = [plant.applied(i) for i in range(n)]
+    truth, applied, saturated, resting = plant.frame_outputs()
     world = enu_to_ned(np.concatenate([S[:, POS:POS + 3], S[:, VEL:VEL + 3], plant.wind_now,
                                        truth[:, T_FORCE_AERO:T_FORCE_AERO + 3],
                                        truth[:, T_ACCEL:T_ACCEL + 3]])).reshape(5, n * 3).tolist()
     body = flu_to_frd(np.concatenate([truth[:, T_TORQUE_AERO:T_TORQUE_AERO + 3],
-                                      np.array([a[1] for a in applied])])).reshape(2, n * 3).tolist()
+                                      applied[:, 1:4]])).reshape(2, n * 3).tolist()
     eul = euler_enu_to_ned(S[:, EUL:EUL + 3]).ravel().tolist()
     rates = body_rates_flu_to_frd(S[:, OMG:OMG + 3]).ravel().tolist()
     eacc = euler_rates_enu_to_ned(truth[:, T_EULER_ACCEL:T_EULER_ACCEL + 3]).ravel().tolist()
     rotors = S[:, ROT:ROT + 4].ravel().tolist()
     t_us = round(plant.steps * plant.physics_dt_s * 1e6)
-    cols = (*world, *body, eul, rates, eacc, rotors, [a[0] for a in applied])
-    flags = [(plant.saturated_rotors(i), autopilots[i].on_ground()) for i in range(n)]
+    cols = (*world, *body, eul, rates, eacc, rotors, applied[:, 0].tolist())
+    flags = list(zip(saturated.tolist(), resting.tolist(), strict=True))
     try:
         return t_us, _pack_frames(n, t_us, cols, flags)
     except OverflowError:

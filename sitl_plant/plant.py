@@ -9,9 +9,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from sitl_plant.dynamics import EUL, N_STATE, POS, ROT, VEL, step_fleet, true_outputs
+from sitl_plant.dynamics import EUL, N_STATE, POS, ROT, VEL, frame_outputs, resting_fleet, step_fleet, true_outputs
 from sitl_plant.params import InitialState, VehicleParams, pack_params
-from sitl_plant.rotors import mix, mix_fleet, wrench
+from sitl_plant.rotors import mix, mix_fleet, saturated_bits, wrench, wrench_fleet
 from sitl_plant.wind import NoWind, WindSource
 
 # Columns of `Plant.truth()`.
@@ -39,6 +39,11 @@ class Plant:
     @property
     def n(self) -> int:
         return len(self.params)
+
+    @property
+    def packed_params(self) -> np.ndarray:
+        """(N, P) parameter rows the compiled kernels read (`params.pack_params`); do not write."""
+        return self._P
 
     @property
     def t_s(self) -> float:
@@ -84,14 +89,33 @@ class Plant:
         """The wrench the held rotor command really produces (after saturation)."""
         return wrench(self.rotor_cmd[i], self._P[i])
 
+    def applied_fleet(self) -> np.ndarray:
+        """`applied` for every vehicle: rows of (thrust, torque FLU)."""
+        return wrench_fleet(self.rotor_cmd, self._P)
+
     def saturated_rotors(self, i: int) -> int:
         """Bitmask of rotors at 0 or w_max in the held command, bit k = rotor k+1."""
-        w = self.rotor_cmd[i]
-        wmax = self.params[i].rotor_speed_max
-        return sum(1 << k for k in range(4) if w[k] <= 0.0 or w[k] >= wmax)
+        return int(saturated_bits(self.rotor_cmd[i], self._P[i]))
+
+    def resting(self) -> np.ndarray:
+        """Per vehicle: resting on the ground under the held command and the last step's wind."""
+        return resting_fleet(self.state, self.rotor_cmd, self._wind_c(), self._P)
+
+    def frame_outputs(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """`truth()`, `applied_fleet()`, the saturated-rotor masks and `resting()`, in one compiled call."""
+        return frame_outputs(self.state, self.rotor_cmd, self._wind_c(), self._P)
+
+    def _wind_c(self) -> np.ndarray:
+        return np.ascontiguousarray(self.wind_now, dtype=np.float64)
 
     def step(self, n_steps: int = 1) -> None:
         """Advance n_steps physics steps; the wind is sampled at the start of each."""
+        if isinstance(self.wind, NoWind) and n_steps > 1:
+            # Still air is the same at every step: one call (the steps inside are the same RK4 steps).
+            self.wind_now = np.zeros((self.n, 3))
+            step_fleet(self.state, self.rotor_cmd, self.wind_now, self._P, self.physics_dt_s, n_steps)
+            self.steps += n_steps
+            return
         for _ in range(n_steps):
             self.wind_now = np.ascontiguousarray(self.wind.wind_enu(self.t_s, self.state[:, POS:POS + 3]),
                                                  dtype=np.float64)

@@ -70,6 +70,27 @@ def wrench(w: np.ndarray, p: np.ndarray) -> tuple[float, np.ndarray]:
 
 
 @njit(cache=True)
+def wrench_fleet(W: np.ndarray, P: np.ndarray) -> np.ndarray:
+    """`wrench` for every vehicle: rows of rotor speeds -> rows of (thrust N, torque N.m FLU)."""
+    out = np.empty((W.shape[0], 4))
+    for i in range(W.shape[0]):
+        thrust, tau = wrench(W[i], P[i])
+        out[i, 0] = thrust
+        out[i, 1:4] = tau
+    return out
+
+
+@njit(cache=True)
+def saturated_bits(w: np.ndarray, p: np.ndarray) -> int:
+    """Bitmask of rotors at 0 or w_max in rotor speeds w, bit k = rotor k+1."""
+    bits = 0
+    for k in range(4):
+        if w[k] <= 0.0 or w[k] >= p[P_WMAX]:
+            bits |= 1 << k
+    return bits
+
+
+@njit(cache=True)
 def _largest_scale(base: np.ndarray, delta: np.ndarray, f_max: float) -> float:
     """Largest s in [0, 1] with 0 <= base_i + s delta_i <= f_max for every rotor."""
     s = 1.0

@@ -48,7 +48,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from sitl_plant.autopilot import SEV_WARNING, Autopilot
+from sitl_plant.autopilot import SEV_WARNING, Fleet
 from sitl_plant.config import PlantConfig
 from sitl_plant.link import VehicleEndpoint, frame_payloads
 from sitl_plant.plant import Plant
@@ -79,8 +79,8 @@ class Server:
         """The Zenoh wind broadcast: when given, the vehicles fly it; the configured wind is its fallback."""
         self.plant = Plant([v.params for v in cfg.vehicles], [v.initial for v in cfg.vehicles],
                            physics_dt_s=cfg.physics_dt_s)
-        self.autopilots = [Autopilot(self.plant, i, v, self, cfg.control_period_s)
-                           for i, v in enumerate(cfg.vehicles)]
+        self.fleet = Fleet(self.plant, cfg.vehicles, self, cfg.control_period_s)
+        self.autopilots = self.fleet.autopilots
         self._rebuild_wind()
         self.endpoints: list[VehicleEndpoint] = []
         for v, ap in zip(cfg.vehicles, self.autopilots, strict=True):
@@ -104,13 +104,14 @@ class Server:
         (up to seconds without numba's cache), which must not happen inside the real-time loop."""
         scratch = Plant([self.plant.params[0]], physics_dt_s=self.cfg.physics_dt_s)
         scratch.wind = PaperWind([WindParams(speed_mps=1.0)])
-        ap = Autopilot(scratch, 0, self.cfg.vehicles[0], self, self.cfg.control_period_s)
+        fleet = Fleet(scratch, self.cfg.vehicles[:1], self, self.cfg.control_period_s)
+        ap = fleet.autopilots[0]
         ap.arm(0.0)
         ap.command_wrench(scratch.params[0].hover_thrust_n * 1.5, np.array([0.01, 0.0, 0.0]), 0.0)
-        ap.control(1e9, realtime=True)  # failsafe: attitude controller, allocation
+        fleet.control(1e9, realtime=True)  # failsafe: attitude controller, allocation
         scratch.step(2)
-        ap.after_step()
-        frame_payloads(scratch, [ap])
+        fleet.after_step()
+        frame_payloads(scratch, fleet.autopilots)
 
     # --- Environment ------------------------------------------------------------------------------
 
@@ -162,11 +163,9 @@ class Server:
             ep.notify(SEV_WARNING, f"simulation reset, seed {self._seed}")
 
     def _control_period(self, now: float, realtime: bool) -> None:
-        for ap in self.autopilots:
-            ap.control(now, realtime)
+        self.fleet.control(now, realtime)
         self.plant.step(self.cfg.steps_per_control)
-        for ap in self.autopilots:
-            ap.after_step()
+        self.fleet.after_step()
         self.periods += 1
 
     def _send_frames(self, now: float) -> None:
