@@ -11,20 +11,22 @@ from __future__ import annotations
 
 import contextlib
 import math
-import select
 import socket
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 
 from gcs_formation.control.backstepping import O_THRUST
 from gcs_formation.control.formation_controller import FormationController
+from gcs_formation.fleet_io import FleetIO
 from gcs_formation.metrics import formation_errors
 from gcs_formation.record import DEBUG, ERROR, INFO, WARNING, FlightRecord, Recorder, StepSink
 from gcs_formation.scenario import Scenario, VehicleSpec
+from gcs_formation.shard import LeaderFeed, LeaderPublisher, RemoteLeaderLink
+from gcs_formation.timing import DeadlineStats
 from gcs_formation.trajectory import WaypointTrajectory
 from mavlink_dialect import frames, mavlink
 from mavlink_dialect.signing import LinkSigning
@@ -54,6 +56,12 @@ RESTORE_TRIES = 10
 JUMP_M = 1.0
 """Lockstep: a position change larger than this (m) from one control period to the next is no flight
 (500 m/s at 500 Hz): the plant's state jumped under us (restarted or reset by someone else)."""
+REMOTE_START_S = 120.0
+"""A shard waits this long for the leader's first state from shard 0 (which may still be connecting
+and configuring a hundred vehicles)."""
+ARM_RETRY_S = 0.1
+"""Arming re-sends an unanswered ARM this often: the vehicles armed first must get their first command
+within their real-time failsafe's 0.5 s, while a lost ARM or ACK (10 % loss each way) is retried."""
 LEADER_HOLD_S = 2.0
 """Real time, the leader lost: the followers hold formation on its last position this long, then land."""
 PROGRESS_EVERY = 50
@@ -108,6 +116,9 @@ class LostVehicle:
 class VehicleLink:
     """One vehicle's MAVLink endpoint, seen from the ground."""
 
+    remote: ClassVar[bool] = False
+    """False: a MAVLink link (see `shard.RemoteLeaderLink` for the other kind)."""
+
     sysid: int
     address: tuple[str, int]
     signing_key: bytes | None = field(default=None, repr=False)
@@ -148,7 +159,13 @@ class VehicleLink:
         self.sock.close()
 
     def send(self, msg: object) -> None:
-        self._send_bytes(msg.pack(self.mav))
+        self._send_bytes(self._pack(msg))
+
+    def _pack(self, msg: object) -> bytes:
+        """Pack with the next sequence number (pymavlink's `pack` alone leaves it where it is)."""
+        data = msg.pack(self.mav)
+        self.mav.seq = (self.mav.seq + 1) & 0xFF
+        return data
 
     def _send_bytes(self, data: bytes) -> None:
         # Nobody listening yet (ICMP port unreachable) or a full buffer: UDP semantics, not an error.
@@ -237,7 +254,7 @@ class VehicleLink:
         tau = frames.flu_to_frd(torque_flu)
         msg = mavlink.MAVLink_thrust_torque_target_message(int(time_usec), self.sysid, 1, float(thrust_n),
                                                            [float(x) for x in tau])
-        self._last_cmd = msg.pack(self.mav)
+        self._last_cmd = self._pack(msg)
         self.resend_last()
 
     def resend_last(self) -> None:
@@ -274,7 +291,8 @@ class Station:
     def __init__(self, scenario: Scenario, addresses: dict[int, tuple[str, int]],
                  log: Callable[[str], None] = lambda s: None, sink: StepSink | None = None,
                  ops: Operations | None = None, spin_s: float = SPIN_S,
-                 signing_keys: dict[int, bytes] | None = None) -> None:
+                 signing_keys: dict[int, bytes] | None = None, leader_feed: LeaderFeed | None = None,
+                 leader_pub: LeaderPublisher | None = None) -> None:
         self.scenario = scenario
         self.spin_s = spin_s
         """Lockstep: how long to poll without blocking before sleeping (SPIN_S; 0 when the processes
@@ -293,7 +311,20 @@ class Station:
         """What the station is doing, as its status says: connecting, configuring, arming, flying,
         holding, landing, disarming, landed."""
         keys = signing_keys or {}
-        self.links = [VehicleLink(v.sysid, addresses[v.sysid], keys.get(v.sysid)) for v in scenario.vehicles]
+        self.links: list[VehicleLink] = [
+            RemoteLeaderLink(v.sysid, leader_feed) if leader_feed is not None and v.role == "leader"  # type: ignore[misc]
+            else VehicleLink(v.sysid, addresses[v.sysid], keys.get(v.sysid)) for v in scenario.vehicles]
+        """One per vehicle, in the scenario's order. A shard that does not fly the leader has a
+        `shard.RemoteLeaderLink` in its place, fed by shard 0 over Zenoh."""
+        self.mav_links = [lk for lk in self.links if not lk.remote]
+        """The links this station talks MAVLink to (connects, configures, arms, commands)."""
+        self.leader_pub = leader_pub
+        """Shard 0 of several: publishes the leader's state, as flown, every control period."""
+        self._leader_optional = False
+        """Lockstep, landing: a remote leader's frame may be the last one (shard 0 may be done)."""
+        self._io = FleetIO(self.links, GCS_SYSID, GCS_COMPID)
+        self.rt_period: tuple[bool, float] = (False, 0.0)
+        """Every link's telemetry and commands, batched (signed links go through their own path)."""
         self.lost: set[int] = set()
         """Real-time flight: the system ids whose link was lost (no frame for LOST_LINK_S, or a clock
         that went back); out of the formation for the rest of the flight, even when they come back."""
@@ -318,18 +349,17 @@ class Station:
             self.sink.event(self.t_s, text, level)
 
     def close(self) -> None:
+        self._io.close()
         for link in self.links:
             link.close()
 
     def _poll(self, timeout_s: float) -> None:
-        select.select([lk.sock for lk in self.links], [], [], max(timeout_s, 0.0))
-        for link in self.links:
-            link.poll()
+        self._io.poll(timeout_s)
 
     def _wait(self, done: Callable[[VehicleLink], bool], timeout_s: float, what: str,
               retry: Callable[[VehicleLink], None] | None = None, retry_s: float = 0.25,
               links: list[VehicleLink] | None = None) -> None:
-        links = self.links if links is None else links
+        links = self.mav_links if links is None else links
         deadline = time.monotonic() + timeout_s
         next_retry = 0.0
         while True:
@@ -363,7 +393,7 @@ class Station:
     def configure(self, timeout_s: float = 5.0) -> None:
         self.state = "configuring"
         tables = {v.sysid: param_table(v, self.scenario.seed) for v in self.scenario.vehicles}
-        for link in self.links:
+        for link in self.mav_links:
             for name, value in tables[link.sysid].items():
                 link.param_set(name, value)
 
@@ -387,8 +417,8 @@ class Station:
         self.note(f"parameters set and confirmed; simulation reset (seed {self.scenario.seed})", echo=False)
 
     def _command_all(self, command: int, timeout_s: float, what: str, *params: float,
-                     links: list[VehicleLink] | None = None) -> None:
-        links = self.links if links is None else links
+                     links: list[VehicleLink] | None = None, retry_s: float = 0.5) -> None:
+        links = self.mav_links if links is None else links
         for link in links:
             link.command_long(command, *params)
         attempts = dict.fromkeys((lk.sysid for lk in links), 0)
@@ -398,17 +428,24 @@ class Station:
                 lk.command_long(command, *params, confirmation=attempts[lk.sysid])
             attempts[lk.sysid] += 1
 
-        self._wait(lambda lk: command in lk.acks, timeout_s, what, retry=retry, retry_s=0.5, links=links)
+        self._wait(lambda lk: command in lk.acks, timeout_s, what, retry=retry, retry_s=retry_s, links=links)
         refused = [lk.sysid for lk in links if lk.acks[command] != mavlink.MAV_RESULT_ACCEPTED]
         if refused:
             raise StationError(f"{what}: refused by system id {', '.join(map(str, refused))}")
 
+    def wait_for_leader(self, timeout_s: float = REMOTE_START_S) -> None:
+        """A shard that does not fly the leader: wait for its first state from shard 0 (arm only then:
+        an armed vehicle left without commands would go into its failsafe)."""
+        self.state = "waiting for the leader"
+        self._wait(lambda lk: lk.frame is not None, timeout_s, "waiting for the leader's state from shard 0",
+                   links=[lk for lk in self.links if lk.remote])
+
     def arm(self, arm: bool = True, timeout_s: float = 5.0) -> None:
         """Arm or disarm every vehicle whose link is not lost."""
         self.state = "arming" if arm else "disarming"
-        live = [lk for lk in self.links if lk.sysid not in self.lost]
+        live = [lk for lk in self.mav_links if lk.sysid not in self.lost]
         self._command_all(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, timeout_s, "arming" if arm else "disarming",
-                          1.0 if arm else 0.0, links=live)
+                          1.0 if arm else 0.0, links=live, retry_s=ARM_RETRY_S if arm else 0.5)
         for lk in live:  # accepted by every vehicle: known now, before their next heartbeat says so
             lk.armed = arm
         self.note("armed" if arm else "disarmed", echo=False)
@@ -471,6 +508,10 @@ class Station:
         land_s = round(30.0 / sc.control_period_s)
         self.state = "flying"
         self.lost = set()
+        self._leader_optional = False
+        for lk in self.links:
+            if lk.remote:
+                lk.keep = 1 << 20 if lockstep else 64
         self.restarted = set()
         self._lost_info, self._back = {}, []
         self._tick = getattr(self.sink, "tick", None) or (lambda: None)
@@ -480,6 +521,7 @@ class Station:
         """The leader lost: its last measured state, at rest, is the followers' formation reference."""
         self._rec = rec
         ops = self.ops
+        deadlines = DeadlineStats()
         frames_it = step(frame_timeout_s, t0)
         while True:
             try:
@@ -512,6 +554,8 @@ class Station:
                 if landing is not None:  # a virtual leader on the landing path leads the followers down
                     p, v, _ = landing.sample_acc(t_s)
                     meas[controller.leader, 0:3], meas[controller.leader, 3:6] = p, v
+            if self.leader_pub is not None:  # the other shards fly on the leader as flown here
+                self.leader_pub.put(k, t_s, meas[controller.leader])
             if ops is not None:
                 ops.service(controller, t_s, landing is not None)
                 if ops.land_requested and landing is None and end_k > k:
@@ -520,6 +564,7 @@ class Station:
                     self.state = ops.state
             if k == end_k + 1 and landing is None:
                 landing = self._landing_path(controller, meas, t_s, rec)
+                self._leader_optional = True
                 self.state = "landing"
             out = controller.update(t_s, meas)
             if k > end_k + 1 and (all(f.on_ground for lk, f in zip(self.links, frames_k, strict=True)
@@ -527,16 +572,21 @@ class Station:
                 break
             if k == end_k + 1:
                 rec_wall = time.monotonic() - t0
-            for link, f, row in zip(self.links, frames_k, out, strict=True):
-                if link.sysid in self.lost:
-                    continue  # nothing to a lost vehicle: its own failsafe has it
+            wrench = out[:, O_THRUST:O_THRUST + 4].copy()
+            to, stamps = [], []
+            for i, (link, f) in enumerate(zip(self.links, frames_k, strict=True)):
+                if link.sysid in self.lost or link.remote:
+                    continue  # nothing to a lost vehicle (its own failsafe has it), nor to another shard's
                 if landing is not None and f.meas[2] < 0.05:
-                    link.wrench(f.time_usec, 0.0, np.zeros(3))  # touch-down: stop the rotors
+                    wrench[i] = 0.0  # touch-down: stop the rotors
                     if link.sysid not in stopped:
                         stopped.add(link.sysid)
                         self.note(f"system id {link.sysid}: landed, rotors stopped", INFO, rec, echo=False)
-                else:
-                    link.wrench(f.time_usec, row[O_THRUST], row[O_THRUST + 1:O_THRUST + 4])
+                to.append(i)
+                stamps.append(f.time_usec)
+            self._io.send_wrenches(to, stamps, wrench[to])
+            if not lockstep:
+                deadlines.add(self._io.sent_at, self._io.frame_rx[to], *self.rt_period)
             # The rest comes after the commands are out: in lockstep the plants step meanwhile (the
             # record and its log are a fifth of the station's work per period).
             if k <= end_k:
@@ -556,6 +606,9 @@ class Station:
             ops.publish(self.status())
         out_rec = rec.finish()
         out_rec.meta["flight_wall_s"] = rec_wall if rec_wall is not None else time.monotonic() - t0
+        if not lockstep:
+            out_rec.meta["realtime"] = deadlines.summary()
+        out_rec.meta["lost"] = sorted(self.lost)
         return out_rec
 
     def _vehicle_events(self, rec: Recorder, status: dict[int, int]) -> None:
@@ -598,9 +651,9 @@ class Station:
             spin_from = time.monotonic()
             deadline = spin_from + timeout_s
             while True:
-                for link in self.links:
-                    link.poll()
-                missing = [lk for lk in self.links if usec not in lk.frames]
+                self._io.poll(0.0)
+                missing = [lk for lk in self.links if usec not in lk.frames
+                           and not (lk.remote and self._leader_optional and lk.frame is not None)]
                 if not missing:
                     break
                 for lk in missing:
@@ -610,7 +663,8 @@ class Station:
                                            f"t = {lk.frame.time_usec / 1e6:.3f} s while flying t = "
                                            f"{usec / 1e6:.3f} s")
                 now = time.monotonic()
-                if now > deadline:
+                if now > deadline and not (k == 0 and all(lk.remote for lk in missing)
+                                           and now < spin_from + REMOTE_START_S):
                     ids = ", ".join(str(lk.sysid) for lk in missing)
                     raise StationError(f"lost link: no telemetry for t = {usec / 1e6:.3f} s from system id {ids}")
                 if now - last_cmd_wall > 0.2 and k > 0:
@@ -619,8 +673,9 @@ class Station:
                     last_cmd_wall = now
                 if now - spin_from > self.spin_s:
                     self._tick()
-                    select.select([lk.sock for lk in missing], [], [], 0.05)
-            frames_k = [lk.frames.pop(usec) for lk in self.links]
+                    self._io.poll(0.05)
+            frames_k = [lk.frames.pop(usec) if usec in lk.frames or not lk.remote else lk.frame
+                        for lk in self.links]
             if previous is not None:
                 self._check_continuity(previous, frames_k)
             previous = frames_k
@@ -636,16 +691,34 @@ class Station:
         last: dict[int, tuple[Frame, float]] = {}
         """Each live vehicle's frame (and its arrival) of the previous period: a restart's clock goes back."""
         start = time.monotonic()
+        served = [lk.frame_wall for lk in self.links]
+        """Arrival of the frame each vehicle flew in the period before."""
+        expected = start
         while True:
-            target = start + k * h
+            # Period k flies as soon as every live vehicle has sent a new frame, within half a period of
+            # when that set is due (the last set's arrival + h: the station locks on to the plants'
+            # phase, so that each frame they send once a period serves exactly one period and waits
+            # the least), and at the end of that window with whatever has come.
+            earliest, latest = expected - 0.5 * h, expected + 0.5 * h
             while True:
                 now = time.monotonic()
-                if now >= target:
+                if now >= latest:
                     break
-                self._poll(target - now)
-            for link in self.links:
-                link.poll()
+                if now >= earliest and all(lk.frame_wall > served[i] for i, lk in enumerate(self.links)
+                                           if lk.sysid not in self.lost):
+                    break
+                self._poll((earliest if now < earliest else latest) - now)
+            self._io.poll(0.0)
+            live = [i for i, lk in enumerate(self.links) if lk.sysid not in self.lost]
+            fresh = all(self.links[i].frame_wall > served[i] for i in live)
+            expected = (max(self.links[i].frame_wall for i in live) if fresh and live else expected) + h
+            self.rt_period = (fresh, h)
+            """(every live vehicle's frame is new, the control period): for the deadline statistics."""
+            served = [lk.frame_wall for lk in self.links]
             if any(lk.frame is None for lk in self.links):
+                wait_s = REMOTE_START_S if all(lk.remote for lk in self.links if lk.frame is None) else timeout_s
+                if time.monotonic() - start < wait_s:
+                    continue  # the first frames (a shard's remote leader: shard 0 may still be arming)
                 ids = ", ".join(str(lk.sysid) for lk in self.links if lk.frame is None)
                 raise StationError(f"lost link: no telemetry from system id {ids}")
             now = time.monotonic()
