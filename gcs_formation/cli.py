@@ -136,6 +136,10 @@ def cmd_fly(args: argparse.Namespace) -> int:
         stack.callback(station.close)
         if ops is not None:
             log(f"operator bus: run id {args.run_id!r}")
+        for sysid, key in keys.items():  # in the log: which key, by its id, never the key
+            from mavlink_dialect.signing import key_id
+
+            station.note(f"signed link to system id {sysid} (key id {key_id(key)})", echo=False)
         # The controller first: once armed, a real-time vehicle's failsafe counts 0.5 s to the first command.
         ctrl = FormationController(scenario, estimation=not args.no_estimation)
         station.connect(args.connect_timeout)

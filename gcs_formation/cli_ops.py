@@ -3,6 +3,7 @@
 
     gcs-formation run --scenario paper [--no-estimation] [--lockstep|--realtime] [--log FILE | --no-log]
                       [--json] [--vehicles-per-plant N] [--run-id RUN] [--zenoh-router tcp/HOST:PORT]
+                      [--sign | --signing-key-file SYSID=PATH ...]
     gcs-formation wind --scenario paper [--run-id RUN] [--zenoh-listen EP | --zenoh-router EP]
     gcs-formation router [--listen tcp/127.0.0.1:7446]
     gcs-formation status [--once | --count N] [--json]
@@ -58,9 +59,7 @@ def _err(cmd: str, msg: str) -> None:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from gcs_formation.cli import _load, _print_summary
-    from gcs_formation.launcher import LaunchError, ProgressBar, default_log_path, plan_run, run
-    from gcs_formation.scenario import formation_arguments
+    from gcs_formation.cli import _load
     from sitl_plant.zenoh_common import check_run_id, zenoh_config
 
     scenario = _load(args)  # validated here, once: the children load the same file
@@ -76,6 +75,47 @@ def cmd_run(args: argparse.Namespace) -> int:
     if args.vehicles_per_plant is not None and args.vehicles_per_plant < 1:
         _err("run", f"error: --vehicles-per-plant must be >= 1, got {args.vehicles_per_plant}")
         return 2
+    signing = _run_signing_keys(args, scenario)
+    if args.sign:
+        from gcs_formation.launcher import fresh_keys
+
+        _on_sigterm_interrupt()  # from here on a SIGTERM unwinds, and the keys are deleted
+        with fresh_keys([v.sysid for v in scenario.vehicles]) as keys:  # deleted when the run is over
+            return _run(args, scenario, keys, fresh=True)
+    return _run(args, scenario, signing, fresh=False)
+
+
+def _run_signing_keys(args: argparse.Namespace, scenario: Any) -> dict[int, Path]:
+    """`run --signing-key-file SYSID=PATH ...`: a valid key file for every vehicle (or no option at all).
+    Bad input raises KeyFileError or ScenarioError: one line, never the key."""
+    from gcs_formation.scenario import ScenarioError
+    from mavlink_dialect.signing import parse_key_spec
+
+    keys: dict[int, Path] = {}
+    for spec in args.signing_key_file or []:
+        sysid, _ = parse_key_spec(spec, "--signing-key-file")  # the key is checked, then forgotten
+        if sysid not in {v.sysid for v in scenario.vehicles}:
+            raise ScenarioError(f"--signing-key-file: system id {sysid} is not a vehicle of the scenario")
+        if sysid in keys:
+            raise ScenarioError(f"--signing-key-file: system id {sysid} given twice")
+        path = Path(spec.partition("=")[2]).resolve()
+        if "," in str(path):
+            raise ScenarioError(f"--signing-key-file: {path}: a key file's path must not contain ','")
+        keys[sysid] = path
+    missing = [v.sysid for v in scenario.vehicles if keys and v.sysid not in keys]
+    if missing:
+        raise ScenarioError(f"--signing-key-file: no key for system id {', '.join(map(str, missing))} "
+                            "(give one per vehicle, or use --sign)")
+    return keys
+
+
+def _run(args: argparse.Namespace, scenario: Any, signing: dict[int, Path], fresh: bool) -> int:
+    """The rest of `run`, once its input is valid (and the keys, if any, are on disk)."""
+    from gcs_formation.cli import _print_summary
+    from gcs_formation.launcher import LaunchError, ProgressBar, default_log_path, plan_run, run
+    from gcs_formation.scenario import formation_arguments
+    from mavlink_dialect.signing import key_id, load_key
+
     log = None if args.no_log else (args.log or default_log_path(scenario))
     if log is not None:
         Path(log).parent.mkdir(parents=True, exist_ok=True)
@@ -83,7 +123,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     plan = plan_run(args.scenario, scenario, lockstep=lockstep, estimation=not args.no_estimation, log=log,
                     frame=args.frame, duration_s=args.duration, vehicles_per_plant=args.vehicles_per_plant or 1,
                     router=args.zenoh_router, station_listen=args.zenoh_listen, run_id=args.run_id,
-                    scenario_options=formation_arguments(args), gcs_shards=args.gcs_shards)
+                    scenario_options=formation_arguments(args), gcs_shards=args.gcs_shards, signing_keys=signing)
     duration = scenario.duration_s if args.duration is None else args.duration
     bar = None if args.json else ProgressBar(duration, scenario.metrics_from_s)
 
@@ -97,6 +137,10 @@ def cmd_run(args: argparse.Namespace) -> int:
                  "" if plan.station_endpoint == "tcp/127.0.0.1:7448" else f"--zenoh-connect {plan.station_endpoint}")
         rid = "" if plan.run_id == "default" else f" --run-id {plan.run_id}"
         print(f"operator bus: gcs-formation status|hold|resume|land {where}{rid}".rstrip(), file=sys.stderr)
+        if signing:  # key ids only: a key is never shown
+            ids = ", ".join(f"system id {sysid} key id {key_id(load_key(path))}" for sysid, path in signing.items())
+            how = "fresh keys, deleted at the end of the run" if fresh else "from --signing-key-file"
+            print(f"signed links (MAVLink 2): {ids} ({how})", file=sys.stderr)
 
     _on_sigterm_interrupt()
     try:
@@ -283,6 +327,12 @@ def add_commands(sub: argparse._SubParsersAction, common: Callable[[argparse.Arg
     p.add_argument("--vehicles-per-plant", type=int, metavar="N", help="vehicles hosted by each plant process "
                                                                        "(default 1: one process per vehicle)")
     p.add_argument("--timeout", type=float, metavar="S", help="stop the run if it lasts longer than S (wall)")
+    sign = p.add_mutually_exclusive_group()
+    sign.add_argument("--sign", action="store_true",
+                      help="MAVLink 2 signing on every link, with a fresh key per vehicle (in a private temporary "
+                           "directory, deleted at the end)")
+    sign.add_argument("--signing-key-file", action="append", metavar="SYSID=PATH",
+                      help="MAVLink 2 signing with this vehicle's key file (repeatable: one per vehicle)")
     p.add_argument("--gcs-shards", type=int, default=1, metavar="N",
                    help="N ground-station processes, each flying its share of the followers (shard 0 the leader "
                         "too, shared with the others over Zenoh); default 1")

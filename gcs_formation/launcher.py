@@ -11,6 +11,10 @@ for operators on tcp/127.0.0.1:7448 when that port is free (so that `gcs-formati
 from another terminal without options), else on a free port. With a router every process is its
 client instead and nobody listens.
 
+Signing (`run --sign`, or `--signing-key-file SYSID=PATH` per vehicle): each plant gets its vehicles'
+key files and the station all of them, as paths; `--sign` writes fresh keys into a private temporary
+directory (`fresh_keys`) that is deleted when the run ends. No key is ever on a command line.
+
 The launcher shows progress from the station's progress lines, relays the station's summary, and
 stops every child it started: at the end, on Ctrl-C or SIGTERM, or as soon as one of them fails (it
 then raises `LaunchError` naming the child and its last words). On Linux each child also gets
@@ -24,6 +28,7 @@ import contextlib
 import datetime as _dt
 import json
 import os
+import shutil
 import signal
 import socket
 import subprocess
@@ -32,13 +37,14 @@ import tempfile
 import threading
 import time
 from collections import deque
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
 
 from gcs_formation.scenario import Scenario
 from gcs_formation.shard import shard_scenario
+from mavlink_dialect.signing import write_key_file
 from sitl_plant.zenoh_common import DEFAULT_RUN_ID, STATION_ENDPOINT
 
 STOP_GRACE_S = 5.0
@@ -153,15 +159,23 @@ def plan_run(scenario_arg: str, scenario: Scenario, *, lockstep: bool = True, es
              log: str | Path | None = None, frame: str | None = None, duration_s: float | None = None,
              vehicles_per_plant: int = 1, router: str | None = None, station_listen: str | None = None,
              run_id: str = DEFAULT_RUN_ID, connect_timeout_s: float = 60.0, cores: int | None = None,
-             scenario_options: Sequence[str] = (), gcs_shards: int = 1) -> RunPlan:
+             scenario_options: Sequence[str] = (), gcs_shards: int = 1,
+             signing_keys: Mapping[int, Path] | None = None) -> RunPlan:
     """Ports, processes and their command lines for one run of `scenario` (`scenario_arg`: the name or
     path the children load it from, with `scenario_options`, e.g. a generated formation; `cores`:
     os.cpu_count() unless given; `gcs_shards`: ground-station processes, each flying its share of the
-    followers, shard 0 the leader too; every plant process hosts the vehicles of one shard only)."""
+    followers, shard 0 the leader too; every plant process hosts the vehicles of one shard only;
+    `signing_keys`: a key file per vehicle, or none, for MAVLink 2 signing: each plant gets its vehicles'
+    and the station all of them, as paths, never as keys)."""
     if gcs_shards < 1:
         raise ValueError(f"--gcs-shards must be >= 1, got {gcs_shards}")
     if vehicles_per_plant < 1:
         raise ValueError(f"vehicles per plant must be >= 1, got {vehicles_per_plant}")
+    keys = {sysid: Path(path).resolve() for sysid, path in (signing_keys or {}).items()}
+    if keys and set(keys) != {v.sysid for v in scenario.vehicles}:
+        raise ValueError("signing: a key file for every vehicle, or none")
+    if any("," in str(path) for path in keys.values()):
+        raise ValueError("signing: a key file's path must not contain ',' (a plant's --vehicle option)")
     py = sys.executable
     if router is not None:
         plant_bus = station_bus = wind_bus = ["--zenoh-router", router, "--run-id", run_id]
@@ -187,7 +201,10 @@ def plan_run(scenario_arg: str, scenario: Scenario, *, lockstep: bool = True, es
                 "--sysid", str(group[0]), "--physics-dt", repr(scenario.physics_dt_s),
                 "--control-period", repr(scenario.control_period_s), *plant_bus]
         for sysid in group[1:]:
-            args += ["--vehicle", f"sysid={sysid},port={addresses[sysid][1]}"]
+            own_key = f",signing_key_file={keys[sysid]}" if keys else ""
+            args += ["--vehicle", f"sysid={sysid},port={addresses[sysid][1]}{own_key}"]
+        if keys:
+            args += ["--signing-key-file", str(keys[group[0]])]
         if lockstep:
             args.append("--lockstep")
         ids = ", ".join(map(str, group))
@@ -208,6 +225,8 @@ def plan_run(scenario_arg: str, scenario: Scenario, *, lockstep: bool = True, es
         station += ["--log", str(log)]
     for sysid, (host, port) in addresses.items():
         station += ["--vehicle", f"{sysid}={host}:{port}"]
+    for sysid, path in keys.items():
+        station += ["--signing-key-file", f"{sysid}={path}"]
     # Lockstep: polling without blocking saves a wake-up per hop while every process has a core to
     # itself; with more processes than cores the plants' spinning takes the CPU from the work (the paper
     # on 2 cores: 3 plant processes fly 1.5x faster when the plants block and the station alone spins).
@@ -228,6 +247,21 @@ def plan_run(scenario_arg: str, scenario: Scenario, *, lockstep: bool = True, es
     return RunPlan(plants, wind, Child("ground station", station, capture_stdout=True), addresses, run_id,
                    station_ep, router, Path(log) if log is not None else None,
                    plant_config="" if spin_plants or not lockstep else "lockstep_spin_s = 0.0\n", shards=shards)
+
+
+@contextlib.contextmanager
+def fresh_keys(sysids: Sequence[int]) -> Iterator[dict[int, Path]]:
+    """A new MAVLink 2 signing key per vehicle for one run: files of mode 0600 in a private directory
+    (mode 0700) of the temporary directory, all deleted on leaving (also on an error or Ctrl-C)."""
+    directory = Path(tempfile.mkdtemp(prefix="skein-keys-"))  # mkdtemp: mode 0700, only we can list it
+    try:
+        keys = {}
+        for sysid in sysids:
+            keys[sysid] = directory / f"sysid{sysid}.key"
+            write_key_file(keys[sysid])  # mode 0600
+        yield keys
+    finally:
+        shutil.rmtree(directory, ignore_errors=True)
 
 
 def shard_log(log: Path, shard: int) -> Path:

@@ -16,6 +16,7 @@ from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from gcs_formation import bus
 from gcs_formation.log import read_log
@@ -139,3 +140,130 @@ def test_the_plan_spins_the_plants_only_when_every_process_has_a_core():
     assert [p.name for p in one.plants] == ["plant (system ids 1, 2)", "plant (system id 3)"]
     assert one.station_endpoint is None and all("--zenoh-router" in c.args for c in one.children)
     assert not any("--zenoh-listen" in c.args for c in one.children)
+
+
+# --- signed links in a run ------------------------------------------------------------------------------
+
+
+def _keys(tmp_path: Path) -> dict[int, Path]:
+    from mavlink_dialect.signing import write_key_file
+
+    keys = {}
+    for sysid in (1, 2, 3):
+        keys[sysid] = tmp_path / f"v{sysid}.key"
+        write_key_file(keys[sysid])
+    return keys
+
+
+def _all_log_bytes(path: Path) -> bytes:
+    """Every message and metadata record of an MCAP file, decompressed."""
+    from mcap.reader import make_reader
+
+    out = []
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        out += [msg.data for _, _, msg in reader.iter_messages()]
+        out += [json.dumps(m.metadata).encode() for m in reader.iter_metadata()]
+    return b"\n".join(out)
+
+
+def test_a_signed_run_flies_as_simulate_does_and_never_shows_a_key(tmp_path):
+    from mavlink_dialect.signing import key_id, load_key
+
+    keys = _keys(tmp_path)
+    log = tmp_path / "signed.mcap"
+    ep = f"tcp/127.0.0.1:{free_tcp_port()}"
+    specs = [a for s, p in keys.items() for a in ("--signing-key-file", f"{s}={p}")]
+    # Two plant processes: one vehicle's key is the process's, the other's comes with its --vehicle.
+    r = gcs("run", "--scenario", "paper", "--duration", "3", "--json", "--log", str(log), "--zenoh-listen", ep,
+            "--run-id", f"t{os.getpid()}s", "--vehicles-per-plant", "2", *specs)
+    assert r.returncode == 0, r.stderr
+    printed = json.loads(r.stdout)
+    # Signing changes nothing in the numbers: the in-process path's to 1 mm RMS, as unsigned.
+    sim, _ = simulate(PAPER, True, duration_s=3.0)
+    for a, b in zip(printed["vehicles"], summarize(sim, "paper", 0.0, PAPER.metrics_from_s)["vehicles"],
+                    strict=True):
+        np.testing.assert_allclose(a["rms_error_m"], b["rms_error_m"], rtol=0, atol=1e-3)
+    logged = read_log(log)
+    assert logged.status == "ok" and len(logged.record.t_s) == len(sim.t_s)
+    texts = [e.text for e in logged.events]
+    for sysid, path in keys.items():  # the log names each key by its id
+        assert f"signed link to system id {sysid} (key id {key_id(load_key(path))})" in texts
+    # Never a key: not printed, not in the log (any record, decompressed).
+    everything = r.stdout.encode() + r.stderr.encode() + _all_log_bytes(log) + log.read_bytes()
+    for path in keys.values():
+        key = load_key(path)
+        assert key.hex().encode() not in everything and key.hex().upper().encode() not in everything
+        assert key not in everything
+
+
+def test_the_plan_passes_key_files_never_keys():
+    import tempfile
+
+    from gcs_formation.launcher import plan_run
+    from mavlink_dialect.signing import write_key_file
+
+    with tempfile.TemporaryDirectory() as d:
+        keys = {}
+        for sysid in (1, 2, 3):
+            keys[sysid] = Path(d) / f"v{sysid}.key"
+            write_key_file(keys[sysid])
+        plan = plan_run("paper", PAPER, vehicles_per_plant=2, signing_keys=keys)
+        hexes = [p.read_text().strip() for p in keys.values()]
+    lines = [" ".join(c.args) for c in plan.children]
+    assert not any(h in line for h in hexes for line in lines)
+    assert f"--signing-key-file {keys[1]}" in lines[0] and f"signing_key_file={keys[2]}" in lines[0]
+    assert f"--signing-key-file {keys[3]}" in lines[1]
+    station = " ".join(plan.station.args)
+    assert all(f"--signing-key-file {s}={p}" in station for s, p in keys.items())
+
+
+def test_fresh_keys_are_private_and_deleted(tmp_path, monkeypatch):
+    import stat
+    import tempfile
+
+    from gcs_formation.launcher import fresh_keys
+    from mavlink_dialect.signing import load_key
+
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    with fresh_keys([1, 2, 3]) as keys:
+        directory = keys[1].parent
+        assert directory.parent == tmp_path and stat.S_IMODE(directory.stat().st_mode) == 0o700
+        assert all(stat.S_IMODE(p.stat().st_mode) == 0o600 for p in keys.values())
+        assert len({load_key(p) for p in keys.values()}) == 3  # one key each
+    assert not directory.exists()
+    with pytest.raises(RuntimeError), fresh_keys([1]) as keys:
+        raise RuntimeError("the run failed")
+    assert not keys[1].parent.exists()
+
+
+def test_run_sign_flies_with_fresh_keys_shows_their_ids_and_deletes_them(tmp_path):
+    tmp = tmp_path / "tmp"
+    tmp.mkdir()
+    ep = f"tcp/127.0.0.1:{free_tcp_port()}"
+    r = subprocess.run([sys.executable, "-m", "gcs_formation.cli", "run", "--scenario", "paper", "--duration", "1",
+                        "--no-log", "--sign", "--vehicles-per-plant", "3", "--zenoh-listen", ep,
+                        "--run-id", f"t{os.getpid()}f"], capture_output=True, text=True, timeout=120,
+                       env={**os.environ, "TMPDIR": str(tmp)})
+    assert r.returncode == 0, r.stderr
+    line = next(ln for ln in r.stderr.splitlines() if ln.startswith("signed links"))
+    assert [f"system id {s} key id" in line for s in (1, 2, 3)] == [True] * 3 and "fresh keys" in line
+    assert not list(tmp.glob("skein-keys-*"))  # deleted at the end
+
+
+@pytest.mark.parametrize("which, expected", [
+    ("one", "no key for system id 2, 3"),
+    ("stranger", "system id 9 is not a vehicle of the scenario"),
+    ("bad", "expected a 32-byte key"),
+])
+def test_bad_run_signing_options_exit_2_with_one_line(tmp_path, which, expected):
+    keys = _keys(tmp_path)
+    bad = tmp_path / "bad.key"
+    bad.write_text("abc\n")
+    specs = {"one": [f"1={keys[1]}"], "stranger": [f"{s}={p}" for s, p in keys.items()] + [f"9={keys[1]}"],
+             "bad": [f"1={bad}", f"2={keys[2]}", f"3={keys[3]}"]}[which]
+    r = gcs("run", "--scenario", "paper", "--no-log", *[a for s in specs for a in ("--signing-key-file", s)],
+            timeout=60)
+    lines = r.stderr.strip().splitlines()
+    assert r.returncode == 2 and len(lines) == 1 and expected in lines[0], r.stderr
+    assert not any(p.read_text().strip() in r.stderr for p in keys.values())
