@@ -20,7 +20,7 @@ import pytest
 
 from gcs_formation.control.formation_controller import FormationController
 from gcs_formation.log import open_log, read_log
-from gcs_formation.metrics import formation_errors
+from gcs_formation.metrics import formation_errors, tracking_errors
 from gcs_formation.record import ERROR, FlightRecord
 from gcs_formation.scenario import load_scenario
 from gcs_formation.station import LEADER_HOLD_S, LOST_LINK_S, Frame, Station, StationError, param_table
@@ -329,3 +329,42 @@ def test_lockstep_refuses_a_frame_from_the_past_or_a_position_jump() -> None:
             next(frames_it)
     finally:
         station.close()
+
+
+# --- 10 % of the datagrams lost each way, in real time ----------------------------------------------------
+
+LOSS_RATE = 0.1
+LOSS_FORMATION_MAX_M = 0.5
+"""Bound on the followers' largest formation error |L - L_d| over [3, 8] s at 10 % loss each way. Measured
+(15 runs on the loaded 2-core machine): 20 to 40 cm, against 20 to 26 cm without loss; the paper's own
+error at its corners is most of it (24 cm in-process over [3, 20] s)."""
+LOSS_RMS_M = 0.15
+"""Bound on every vehicle's worst-axis RMS tracking error over [3, 8] s at 10 % loss. Measured: 5 to 11 cm."""
+
+
+def test_the_formation_holds_with_10_percent_of_datagrams_lost_each_way() -> None:
+    """Real time, one plant process per vehicle, each dropping 10 % of what it receives and of what it
+    sends (`--loss-rate 0.1`): the station flies through (a lost frame: the newest one serves; a lost
+    command: the plant holds the last), no link is lost, and the formation holds within the bounds."""
+    s = load_scenario("paper")
+    loss = ["--loss-rate", str(LOSS_RATE)]
+    with plants_one_per_vehicle([1, 2, 3], extra=lambda sysid: [*loss, "--loss-seed", str(sysid)]) as plants:
+        station = Station(s, plants.addresses)
+        ctrl = FormationController(s)  # before arming: the failsafe counts from the arming
+        try:
+            station.connect(10.0)
+            station.configure()
+            station.arm()
+            rec = station.fly(ctrl, lockstep=False, duration_s=8.0)
+        finally:
+            station.close()
+    assert station.lost == set() and rec.t_s[-1] == pytest.approx(8.0, abs=0.01)
+    win = rec.t_s >= s.metrics_from_s
+    err = np.array([formation_errors(m, 0, o, False) for m, o in zip(rec.meas[win], rec.offsets[win], strict=True)])
+    worst = float(np.nanmax(err))
+    rms = float(np.sqrt(np.mean(tracking_errors(rec)[win] ** 2, axis=0)).max())
+    print(f"10 % loss each way: followers' largest formation error {100 * worst:.1f} cm, worst-axis RMS "
+          f"{100 * rms:.1f} cm over [3, 8] s")
+    assert worst < LOSS_FORMATION_MAX_M and rms < LOSS_RMS_M, (worst, rms)
+    np.testing.assert_allclose(rec.meas[-1, 0, 0:3], [1.0, 1.0, 1.0], atol=0.3)  # the leader's waypoint at 8 s
+    assert [lk.armed for lk in station.links] == [False, False, False]  # landed and disarmed through the loss
