@@ -73,7 +73,7 @@ def fly_sitl(s: Scenario, duration_s: float, lockstep: bool, vehicles_per_proces
             addresses.update(stack.enter_context(plant_process(sysids[i:i + per], lockstep=lockstep, extra=extra)))
         station = Station(s, addresses)
         stack.callback(station.close)
-        station.connect(30.0)
+        station.connect(120.0)  # a first run after a code change compiles the kernels (numba cache)
         station.configure(30.0)
         station.arm(True, 30.0)
         rec = station.fly(FormationController(s), lockstep=lockstep, duration_s=duration_s)
