@@ -27,7 +27,7 @@ from sitl_plant.config import VehicleConfig
 from sitl_plant.dynamics import EUL, N_STATE, OMG, POS, VEL, resting
 from sitl_plant.params import InitialState, VehicleParams, pack_params
 from sitl_plant.plant import Plant
-from sitl_plant.rotors import allocate, rotor_thrusts
+from sitl_plant.rotors import allocate, mix_checked, rotor_thrusts
 from sitl_plant.wind import WindParams
 
 STATE_LIMIT = 1e12
@@ -182,6 +182,8 @@ class Board:
         self.airborne_m = np.zeros(n)
         self.last_good = np.zeros((n, N_STATE))
         """The state after the last sane control period (restored when the state goes non-finite)."""
+        self.f_max = np.zeros(n)
+        """Rotor thrust limit, N (`VehicleParams.rotor_thrust_max_n`)."""
 
 
 def _mirrored(name: str) -> property:
@@ -231,6 +233,9 @@ class Autopilot:
     def _sync_params(self) -> None:
         self.p_row = pack_params([self.params])[0]
         self._f_max = self.params.rotor_thrust_max_n
+        self.board.f_max[self.i] = self._f_max
+        self.params_gen = getattr(self, "params_gen", 0) + 1
+        """Counts parameter changes: a `Fleet.premix` result is only used with the parameters it saw."""
 
     def reset(self) -> None:
         """Disarmed, no failsafe or emergency; the plant row itself is reset by the caller."""
@@ -317,8 +322,11 @@ class Autopilot:
             return "failsafe: re-arm or FAILSAFE_CLEAR"
         return None
 
-    def command_wrench(self, thrust_n: float, torque_flu: np.ndarray, now: float) -> tuple[CommandResult, str]:
-        """THRUST_TORQUE_TARGET: hold this wrench; the mixer clamps what the rotors cannot do."""
+    def command_wrench(self, thrust_n: float, torque_flu: np.ndarray, now: float,
+                       premixed: tuple[bool, np.ndarray, int] | None = None) -> tuple[CommandResult, str]:
+        """THRUST_TORQUE_TARGET: hold this wrench; the mixer clamps what the rotors cannot do.
+        `premixed`: (saturated, rotor speeds, params_gen) from `Fleet.premix` for this wrench, used
+        when the parameters have not changed since (the same numbers, computed for a batch)."""
         # Scalar Python checks: this runs once per lockstep step, where numpy's per-call cost shows.
         if not all(map(math.isfinite, (thrust_n, *torque_flu.tolist()))):
             return CommandResult.BAD_VALUE, "non-finite thrust or torque"
@@ -327,11 +335,16 @@ class Autopilot:
         why = self._refusal()
         if why:
             return CommandResult.REFUSED, why
-        f = rotor_thrusts(thrust_n, torque_flu, self.p_row).tolist()
-        tol = 1e-9 * self._f_max
-        saturated = min(f) < -tol or max(f) > self._f_max + tol
-        self.plant.set_command(self.i, thrust_n, torque_flu)
-        self.source = ControlSource.WRENCH
+        if premixed is not None and premixed[2] == self.params_gen:
+            saturated = premixed[0]
+            self.plant.rotor_cmd[self.i] = premixed[1]
+        else:
+            f = rotor_thrusts(thrust_n, torque_flu, self.p_row).tolist()
+            tol = 1e-9 * self._f_max
+            saturated = min(f) < -tol or max(f) > self._f_max + tol
+            self.plant.set_command(self.i, thrust_n, torque_flu)
+        if self._source is not ControlSource.WRENCH:
+            self.source = ControlSource.WRENCH
         self.last_command_wall = now
         return (CommandResult.SATURATED, "wrench beyond rotor limits") if saturated else (CommandResult.ACCEPTED, "")
 
@@ -556,6 +569,17 @@ class Fleet:
         for i in _control_attention(b.armed, b.failsafe, b.attitude, b.last_command_wall, b.command_timeout_s,
                                     float(now), realtime).tolist():
             aps[i].control(now, realtime)
+
+    def premix(self, vehicles: np.ndarray, thrust: np.ndarray, torque_flu: np.ndarray
+               ) -> list[tuple[bool, np.ndarray, int]]:
+        """For a batch of wrench commands (command j for vehicle vehicles[j]), what `command_wrench`
+        computes for each, in one compiled call: its `premixed` argument."""
+        sat, w = mix_checked(np.ascontiguousarray(thrust, dtype=np.float64),
+                             np.ascontiguousarray(torque_flu, dtype=np.float64), vehicles, self.plant.packed_params,
+                             self.board.f_max)
+        aps = self.autopilots
+        return [(s, w[j], aps[v].params_gen) for j, (s, v) in enumerate(zip(sat.tolist(), vehicles.tolist(),
+                                                                             strict=True))]
 
     def after_step(self) -> None:
         """`Autopilot.after_step` of every vehicle."""

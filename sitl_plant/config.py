@@ -9,7 +9,8 @@ TOML schema (every key optional; units SI, world ENU, body FLU as inside the pro
                                 # a whole number of control periods (lockstep sends every period)
     heartbeat_period_s = 1.0    # wall clock; HEARTBEAT
     status_period_s = 1.0       # wall clock; SYS_STATUS, SKEIN_LINK_STATS
-    hud_period_s = 0.1          # wall clock; VFR_HUD for MAVProxy/QGC (0 disables)
+    hud_period_s = 0.1          # wall clock; VFR_HUD for MAVProxy/QGC (0 disables); default 0.1 for up to
+                                # 10 vehicles, 1.0 beyond (a datagram each, and nobody watches 100 HUDs)
     keepalive_s = 0.2           # lockstep: re-send the pending frame this often (wall)
     lockstep_spin_s = 0.0005    # lockstep: poll without sleeping this long before blocking (latency)
     seed = 0                    # wind noise seed, shared by the process's vehicles
@@ -49,6 +50,11 @@ from sitl_plant.wind import WindParams
 DEFAULT_HOST = "127.0.0.1"
 DEFAULT_PORT = 14560
 
+HUD_PERIOD_S = 0.1
+HUD_FULL_RATE_VEHICLES = 10
+HUD_MANY_PERIOD_S = 1.0
+"""Default VFR_HUD period beyond HUD_FULL_RATE_VEHICLES vehicles per process."""
+
 CALM = WindParams(speed_mps=0.0, noise_mps=0.0)
 """Still air: no mean wind and no noise (WindParams' own defaults carry the paper's noise)."""
 
@@ -83,7 +89,8 @@ class PlantConfig:
     telemetry_period_s: float = 0.002
     heartbeat_period_s: float = 1.0
     status_period_s: float = 1.0
-    hud_period_s: float = 0.1
+    hud_period_s: float | None = None
+    """VFR_HUD period, s (0: none); None: the default for the vehicle count (`hud_period`)."""
     keepalive_s: float = 0.2
     lockstep_spin_s: float = 0.0005
     seed: int = 0
@@ -98,6 +105,14 @@ class PlantConfig:
     @property
     def controls_per_telemetry(self) -> int:
         return round(self.telemetry_period_s / self.control_period_s)
+
+    @property
+    def hud_period(self) -> float:
+        """The VFR_HUD period in use: hud_period_s, or HUD_PERIOD_S for up to HUD_FULL_RATE_VEHICLES
+        vehicles and HUD_MANY_PERIOD_S beyond."""
+        if self.hud_period_s is not None:
+            return self.hud_period_s
+        return HUD_PERIOD_S if len(self.vehicles) <= HUD_FULL_RATE_VEHICLES else HUD_MANY_PERIOD_S
 
 
 _TOP_KEYS = {"lockstep", "physics_dt_s", "control_period_s", "telemetry_period_s", "heartbeat_period_s",
@@ -266,7 +281,7 @@ def config_from_dict(d: dict[str, Any], vehicle_keys: list[str] | None = None,
         telemetry_period_s=telemetry,
         heartbeat_period_s=_number(d.get("heartbeat_period_s", 1.0), "heartbeat_period_s", 0.01, 60.0),
         status_period_s=_number(d.get("status_period_s", 1.0), "status_period_s", 0.01, 60.0),
-        hud_period_s=_number(d.get("hud_period_s", 0.1), "hud_period_s", 0.0, 60.0),
+        hud_period_s=_number(d["hud_period_s"], "hud_period_s", 0.0, 60.0) if "hud_period_s" in d else None,
         keepalive_s=_number(d.get("keepalive_s", 0.2), "keepalive_s", 0.001, 60.0, lo_open=True),
         lockstep_spin_s=_number(d.get("lockstep_spin_s", 0.0005), "lockstep_spin_s", 0.0, 0.1),
         seed=_integer(d.get("seed", 0), "seed", 0, 2**24),

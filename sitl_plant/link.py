@@ -33,6 +33,7 @@ from typing import Any
 
 import numpy as np
 
+from mavlink_dialect import fastcodec as fc
 from mavlink_dialect import mavlink
 from mavlink_dialect.frames import (
     body_rates_flu_to_frd,
@@ -253,6 +254,171 @@ def _pack_frames(n: int, t_us: int, cols: tuple[list[float], ...], flags: list[t
     return out
 
 
+_ATT_LAYOUT = fc.MessageLayout.of(_ATT)
+_LPN_LAYOUT = fc.MessageLayout.of(_LPN)
+_GT_LAYOUT = fc.MessageLayout.of(_GT)
+_N_FLOATS = 35
+"""Float fields of one frame, in wire order: ATTITUDE 6, LOCAL_POSITION_NED 6, SKEIN_GROUND_TRUTH 23."""
+
+
+def _check_layouts() -> None:
+    """`fleet_frames` writes the float fields as one block per message: the wire order it assumes."""
+    att = ("time_boot_ms", "roll", "pitch", "yaw", "rollspeed", "pitchspeed", "yawspeed")
+    lpn = ("time_boot_ms", "x", "y", "z", "vx", "vy", "vz")
+    gt = ("time_usec", "wind_ned", "force_aero_ned", "torque_aero_frd", "rotor_speed", "accel_ned", "euler_accel",
+          "thrust_applied", "torque_applied_frd", "saturated_rotors", "on_ground")
+    for layout, names, size in ((_ATT_LAYOUT, att, 28), (_LPN_LAYOUT, lpn, 28), (_GT_LAYOUT, gt, 102)):
+        if layout.dtype.names != names or layout.dtype.itemsize != size:
+            raise ImportError(f"{layout.name}: wire layout changed, update sitl_plant.link.fleet_frames")
+
+
+_check_layouts()
+
+
+class FleetFrames:
+    """The telemetry frame of every vehicle at one sim time, as MAVLink payload records (row = vehicle):
+    packed for all unsigned links at once (`pack`), or as payloads for one (`payloads`: signed links,
+    re-sends). The same bytes as `frame_payloads`."""
+
+    def __init__(self, t_us: int, att: np.ndarray, lpn: np.ndarray, gt: np.ndarray) -> None:
+        self.t_us, self.att, self.lpn, self.gt = t_us, att, lpn, gt
+
+    def payloads(self, i: int) -> list[Payload]:
+        return [(_ATT.id, _ATT.crc_extra, self.att[i].tobytes()), (_LPN.id, _LPN.crc_extra, self.lpn[i].tobytes()),
+                (_GT.id, _GT.crc_extra, self.gt[i].tobytes())]
+
+    def pack(self, seq: np.ndarray, sysid: np.ndarray, compid: np.ndarray) -> tuple[bytes, np.ndarray]:
+        """Every vehicle's frame as one datagram (`fastcodec.pack_frames`: buffer, offsets); seq advanced."""
+        return fc.pack_frames([(_ATT_LAYOUT, self.att), (_LPN_LAYOUT, self.lpn), (_GT_LAYOUT, self.gt)], seq,
+                              sysid, compid)
+
+
+def fleet_frames(plant: Plant) -> FleetFrames:
+    """`frame_payloads` for the whole fleet as records, without a Python step per vehicle: the same
+    conversions, one float64 -> float32 cast of every field (what struct's 'f' does per value, also
+    its overflow: past float32's range the whole fleet's values are clamped, as there)."""
+    n = plant.n
+    S = plant.state
+    truth, applied, saturated, resting = plant.frame_outputs()
+    world = enu_to_ned(np.concatenate([S[:, POS:POS + 3], S[:, VEL:VEL + 3], plant.wind_now,
+                                       truth[:, T_FORCE_AERO:T_FORCE_AERO + 3],
+                                       truth[:, T_ACCEL:T_ACCEL + 3]])).reshape(5, n, 3)
+    body = flu_to_frd(np.concatenate([truth[:, T_TORQUE_AERO:T_TORQUE_AERO + 3], applied[:, 1:4]])).reshape(2, n, 3)
+    F = np.empty((n, _N_FLOATS))
+    F[:, 0:3] = euler_enu_to_ned(S[:, EUL:EUL + 3])
+    F[:, 3:6] = body_rates_flu_to_frd(S[:, OMG:OMG + 3])
+    F[:, 6:9] = world[0]
+    F[:, 9:12] = world[1]
+    F[:, 12:15] = world[2]
+    F[:, 15:18] = world[3]
+    F[:, 18:21] = body[0]
+    F[:, 21:25] = S[:, ROT:ROT + 4]
+    F[:, 25:28] = world[4]
+    F[:, 28:31] = euler_rates_enu_to_ned(truth[:, T_EULER_ACCEL:T_EULER_ACCEL + 3])
+    F[:, 31] = applied[:, 0]
+    F[:, 32:35] = body[1]
+    with np.errstate(over="ignore", invalid="ignore"):
+        f32 = F.astype(np.float32)
+        if np.isinf(f32).any() and (np.isinf(f32) & ~np.isinf(F)).any():
+            f32 = np.clip(F, -_FLT_MAX, _FLT_MAX).astype(np.float32)
+    t_us = round(plant.steps * plant.physics_dt_s * 1e6)
+    t_ms = (t_us // 1000) & _U32
+    att, lpn, gt = _ATT_LAYOUT.records(n), _LPN_LAYOUT.records(n), _GT_LAYOUT.records(n)
+    att["time_boot_ms"] = t_ms
+    att.view(np.uint8).reshape(n, 28)[:, 4:] = f32[:, 0:6].view(np.uint8)
+    lpn["time_boot_ms"] = t_ms
+    lpn.view(np.uint8).reshape(n, 28)[:, 4:] = f32[:, 6:12].view(np.uint8)
+    gt["time_usec"] = t_us
+    gt.view(np.uint8).reshape(n, 102)[:, 8:100] = f32[:, 12:35].view(np.uint8)
+    gt["saturated_rotors"] = saturated
+    gt["on_ground"] = resting
+    return FleetFrames(t_us, att, lpn, gt)
+
+
+_TTT = mavlink.MAVLink_thrust_torque_target_message
+_SAT = mavlink.MAVLink_set_attitude_target_message
+_TTT_ID, _SAT_ID = _TTT.id, _SAT.id
+_TTT_LAYOUT = fc.MessageLayout.of(_TTT)
+_SAT_LAYOUT = fc.MessageLayout.of(_SAT)
+_COMMANDS = fc.KnownMessages.of([_TTT, _SAT])
+_COMMAND_NAMES = {_TTT_ID: _TTT.msgname, _SAT_ID: _SAT.msgname}
+
+
+class FastCommand:
+    """A THRUST_TORQUE_TARGET or SET_ATTITUDE_TARGET decoded by `decode_commands`: the fields the
+    handlers read, with pymavlink's values (float32 -> float, arrays as lists); the wrench torque is
+    already in FLU (`torque_flu`, as `_on_wrench` converts it)."""
+
+    __slots__ = ("body_pitch_rate", "body_roll_rate", "body_yaw_rate", "msgid", "premixed", "q", "target_system",
+                 "thrust", "time_boot_ms", "time_usec", "torque_flu", "type_mask")
+
+    def __init__(self) -> None:
+        self.premixed: tuple[bool, np.ndarray, int] | None = None
+        """A wrench's `Autopilot.command_wrench` premixed argument, when the batch's owner computed it."""
+
+    def get_type(self) -> str:
+        return _COMMAND_NAMES[self.msgid]
+
+
+@dataclass
+class CommandBatch:
+    """What `decode_commands` made of a batch of datagrams."""
+
+    per_datagram: list[list[FastCommand] | None]
+    """Per datagram: its commands, in order, or None when it is not only good commands (`Link.decode`)."""
+    wrenches: list[FastCommand]
+    """The THRUST_TORQUE_TARGETs of those datagrams, in buffer order; row j of the arrays below."""
+    datagram: np.ndarray
+    thrust: np.ndarray
+    torque_flu: np.ndarray
+
+
+def decode_commands(datagrams: list[bytes]) -> CommandBatch:
+    """Per datagram (received on unsigned links), its commands when it holds nothing but good unsigned
+    MAVLink 2 THRUST_TORQUE_TARGET / SET_ATTITUDE_TARGET frames, else None (for `Link.decode`, which
+    counts what is wrong with it). One `fastcodec` scan and extract for the whole batch."""
+    buf, offsets = fc.join_datagrams(datagrams)
+    index = fc.scan(buf, _COMMANDS, offsets)
+    t = index.table
+    nd = len(datagrams)
+    good = t["ok"] & ~t["signed"]
+    dg = t["datagram"]
+    slow = (np.bincount(dg[~good], minlength=nd) > 0) | (np.bincount(dg, minlength=nd) == 0)
+    out: list[list[FastCommand] | None] = [None if s else [] for s in slow.tolist()]
+    by_row: dict[int, FastCommand] = {}
+    msgid = t["msgid"]
+    rows = rows_w = np.flatnonzero(good & (msgid == _TTT_ID) & ~slow[dg])
+    wrenches: list[FastCommand] = []
+    thrust_w = np.zeros(0)
+    torque = np.zeros((0, 3))
+    if rows.size:
+        rec = fc.extract(buf, index, rows, _TTT_LAYOUT)
+        thrust_w = rec["thrust"].astype(np.float64)
+        torque = frd_to_flu(rec["torque"].astype(np.float64))
+        for k, (r, ts, tgt, thrust) in enumerate(zip(rows.tolist(), rec["time_usec"].tolist(),
+                                                     rec["target_system"].tolist(), thrust_w.tolist(), strict=True)):
+            c = FastCommand()
+            c.msgid, c.target_system, c.time_usec, c.thrust, c.torque_flu = _TTT_ID, tgt, ts, thrust, torque[k]
+            by_row[r] = c
+            wrenches.append(c)
+    rows = np.flatnonzero(good & (msgid == _SAT_ID) & ~slow[dg])
+    if rows.size:
+        rec = fc.extract(buf, index, rows, _SAT_LAYOUT)
+        for r, tb, tgt, mask, q, rr, pr, yr, thrust in zip(
+                rows.tolist(), rec["time_boot_ms"].tolist(), rec["target_system"].tolist(), rec["type_mask"].tolist(),
+                rec["q"].tolist(), rec["body_roll_rate"].tolist(), rec["body_pitch_rate"].tolist(),
+                rec["body_yaw_rate"].tolist(), rec["thrust"].tolist(), strict=True):
+            c = FastCommand()
+            c.msgid, c.target_system, c.time_boot_ms, c.type_mask, c.q = _SAT_ID, tgt, tb, mask, q
+            c.body_roll_rate, c.body_pitch_rate, c.body_yaw_rate, c.thrust = rr, pr, yr, thrust
+            by_row[r] = c
+    for r, d in zip(np.flatnonzero(good).tolist(), dg[good].tolist(), strict=True):
+        cmds = out[d]
+        if cmds is not None:
+            cmds.append(by_row[r])
+    return CommandBatch(out, wrenches, dg[rows_w] if wrenches else np.zeros(0, np.int64), thrust_w, torque)
+
+
 class Link:
     """A UDP socket speaking MAVLink 2 for one system id: parse datagrams, pack and send; signed
     when `signing` is given, lossy when `loss` is."""
@@ -305,6 +471,31 @@ class Link:
             yield addr, data
             if time.monotonic() > deadline:
                 return
+
+    def read(self, max_datagrams: int) -> list[tuple[Address, bytes]]:
+        """Up to max_datagrams waiting datagrams (source, bytes), read now and handled by the caller
+        (a batch of many links: `Server`). Counted and loss-injected as `receive`."""
+        out = []
+        stats, loss, sock = self.stats, self.loss, self.sock
+        for _ in range(max_datagrams):
+            try:
+                data, addr = sock.recvfrom(_MAX_DATAGRAM)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError:  # as in `receive`
+                continue
+            stats.rx_datagrams += 1
+            if loss is not None and loss.drop_rx():
+                stats.injected_losses += 1
+                continue
+            out.append((addr, data))
+        return out
+
+    def send_packed(self, frame: bytes | memoryview) -> None:
+        """Send bytes already packed for this link (unsigned; sequence numbers accounted by the caller)."""
+        dest = self.destinations()
+        if dest:
+            self._sendto(frame, dest)
 
     def decode(self, data: bytes) -> tuple[list[Message], list[tuple[Verdict, Message]]]:
         """The accepted messages of one datagram, and (signing on) the refused ones with why."""
@@ -373,7 +564,7 @@ class Link:
         frame += _CRC.pack(mavlink.x25crc(frame[1:] + bytes((crc_extra,))).crc)
         return frame if signing is None else frame + signing.signature(frame)
 
-    def _sendto(self, buf: bytes, dest: list[Address]) -> None:
+    def _sendto(self, buf: bytes | memoryview, dest: list[Address]) -> None:
         loss = self.loss
         for a in dest:
             if loss is not None and loss.drop_tx():
@@ -427,7 +618,8 @@ class VehicleEndpoint:
         self.limiter = ReportLimiter()
         self.refusals = RefusalReport()
         self._traced: set[str] = set()
-        self.frame: list[Payload] = []
+        self._frames: FleetFrames | None = None
+        self._row = 0
         self._last_reset_wall = -math.inf
         self.frame_us: int | None = None
         self.prev_frame_us: int | None = None
@@ -449,6 +641,11 @@ class VehicleEndpoint:
     def address(self) -> Address:
         return self.link.address
 
+    @property
+    def frame(self) -> list[Payload]:
+        """The last telemetry frame sent (what a re-send sends again), empty before the first."""
+        return self._frames.payloads(self._row) if self._frames is not None else []
+
     def fileno(self) -> int:
         return self.link.sock.fileno()
 
@@ -458,24 +655,42 @@ class VehicleEndpoint:
     # --- receiving -------------------------------------------------------------------------------
 
     def poll(self, now: float, max_datagrams: int = 64) -> None:
-        link = self.link
         new_peer = False
-        for addr, data in link.receive(max_datagrams):
-            msgs, refused = link.decode(data)
-            for verdict, m in refused:
-                self.refusals.add(verdict, m)
-            if not msgs:
-                continue
-            # Unknown ids carry no checkable CRC: garbage could look like one. Not a sender to answer.
-            if addr != link.peer and any(not isinstance(m, mavlink.MAVLink_unknown) for m in msgs):
-                link.peer, new_peer = addr, True
-            for m in msgs:
-                self.handle(m, now)
+        for addr, data in self.link.receive(max_datagrams):
+            new_peer |= self.datagram(addr, data, now)
+        self.finish_poll(now, new_peer)
+
+    def datagram(self, addr: Address, data: bytes, now: float, fast: list[FastCommand] | None = None) -> bool:
+        """Handle one received datagram; True if its sender is the new reply address. `fast`: its
+        messages already decoded by `decode_commands` (unsigned link, nothing but good commands)."""
+        link = self.link
+        if fast is not None:
+            new_peer = addr != link.peer
+            if new_peer:
+                link.peer = addr
+            for c in fast:
+                self.handle_fast(c, now)
+            return new_peer
+        msgs, refused = link.decode(data)
+        for verdict, m in refused:
+            self.refusals.add(verdict, m)
+        if not msgs:
+            return False
+        # Unknown ids carry no checkable CRC: garbage could look like one. Not a sender to answer.
+        new_peer = addr != link.peer and any(not isinstance(m, mavlink.MAVLink_unknown) for m in msgs)
+        if new_peer:
+            link.peer = addr
+        for m in msgs:
+            self.handle(m, now)
+        return new_peer
+
+    def finish_poll(self, now: float, new_peer: bool) -> None:
+        """After a poll's datagrams: refusal report, a frame for a new ground station, events."""
         if self.refusals.pending:
             text = self.refusals.text(now)
             if text:
                 self.statustext(SEV_WARNING, text)
-        if new_peer and self.lockstep and self.frame and not self.has_command:
+        if new_peer and self.lockstep and self._frames is not None and not self.has_command:
             self.resend_frame(now)  # a new ground station should not wait for the keep-alive
         self.flush_events(now)
 
@@ -498,6 +713,28 @@ class VehicleEndpoint:
         except Exception as exc:  # a bug must not let one frame stop the vehicle: counted, shown, survived
             self.stats.internal_errors += 1
             kind = msg.get_type()
+            if kind not in self._traced:
+                self._traced.add(kind)
+                traceback.print_exc(file=sys.stderr)
+            self._report(f"internal:{kind}", SEV_CRITICAL, f"internal error on {kind}: {type(exc).__name__}", now)
+
+    def handle_fast(self, c: FastCommand, now: float) -> None:
+        """`handle` for a command decoded by `decode_commands`: the same counting, target check, lockstep
+        gate and validation, without a pymavlink message."""
+        self.stats.rx_frames += 1
+        target = c.target_system
+        if target not in (0, self.sysid):
+            self.stats.wrong_target += 1
+            self._report("target", SEV_WARNING, f"ignored {c.get_type()} for system {target}", now)
+            return
+        try:
+            if c.msgid == _TTT_ID:
+                self._on_fast_wrench(c, now)
+            else:
+                self._on_attitude(c, now)
+        except Exception as exc:  # as in `handle`
+            self.stats.internal_errors += 1
+            kind = c.get_type()
             if kind not in self._traced:
                 self._traced.add(kind)
                 traceback.print_exc(file=sys.stderr)
@@ -540,6 +777,13 @@ class VehicleEndpoint:
             return
         torque = m.torque
         result, why = self.ap.command_wrench(float(m.thrust), frd_to_flu(torque), now)
+        self._count(result, why, "wrench", now)
+
+    def _on_fast_wrench(self, c: FastCommand, now: float) -> None:
+        """`_on_wrench` with the torque already in FLU (`decode_commands` converts the batch at once)."""
+        if self.lockstep and not self._lockstep_gate(c.time_usec, 1, now):
+            return
+        result, why = self.ap.command_wrench(c.thrust, c.torque_flu, now, c.premixed)
         self._count(result, why, "wrench", now)
 
     def _on_attitude(self, m: Message, now: float) -> None:
@@ -675,22 +919,27 @@ class VehicleEndpoint:
         while self.ap.events:
             self.statustext(*self.ap.events.pop(0))
 
-    def send_frame(self, t_us: int, frame: list[Payload], now: float) -> None:
-        """Send a new telemetry frame (lockstep: the one that now awaits this vehicle's command)."""
+    def new_frame(self, frames: FleetFrames, row: int, now: float) -> None:
+        """A new telemetry frame, row `row` of `frames` (lockstep: the one that now awaits this vehicle's
+        command). The caller sends it: `send_frame`, or packed with the fleet's (`Server`)."""
         if self.lockstep:
             self.prev_frame_us = self.frame_us
-            self.frame_us = t_us
+            self.frame_us = frames.t_us
             self.has_command = False
-        self.frame = frame
+        self._frames, self._row = frames, row
         self.last_frame_wall = now
-        self.link.send_payloads(frame)
+
+    def send_frame(self, frames: FleetFrames, row: int, now: float) -> None:
+        """`new_frame`, sent on its own (pymavlink-compatible packing, signed when signing is on)."""
+        self.new_frame(frames, row, now)
+        self.link.send_payloads(self.frame)
 
     def resend_frame(self, now: float) -> None:
         self.last_frame_wall = now
         self.link.send_payloads(self.frame)
 
     def keepalive(self, now: float, period_s: float) -> None:
-        if self.frame and not self.has_command and now - self.last_frame_wall >= period_s:
+        if self._frames is not None and not self.has_command and now - self.last_frame_wall >= period_s:
             self.resend_frame(now)
 
     def _heartbeat(self) -> Message:

@@ -70,6 +70,29 @@ def wrench(w: np.ndarray, p: np.ndarray) -> tuple[float, np.ndarray]:
 
 
 @njit(cache=True)
+def mix_checked(thrust: np.ndarray, torque_flu: np.ndarray, vehicles: np.ndarray, P: np.ndarray,
+                f_max: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """For wrench commands j (vehicle vehicles[j], rows of P and f_max): whether a rotor thrust is
+    beyond [0, f_max] (1e-9 relative tolerance, `Autopilot.command_wrench`'s test) and the rotor
+    speeds `mix` gives."""
+    k = thrust.shape[0]
+    saturated = np.empty(k, dtype=np.bool_)
+    w = np.empty((k, 4))
+    for j in range(k):
+        p = P[vehicles[j]]
+        f = rotor_thrusts(thrust[j], torque_flu[j], p)
+        lo, hi = f[0], f[0]
+        for i in range(1, 4):
+            lo = min(lo, f[i])
+            hi = max(hi, f[i])
+        fm = f_max[vehicles[j]]
+        tol = 1e-9 * fm
+        saturated[j] = lo < -tol or hi > fm + tol
+        w[j] = mix(thrust[j], torque_flu[j], p)
+    return saturated, w
+
+
+@njit(cache=True)
 def wrench_fleet(W: np.ndarray, P: np.ndarray) -> np.ndarray:
     """`wrench` for every vehicle: rows of rotor speeds -> rows of (thrust N, torque N.m FLU)."""
     out = np.empty((W.shape[0], 4))

@@ -42,15 +42,18 @@ repeated command is a duplicate (step 4). With signing on, only a correctly sign
 from __future__ import annotations
 
 import selectors
+import sys
 import threading
 import time
+import traceback
 from typing import TYPE_CHECKING
 
 import numpy as np
 
+from mavlink_dialect import fastcodec, mavlink
 from sitl_plant.autopilot import SEV_WARNING, Fleet
 from sitl_plant.config import PlantConfig
-from sitl_plant.link import VehicleEndpoint, frame_payloads
+from sitl_plant.link import FastCommand, VehicleEndpoint, decode_commands, fleet_frames, frame_payloads
 from sitl_plant.plant import Plant
 from sitl_plant.wind import NoWind, PaperWind, WindParams
 
@@ -66,6 +69,12 @@ _MAX_LAG_S = 1.0
 """Real time: beyond this lag the plant gives up catching up (overload) and re-anchors its clock."""
 _MAX_WAIT_S = 0.05
 """Upper bound of any wait, so a stop request is seen promptly."""
+_BATCH_DATAGRAMS = 4
+"""Datagrams read per endpoint into one batch; an endpoint with more waiting (a flood) then gets its
+own bounded poll (`VehicleEndpoint.poll`: count and wall-time budget)."""
+_BATCH_MIN = 4
+"""From this many datagrams on unsigned links, a batch's commands are decoded together
+(`link.decode_commands`, one compiled scan); fewer are cheaper through pymavlink one by one."""
 
 
 class Server:
@@ -91,12 +100,16 @@ class Server:
                 self.close()
                 raise OSError(exc.errno, f"vehicle sysid {v.sysid}: cannot bind udp {v.host}:{v.port}: "
                                          f"{exc.strerror or exc}") from None
+        self._seq = np.zeros(len(self.endpoints), np.uint8)
+        self._sysids = np.array([ep.sysid for ep in self.endpoints], np.uint8)
+        self._compids = np.array([ep.compid for ep in self.endpoints], np.uint8)
         self._reset_request: tuple[bool, int | None] = (False, None)
         self._selector = selectors.DefaultSelector()
         for ep in self.endpoints:
             self._selector.register(ep.fileno(), selectors.EVENT_READ, ep)
         self.periods = 0
         """Control periods since the last reset."""
+        self._codec_traced = False
         self._warm_up()
 
     def _warm_up(self) -> None:
@@ -112,6 +125,13 @@ class Server:
         scratch.step(2)
         fleet.after_step()
         frame_payloads(scratch, fleet.autopilots)
+        fastcodec.warm_up()
+        fleet_frames(scratch).pack(np.zeros(1, np.uint8), np.ones(1, np.uint8), np.ones(1, np.uint8))
+        mav = mavlink.MAVLink(None, 255, 190)
+        cmds = decode_commands([mavlink.MAVLink_thrust_torque_target_message(0, 1, 1, 1.0, [0.0, 0.0, 0.0]).pack(mav),
+                                mavlink.MAVLink_set_attitude_target_message(0, 1, 1, 0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0,
+                                                                            0.0, 0.5).pack(mav)])
+        fleet.premix(np.zeros(1, np.int64), cmds.thrust, cmds.torque_flu)
 
     # --- Environment ------------------------------------------------------------------------------
 
@@ -169,17 +189,82 @@ class Server:
         self.periods += 1
 
     def _send_frames(self, now: float) -> None:
-        t_us, frames = frame_payloads(self.plant, self.autopilots)
-        for ep, frame in zip(self.endpoints, frames, strict=True):
-            ep.send_frame(t_us, frame, now)
+        """Every vehicle's frame: packed for all unsigned links in one call (fastcodec, the links'
+        own sequence numbers), signed links each through `Link.pack` with signing."""
+        frames = fleet_frames(self.plant)
+        eps = self.endpoints
+        seq = self._seq
+        for i, ep in enumerate(eps):
+            seq[i] = ep.link.tx.seq
+        buf, offsets = frames.pack(seq, self._sysids, self._compids)
+        view = memoryview(buf)
+        bounds = offsets.tolist()
+        after = seq.tolist()
+        for i, ep in enumerate(eps):
+            ep.new_frame(frames, i, now)
+            link = ep.link
+            if link.signing is not None:
+                link.send_payloads(ep.frame)
+            elif link.peer is not None or link.out is not None:  # else nothing is sent, no seq is used
+                link.tx.seq = after[i]
+                link.send_packed(view[bounds[i]:bounds[i + 1]])
             if ep.ap.events:
                 ep.flush_events(now)
 
     def _poll(self, timeout: float) -> None:
         ready = self._selector.select(max(timeout, 0.0))
-        now = time.monotonic()
-        for key, _ in ready:
-            key.data.poll(now)
+        if ready:
+            self._receive([key.data for key, _ in ready], time.monotonic())
+
+    def _receive(self, eps: list[VehicleEndpoint], now: float) -> None:
+        """Read what waits on these endpoints, decode it as one batch, handle it per endpoint in
+        arrival order (the same handling as `VehicleEndpoint.poll`)."""
+        batch: list[tuple[VehicleEndpoint, list[tuple[tuple[str, int], bytes]]]] = []
+        flooded = []
+        unsigned: list[bytes] = []
+        for ep in eps:
+            got = ep.link.read(_BATCH_DATAGRAMS)
+            if got:
+                batch.append((ep, got))
+                if len(got) == _BATCH_DATAGRAMS:
+                    flooded.append(ep)
+                if ep.link.signing is None:
+                    unsigned.extend(data for _, data in got)
+        if not batch:
+            return
+        fast = None
+        if len(unsigned) >= _BATCH_MIN:
+            try:
+                fast = self._decode(batch, unsigned)
+            except Exception:  # a codec bug must not stop the plant: the slow path decodes everything
+                if not self._codec_traced:
+                    self._codec_traced = True
+                    traceback.print_exc(file=sys.stderr)
+        k = 0
+        for ep, got in batch:
+            new_peer = False
+            unsigned_link = ep.link.signing is None
+            for addr, data in got:
+                cmds = None
+                if unsigned_link:
+                    if fast is not None:
+                        cmds = fast[k]
+                    k += 1
+                new_peer |= ep.datagram(addr, data, now, cmds)
+            ep.finish_poll(now, new_peer)
+        for ep in flooded:
+            ep.poll(now)
+
+    def _decode(self, batch: list[tuple[VehicleEndpoint, list[tuple[tuple[str, int], bytes]]]],
+                unsigned: list[bytes]) -> list[list[FastCommand] | None]:
+        """`decode_commands` of the unsigned links' datagrams, the wrenches mixed for all at once."""
+        cmds = decode_commands(unsigned)
+        if cmds.wrenches:
+            owner = np.array([ep.ap.i for ep, got in batch if ep.link.signing is None for _ in got], np.int64)
+            for c, pre in zip(cmds.wrenches, self.fleet.premix(owner[cmds.datagram], cmds.thrust, cmds.torque_flu),
+                              strict=True):
+                c.premixed = pre
+        return cmds.per_datagram
 
     # --- the loop -----------------------------------------------------------------------------------
 
@@ -247,9 +332,7 @@ class Server:
         end = now + self.cfg.lockstep_spin_s
         eps = self.endpoints
         while True:
-            for ep in eps:
-                if not ep.has_command:
-                    ep.poll(now)
+            self._receive([ep for ep in eps if not ep.has_command], now)
             if self._reset_request[0] or all(ep.has_command for ep in eps):
                 return True
             now = time.monotonic()
@@ -270,44 +353,63 @@ class Server:
         self.close()
 
 
+_SLOTS = 10
+"""Wall-clock messages of a many-vehicle process go out in this many groups per period (vehicle k
+in group k * slots // n, all of them at the start): a few datagrams at a time, not n at once."""
+
+
+class _Rota:
+    """When each vehicle is due one periodic message: vehicle k every `period`, in its group's phase.
+    A vehicle late by more than a period is sent once and resumes its phase (no burst)."""
+
+    def __init__(self, n: int, period: float, now: float) -> None:
+        slots = min(n, _SLOTS)
+        self.period = period
+        self.next = now - period * ((np.arange(n) * slots) // n) / slots  # all due now, then spread
+        self.soonest = float(self.next.min())
+
+    def due(self, now: float) -> list[int]:
+        if now < self.soonest:
+            return []
+        idx = np.flatnonzero(self.next <= now)
+        self.next[idx] += self.period * (np.floor((now - self.next[idx]) / self.period) + 1.0)
+        self.soonest = float(self.next.min())
+        return idx.tolist()  # type: ignore[no-any-return]
+
+
 class _Housekeeping:
     """Wall-clock periodic messages: HEARTBEAT, SYS_STATUS + SKEIN_LINK_STATS (+ rate-limited
-    STATUSTEXT summaries), VFR_HUD. Load = share of wall time not spent waiting, per mille."""
+    STATUSTEXT summaries), VFR_HUD, each spread over its period (`_Rota`). Load = share of wall
+    time not spent waiting, per mille, measured every status period."""
 
     def __init__(self, server: Server) -> None:
         self.s = server
+        cfg = server.cfg
         now = time.monotonic()
-        self.next_hb = self.next_status = self.next_hud = now
+        n = len(server.endpoints)
+        self.hb = _Rota(n, cfg.heartbeat_period_s, now)
+        self.status = _Rota(n, cfg.status_period_s, now)
+        hud = cfg.hud_period
+        self.hud = _Rota(n, hud, now) if hud > 0 else None
+        self.next_load = now
+        self.load = 0
         self._cpu0, self._wall0 = time.thread_time(), now
 
-    @staticmethod
-    def _due(t_next: float, period: float, now: float) -> float | None:
-        if now < t_next:
-            return None
-        nxt = t_next + period
-        return nxt if nxt > now else now + period  # after a stall: resume the rate, no burst
-
     def tick(self, now: float) -> None:
-        cfg = self.s.cfg
-        nxt = self._due(self.next_hb, cfg.heartbeat_period_s, now)
-        if nxt is not None:
-            self.next_hb = nxt
-            for ep in self.s.endpoints:
-                ep.send_heartbeat()
-        nxt = self._due(self.next_status, cfg.status_period_s, now)
-        if nxt is not None:
-            self.next_status = nxt
+        eps = self.s.endpoints
+        for i in self.hb.due(now):
+            eps[i].send_heartbeat()
+        if now >= self.next_load:
+            nxt = self.next_load + self.s.cfg.status_period_s
+            self.next_load = nxt if nxt > now else now + self.s.cfg.status_period_s
             cpu = time.thread_time()
-            load = round(1000 * (cpu - self._cpu0) / max(now - self._wall0, 1e-9))
+            self.load = round(1000 * (cpu - self._cpu0) / max(now - self._wall0, 1e-9))
             self._cpu0, self._wall0 = cpu, now
-            for ep in self.s.endpoints:
-                ep.send_status(now, load)
-        if cfg.hud_period_s > 0:
-            nxt = self._due(self.next_hud, cfg.hud_period_s, now)
-            if nxt is not None:
-                self.next_hud = nxt
-                for ep in self.s.endpoints:
-                    ep.send_hud()
+        for i in self.status.due(now):
+            eps[i].send_status(now, self.load)
+        if self.hud is not None:
+            for i in self.hud.due(now):
+                eps[i].send_hud()
 
 
 def run_in_thread(server: Server) -> tuple[threading.Thread, threading.Event]:
