@@ -335,9 +335,9 @@ def test_lockstep_refuses_a_frame_from_the_past_or_a_position_jump() -> None:
 
 LOSS_RATE = 0.1
 LOSS_FORMATION_MAX_M = 0.5
-"""Bound on the followers' largest formation error |L - L_d| over [3, 8] s at 10 % loss each way. Measured
-(15 runs on the loaded 2-core machine): 20 to 40 cm, against 20 to 26 cm without loss; the paper's own
-error at its corners is most of it (24 cm in-process over [3, 20] s)."""
+"""Bound on the followers' largest formation error |L - L_d| over [3, 8] s at 10 % loss each way.
+Measured (24 runs on the loaded 2-core machine): 20 to 40 cm, against 20 to 26 cm in 7 runs without
+loss; the paper's own error at its corners is most of it (24 cm in-process over [3, 20] s)."""
 LOSS_RMS_M = 0.15
 """Bound on every vehicle's worst-axis RMS tracking error over [3, 8] s at 10 % loss. Measured: 5 to 11 cm."""
 
