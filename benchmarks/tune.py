@@ -4,11 +4,13 @@
 
 Random search in log space around the current gains, then coordinate refinement of the best.
 A candidate flies both formation frames (full and yaw) at every corner of the robustness spread
-(true mass and inertia x0.9, 1, 1.1; wind x0.8, 1, 1.2: 18 runs). Its score is the worst run's
-follower RMS error on any axis over [3, 20] s, plus penalties: for a largest error above 10 cm, for
-any rotor or tilt limit reached after 3 s, for a leader RMS above 1 cm, and for a run whose RMS is
-more than 15 % away from its frame's nominal run (the requirement is 20 %). Prints the best gains
-as a TOML [gains] table to paste into gcs_formation/scenarios/paper-tuned.toml.
+(true mass and inertia x0.9, 1, 1.1; wind x0.8, 1, 1.2: 18 runs). Its score is the mean over the
+runs of the worst follower's RMS error on any axis over [3, 20] s, plus penalties summed over the
+runs: for a largest error above 10 cm, for any rotor or tilt limit reached after 3 s, for a leader
+RMS above 1 cm, and for a run whose RMS is more than 15 % away from its frame's nominal run (the
+requirement is 20 %). The mean, not the worst run, so that a candidate cannot meet the 15 % by
+flying its nominal run worse. Prints the best gains as a TOML [gains] table to paste into
+gcs_formation/scenarios/paper-tuned.toml.
 """
 
 from __future__ import annotations
@@ -72,7 +74,7 @@ def apply(g: Gains, x: dict[str, float]) -> Gains:
 def score(args: tuple[Scenario, dict[str, float]]) -> tuple[float, dict]:
     base, x = args
     g = apply(base.vehicles[0].gains, x)
-    worst, detail = 0.0, {}
+    rms_all, penalties, detail = [], 0.0, {}
     for frame in ("full", "yaw"):
         nominal = None
         for mass, wind in SPREAD:
@@ -88,11 +90,12 @@ def score(args: tuple[Scenario, dict[str, float]]) -> tuple[float, dict]:
             penalty += 0.05 * max(abs(ratio - 1.0) - RATIO_MARGIN, 0.0)
             if not all(math.isfinite(r) for v in summary["vehicles"] for r in v["rms_error_m"]):
                 penalty += 1e3
-            worst = max(worst, rms + penalty)
+            rms_all.append(rms)
+            penalties += penalty
             detail[f"{frame} mass x{mass:g} wind x{wind:g}"] = {
                 "follower_rms_m": rms, "follower_max_m": peak, "leader_rms_m": max(lead["rms_error_m"]),
                 "ratio_to_nominal": ratio, "saturated": [v["saturated"] for v in summary["vehicles"]]}
-    return worst, detail
+    return float(np.mean(rms_all)) + penalties, detail
 
 
 def main() -> None:
@@ -128,7 +131,7 @@ def main() -> None:
     if args.json:
         print(json.dumps(out))
         return
-    print(f"best score {best_score:.4f} m after {out['evaluated']} candidates (seed {args.seed})")
+    print(f"best score {best_score:.5f} m after {out['evaluated']} candidates (seed {args.seed})")
     print(json.dumps(best_detail, indent=1))
     print("\n".join(f"{k} = {round(found[k], 3)}" for k in SCENARIO_KEYS))
     print("[gains]")

@@ -71,14 +71,22 @@ def test_feedforward_on_and_off_both_fly():
     assert worst[True][0] < worst[False][0]  # the leader tracks better with its reference fed forward
 
 
-def test_robustness_spread_in_the_yaw_frame():
-    """True mass and inertia +-10 %, wind +-20 %: the same result within 20 % (README: the full-attitude
-    frame at +20 % wind is the documented exception)."""
-    base = load_scenario("paper-tuned").with_frame("yaw")
+@pytest.mark.parametrize("frame", ["full", "yaw"])
+def test_robustness_spread(frame):
+    """True mass and inertia +-10 %, wind +-20 % (every corner of the spread): the same result within
+    20 % of the nominal run, no follower at a limit, and no follower back on the ground (the floor
+    keeps the full-attitude frame's low slots flyable; the height it yields is scored as error)."""
+    base = load_scenario("paper-tuned").with_frame(frame)
     nominal = _worst(summarize(simulate(base)[0], base.name, 0.0, base.metrics_from_s))[1]
-    for mass, wind in itertools.product((0.9, 1.1), (0.8, 1.2)):
+    for mass, wind in itertools.product((0.9, 1.0, 1.1), (0.8, 1.0, 1.2)):
+        if mass == wind == 1.0:
+            continue
         s = base.varied(mass, wind)
-        summary = summarize(simulate(s)[0], s.name, 0.0, s.metrics_from_s)
-        worst = _worst(summary)[1]
-        assert abs(worst / nominal - 1.0) <= 0.2, (mass, wind, worst, nominal)
-        assert not any(v["saturated"] for v in summary["vehicles"][1:])
+        rec, _ = simulate(s)
+        summary = summarize(rec, s.name, 0.0, s.metrics_from_s)
+        lead_rms, worst, peak = _worst(summary)
+        assert abs(worst / nominal - 1.0) <= 0.2, (frame, mass, wind, worst, nominal)
+        assert lead_rms <= 0.01 and peak <= 0.10, (frame, mass, wind, lead_rms, peak)
+        assert not any(v["saturated"] for v in summary["vehicles"][1:]), (frame, mass, wind)
+        win = rec.t_s >= s.metrics_from_s
+        assert not rec.resting[win, 1:].any(), (frame, mass, wind)
