@@ -46,6 +46,9 @@ class FormationController:
         self._C = np.stack([pack_controller_gains(self.spec, scenario.pid, scenario.eso) for _ in vs])
         self.trajectory: WaypointTrajectory = scenario.trajectory
         self.offsets: list[WaypointTrajectory | None] = [v.offsets for v in vs]
+        self._timed = [i for i, off in enumerate(self.offsets) if off is not None and len(off.times_s) > 1]
+        """Followers whose L_d changes in time: the constant ones are set once (a hundred followers'
+        per-period sampling was a tenth of the station's time)."""
         self.yaw_ref_rad = scenario.yaw_ref_rad
         self.reset()
 
@@ -56,6 +59,9 @@ class FormationController:
         self.out = np.zeros((self.n, N_OUT))
         self.L_d = np.zeros((self.n, 3))
         self.dL_d = np.zeros((self.n, 3))
+        for i, off in enumerate(self.offsets):
+            if off is not None:
+                self.L_d[i], self.dL_d[i] = off.sample(0.0)
         self._L_cmd = np.zeros((self.n, 3))
         self._dL_cmd = np.zeros((self.n, 3))
         self._off_ff = np.zeros((self.n, 6))
@@ -73,6 +79,8 @@ class FormationController:
         if i == self.leader:
             raise ValueError("the leader has no formation offset")
         self.offsets[i] = offsets
+        self.L_d[i], self.dL_d[i] = offsets.sample(0.0)
+        self._timed = [j for j, off in enumerate(self.offsets) if off is not None and len(off.times_s) > 1]
 
     def references(self, t_s: float, meas: np.ndarray | None = None) -> None:
         """The leader's reference and the followers' L_d (the scenario's, as recorded and scored), and
@@ -86,9 +94,8 @@ class FormationController:
         its slot; anchored, only the s R_L L_d part turns with the leader. The blend's own velocity
         and acceleration, s' (R_L L_d - D0) and its exact derivative, are fed forward (`off_ff`)."""
         self.p_ref, self.v_ref, self.a_ref = self.trajectory.sample_acc(t_s)
-        for i, off in enumerate(self.offsets):
-            if off is not None:
-                self.L_d[i], self.dL_d[i] = off.sample(t_s)
+        for i in self._timed:
+            self.L_d[i], self.dL_d[i] = self.offsets[i].sample(t_s)
         self._L_cmd[:] = self.L_d
         self._dL_cmd[:] = self.dL_d
         self._off_ff[:] = 0.0
