@@ -23,7 +23,6 @@ import json
 import os
 import re
 import select
-import shutil
 import signal
 import socket
 import struct
@@ -65,8 +64,8 @@ finally:
 def plant_command() -> list[str]:
     if PROFILE:
         return [sys.executable, "-c", _PROFILED, PROFILE]
-    exe = shutil.which("sitl-plant", path=str(Path(sys.executable).parent)) or shutil.which("sitl-plant")
-    return [exe] if exe else [sys.executable, "-m", "sitl_plant.cli"]
+    # `-m` from this checkout (cwd): the code measured is this tree's, whatever is installed.
+    return [sys.executable, "-m", "sitl_plant.cli"]
 
 
 def cpu_seconds(pid: int) -> float:

@@ -24,7 +24,6 @@ import json
 import os
 import re
 import select
-import shutil
 import signal
 import socket
 import struct
@@ -43,9 +42,7 @@ HOVER_N = VehicleParams().hover_thrust_n
 
 
 def plant_command() -> list[str]:
-    exe = shutil.which("sitl-plant", path=str(Path(sys.executable).parent)) or shutil.which("sitl-plant")
-    if exe:
-        return [exe]
+    # `-m` from this checkout (cwd): the code measured is this tree's, whatever is installed.
     return [sys.executable, "-m", "sitl_plant.cli"]
 
 

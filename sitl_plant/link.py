@@ -293,6 +293,20 @@ class FleetFrames:
                               sysid, compid)
 
 
+class PayloadFrames:
+    """Frames as `frame_payloads` gives them (payloads per vehicle): cheaper than records for a
+    process of one or two vehicles, where packing per vehicle costs less than the fleet's numpy calls."""
+
+    def __init__(self, t_us: int, frames: list[list[Payload]]) -> None:
+        self.t_us, self.frames = t_us, frames
+
+    def payloads(self, i: int) -> list[Payload]:
+        return self.frames[i]
+
+
+Frames = FleetFrames | PayloadFrames
+
+
 def fleet_frames(plant: Plant) -> FleetFrames:
     """`frame_payloads` for the whole fleet as records, without a Python step per vehicle: the same
     conversions, one float64 -> float32 cast of every field (what struct's 'f' does per value, also
@@ -618,7 +632,7 @@ class VehicleEndpoint:
         self.limiter = ReportLimiter()
         self.refusals = RefusalReport()
         self._traced: set[str] = set()
-        self._frames: FleetFrames | None = None
+        self._frames: Frames | None = None
         self._row = 0
         self._last_reset_wall = -math.inf
         self.frame_us: int | None = None
@@ -919,7 +933,7 @@ class VehicleEndpoint:
         while self.ap.events:
             self.statustext(*self.ap.events.pop(0))
 
-    def new_frame(self, frames: FleetFrames, row: int, now: float) -> None:
+    def new_frame(self, frames: Frames, row: int, now: float) -> None:
         """A new telemetry frame, row `row` of `frames` (lockstep: the one that now awaits this vehicle's
         command). The caller sends it: `send_frame`, or packed with the fleet's (`Server`)."""
         if self.lockstep:
@@ -929,7 +943,7 @@ class VehicleEndpoint:
         self._frames, self._row = frames, row
         self.last_frame_wall = now
 
-    def send_frame(self, frames: FleetFrames, row: int, now: float) -> None:
+    def send_frame(self, frames: Frames, row: int, now: float) -> None:
         """`new_frame`, sent on its own (pymavlink-compatible packing, signed when signing is on)."""
         self.new_frame(frames, row, now)
         self.link.send_payloads(self.frame)

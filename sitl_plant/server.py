@@ -53,7 +53,14 @@ import numpy as np
 from mavlink_dialect import fastcodec, mavlink
 from sitl_plant.autopilot import SEV_WARNING, Fleet
 from sitl_plant.config import PlantConfig
-from sitl_plant.link import FastCommand, VehicleEndpoint, decode_commands, fleet_frames, frame_payloads
+from sitl_plant.link import (
+    FastCommand,
+    PayloadFrames,
+    VehicleEndpoint,
+    decode_commands,
+    fleet_frames,
+    frame_payloads,
+)
 from sitl_plant.plant import Plant
 from sitl_plant.wind import NoWind, PaperWind, WindParams
 
@@ -72,6 +79,9 @@ _MAX_WAIT_S = 0.05
 _BATCH_DATAGRAMS = 4
 """Datagrams read per endpoint into one batch; an endpoint with more waiting (a flood) then gets its
 own bounded poll (`VehicleEndpoint.poll`: count and wall-time budget)."""
+_FLEET_PACK_MIN = 3
+"""From this many vehicles, telemetry frames are built and packed for the fleet at once (fastcodec);
+below, per vehicle (measured: equal at 3, 2x cheaper at 10, 3x at 100)."""
 _BATCH_MIN = 4
 """From this many datagrams on unsigned links, a batch's commands are decoded together
 (`link.decode_commands`, one compiled scan); fewer are cheaper through pymavlink one by one."""
@@ -191,8 +201,16 @@ class Server:
     def _send_frames(self, now: float) -> None:
         """Every vehicle's frame: packed for all unsigned links in one call (fastcodec, the links'
         own sequence numbers), signed links each through `Link.pack` with signing."""
-        frames = fleet_frames(self.plant)
         eps = self.endpoints
+        if len(eps) < _FLEET_PACK_MIN:
+            t_us, payloads = frame_payloads(self.plant)
+            small = PayloadFrames(t_us, payloads)
+            for i, ep in enumerate(eps):
+                ep.send_frame(small, i, now)
+                if ep.ap.events:
+                    ep.flush_events(now)
+            return
+        frames = fleet_frames(self.plant)
         seq = self._seq
         for i, ep in enumerate(eps):
             seq[i] = ep.link.tx.seq
@@ -331,8 +349,12 @@ class Server:
         every vehicle then has its command."""
         end = now + self.cfg.lockstep_spin_s
         eps = self.endpoints
+        select = self._selector.select
         while True:
-            self._receive([ep for ep in eps if not ep.has_command], now)
+            # One epoll call finds what has arrived (not a failing recvfrom per waiting vehicle).
+            ready = [key.data for key, _ in select(0) if not key.data.has_command]
+            if ready:
+                self._receive(ready, now)
             if self._reset_request[0] or all(ep.has_command for ep in eps):
                 return True
             now = time.monotonic()
