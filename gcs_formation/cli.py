@@ -19,10 +19,10 @@ import json
 import os
 import signal
 import sys
-import threading
 import time
 from typing import Any
 
+from gcs_formation import interrupts
 from gcs_formation.control.registry import DEFAULT_CONTROLLER, resolve_controller
 from gcs_formation.scenario import (
     Scenario,
@@ -74,6 +74,8 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     from gcs_formation.simulate import simulate
 
     scenario = _load(args)
+    if args.log:
+        interrupts.install(signal.SIGINT)  # Ctrl-C does not cut a log write short (which would lose its chunk)
     with _open_log(args, scenario, "simulate") as sink:
         rec, wall = simulate(scenario, estimation=not args.no_estimation, duration_s=args.duration, sink=sink)
         summary = summarize(rec, scenario.name, wall, scenario.metrics_from_s)
@@ -123,9 +125,9 @@ def cmd_fly(args: argparse.Namespace) -> int:
     def progress(p: dict) -> None:  # for `run`: one JSON object per line on stderr
         print(json.dumps(p), file=sys.stderr, flush=True)
 
-    if threading.current_thread() is threading.main_thread():
-        # SIGTERM (`run` stopping its children) unwinds like Ctrl-C, so the log is closed, not cut.
-        signal.signal(signal.SIGTERM, _interrupt)
+    # SIGTERM (`run` stopping its children) unwinds like Ctrl-C, so the log is closed, not cut; neither
+    # cuts a log write short (which would lose its chunk).
+    interrupts.install(signal.SIGINT, signal.SIGTERM)
     with _open_log(args, scenario, "fly") as sink, contextlib.ExitStack() as stack:
         shard = _open_shard(args, scenario, stack)
         ops = _open_operations(args, scenario, stack) if args.shard == 0 else None
@@ -157,10 +159,6 @@ def cmd_fly(args: argparse.Namespace) -> int:
             sink.finish(wall, summary)
     _print_summary(summary, args.json)
     return 0
-
-
-def _interrupt(signum: int, frame: object) -> None:
-    raise KeyboardInterrupt
 
 
 def _open_shard(args: argparse.Namespace, scenario: Scenario, stack: contextlib.ExitStack) -> dict[str, Any]:

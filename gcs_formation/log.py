@@ -41,6 +41,7 @@ from mcap.records import Channel, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, Writer
 
+from gcs_formation.interrupts import whole
 from gcs_formation.record import ERROR, INFO, WARNING, Event, FlightRecord
 from gcs_formation.scenario import Scenario
 
@@ -204,7 +205,11 @@ def open_log(path: str | Path, scenario: Scenario, estimation: bool, command: st
 class McapLogger:
     """A `StepSink` that streams a run into one MCAP file. Use it as a context manager: leaving the
     block on an exception notes the error as an event and still closes the file properly, with the
-    error as the run's status."""
+    error as the run's status.
+
+    Its writes are `interrupts.whole`: with `interrupts.handler` for SIGINT and SIGTERM (`fly` and
+    `simulate` install it), an interrupt waits for the write in progress, which would otherwise lose
+    the chunk being closed (its steps gone, the file still closed properly)."""
 
     def __init__(self, path: str | Path, meta: dict[str, str], viz_every: int = 10, flush_every_s: float = 0.5,
                  compression: CompressionType = CompressionType.ZSTD, flush_wall_s: float = 0.5) -> None:
@@ -238,6 +243,7 @@ class McapLogger:
         self._file.flush()  # the run's metadata is on disk before the first step
 
     # StepSink.
+    @whole
     def step(self, rec: FlightRecord, k: int) -> None:
         t = float(rec.t_s[k])
         ns = _ns(t)
@@ -278,6 +284,7 @@ class McapLogger:
         if self._open_since is not None and time.monotonic() - self._open_since >= self._flush_wall:
             self._flush()
 
+    @whole
     def _flush(self) -> None:
         if self.closed:
             return
@@ -311,6 +318,7 @@ class McapLogger:
             target = [pos[lead][a] - r[a] for a in range(3)]
             add(ch, ns, orjson.dumps({"timestamp": stamp, "frame_id": WORLD_FRAME, "pose": _pose(target, qf)}), ns)
 
+    @whole
     def event(self, t_s: float, text: str, level: int = INFO) -> None:
         if self.closed:
             return
@@ -325,6 +333,7 @@ class McapLogger:
         else:
             self.tick()
 
+    @whole
     def finish(self, wall_time_s: float | None = None, summary: dict | None = None, status: str = "ok") -> None:
         """Write the end record and close the file (once; later calls do nothing)."""
         if self.closed:
@@ -453,6 +462,9 @@ def read_log(path: str | Path) -> LogContents:
                          f"{FORMAT_VERSION!r}")
     if not truncated and end is None:
         truncated, message = True, "the run's end record is missing"
+    if end is not None and end.get("steps", "").isdigit() and int(end["steps"]) != len(steps):
+        truncated = True  # never silently: the run wrote periods this file does not hold
+        message = f"the run logged {end['steps']} control periods, the file holds {len(steps)}"
     try:
         rec = _rebuild(run, steps)
     except (KeyError, TypeError, ValueError, orjson.JSONDecodeError) as exc:

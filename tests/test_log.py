@@ -401,3 +401,49 @@ def test_a_fly_process_killed_mid_flight_loses_at_most_one_second(tmp_path, lock
     assert lost_s <= 1.0, lost_s
     assert "armed" in [e.text for e in log.events]  # the events before the flight are there too
     print(f"killed at t < {killed_before_s:.3f} s; log up to {log.record.t_s[-1]:.3f} s; lost < {lost_s:.3f} s")
+
+
+def _raise_interrupt(signum: int, frame: object) -> None:
+    raise KeyboardInterrupt
+
+
+@pytest.mark.parametrize("deferred", [True, False], ids=["interrupts-handler", "plain-handler"])
+def test_an_interrupt_while_a_chunk_is_written_loses_no_step(run, tmp_path, monkeypatch, deferred):
+    """SIGTERM (or Ctrl-C) while the writer compresses a chunk, where it is most likely to come: the
+    writer has taken the chunk's bytes and writes them only after the compression, where Python runs
+    the handler. With `interrupts.handler` (what `fly` and `simulate` install) the interrupt waits for
+    the write and every step is in the file, exactly; with a plain one the chunk is lost, and the
+    reader says so (the end record's count) instead of a clean, closed, empty log."""
+    import signal
+
+    import mcap.writer
+
+    from gcs_formation import interrupts
+
+    compress, calls = mcap.writer.zstandard.compress, []
+
+    def compress_then_signal(data, *args):
+        calls.append(len(data))
+        if len(calls) == 2:  # the first chunk of steps (the first holds the channels and one event)
+            os.kill(os.getpid(), signal.SIGTERM)  # delivered now: handled right after this call
+        return compress(data, *args)
+
+    monkeypatch.setattr(mcap.writer.zstandard, "compress", compress_then_signal)
+    s, path = load_scenario("paper"), tmp_path / "interrupted.mcap"
+    old = signal.signal(signal.SIGTERM, interrupts.handler if deferred else _raise_interrupt)
+    try:
+        with pytest.raises(KeyboardInterrupt), McapLogger(path, run_metadata(s, True, "simulate")) as logger:
+            logger.event(0.0, "before the flight")
+            logger._flush()
+            simulate(s, True, duration_s=DURATION, sink=logger)
+    finally:
+        signal.signal(signal.SIGTERM, old)
+    log = read_log(path)
+    assert len(calls) >= 2 and log.status == "error: interrupted" and logger._steps >= 200
+    assert log.events[-1].text == "run stopped: interrupted"
+    if deferred:
+        assert not log.truncated and len(log.record.t_s) == logger._steps
+        assert_same_record(run[1], log.record, upto=logger._steps)  # every step, exactly
+    else:
+        assert log.truncated and len(log.record.t_s) < logger._steps
+        assert f"the run logged {logger._steps} control periods, the file holds 0" in log.message
