@@ -78,6 +78,9 @@ class FleetIO:
         """When the last `send_wrenches` batch was out (time.time() clock)."""
         self._sysid = np.array([lk.sysid for lk in links], dtype=np.int64)
         self._fast_mask = np.array([lk.signing is None for lk in links])
+        self.keep_frames = True
+        """Keep each link's frames by time (`VehicleLink.frames`: the lockstep handshake and the
+        first frames after a reset); a real-time flight needs only the newest (`frame`)."""
         self.frames_decoded = 0
         """Telemetry frames taken by the fast path (for benchmarks and tests)."""
 
@@ -99,30 +102,34 @@ class FleetIO:
         rx: list[float] = []
         stamped = self.stamped
         links = self.links
-        for key, _ in ready:
-            i = key.data
-            lk = links[i]
-            if lk.signing is not None or lk.sock is None:
-                lk.poll()
-                continue
-            sock = lk.sock
-            for _ in range(MAX_DATAGRAMS_PER_LINK):
+        # One datagram per ready socket and round, then ask epoll again: one syscall instead of a
+        # failing recv (and its exception) per link; a flooding link gets at most its share.
+        for _ in range(MAX_DATAGRAMS_PER_LINK):
+            for key, _ in ready:
+                i = key.data
+                lk = links[i]
+                if lk.signing is not None or lk.sock is None:
+                    lk.poll()
+                    continue
                 try:
                     if stamped:
-                        data, anc, _, _ = sock.recvmsg(65536, 64)
+                        data, anc, _, _ = lk.sock.recvmsg(65536, 64)
                         t = wall
                         for _level, _kind, stamp in anc:
                             sec, ns = _TIMESPEC.unpack_from(stamp)
                             t = sec + ns * 1e-9
                     else:
-                        data, t = sock.recv(65536), wall
+                        data, t = lk.sock.recv(65536), wall
                 except (BlockingIOError, InterruptedError):
-                    break
+                    continue
                 except OSError:  # ICMP port unreachable from an earlier send: UDP semantics
                     continue
                 chunks.append(data)
                 owner.append(i)
                 rx.append(t)
+            ready = self._sel.select(0)
+            if not ready:
+                break
         if chunks:
             self._decode(chunks, np.array(owner, dtype=np.int64), now, np.array(rx))
         return len(chunks)
@@ -180,15 +187,17 @@ class FleetIO:
         on_ground = (gt["on_ground"] != 0).tolist()
         links = self.links
         frame_cls = self._frame_cls
+        keep = self.keep_frames
         for j, li in enumerate(link_idx.tolist()):
             lk = links[li]
             f = frame_cls(t_us[j], meas[j], acc[j], wind[j], on_ground[j])
             lk.frame = f
             lk.frame_wall = now
-            lk.frames[f.time_usec] = f
-            if len(lk.frames) > 2 * KEEP_FRAMES:
-                for key in sorted(lk.frames)[:-KEEP_FRAMES]:
-                    del lk.frames[key]
+            if keep:
+                lk.frames[f.time_usec] = f
+                if len(lk.frames) > 2 * KEEP_FRAMES:
+                    for key in sorted(lk.frames)[:-KEEP_FRAMES]:
+                        del lk.frames[key]
         self.frames_decoded += n
 
     # --- send -------------------------------------------------------------------------------------

@@ -9,7 +9,6 @@ telemetry arrives as NED/FRD float32 and is converted once, here, by `mavlink_di
 
 from __future__ import annotations
 
-import contextlib
 import math
 import socket
 import time
@@ -77,7 +76,7 @@ class StationError(RuntimeError):
     """A flight that cannot go on, with the vehicles at fault named by system id."""
 
 
-@dataclass
+@dataclass(slots=True)
 class Frame:
     """One vehicle's telemetry for one control period, converted to ENU/FLU."""
 
@@ -169,8 +168,10 @@ class VehicleLink:
 
     def _send_bytes(self, data: bytes) -> None:
         # Nobody listening yet (ICMP port unreachable) or a full buffer: UDP semantics, not an error.
-        with contextlib.suppress(ConnectionRefusedError, BlockingIOError):
+        try:  # noqa: SIM105 (the hot path: a bare try costs less than contextlib.suppress)
             self.sock.send(data)
+        except (ConnectionRefusedError, BlockingIOError):
+            pass
 
     def poll(self) -> None:
         """Read and handle everything that has arrived."""
@@ -509,6 +510,7 @@ class Station:
         self.state = "flying"
         self.lost = set()
         self._leader_optional = False
+        self._io.keep_frames = lockstep
         for lk in self.links:
             if lk.remote:
                 lk.keep = 1 << 20 if lockstep else 64
@@ -600,6 +602,7 @@ class Station:
                 ops.publish(self.status(meas, controller))
             self._tick()
         self._rec = None  # the events after the flight go to the log alone
+        self._io.keep_frames = True
         self.arm(False)
         self.state = "landed"
         if ops is not None:

@@ -6,6 +6,8 @@ import contextlib
 import socket
 import subprocess
 import sys
+import threading
+import time
 from collections.abc import Iterator
 
 
@@ -23,17 +25,35 @@ def free_udp_ports(n: int) -> list[int]:
 
 
 @contextlib.contextmanager
-def plant_process(sysids: list[int], lockstep: bool = True, extra: list[str] | None = None
-                  ) -> Iterator[dict[int, tuple[str, int]]]:
-    """One plant process hosting the given vehicles; yields {sysid: (host, port)}; always stopped."""
+def plant_process(sysids: list[int], lockstep: bool = True, extra: list[str] | None = None,
+                  ready_timeout_s: float = 120.0) -> Iterator[dict[int, tuple[str, int]]]:
+    """One plant process hosting the given vehicles; yields {sysid: (host, port)} once it runs (its
+    "running" line: ports bound, kernels loaded); always stopped. A plant that exits first (a port
+    taken meanwhile by another process) raises RuntimeError with its last words, at once."""
     ports = free_udp_ports(len(sysids))
     args = [sys.executable, "-m", "sitl_plant.cli", "--listen", f"127.0.0.1:{ports[0]}", "--sysid", str(sysids[0])]
     for sysid, port in zip(sysids[1:], ports[1:], strict=True):
         args += ["--vehicle", f"sysid={sysid},port={port}"]
     if lockstep:
         args.append("--lockstep")
-    proc = subprocess.Popen(args + (extra or []), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    proc = subprocess.Popen(args + (extra or []), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    running = threading.Event()
+    last: list[str] = []
+
+    def read_output() -> None:  # drained to the end, so the plant never blocks on a full pipe
+        assert proc.stdout is not None
+        for line in proc.stdout:
+            last[:] = [*last[-4:], line.rstrip()]
+            if line.startswith("sitl-plant: running"):
+                running.set()
+
+    reader = threading.Thread(target=read_output, daemon=True)
+    reader.start()
     try:
+        deadline = time.monotonic() + ready_timeout_s
+        while not running.wait(0.05):
+            if proc.poll() is not None or time.monotonic() > deadline:
+                raise RuntimeError(f"sitl-plant did not start (exit {proc.poll()}): {' | '.join(last)}")
         yield {s: ("127.0.0.1", p) for s, p in zip(sysids, ports, strict=True)}
     finally:
         proc.terminate()
@@ -42,6 +62,7 @@ def plant_process(sysids: list[int], lockstep: bool = True, extra: list[str] | N
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait(timeout=5)
+        reader.join(2.0)
 
 
 def free_tcp_port() -> int:
