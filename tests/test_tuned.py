@@ -90,3 +90,47 @@ def test_robustness_spread(frame):
         assert not any(v["saturated"] for v in summary["vehicles"][1:]), (frame, mass, wind)
         win = rec.t_s >= s.metrics_from_s
         assert not rec.resting[win, 1:].any(), (frame, mass, wind)
+
+
+def test_assembly_reference_is_exact_and_anchored_in_the_world():
+    """The assembly's commanded offset D = R_L L_cmd moves as dL_cmd says (the V_F,d law stays exact),
+    its fed-forward velocity and acceleration are derivatives of its blend, and it ends on L_d at
+    t = assembly_s; the leader turning (here, yawing at 0.5 rad/s) does not swing the start point."""
+    from gcs_formation.control.formation_controller import FormationController
+    from gcs_formation.formation import rotation_zyx
+
+    s = load_scenario("paper-tuned").with_frame("yaw")
+    ctrl = FormationController(s)
+    r = 0.5
+
+    def meas(t):
+        m = np.zeros((3, 12))
+        m[:, 2] = 1.0  # airborne
+        m[0, 0:3] = (0.2 * t, 0.0, 1.0)
+        m[0, 3] = 0.2
+        m[0, 8], m[0, 11] = r * t, r
+        m[1, 0:3], m[2, 0:3] = (0.5, 0.5, 1.0), (1.0, 1.0, 1.0)
+        return m
+
+    ctrl.references(0.0, meas(0.0))
+    ctrl._updated = True  # the followers are off the ground: their assembly starts now
+    h = 1e-4
+    D0 = meas(0.0)[0, 0:3] - meas(0.0)[2, 0:3]
+    for t in (0.0, 0.6, 1.2, 2.0):
+        rows = []
+        for tk in (t, t + h, t + 2 * h):
+            ctrl.references(tk, meas(tk))
+            R = rotation_zyx(0.0, 0.0, r * tk)
+            rows.append((R @ ctrl._L_cmd[2], R @ (ctrl._dL_cmd[2] + np.cross([0.0, 0.0, r], ctrl._L_cmd[2])),
+                         ctrl._off_ff[2].copy(), R @ ctrl.L_d[2]))
+        (D, dD, ff, RLd), (D1, _, ff1, _), _ = rows
+        np.testing.assert_allclose((D1 - D) / h, dD, atol=1e-3)
+        if t == 0.0:
+            np.testing.assert_allclose(D, D0, atol=1e-12)  # anchored where the follower lifted off
+        np.testing.assert_allclose((ff1[0:3] - ff[0:3]) / h, ff[3:6], atol=1e-3)
+        # off_ff is the blend's part of dD: the rest turns with the leader, s R (w x L_d).
+        sb = np.dot(D - D0, RLd - D0) / np.dot(RLd - D0, RLd - D0)
+        np.testing.assert_allclose(dD - ff[0:3], sb * np.cross([0.0, 0.0, r], RLd), atol=1e-3)
+    ctrl.references(s.assembly_s, meas(s.assembly_s))
+    np.testing.assert_allclose(ctrl._L_cmd[2], ctrl.L_d[2], atol=1e-12)
+    assert not ctrl._off_ff.any()
