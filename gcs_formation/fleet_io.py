@@ -28,6 +28,7 @@ import time
 from typing import TYPE_CHECKING
 
 import numpy as np
+from numba import njit
 
 from mavlink_dialect import fastcodec as fc
 from mavlink_dialect import frames, mavlink
@@ -39,6 +40,103 @@ ATT = fc.MessageLayout.of(mavlink.MAVLink_attitude_message)
 LPN = fc.MessageLayout.of(mavlink.MAVLink_local_position_ned_message)
 GT = fc.MessageLayout.of(mavlink.MAVLink_skein_ground_truth_message)
 TT = fc.MessageLayout.of(mavlink.MAVLink_thrust_torque_target_message)
+
+def _float_offsets(layout: fc.MessageLayout, names: tuple[str, ...]) -> np.ndarray:
+    """Payload offsets (bytes) of float32 fields (arrays expanded), for the kernel below."""
+    out = []
+    for name in names:
+        dt, off = layout.dtype.fields[name][:2]
+        count = int(np.prod(dt.shape)) if dt.shape else 1
+        if dt.base != np.dtype("<f4") or off % 4:
+            raise TypeError(f"{layout.name}.{name}: expected aligned float32 on the wire")
+        out += [off + 4 * j for j in range(count)]
+    return np.array(out, dtype=np.int64)
+
+
+# The raw NED/FRD values of a frame, in this order: LOCAL_POSITION_NED x..vz, ATTITUDE roll..yawspeed,
+# SKEIN_GROUND_TRUTH wind_ned, accel_ned, euler_accel (all read from the generated layouts).
+_RAW = (_float_offsets(LPN, ("x", "y", "z", "vx", "vy", "vz")),
+        _float_offsets(ATT, ("roll", "pitch", "yaw", "rollspeed", "pitchspeed", "yawspeed")),
+        _float_offsets(GT, ("wind_ned", "accel_ned", "euler_accel")))
+_GT_TIME = GT.dtype.fields["time_usec"][1]
+_GT_GROUND = GT.dtype.fields["on_ground"][1]
+if GT.dtype.fields["time_usec"][0] != np.dtype("<u8") or GT.dtype.fields["on_ground"][0] != np.dtype("u1"):
+    raise TypeError("SKEIN_GROUND_TRUTH: time_usec must be uint64 and on_ground uint8")
+
+
+@njit(cache=True)
+def _payload_f32(buf: np.ndarray, start: int, off: int) -> float:
+    """A little-endian float32 of a MAVLink 2 payload, zero where the frame's truncation cut it."""
+    plen = np.int64(buf[start + 1])
+    b = np.zeros(4, np.uint8)
+    for j in range(4):
+        if off + j < plen:
+            b[j] = buf[start + 10 + off + j]
+    return float(b.view(np.float32)[0])
+
+
+@njit(cache=True)
+def _telemetry_kernel(buf, start, msgid, sysid, status, signed, datagram, owner, link_sysid,
+                      ids, lpn_off, att_off, gt_off, gt_time, gt_ground, ok_max):
+    """Complete frames (SKEIN_GROUND_TRUTH preceded by LOCAL_POSITION_NED and ATTITUDE in the same
+    datagram, all good, unsigned and from the system of the link the datagram came in on): their
+    link, time, raw values and ground flag; and the other rows of the link's system for pymavlink."""
+    n = start.size
+    mine = np.zeros(n, np.bool_)
+    for r in range(n):
+        mine[r] = sysid[r] == link_sysid[owner[datagram[r]]]
+    hot = np.zeros(n, np.bool_)
+    m = 0
+    rows = np.empty(n, np.int64)
+    for r in range(2, n):
+        if (msgid[r] == ids[2] and status[r] == 0 and not signed[r] and mine[r]
+                and msgid[r - 1] == ids[1] and status[r - 1] == 0 and mine[r - 1] and datagram[r - 1] == datagram[r]
+                and msgid[r - 2] == ids[0] and status[r - 2] == 0 and mine[r - 2] and datagram[r - 2] == datagram[r]):
+            rows[m] = r
+            m += 1
+            hot[r] = hot[r - 1] = hot[r - 2] = True
+    nl, na, ng = lpn_off.size, att_off.size, gt_off.size
+    raw = np.empty((m, nl + na + ng))
+    link = np.empty(m, np.int64)
+    t_us = np.empty(m, np.int64)
+    ground = np.empty(m, np.bool_)
+    for j in range(m):
+        r = rows[j]
+        link[j] = owner[datagram[r]]
+        for c in range(nl):
+            raw[j, c] = _payload_f32(buf, start[r - 1], lpn_off[c])
+        for c in range(na):
+            raw[j, nl + c] = _payload_f32(buf, start[r - 2], att_off[c])
+        for c in range(ng):
+            raw[j, nl + na + c] = _payload_f32(buf, start[r], gt_off[c])
+        s0, plen = start[r], np.int64(buf[start[r] + 1])
+        t = np.uint64(0)
+        for b in range(8):
+            if gt_time + b < plen:
+                t |= np.uint64(buf[s0 + 10 + gt_time + b]) << np.uint64(8 * b)
+        t_us[j] = np.int64(t)
+        ground[j] = gt_ground < plen and buf[s0 + 10 + gt_ground] != 0
+    rest = np.empty(n, np.int64)
+    k = 0
+    for r in range(n):
+        if not hot[r] and mine[r] and status[r] <= ok_max:
+            rest[k] = r
+            k += 1
+    return rows[:m], link, t_us, raw, ground, rest[:k]
+
+
+def warm_up() -> None:
+    """Load (the first time: compile) every kernel of the batch path, so no flight pays for it."""
+    fc.warm_up()
+    parts = [(ATT, ATT.records(1)), (LPN, LPN.records(1)), (GT, GT.records(1))]
+    buf, off = fc.pack_frames(parts, np.zeros(1, np.uint8), 1, 1)
+    index = fc.scan(buf, None, off)
+    _telemetry_kernel(np.frombuffer(buf, np.uint8), index.start, index.msgid, index.sysid, index.status,
+                      index.signed, index.datagram, np.zeros(1, np.int64), np.ones(1, np.int64),
+                      np.array([ATT.msgid, LPN.msgid, GT.msgid], dtype=np.int64), *_RAW, _GT_TIME, _GT_GROUND,
+                      int(fc.FrameStatus.UNKNOWN_ID))
+    fc.pack_frames([(TT, TT.records(1))], np.zeros(1, np.uint8), 255, 190)
+
 
 MAX_DATAGRAMS_PER_LINK = 16
 """Per poll: a link flooding the station cannot starve the others or the control loop."""
@@ -55,6 +153,7 @@ class FleetIO:
     def __init__(self, links: list[VehicleLink], src_sysid: int, src_compid: int) -> None:
         from gcs_formation.station import Frame
 
+        warm_up()
         self._frame_cls = Frame
         self._src = (src_sysid, src_compid)
         self.links = links
@@ -77,6 +176,7 @@ class FleetIO:
         self.sent_at = 0.0
         """When the last `send_wrenches` batch was out (time.time() clock)."""
         self._sysid = np.array([lk.sysid for lk in links], dtype=np.int64)
+        self._ids = np.array([ATT.msgid, LPN.msgid, GT.msgid], dtype=np.int64)
         self._fast_mask = np.array([lk.signing is None for lk in links])
         self.keep_frames = True
         """Keep each link's frames by time (`VehicleLink.frames`: the lockstep handshake and the
@@ -141,26 +241,18 @@ class FleetIO:
         index = fc.scan(buf, None, offsets)
         if len(index) == 0:
             return
-        link_of_row = owner[index.datagram]
-        mine = index.sysid == self._sysid[link_of_row]
-        hot = np.zeros(len(index), dtype=bool)
-        # A complete frame: GT preceded by LPN and ATT in the same datagram, all from the link's system.
-        g = np.flatnonzero(index.ok & mine & (index.msgid == GT.msgid) & ~index.signed)
-        g = g[g >= 2]
+        # One compiled pass: which rows make complete frames, their values, and the rest.
+        g, link_idx, t_us, raw, ground, rest = _telemetry_kernel(
+            np.frombuffer(buf, np.uint8), index.start, index.msgid, index.sysid, index.status, index.signed,
+            index.datagram, owner, self._sysid, self._ids, *_RAW, _GT_TIME, _GT_GROUND,
+            int(fc.FrameStatus.UNKNOWN_ID))
         if g.size:
-            same = (index.datagram[g - 1] == index.datagram[g]) & (index.datagram[g - 2] == index.datagram[g])
-            good = (same & index.ok[g - 1] & index.ok[g - 2] & mine[g - 1] & mine[g - 2]
-                    & (index.msgid[g - 1] == LPN.msgid) & (index.msgid[g - 2] == ATT.msgid))
-            g = g[good]
-        if g.size:
-            hot[g] = hot[g - 1] = hot[g - 2] = True
-            self._frames(buf, index, g, link_of_row[g], now)
-            self.frame_rx[link_of_row[g]] = rx[index.datagram[g]]
+            self._frames(raw, t_us, ground, link_idx, now)
+            self.frame_rx[link_idx] = rx[index.datagram[g]]
         # The rest, one frame at a time, through pymavlink (rare: heartbeats, parameters, acks, text).
-        rest = np.flatnonzero(~hot & mine & (index.status <= int(fc.FrameStatus.UNKNOWN_ID)))
         links = self.links
         for r in rest.tolist():
-            lk = links[link_of_row[r]]
+            lk = links[owner[index.datagram[r]]]
             a = int(index.start[r])
             try:
                 msg = lk.mav.decode(bytearray(buf[a:a + int(index.length[r])]))
@@ -168,23 +260,20 @@ class FleetIO:
                 continue
             lk._handle(msg)
 
-    def _frames(self, buf: bytes, index: fc.FrameIndex, g: np.ndarray, link_idx: np.ndarray, now: float) -> None:
-        att = fc.extract(buf, index, g - 2, ATT)
-        lpn = fc.extract(buf, index, g - 1, LPN)
-        gt = fc.extract(buf, index, g, GT)
-        n = g.size
+    def _frames(self, raw: np.ndarray, t_us_a: np.ndarray, ground: np.ndarray, link_idx: np.ndarray,
+                now: float) -> None:
+        n = raw.shape[0]
         meas = np.empty((n, 12))
-        meas[:, 0:3] = frames.ned_to_enu(np.stack([lpn["x"], lpn["y"], lpn["z"]], axis=1))
-        meas[:, 3:6] = frames.ned_to_enu(np.stack([lpn["vx"], lpn["vy"], lpn["vz"]], axis=1))
-        meas[:, 6:9] = frames.euler_ned_to_enu(np.stack([att["roll"], att["pitch"], att["yaw"]], axis=1))
-        meas[:, 9:12] = frames.body_rates_frd_to_flu(
-            np.stack([att["rollspeed"], att["pitchspeed"], att["yawspeed"]], axis=1))
+        meas[:, 0:3] = frames.ned_to_enu(raw[:, 0:3])
+        meas[:, 3:6] = frames.ned_to_enu(raw[:, 3:6])
+        meas[:, 6:9] = frames.euler_ned_to_enu(raw[:, 6:9])
+        meas[:, 9:12] = frames.body_rates_frd_to_flu(raw[:, 9:12])
         acc = np.empty((n, 6))
-        acc[:, 0:3] = frames.ned_to_enu(gt["accel_ned"].astype(np.float64))
-        acc[:, 3:6] = frames.euler_rates_ned_to_enu(gt["euler_accel"].astype(np.float64))
-        wind = frames.ned_to_enu(gt["wind_ned"].astype(np.float64))
-        t_us = gt["time_usec"].tolist()
-        on_ground = (gt["on_ground"] != 0).tolist()
+        acc[:, 0:3] = frames.ned_to_enu(raw[:, 15:18])
+        acc[:, 3:6] = frames.euler_rates_ned_to_enu(raw[:, 18:21])
+        wind = frames.ned_to_enu(raw[:, 12:15])
+        t_us = t_us_a.tolist()
+        on_ground = ground.tolist()
         links = self.links
         frame_cls = self._frame_cls
         keep = self.keep_frames
