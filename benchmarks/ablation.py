@@ -24,7 +24,7 @@ def steps(frame: str) -> list[tuple[str, Scenario]]:
     tuned_gains = tuned.vehicles[0].gains
     gains = replace(fed, vehicles=tuple(replace(v, gains=tuned_gains) for v in fed.vehicles))
     return [("paper", paper), ("+ corner blends", blended), ("+ feed-forward", fed),
-            ("+ tuned gains, clearance, ground ramp", gains), ("+ assembly = paper-tuned", tuned)]
+            ("+ tuned gains, clearance, ground ramp, floor", gains), ("+ assembly = paper-tuned", tuned)]
 
 
 def main() -> None:
@@ -44,9 +44,9 @@ def main() -> None:
         print(json.dumps(rows))
         return
     print(f"frame {args.frame}: worst axis over [3, 20] s")
-    print(f"{'step':<40} {'leader rms cm':>13} {'follower rms cm':>15} {'follower max cm':>15} sat")
+    print(f"{'step':<44} {'leader rms cm':>13} {'follower rms cm':>15} {'follower max cm':>15} sat")
     for r in rows:
-        print(f"{r['step']:<40} {100 * r['leader_rms_m']:13.2f} {100 * r['follower_rms_m']:15.2f} "
+        print(f"{r['step']:<44} {100 * r['leader_rms_m']:13.2f} {100 * r['follower_rms_m']:15.2f} "
               f"{100 * r['follower_max_m']:15.1f} {'yes' if r['follower_saturated'] else 'no'}")
 
 

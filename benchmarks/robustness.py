@@ -1,6 +1,6 @@
 """Issue 8: the tuned mode's robustness spread: true mass and inertia +-10 %, wind +-20 %.
 
-    python benchmarks/robustness.py [--scenario paper-tuned] [--frame full|yaw] [--json]
+    python benchmarks/robustness.py [--scenario paper-tuned] [--frame full|yaw] [--gain NAME=VALUE] [--json]
 
 Runs the scenario in both formation frames (or one) for every corner of the spread (mass/inertia
 factor 0.9, 1.0, 1.1 on top of the scenario's own variation; wind speed factor 0.8, 1.0, 1.2) and
@@ -8,6 +8,8 @@ prints each run's worst follower RMS and largest error (over [3, 20] s, against 
 the ratio to the nominal run, and the ground: how low the scenario's slots come (the full-attitude
 frame swings them down with the leader's tilt), how much height the followers' floor
 (`gains.ground_floor_m`) yields there, which the scored error includes, and the lowest follower.
+`--gain` changes a scalar gain of every vehicle (what-if: `--gain ground_floor_m=0` takes the floor
+away).
 """
 
 from __future__ import annotations
@@ -16,12 +18,13 @@ import argparse
 import itertools
 import json
 from concurrent.futures import ProcessPoolExecutor
+from dataclasses import replace
 
 import numpy as np
 
 from gcs_formation.metrics import summarize
 from gcs_formation.record import FlightRecord
-from gcs_formation.scenario import load_scenario
+from gcs_formation.scenario import Scenario, load_scenario
 from gcs_formation.simulate import simulate
 from mavlink_dialect.frames import rotation_body_to_world
 
@@ -41,9 +44,13 @@ def slot_heights(rec: FlightRecord) -> np.ndarray:
     return z
 
 
-def one(args: tuple[str, str, float, float]) -> dict:
-    name, frame, mass, wind = args
-    s = load_scenario(name).with_frame(frame).varied(mass, wind)
+def with_gains(s: Scenario, gains: dict[str, float]) -> Scenario:
+    return replace(s, vehicles=tuple(replace(v, gains=replace(v.gains, **gains)) for v in s.vehicles))
+
+
+def one(args: tuple[str, str, float, float, dict[str, float]]) -> dict:
+    name, frame, mass, wind, gains = args
+    s = with_gains(load_scenario(name), gains).with_frame(frame).varied(mass, wind)
     rec = simulate(s)[0]
     summary = summarize(rec, s.name, 0.0, s.metrics_from_s)
     lead, *fol = summary["vehicles"]
@@ -63,8 +70,10 @@ def one(args: tuple[str, str, float, float]) -> dict:
             "follower_min_alt_m": float(rec.meas[win][:, fi, 2].min())}
 
 
-def spread(name: str, frames: tuple[str, ...] = ("full", "yaw"), workers: int = 2) -> list[dict]:
-    jobs = [(name, f, m, w) for f in frames for m, w in itertools.product((0.9, 1.0, 1.1), (0.8, 1.0, 1.2))]
+def spread(name: str, frames: tuple[str, ...] = ("full", "yaw"), gains: dict[str, float] | None = None,
+           workers: int = 2) -> list[dict]:
+    jobs = [(name, f, m, w, gains or {}) for f in frames
+            for m, w in itertools.product((0.9, 1.0, 1.1), (0.8, 1.0, 1.2))]
     with ProcessPoolExecutor(workers) as pool:
         rows = list(pool.map(one, jobs))
     for r in rows:
@@ -78,9 +87,11 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--scenario", default="paper-tuned")
     ap.add_argument("--frame", choices=("full", "yaw"), help="one frame only (default: both)")
+    ap.add_argument("--gain", action="append", default=[], metavar="NAME=VALUE", help="a scalar gain, all vehicles")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
-    rows = spread(args.scenario, (args.frame,) if args.frame else ("full", "yaw"))
+    gains = {k: float(v) for k, v in (g.split("=", 1) for g in args.gain)}
+    rows = spread(args.scenario, (args.frame,) if args.frame else ("full", "yaw"), gains)
     if args.json:
         print(json.dumps(rows))
         return
