@@ -76,15 +76,23 @@ def _payload_f32(buf: np.ndarray, start: int, off: int) -> float:
 
 
 @njit(cache=True)
-def _telemetry_kernel(buf, start, msgid, sysid, status, signed, datagram, owner, link_sysid,
+def _telemetry_kernel(buf, start, msgid, sysid, status, signed, datagram, owner, src_ok, link_of_sysid, link_sysid,
                       ids, lpn_off, att_off, gt_off, gt_time, gt_ground, ok_max):
     """Complete frames (SKEIN_GROUND_TRUTH preceded by LOCAL_POSITION_NED and ATTITUDE in the same
-    datagram, all good, unsigned and from the system of the link the datagram came in on): their
-    link, time, raw values and ground flag; and the other rows of the link's system for pymavlink."""
+    datagram, all good, unsigned and from a system the station flies: the one of the link's own
+    socket, or on the shared socket any of them, from a known vehicle address): their link, time,
+    raw values and ground flag; and the other rows of those systems (with their links) for pymavlink."""
     n = start.size
     mine = np.zeros(n, np.bool_)
+    row_link = np.full(n, -1, np.int64)
     for r in range(n):
-        mine[r] = sysid[r] == link_sysid[owner[datagram[r]]]
+        d = datagram[r]
+        li = owner[d]
+        if li < 0:
+            li = link_of_sysid[sysid[r]] if src_ok[d] and 0 <= sysid[r] < link_of_sysid.size else -1
+        if li >= 0 and sysid[r] == link_sysid[li]:
+            mine[r] = True
+            row_link[r] = li
     hot = np.zeros(n, np.bool_)
     m = 0
     rows = np.empty(n, np.int64)
@@ -102,7 +110,7 @@ def _telemetry_kernel(buf, start, msgid, sysid, status, signed, datagram, owner,
     ground = np.empty(m, np.bool_)
     for j in range(m):
         r = rows[j]
-        link[j] = owner[datagram[r]]
+        link[j] = row_link[r]
         for c in range(nl):
             raw[j, c] = _payload_f32(buf, start[r - 1], lpn_off[c])
         for c in range(na):
@@ -122,7 +130,7 @@ def _telemetry_kernel(buf, start, msgid, sysid, status, signed, datagram, owner,
         if not hot[r] and mine[r] and status[r] <= ok_max:
             rest[k] = r
             k += 1
-    return rows[:m], link, t_us, raw, ground, rest[:k]
+    return rows[:m], link, t_us, raw, ground, rest[:k], row_link[rest[:k]]
 
 
 def warm_up() -> None:
@@ -132,7 +140,8 @@ def warm_up() -> None:
     buf, off = fc.pack_frames(parts, np.zeros(1, np.uint8), 1, 1)
     index = fc.scan(buf, None, off)
     _telemetry_kernel(np.frombuffer(buf, np.uint8), index.start, index.msgid, index.sysid, index.status,
-                      index.signed, index.datagram, np.zeros(1, np.int64), np.ones(1, np.int64),
+                      index.signed, index.datagram, np.zeros(1, np.int64), np.ones(1, np.bool_),
+                      np.full(256, -1, np.int64), np.ones(1, np.int64),
                       np.array([ATT.msgid, LPN.msgid, GT.msgid], dtype=np.int64), *_RAW, _GT_TIME, _GT_GROUND,
                       int(fc.FrameStatus.UNKNOWN_ID))
     fc.pack_frames([(TT, TT.records(1))], np.zeros(1, np.uint8), 255, 190)
@@ -150,7 +159,7 @@ _TIMESPEC = struct.Struct("qq")
 class FleetIO:
     """Batch receive and send for the unsigned links of a station (see the module docstring)."""
 
-    def __init__(self, links: list[VehicleLink], src_sysid: int, src_compid: int) -> None:
+    def __init__(self, links: list[VehicleLink], src_sysid: int, src_compid: int, share: bool = True) -> None:
         from gcs_formation.station import Frame
 
         warm_up()
@@ -158,16 +167,42 @@ class FleetIO:
         self._src = (src_sysid, src_compid)
         self.links = links
         self.fast = [lk for lk in links if lk.signing is None and lk.sock is not None]
+        self.shared: socket.socket | None = None
+        """One UDP socket for every unsigned IPv4 link (`share`): a plant process may then put the
+        frames of all its vehicles in one datagram, and takes their commands in one."""
+        self._known: set[tuple[str, int]] = set()
+        if share and len(self.fast) > 1 and all(":" not in lk.address[0] for lk in self.fast):
+            addrs = [(socket.gethostbyname(lk.address[0]), lk.address[1]) for lk in self.fast]
+            loopback = all(a.startswith("127.") for a, _ in addrs)
+            sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 23)
+            # Loopback unless the user named vehicles elsewhere (then the kernel's route decides).
+            sock.bind(("127.0.0.1" if loopback else "", 0))
+            sock.setblocking(False)
+            for lk in self.fast:
+                lk.share(sock)
+            self.shared, self._known = sock, set(addrs)
+        self.route: dict[int, tuple[str, int]] = {}
+        """Shared socket: per link, the address its frames came from (its plant process's batching
+        port); its commands go there, batched with the other vehicles that use it."""
         self._sel = selectors.DefaultSelector()
+        if self.shared is not None:
+            self._sel.register(self.shared, selectors.EVENT_READ, -1)
         for i, lk in enumerate(links):
-            # A link without a socket (shard.RemoteLeaderLink) wakes the selector through its feed.
-            self._sel.register(lk.sock if lk.sock is not None else lk.feed.wake, selectors.EVENT_READ, i)
+            if lk.sock is None:  # shard.RemoteLeaderLink: its feed wakes the selector
+                self._sel.register(lk.feed.wake, selectors.EVENT_READ, i)
+            elif not (self.shared is not None and lk.sock is self.shared):
+                self._sel.register(lk.sock, selectors.EVENT_READ, i)
+        self._link_of_sysid = np.full(256, -1, dtype=np.int64)
+        for i, lk in enumerate(links):
+            if self.shared is not None and lk.sock is self.shared:
+                self._link_of_sysid[lk.sysid] = i
         self.stamped = False
         """Receive times are the kernel's (SO_TIMESTAMPNS), not the time of our read."""
         if _SO_TIMESTAMPNS is not None:
             try:
-                for lk in self.fast:
-                    lk.sock.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
+                for sk in {id(lk.sock): lk.sock for lk in self.fast}.values():
+                    sk.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
                 self.stamped = True
             except OSError:
                 pass
@@ -186,6 +221,8 @@ class FleetIO:
 
     def close(self) -> None:
         self._sel.close()
+        if self.shared is not None:
+            self.shared.close()
 
     # --- receive ----------------------------------------------------------------------------------
 
@@ -200,41 +237,54 @@ class FleetIO:
         chunks: list[bytes] = []
         owner: list[int] = []
         rx: list[float] = []
+        src: list[tuple[str, int] | None] = []
         stamped = self.stamped
         links = self.links
-        # One datagram per ready socket and round, then ask epoll again: one syscall instead of a
-        # failing recv (and its exception) per link; a flooding link gets at most its share.
+        shared_budget = MAX_DATAGRAMS_PER_LINK * max(len(self.fast), 1)
+        # One datagram per ready socket and round (the shared one: as many as it has, within its
+        # budget), then ask epoll again: one syscall instead of a failing recv per link, and a
+        # flooding link gets at most its share.
         for _ in range(MAX_DATAGRAMS_PER_LINK):
             for key, _ in ready:
                 i = key.data
-                lk = links[i]
-                if lk.signing is not None or lk.sock is None:
-                    lk.poll()
-                    continue
-                try:
-                    if stamped:
-                        data, anc, _, _ = lk.sock.recvmsg(65536, 64)
-                        t = wall
-                        for _level, _kind, stamp in anc:
-                            sec, ns = _TIMESPEC.unpack_from(stamp)
-                            t = sec + ns * 1e-9
-                    else:
-                        data, t = lk.sock.recv(65536), wall
-                except (BlockingIOError, InterruptedError):
-                    continue
-                except OSError:  # ICMP port unreachable from an earlier send: UDP semantics
-                    continue
-                chunks.append(data)
-                owner.append(i)
-                rx.append(t)
+                if i >= 0:
+                    lk = links[i]
+                    if lk.signing is not None or lk.sock is None:
+                        lk.poll()
+                        continue
+                    sock = lk.sock
+                else:
+                    sock = self.shared
+                for _ in range(shared_budget if i < 0 else 1):
+                    try:
+                        if stamped:
+                            data, anc, _, addr = sock.recvmsg(65536, 64)
+                            t = wall
+                            for _level, _kind, stamp in anc:
+                                sec, ns = _TIMESPEC.unpack_from(stamp)
+                                t = sec + ns * 1e-9
+                        else:
+                            data, addr = sock.recvfrom(65536)
+                            t = wall
+                    except (BlockingIOError, InterruptedError):
+                        break
+                    except OSError:  # ICMP port unreachable from an earlier send: UDP semantics
+                        continue
+                    chunks.append(data)
+                    owner.append(i)
+                    rx.append(t)
+                    src.append(addr if i < 0 else None)
+                    if i < 0:
+                        shared_budget -= 1
             ready = self._sel.select(0)
             if not ready:
                 break
         if chunks:
-            self._decode(chunks, np.array(owner, dtype=np.int64), now, np.array(rx))
+            self._decode(chunks, np.array(owner, dtype=np.int64), now, np.array(rx), src)
         return len(chunks)
 
-    def _decode(self, chunks: list[bytes], owner: np.ndarray, now: float, rx: np.ndarray) -> None:
+    def _decode(self, chunks: list[bytes], owner: np.ndarray, now: float, rx: np.ndarray,
+                src: list[tuple[str, int] | None]) -> None:
         buf = b"".join(chunks)
         offsets = np.zeros(len(chunks) + 1, dtype=np.int64)
         np.cumsum([len(c) for c in chunks], out=offsets[1:])
@@ -242,17 +292,24 @@ class FleetIO:
         if len(index) == 0:
             return
         # One compiled pass: which rows make complete frames, their values, and the rest.
-        g, link_idx, t_us, raw, ground, rest = _telemetry_kernel(
+        known = self._known
+        src_ok = np.array([a is not None and a in known for a in src], dtype=np.bool_)
+        g, link_idx, t_us, raw, ground, rest, rest_link = _telemetry_kernel(
             np.frombuffer(buf, np.uint8), index.start, index.msgid, index.sysid, index.status, index.signed,
-            index.datagram, owner, self._sysid, self._ids, *_RAW, _GT_TIME, _GT_GROUND,
-            int(fc.FrameStatus.UNKNOWN_ID))
+            index.datagram, owner, src_ok, self._link_of_sysid, self._sysid, self._ids, *_RAW, _GT_TIME,
+            _GT_GROUND, int(fc.FrameStatus.UNKNOWN_ID))
         if g.size:
             self._frames(raw, t_us, ground, link_idx, now)
-            self.frame_rx[link_idx] = rx[index.datagram[g]]
+            dg = index.datagram[g]
+            self.frame_rx[link_idx] = rx[dg]
+            if self.shared is not None:
+                for li, d in zip(link_idx.tolist(), dg.tolist(), strict=True):
+                    if src[d] is not None:
+                        self.route[li] = src[d]
         # The rest, one frame at a time, through pymavlink (rare: heartbeats, parameters, acks, text).
         links = self.links
-        for r in rest.tolist():
-            lk = links[owner[index.datagram[r]]]
+        for r, li in zip(rest.tolist(), rest_link.tolist(), strict=True):
+            lk = links[li]
             a = int(index.start[r])
             try:
                 msg = lk.mav.decode(bytearray(buf[a:a + int(index.length[r])]))
@@ -314,10 +371,20 @@ class FleetIO:
         buf, off = fc.pack_frames([(TT, rec)], seq, *self._src)
         off_l = off.tolist()
         seq_l = seq.tolist()
+        batches: dict[tuple[str, int], list[bytes]] = {}
+        route = self.route
         for j, i in enumerate(sel):
             lk = links[i]
             lk.mav.seq = seq_l[j]
             data = buf[off_l[j]:off_l[j + 1]]
             lk._last_cmd = data
-            lk._send_bytes(data)
+            if lk._shared and i in route:
+                batches.setdefault(route[i], []).append(data)  # one datagram per plant process
+            else:
+                lk._send_bytes(data)
+        for addr, parts in batches.items():
+            try:  # noqa: SIM105 (the hot path)
+                self.shared.sendto(b"".join(parts), addr)  # type: ignore[union-attr]
+            except (ConnectionRefusedError, BlockingIOError):
+                pass
         self.sent_at = time.time()

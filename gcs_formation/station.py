@@ -140,6 +140,9 @@ class VehicleLink:
     _att: object = None
     _lpn: object = None
     _last_cmd: bytes | None = None
+    _shared: bool = False
+    """The socket is the station's one socket for all its unsigned links (`fleet_io`): send with
+    sendto; the reading is done there."""
 
     def __post_init__(self) -> None:
         family = socket.AF_INET6 if ":" in self.address[0] else socket.AF_INET
@@ -155,7 +158,13 @@ class VehicleLink:
             self.signing.attach(self.mav)
 
     def close(self) -> None:
+        if not self._shared:
+            self.sock.close()
+
+    def share(self, sock: socket.socket) -> None:
+        """Use the station's shared socket instead of a socket of its own."""
         self.sock.close()
+        self.sock, self._shared = sock, True
 
     def send(self, msg: object) -> None:
         self._send_bytes(self._pack(msg))
@@ -168,8 +177,11 @@ class VehicleLink:
 
     def _send_bytes(self, data: bytes) -> None:
         # Nobody listening yet (ICMP port unreachable) or a full buffer: UDP semantics, not an error.
-        try:  # noqa: SIM105 (the hot path: a bare try costs less than contextlib.suppress)
-            self.sock.send(data)
+        try:
+            if self._shared:
+                self.sock.sendto(data, self.address)
+            else:
+                self.sock.send(data)
         except (ConnectionRefusedError, BlockingIOError):
             pass
 
