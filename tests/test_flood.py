@@ -227,11 +227,17 @@ def test_loss_option_drops_about_p_each_way() -> None:
             got = stats.rx_frames - rx0
             sigma = math.sqrt(n * rate * (1 - rate))
             assert abs(got - n * (1 - rate)) < 4 * sigma, got
-            g.log.clear()
-            g.pump(1.0)
-            frames = {m.time_usec for m in g.of("SKEIN_GROUND_TRUTH")}
-            share = len(frames) / ((max(frames) - min(frames)) / 2000 + 1)  # of the frames of that time span
-            assert 0.65 < share < 0.86, share  # 80 %, less what a loaded machine skips (_check_real_time)
+            g.pump()
+            g.datagrams.clear()
+            deadline = time.monotonic() + 5.0
+            while len(g.datagrams) < 300 and time.monotonic() < deadline:  # about 1 s: 80 % of 500 Hz
+                g.pump(0.1)
+            # What arrives of what the plant sent, by the sequence numbers of its messages: a datagram it
+            # dropped took its numbers with it, while periods a loaded machine skips (_check_real_time)
+            # were never sent, so the share is 80 % however loaded the machine (5 sigma at 300 datagrams).
+            seqs = [m.get_seq() for d in g.datagrams for m in d]
+            share = len(seqs) / (1 + sum((b - a) % 256 for a, b in itertools.pairwise(seqs)))
+            assert len(g.datagrams) >= 300 and 0.68 < share < 0.92, (share, len(g.datagrams))
             assert stats.injected_losses - inj0 > n * rate * 0.8
             st = g.fresh_stats(timeout=5.0)
             assert st.injected_losses > 0
