@@ -13,6 +13,11 @@ pymavlink object in its loop, so what is measured is the plant):
              load, the share of control periods whose frame arrived (a missed period shows as a gap
              in the frames' times), sim time / wall time, and the client's CPU use.
   lockstep   M vehicles (default 21) at 500 Hz control: steps/s and real-time factor.
+  lockstep_one_socket[_batched]
+             the same from ONE client socket for all M vehicles, as a one-socket station: the plant
+             then batches the frames of the vehicles sharing that address into one datagram; the
+             commands go one datagram per vehicle to its own port, or (batched) all in one datagram
+             to vehicle 1's port, routed by target_system. Also frame datagrams received per step.
 Targets (issue 7): real time held with 101 vehicles on well under one core; lockstep 21 >= 2x.
 """
 
@@ -278,6 +283,93 @@ def bench_lockstep(n: int, seconds: float, control_period: float, extra: list[st
         plant.stop()
 
 
+def frame_times(data: bytes) -> list[tuple[int, int]]:
+    """(sysid, time_usec) of every SKEIN_GROUND_TRUTH in a datagram (unsigned MAVLink 2, as sent)."""
+    out = []
+    i, n = 0, len(data)
+    while i + 12 <= n and data[i] == 0xFD:
+        end = i + 12 + data[i + 1] + (13 if data[i + 2] & 1 else 0)
+        if data[i + 7:i + 10] == _GT_ID:
+            out.append((data[i + 5], struct.unpack_from("<Q", data[i + 10:end].ljust(8, b"\x00"))[0]))
+        i = end
+    return out
+
+
+def bench_lockstep_shared(n: int, seconds: float, control_period: float, extra: list[str],
+                          batched: bool) -> dict[str, float]:
+    """Lockstep from ONE client socket for all vehicles (what a one-socket station does): frames from
+    any vehicle's socket, parsed per frame; every period's commands in one datagram to vehicle 1's
+    port (batched: routed by target_system), or one datagram per vehicle to its own port."""
+    plant = Plant(n, lockstep=True, control_period=control_period, extra=extra)
+    fleet = Fleet(plant.addrs)
+    sock = fleet.socks[0]
+    try:
+        arm = [mavlink.MAVLink_command_long_message(i + 1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0,
+                                                    0, 0).pack(fleet.mav) for i in range(n)]
+        if batched:
+            sock.sendto(b"".join(arm), plant.addrs[0])
+        else:
+            for a, addr in zip(arm, plant.addrs, strict=True):
+                sock.sendto(a, addr)
+        addrs = plant.addrs
+        steps = datagrams = 0
+        t_start = time.monotonic()
+        t_measure = t_start + 1.0
+        t_end = t_measure + seconds
+        measuring = False
+        t0 = cpu0 = ccpu0 = 0.0
+        have = [-1] * n
+        answered = -1
+        ready = 0
+        poll = select.epoll()
+        poll.register(sock.fileno(), select.EPOLLIN)
+        while True:
+            now = time.monotonic()
+            if not measuring and now >= t_measure:
+                measuring, steps, datagrams, t0 = True, 0, 0, now
+                cpu0, ccpu0 = cpu_seconds(plant.proc.pid), time.process_time()
+            if now >= t_end:
+                break
+            if not poll.poll(0.05):
+                continue
+            while True:
+                try:
+                    data = sock.recv(65535)
+                except BlockingIOError:
+                    break
+                got = frame_times(data)
+                if got:
+                    datagrams += 1
+                for sysid, t in got:
+                    i = sysid - 1
+                    if t > have[i]:
+                        have[i] = t
+                        ready += 1
+                if ready < n:
+                    continue
+                t = have[0]
+                if t == answered or any(h != t for h in have):
+                    ready = sum(h > answered for h in have)
+                    continue
+                answered, ready = t, 0
+                cmds = [fleet.command(i, t) for i in range(n)]
+                if batched:
+                    sock.sendto(b"".join(cmds), addrs[0])
+                else:
+                    for c, addr in zip(cmds, addrs, strict=True):
+                        sock.sendto(c, addr)
+                steps += 1
+        wall = time.monotonic() - t0
+        poll.close()
+        return {"vehicles": n, "control_hz": 1.0 / control_period, "steps_per_s": steps / wall,
+                "rtf": steps * control_period / wall, "frame_datagrams_per_step": datagrams / max(steps, 1),
+                "plant_cpu": (cpu_seconds(plant.proc.pid) - cpu0) / wall,
+                "client_cpu": (time.process_time() - ccpu0) / wall}
+    finally:
+        fleet.close()
+        plant.stop()
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--json", action="store_true")
@@ -286,6 +378,8 @@ def main() -> None:
     ap.add_argument("--control-period", type=float, default=0.01)
     ap.add_argument("--lockstep-vehicles", type=int, default=21, help="0: skip the lockstep case")
     ap.add_argument("--lockstep-period", type=float, default=0.002)
+    ap.add_argument("--cases", nargs="*", default=["lockstep_one_socket", "lockstep_one_socket_batched"],
+                    help="one-socket lockstep cases (besides realtime and lockstep)")
     ap.add_argument("--plant-args", default="", help="extra sitl-plant arguments, space-separated")
     ap.add_argument("--profile", metavar="PATH", help="run the plant under cProfile, stats to PATH")
     args = ap.parse_args()
@@ -297,6 +391,10 @@ def main() -> None:
         res["realtime"] = bench_realtime(args.vehicles, args.seconds, args.control_period, extra)
     if args.lockstep_vehicles > 0:
         res["lockstep"] = bench_lockstep(args.lockstep_vehicles, args.seconds, args.lockstep_period, extra)
+        for name, batched in (("lockstep_one_socket", False), ("lockstep_one_socket_batched", True)):
+            if name in args.cases:
+                res[name] = bench_lockstep_shared(args.lockstep_vehicles, args.seconds, args.lockstep_period, extra,
+                                                  batched)
     if args.json:
         print(json.dumps(res, indent=2))
         return

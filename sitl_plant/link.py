@@ -640,6 +640,13 @@ class VehicleEndpoint:
         self.has_command = False
         self.last_frame_wall = -math.inf
         self._last_dup_resend = -math.inf
+        self.router: dict[int, VehicleEndpoint] | None = None
+        """Unsigned vehicles of the process by system id (`Server`, when this link is unsigned): a
+        message received here and targeted at one of them is handled by it (`route`)."""
+        self._routed: list[VehicleEndpoint] = []
+        """Vehicles that handled messages received here since the last `finish_poll`."""
+        self._routed_in = False
+        self._routed_peer = False
         self._handlers: dict[int, Callable[[Message, float], None]] = {
             mavlink.MAVLINK_MSG_ID_HEARTBEAT: lambda m, now: None,
             mavlink.MAVLINK_MSG_ID_THRUST_TORQUE_TARGET: self._on_wrench,
@@ -678,12 +685,17 @@ class VehicleEndpoint:
         """Handle one received datagram; True if its sender is the new reply address. `fast`: its
         messages already decoded by `decode_commands` (unsigned link, nothing but good commands)."""
         link = self.link
+        router = self.router
         if fast is not None:
             new_peer = addr != link.peer
             if new_peer:
                 link.peer = addr
-            for c in fast:
-                self.handle_fast(c, now)
+            if router is None:
+                for c in fast:
+                    self.handle_fast(c, now)
+            else:
+                for c in fast:
+                    router.get(c.target_system, self).routed(self, addr).handle_fast(c, now)
             return new_peer
         msgs, refused = link.decode(data)
         for verdict, m in refused:
@@ -694,9 +706,28 @@ class VehicleEndpoint:
         new_peer = addr != link.peer and any(not isinstance(m, mavlink.MAVLink_unknown) for m in msgs)
         if new_peer:
             link.peer = addr
-        for m in msgs:
-            self.handle(m, now)
+        if router is None:
+            for m in msgs:
+                self.handle(m, now)
+        else:
+            for m in msgs:
+                target = getattr(m, "target_system", 0)
+                (self if target == self.sysid else router.get(target, self).routed(self, addr)).handle(m, now)
         return new_peer
+
+    def routed(self, via: VehicleEndpoint, addr: Address) -> VehicleEndpoint:
+        """This vehicle is about to handle a message that arrived on `via`'s port from `addr`: it learns
+        `addr` as its reply address, as a datagram on its own port would teach it, and `via`'s
+        `finish_poll` finishes this vehicle's too. Returns self."""
+        if via is self:
+            return self
+        if self.link.peer != addr:
+            self.link.peer = addr
+            self._routed_peer = True
+        if not self._routed_in:
+            self._routed_in = True
+            via._routed.append(self)
+        return self
 
     def finish_poll(self, now: float, new_peer: bool) -> None:
         """After a poll's datagrams: refusal report, a frame for a new ground station, events."""
@@ -707,6 +738,11 @@ class VehicleEndpoint:
         if new_peer and self.lockstep and self._frames is not None and not self.has_command:
             self.resend_frame(now)  # a new ground station should not wait for the keep-alive
         self.flush_events(now)
+        if self._routed:
+            routed, self._routed = self._routed, []
+            for ep in routed:
+                learnt, ep._routed_peer, ep._routed_in = ep._routed_peer, False, False
+                ep.finish_poll(now, learnt)
 
     def handle(self, msg: Message, now: float) -> None:
         if isinstance(msg, mavlink.MAVLink_bad_data):  # not produced by Link, but cheap to be sure

@@ -37,6 +37,18 @@ Lockstep handshake
 Two lockstep runs with the same configuration, seed and commands produce bit-identical frames, also
 through the loss option (`loss_rate`): a lost frame or command costs one keep-alive (step 5), and a
 repeated command is a duplicate (step 4). With signing on, only a correctly signed command counts.
+
+One station socket for many vehicles (both modes; unsigned links only): the frames of the vehicles
+whose destinations (reply address, and `out` if any) are the same go out as ONE datagram, in vehicle
+order, from the first of those vehicles' socket (its loss injector: a lost datagram loses all of
+them; split only past 60,000 bytes); each frame keeps its vehicle's system id and own sequence
+numbers, and its bytes. Keep-alive and new-peer re-sends stay per vehicle, from its own socket. A
+datagram received on any unsigned vehicle's port may carry messages for the others: a message whose
+target_system is another unsigned vehicle of the process is handled by that vehicle as if it had
+arrived on its own port (same checks, counters, lockstep gate; it learns the sender as its reply
+address and answers from its own socket). No target, target 0, or a system id not among them (a
+signed vehicle's included): handled and counted by the receiving vehicle, as before. Signed vehicles
+neither batch nor route: each takes only what arrives on its own port.
 """
 
 from __future__ import annotations
@@ -54,6 +66,7 @@ from mavlink_dialect import fastcodec, mavlink
 from sitl_plant.autopilot import SEV_WARNING, Fleet
 from sitl_plant.config import PlantConfig
 from sitl_plant.link import (
+    Address,
     FastCommand,
     PayloadFrames,
     VehicleEndpoint,
@@ -85,6 +98,12 @@ below, per vehicle (measured: equal at 3, 2x cheaper at 10, 3x at 100)."""
 _BATCH_MIN = 4
 """From this many datagrams on unsigned links, a batch's commands are decoded together
 (`link.decode_commands`, one compiled scan); fewer are cheaper through pymavlink one by one."""
+_BATCH_MIN_BYTES = 150
+"""The same from this many bytes (about 4 THRUST_TORQUE_TARGETs): one datagram holding the commands
+of many vehicles (routing) is worth the compiled scan too."""
+_MAX_DATAGRAM_BYTES = 60000
+"""A batched telemetry datagram stays below this (UDP's limit is 65507): past ~300 vehicles sharing
+one destination, their frames are split over several datagrams."""
 
 
 class Server:
@@ -110,6 +129,17 @@ class Server:
                 self.close()
                 raise OSError(exc.errno, f"vehicle sysid {v.sysid}: cannot bind udp {v.host}:{v.port}: "
                                          f"{exc.strerror or exc}") from None
+        # Command routing: a message received on an unsigned vehicle's port and targeted at another
+        # unsigned vehicle of the process is that vehicle's (`VehicleEndpoint.route`). Signed links
+        # keep their own port: no message reaches one, nor leaves one, by another vehicle's key.
+        router = {ep.sysid: ep for ep in self.endpoints if ep.link.signing is None}
+        self._routing = len(router) > 1
+        self._index_of = np.full(256, -1, np.int64)
+        """System id -> index of an unsigned vehicle (-1: none), for the owner of a routed wrench."""
+        if self._routing:
+            for ep in router.values():
+                ep.router = router
+                self._index_of[ep.sysid] = ep.ap.i
         self._seq = np.zeros(len(self.endpoints), np.uint8)
         self._sysids = np.array([ep.sysid for ep in self.endpoints], np.uint8)
         self._compids = np.array([ep.compid for ep in self.endpoints], np.uint8)
@@ -200,15 +230,24 @@ class Server:
 
     def _send_frames(self, now: float) -> None:
         """Every vehicle's frame: packed for all unsigned links in one call (fastcodec, the links'
-        own sequence numbers), signed links each through `Link.pack` with signing."""
+        own sequence numbers), signed links each through `Link.pack` with signing. The frames of
+        unsigned links with the same destinations go out as one datagram (`_send_batched`)."""
         eps = self.endpoints
         if len(eps) < _FLEET_PACK_MIN:
             t_us, payloads = frame_payloads(self.plant)
             small = PayloadFrames(t_us, payloads)
+            groups: dict[tuple[Address, ...], list[tuple[VehicleEndpoint, bytes]]] = {}
             for i, ep in enumerate(eps):
-                ep.send_frame(small, i, now)
-                if ep.ap.events:
-                    ep.flush_events(now)
+                link = ep.link
+                if link.signing is not None or not self._routing:
+                    ep.send_frame(small, i, now)
+                else:
+                    ep.new_frame(small, i, now)
+                    dest = link.destinations()
+                    if dest:  # else nothing is sent, no seq is used
+                        groups.setdefault(tuple(dest), []).append((ep, b"".join([link.pack(*p) for p in payloads[i]])))
+            self._send_batched(groups)
+            self._flush_events(now)
             return
         frames = fleet_frames(self.plant)
         seq = self._seq
@@ -218,6 +257,7 @@ class Server:
         view = memoryview(buf)
         bounds = offsets.tolist()
         after = seq.tolist()
+        groups = {}
         for i, ep in enumerate(eps):
             ep.new_frame(frames, i, now)
             link = ep.link
@@ -225,9 +265,34 @@ class Server:
                 link.send_payloads(ep.frame)
             elif link.peer is not None or link.out is not None:  # else nothing is sent, no seq is used
                 link.tx.seq = after[i]
-                link.send_packed(view[bounds[i]:bounds[i + 1]])
+                groups.setdefault(tuple(link.destinations()), []).append((ep, view[bounds[i]:bounds[i + 1]]))
+        self._send_batched(groups)
+        self._flush_events(now)
+
+    def _flush_events(self, now: float) -> None:
+        """Each vehicle's events (STATUSTEXT), after its frame."""
+        for ep in self.endpoints:
             if ep.ap.events:
                 ep.flush_events(now)
+
+    @staticmethod
+    def _send_batched(groups: dict[tuple[Address, ...], list[tuple[VehicleEndpoint, bytes | memoryview]]]) -> None:
+        """Per destination set, the frames of its vehicles (vehicle order) as one datagram, from the
+        first vehicle's socket (its loss injector: a lost datagram loses the batch), split only where
+        it would pass `_MAX_DATAGRAM_BYTES`."""
+        for dest, members in groups.items():
+            if len(members) == 1:
+                ep, frame = members[0]
+                ep.link._sendto(frame, list(dest))
+                continue
+            start, parts, size = members[0][0], [], 0
+            for ep, frame in members:
+                if size + len(frame) > _MAX_DATAGRAM_BYTES and parts:
+                    start.link._sendto(b"".join(parts), list(dest))
+                    start, parts, size = ep, [], 0
+                parts.append(frame)
+                size += len(frame)
+            start.link._sendto(b"".join(parts), list(dest))
 
     def _poll(self, timeout: float) -> None:
         ready = self._selector.select(max(timeout, 0.0))
@@ -240,6 +305,7 @@ class Server:
         batch: list[tuple[VehicleEndpoint, list[tuple[tuple[str, int], bytes]]]] = []
         flooded = []
         unsigned: list[bytes] = []
+        size = 0
         for ep in eps:
             got = ep.link.read(_BATCH_DATAGRAMS)
             if got:
@@ -247,11 +313,13 @@ class Server:
                 if len(got) == _BATCH_DATAGRAMS:
                     flooded.append(ep)
                 if ep.link.signing is None:
-                    unsigned.extend(data for _, data in got)
+                    for _, data in got:
+                        unsigned.append(data)
+                        size += len(data)
         if not batch:
             return
         fast = None
-        if len(unsigned) >= _BATCH_MIN:
+        if len(unsigned) >= _BATCH_MIN or size >= _BATCH_MIN_BYTES:
             try:
                 fast = self._decode(batch, unsigned)
             except Exception:  # a codec bug must not stop the plant: the slow path decodes everything
@@ -275,11 +343,17 @@ class Server:
 
     def _decode(self, batch: list[tuple[VehicleEndpoint, list[tuple[tuple[str, int], bytes]]]],
                 unsigned: list[bytes]) -> list[list[FastCommand] | None]:
-        """`decode_commands` of the unsigned links' datagrams, the wrenches mixed for all at once."""
+        """`decode_commands` of the unsigned links' datagrams, the wrenches mixed for all at once (for
+        the vehicle each is routed to: its target when that is an unsigned vehicle of the process, else
+        the receiving vehicle)."""
         cmds = decode_commands(unsigned)
         if cmds.wrenches:
             owner = np.array([ep.ap.i for ep, got in batch if ep.link.signing is None for _ in got], np.int64)
-            for c, pre in zip(cmds.wrenches, self.fleet.premix(owner[cmds.datagram], cmds.thrust, cmds.torque_flu),
+            owner = owner[cmds.datagram]
+            if self._routing:
+                routed = self._index_of[np.array([c.target_system for c in cmds.wrenches], np.int64)]
+                owner = np.where(routed >= 0, routed, owner)
+            for c, pre in zip(cmds.wrenches, self.fleet.premix(owner, cmds.thrust, cmds.torque_flu),
                               strict=True):
                 c.premixed = pre
         return cmds.per_datagram
@@ -350,9 +424,11 @@ class Server:
         end = now + self.cfg.lockstep_spin_s
         eps = self.endpoints
         select = self._selector.select
+        routing = self._routing
         while True:
-            # One epoll call finds what has arrived (not a failing recvfrom per waiting vehicle).
-            ready = [key.data for key, _ in select(0) if not key.data.has_command]
+            # One epoll call finds what has arrived (not a failing recvfrom per waiting vehicle). With
+            # routing, any port may carry a waiting vehicle's command.
+            ready = [key.data for key, _ in select(0) if routing or not key.data.has_command]
             if ready:
                 self._receive(ready, now)
             if self._reset_request[0] or all(ep.has_command for ep in eps):

@@ -11,8 +11,10 @@ states, events and counters, bit for bit.
 
 from __future__ import annotations
 
+import itertools
 import math
 import random
+import select
 import socket
 import struct
 import time
@@ -442,3 +444,163 @@ def test_vfr_hud_default_depends_on_the_vehicle_count() -> None:
     table = {"vehicle": [{"sysid": i + 1, "port": 0} for i in range(11)]}
     assert config_from_dict(table).hud_period == 1.0
     assert config_from_dict({**table, "hud_period_s": 0.0}).hud_period == 0.0
+
+
+# --- one station socket for the whole process: batched frames, routed commands --------------------------
+
+
+def _shared_session(n: int, steps: int, batched: bool) -> dict[str, Any]:
+    """A lockstep session of n vehicles flown from ONE client socket that sends every period's commands
+    in one datagram to vehicle 1's port (batched), or from one socket per vehicle each sending to its
+    own port (not batched). Every frame's payloads per vehicle, the datagrams that carried frames
+    (source, [(sysid, seq, type)]), every message's (sysid, seq) in arrival order, the counters."""
+    vehicles = tuple(VehicleConfig(sysid=i + 1, port=0, params=P.varied(1.0 + 0.01 * i, 1.0),
+                                   initial=InitialState((float(i), 0.0, 0.0), 0.2 * i),
+                                   wind=WindParams(speed_mps=1.0 + i) if i % 2 else WindParams(0.0, noise_mps=0.0))
+                     for i in range(n))
+    out: dict[str, Any] = {"frames": [[] for _ in range(n)], "carriers": [], "seqs": [],
+                           "stats": [{} for _ in range(n)]}
+    frames: list[list[tuple[int, bytes]]] = out["frames"]
+    with _running(PlantConfig(vehicles=vehicles, lockstep=True, seed=3)) as srv:
+        addrs = [ep.address for ep in srv.endpoints]
+        socks = []
+        for _ in range(1 if batched else n):
+            s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            s.bind(("127.0.0.1", 0))
+            socks.append(s)
+        mav = mavlink.MAVLink(None, 255, 190)
+        rx = [mavlink.MAVLink(None, 255, 190) for _ in socks]
+
+        def send(msgs: list[tuple[int, Any]]) -> None:
+            """(vehicle, message) pairs: one datagram to vehicle 1 (batched), else one each to its own."""
+            packed = []
+            for i, m in msgs:
+                packed.append((i, m.pack(mav)))
+                mav.seq = (mav.seq + 1) & 0xFF
+            if batched:
+                socks[0].sendto(b"".join(b for _, b in packed), addrs[0])
+            else:
+                for i, b in packed:
+                    socks[i].sendto(b, addrs[i])
+
+        def read(k: int) -> None:
+            data, src = socks[k].recvfrom(65535)
+            msgs = [m for m in rx[k].parse_buffer(data) or [] if m.get_type() != "BAD_DATA"]
+            if batched:
+                out["seqs"].extend((m.get_srcSystem(), m.get_seq()) for m in msgs)
+            if any(m.get_type() == "SKEIN_GROUND_TRUTH" for m in msgs):
+                out["carriers"].append((src, [(m.get_srcSystem(), m.get_seq(), m.get_type()) for m in msgs]))
+            by_sys: dict[int, list[Any]] = {}
+            for m in msgs:
+                by_sys.setdefault(m.get_srcSystem(), []).append(m)
+                if m.get_type() == "SKEIN_LINK_STATS":
+                    out["stats"][m.get_srcSystem() - 1] = {f: getattr(m, f) for f in m.fieldnames[1:]}
+            for sysid, ms in by_sys.items():
+                gt = ms[-1]
+                if gt.get_type() == "SKEIN_GROUND_TRUTH":
+                    fr = frames[sysid - 1]
+                    if not fr or fr[-1][0] != gt.time_usec:  # not a keep-alive repeat
+                        fr.append((gt.time_usec, b"".join(bytes(m.get_payload()) for m in ms[-3:])))
+
+        def drain(timeout: float) -> None:
+            for s in select.select(socks, [], [], timeout)[0]:
+                read(socks.index(s))
+
+        def wait_frames(t_us: int) -> None:
+            end = time.monotonic() + 5.0
+            while not all(fr and fr[-1][0] == t_us for fr in frames):
+                assert time.monotonic() < end, f"no frame {t_us} us"
+                drain(0.5)
+
+        try:
+            send([(i, mavlink.MAVLink_command_long_message(i + 1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0)) for i in range(n)])
+            wait_frames(0)
+            for k in range(steps):
+                t_us = 2000 * k
+                if k:
+                    wait_frames(t_us)
+                cmds: list[tuple[int, Any]] = []
+                for i in range(n):
+                    if i % 3 == 1:
+                        cmds.append((i, mavlink.MAVLink_set_attitude_target_message(
+                            t_us // 1000, i + 1, 1, 0b111, [1.0, 0.02, -0.01, 0.1], 0, 0, 0, 0.7)))
+                    else:
+                        ttt = mavlink.MAVLink_thrust_torque_target_message
+                        if k % 10 == 3:  # a stale one first, and (vehicle 1) one for a system not in the process
+                            cmds.append((i, ttt(t_us + 1, i + 1, 1, W, [0] * 3)))
+                            if i == 0:
+                                cmds.append((i, ttt(t_us, 99, 1, W, [0] * 3)))
+                        cmds.append((i, mavlink.MAVLink_thrust_torque_target_message(
+                            t_us, i + 1, 1, (1.3 if k < steps // 2 else 0.9) * W, [0.01 * i, -0.002, 0.0])))
+                send(cmds)
+            wait_frames(2000 * steps)
+            send([(i, mavlink.MAVLink_command_long_message(i + 1, 1, mavlink.MAV_CMD_REQUEST_MESSAGE, 0,
+                                                           mavlink.MAVLINK_MSG_ID_SKEIN_LINK_STATS, 0, 0, 0, 0, 0, 0))
+                  for i in range(n)])
+            out["stats"] = [{} for _ in range(n)]
+            end = time.monotonic() + 5.0
+            while not all(out["stats"]) and time.monotonic() < end:
+                drain(0.5)
+            out["address"] = addrs[0]
+        finally:
+            for s in socks:
+                s.close()
+    return out
+
+
+@pytest.mark.parametrize("path", ["fleet", "per-vehicle"])
+def test_one_station_socket_gets_one_datagram_per_period_and_routes_commands(
+        path: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    n, steps = 3, 60
+    if path == "per-vehicle":  # per-vehicle frames and pymavlink decoding (the fleet path: fastcodec both ways)
+        monkeypatch.setattr(server_mod, "_FLEET_PACK_MIN", 10**9)
+        monkeypatch.setattr(server_mod, "_BATCH_MIN_BYTES", 10**9)
+    else:
+        monkeypatch.setattr(server_mod, "_BATCH_MIN_BYTES", 1)
+    shared = _shared_session(n, steps, batched=True)
+    alone = _shared_session(n, steps, batched=False)
+    # Each vehicle's frames, bit for bit, and its counters: as if each had its own station socket.
+    assert [len(f) for f in shared["frames"]] == [steps + 1] * n
+    assert shared["frames"] == alone["frames"]
+    assert shared["stats"] == alone["stats"] and all(shared["stats"])
+    for i, s in enumerate(shared["stats"]):
+        assert s["rx_frames"] >= steps + 1 and s["bad_frames"] == 0
+        # The stale commands: refused, counted by their target; the foreign-target ones: by the receiver, as before.
+        assert s["refused_commands"] == (steps // 10 if i % 3 != 1 else 0)
+        assert s["wrong_target"] == (steps // 10 if i == 0 else 0)
+    # One datagram per period, from vehicle 1's socket, all three frames in vehicle order.
+    batches = [(src, msgs) for src, msgs in shared["carriers"] if len(msgs) == 3 * n]
+    assert len(batches) >= steps
+    for src, msgs in batches:
+        assert src == shared["address"]
+        assert [m[0] for m in msgs] == [1, 1, 1, 2, 2, 2, 3, 3, 3]
+        assert [m[2] for m in msgs] == ["ATTITUDE", "LOCAL_POSITION_NED", "SKEIN_GROUND_TRUTH"] * n
+    times = [[t for t, _ in f] for f in shared["frames"]]
+    assert times == [[2000 * k for k in range(steps + 1)]] * n
+    # Sequence numbers stay per vehicle: everything each vehicle sent, batched or not, counts up by one.
+    for sysid in range(1, n + 1):
+        seqs = [q for s, q in shared["seqs"] if s == sysid]
+        assert len(seqs) > 3 * steps
+        assert all((b - a) % 256 == 1 for a, b in itertools.pairwise(seqs)), sysid
+    # Not batched: one datagram per vehicle per period, as before.
+    assert all(len(msgs) == 3 for _, msgs in alone["carriers"])
+
+
+def test_routing_skips_signed_vehicles() -> None:
+    key = bytes(range(32))
+    vehicles = (VehicleConfig(sysid=1, port=0), VehicleConfig(sysid=2, port=0),
+                VehicleConfig(sysid=3, port=0, signing_key=key))
+    srv = Server(PlantConfig(vehicles=vehicles, lockstep=True))
+    try:
+        eps = srv.endpoints
+        assert eps[0].router is eps[1].router is not None and set(eps[0].router) == {1, 2}
+        assert eps[2].router is None
+        mav = mavlink.MAVLink(None, 255, 190)
+        arm = [mavlink.MAVLink_command_long_message(t, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0).pack(mav) for t in (2, 3)]
+        eps[0].datagram(("127.0.0.1", 9), b"".join(arm), 0.0)
+        eps[0].finish_poll(0.0, True)
+        assert eps[1].ap.armed and eps[1].link.peer == ("127.0.0.1", 9) and eps[1].stats.rx_frames == 1
+        assert not eps[2].ap.armed and eps[2].link.peer is None and eps[2].stats.rx_frames == 0
+        assert eps[0].stats.rx_frames == 1 and eps[0].stats.wrong_target == 1  # the signed one's: as today
+    finally:
+        srv.close()
