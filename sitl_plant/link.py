@@ -642,7 +642,7 @@ class VehicleEndpoint:
         self._last_dup_resend = -math.inf
         self.router: dict[int, VehicleEndpoint] | None = None
         """Unsigned vehicles of the process by system id (`Server`, when this link is unsigned): a
-        message received here and targeted at one of them is handled by it (`route`)."""
+        message received here and targeted at one of them is handled by it (`routed`)."""
         self._routed: list[VehicleEndpoint] = []
         """Vehicles that handled messages received here since the last `finish_poll`."""
         self._routed_in = False

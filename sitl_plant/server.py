@@ -130,7 +130,7 @@ class Server:
                 raise OSError(exc.errno, f"vehicle sysid {v.sysid}: cannot bind udp {v.host}:{v.port}: "
                                          f"{exc.strerror or exc}") from None
         # Command routing: a message received on an unsigned vehicle's port and targeted at another
-        # unsigned vehicle of the process is that vehicle's (`VehicleEndpoint.route`). Signed links
+        # unsigned vehicle of the process is that vehicle's (`VehicleEndpoint.routed`). Signed links
         # keep their own port: no message reaches one, nor leaves one, by another vehicle's key.
         router = {ep.sysid: ep for ep in self.endpoints if ep.link.signing is None}
         self._routing = len(router) > 1
