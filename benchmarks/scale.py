@@ -59,6 +59,8 @@ def at_rate(s: Scenario, control_hz: float) -> Scenario:
 
 def swarm(n_vehicles: int, control_hz: float = 500.0) -> Scenario:
     base = at_rate(load_scenario("swarm21"), control_hz)
+    if n_vehicles == 1:  # the leader alone
+        return replace(base, name="swarm21-leader", vehicles=(base.vehicles[base.leader_index],))
     return base if n_vehicles == 21 and control_hz == 500.0 else base.with_followers(n_vehicles - 1, "grid", 1.0)
 
 
@@ -109,6 +111,7 @@ def targets() -> dict:
 
 def scaling_rows(counts: tuple[int, ...]) -> list[dict]:
     rows = []
+    simulate(swarm(2), duration_s=0.2)  # load the compiled kernels before anything is timed
     for n in counts:
         s = swarm(n)
         sim_s = 1.0
