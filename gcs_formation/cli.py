@@ -147,6 +147,11 @@ def cmd_fly(args: argparse.Namespace) -> int:
         station.connect(args.connect_timeout)
         station.configure()
         station.wait_for_leader()
+        if "leader_pub" in shard:  # shard 0 of several: a state put before a shard listens never reaches it
+            from gcs_formation.station import REMOTE_START_S
+
+            station.state = "waiting for the shards"
+            shard["leader_pub"].wait_for_shards(args.shards - 1, REMOTE_START_S)
         station.arm(True)
         log("armed: flying " + ("in lockstep" if args.lockstep else "in real time"))
         wall0 = time.perf_counter()
@@ -170,7 +175,8 @@ def _open_shard(args: argparse.Namespace, scenario: Scenario, stack: contextlib.
 
     session = open_session(config_from_args(args))
     stack.callback(session.close)
-    feed = LeaderFeed(session, args.run_id, report=lambda s: print(f"gcs-formation: {s}", file=sys.stderr))
+    feed = LeaderFeed(session, args.run_id, report=lambda s: print(f"gcs-formation: {s}", file=sys.stderr),
+                      shard=args.shard)
     stack.callback(feed.close)
     return {"leader_feed": feed}
 

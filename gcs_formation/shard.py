@@ -27,7 +27,7 @@ import numpy as np
 import zenoh
 
 from gcs_formation.scenario import Scenario, ScenarioError
-from sitl_plant.zenoh_common import Keys, PayloadError, Reporter, check_keys, decode, encode, integer, number
+from sitl_plant.zenoh_common import BusError, Keys, PayloadError, Reporter, check_keys, decode, encode, integer, number
 
 LEADER_STATE = "leader_state"
 """Schema `skein.leader_state`: {k, t_s, meas: 12 numbers (pos_enu, vel_enu, euler ENU, omega FLU)}."""
@@ -35,6 +35,11 @@ LEADER_STATE = "leader_state"
 
 def leader_state_key(keys: Keys) -> str:
     return f"{keys.prefix}/leader/state"
+
+
+def shard_token_key(keys: Keys, shard: int | None = None) -> str:
+    """The liveliness token of shard `shard` > 0 listening for the leader's state (all of them: None)."""
+    return f"{keys.prefix}/leader/shards/{'*' if shard is None else int(shard)}"
 
 
 def shard_scenario(scenario: Scenario, index: int, count: int) -> Scenario:
@@ -81,6 +86,7 @@ class LeaderPublisher:
     """Shard 0's end: `put` every control period."""
 
     def __init__(self, session: zenoh.Session, run_id: str) -> None:
+        self._session, self._keys = session, Keys(run_id)
         # Never dropped under load (Zenoh's default for puts): a lockstep shard waits for every period.
         self._pub = session.declare_publisher(leader_state_key(Keys(run_id)),
                                               congestion_control=zenoh.CongestionControl.BLOCK,
@@ -89,6 +95,22 @@ class LeaderPublisher:
 
     def put(self, k: int, t_s: float, meas: np.ndarray) -> None:
         self._pub.put(encode_leader_state(LeaderState(k, t_s, meas)))
+
+    def wait_for_shards(self, count: int, timeout_s: float, poll_s: float = 0.05) -> None:
+        """Return once `count` other shards listen (each one's `LeaderFeed` token, declared after its
+        subscriber); BusError after timeout_s. Before that, a state put would never reach a shard still
+        starting, and a lockstep shard would wait for that period for ever. Call it before flying."""
+        deadline = time.monotonic() + timeout_s
+        key = shard_token_key(self._keys)
+        while True:
+            replies = self._session.liveliness().get(key, timeout=max(min(1.0, deadline - time.monotonic()), 0.01))
+            seen = {str(r.ok.key_expr) for r in replies if r.ok is not None}
+            if len(seen) >= count:
+                return
+            if time.monotonic() >= deadline:
+                raise BusError(f"waiting for the other ground-station shards: {len(seen)} of {count} listening "
+                               f"for the leader's state within {timeout_s:g} s")
+            time.sleep(poll_s)
 
     def close(self) -> None:
         self._pub.undeclare()
@@ -99,7 +121,7 @@ class LeaderFeed:
     Bad payloads are refused with a rate-limited report and never replace a good state."""
 
     def __init__(self, session: zenoh.Session, run_id: str, report: Callable[[str], None] | None = None,
-                 keep: int = 1 << 20) -> None:
+                 keep: int = 1 << 20, shard: int | None = None) -> None:
         self._lock = threading.Condition()
         self._by_k: dict[int, LeaderState] = {}
         self._drained = -1
@@ -113,6 +135,9 @@ class LeaderFeed:
         self._wake_w.setblocking(False)
         self.wake.setblocking(False)
         self._sub = session.declare_subscriber(leader_state_key(Keys(run_id)), self._on_sample)
+        token = None if shard is None else shard_token_key(Keys(run_id), shard)
+        self._token = None if token is None else session.liveliness().declare_token(token)
+        """Shard `shard` listens (after its subscriber: shard 0 flies once it sees every shard's token)."""
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
         try:
@@ -159,6 +184,8 @@ class LeaderFeed:
             return self._by_k[k]
 
     def close(self) -> None:
+        if self._token is not None:
+            self._token.undeclare()
         self._sub.undeclare()
         self._wake_w.close()
         self.wake.close()
@@ -189,9 +216,10 @@ class RemoteLeaderLink:
         self.statustext: list[tuple[int, str]] = []
         self.params: dict[str, float] = {}
         self.acks: dict[int, int] = {}
-        self.keep = 64
-        """Frames kept: the newest few in real time; in lockstep (set by the station) every one not yet
-        flown, since shard 0 may run ahead of this shard."""
+        self.keep = 1 << 20
+        """Frames kept: every one not yet flown in lockstep, since shard 0 may run ahead of this shard;
+        the newest few in real time (both set by the station's flight). Every one until then: shard 0
+        flies while this shard still arms, and its first frames are the ones a lockstep flight needs."""
 
     def poll(self) -> None:
         states = self.feed.drain()

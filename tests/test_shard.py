@@ -19,11 +19,12 @@ from gcs_formation.shard import (
     LeaderFeed,
     LeaderPublisher,
     LeaderState,
+    RemoteLeaderLink,
     encode_leader_state,
     parse_leader_state,
     shard_scenario,
 )
-from sitl_plant.zenoh_common import PayloadError, zenoh_config
+from sitl_plant.zenoh_common import BusError, PayloadError, zenoh_config
 
 
 def test_shards_partition_the_followers_and_all_keep_the_leader() -> None:
@@ -104,6 +105,45 @@ def test_the_feed_gets_every_period_and_refuses_garbage(sessions: tuple[zenoh.Se
         raw.undeclare()
         pub.close()
         feed.close()
+
+
+def test_shard_0_flies_only_once_every_shard_listens(sessions: tuple[zenoh.Session, zenoh.Session]) -> None:
+    """A leader state put before a shard subscribed never reaches it (no history), and a lockstep shard
+    then waits for that period until it gives up: shard 0 waits for every shard's token first."""
+    a, b = sessions
+    run = f"shardwait{os.getpid()}"
+    pub = LeaderPublisher(a, run)
+    try:
+        with pytest.raises(BusError, match="0 of 1 listening"):
+            pub.wait_for_shards(1, 0.3)
+        feed = LeaderFeed(b, run, shard=1)
+        try:
+            pub.wait_for_shards(1, 10.0)
+            pub.put(0, 0.0, np.zeros(12))  # the very first state, put once: it arrives
+            assert feed.wait_for(0, 5.0) is not None
+            with pytest.raises(BusError, match="1 of 2 listening"):
+                pub.wait_for_shards(2, 0.3)
+        finally:
+            feed.close()
+    finally:
+        pub.close()
+
+
+class _Feed:
+    def __init__(self, states: list[LeaderState]) -> None:
+        self.states = states
+
+    def drain(self) -> list[LeaderState]:
+        out, self.states = self.states, []
+        return out
+
+
+def test_a_shard_still_arming_keeps_every_leader_frame_shard_0_flew() -> None:
+    """Shard 0 flies while a slow shard still connects and arms (each shard has its own plants): the
+    first frames must still be there when that shard's lockstep flight starts, at t = 0."""
+    link = RemoteLeaderLink(1, _Feed([LeaderState(k, k * 0.002, np.full(12, float(k))) for k in range(500)]))
+    link.poll()
+    assert len(link.frames) == 500 and link.frames[0].meas[0] == 0.0 and link.frame.time_usec == 998_000
 
 
 def _run(*args: str) -> dict:
