@@ -74,9 +74,8 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     from gcs_formation.simulate import simulate
 
     scenario = _load(args)
-    if args.log:
-        interrupts.install(signal.SIGINT)  # Ctrl-C does not cut a log write short (which would lose its chunk)
-    with _open_log(args, scenario, "simulate") as sink:
+    # Ctrl-C does not cut a log write short (which would lose its chunk).
+    with interrupts.installed(signal.SIGINT), _open_log(args, scenario, "simulate") as sink:
         rec, wall = simulate(scenario, estimation=not args.no_estimation, duration_s=args.duration, sink=sink)
         summary = summarize(rec, scenario.name, wall, scenario.metrics_from_s)
         if sink is not None:
@@ -127,8 +126,8 @@ def cmd_fly(args: argparse.Namespace) -> int:
 
     # SIGTERM (`run` stopping its children) unwinds like Ctrl-C, so the log is closed, not cut; neither
     # cuts a log write short (which would lose its chunk).
-    interrupts.install(signal.SIGINT, signal.SIGTERM)
-    with _open_log(args, scenario, "fly") as sink, contextlib.ExitStack() as stack:
+    with interrupts.installed(signal.SIGINT, signal.SIGTERM), _open_log(args, scenario, "fly") as sink, \
+            contextlib.ExitStack() as stack:
         shard = _open_shard(args, scenario, stack)
         ops = _open_operations(args, scenario, stack) if args.shard == 0 else None
         if args.shards > 1 and args.shard == 0:

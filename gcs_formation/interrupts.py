@@ -9,10 +9,11 @@ still closes properly. `handler` defers the interrupt to the end of the `whole` 
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import signal
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from typing import ParamSpec, TypeVar
 
 P = ParamSpec("P")
@@ -38,11 +39,19 @@ def handler(signum: int, frame: object) -> None:
     raise KeyboardInterrupt
 
 
-def install(*signals: int) -> None:
-    """`handler` for these signals (SIGINT and SIGTERM by default); only the main thread can."""
-    if threading.current_thread() is threading.main_thread():
-        for sig in signals or (signal.SIGINT, signal.SIGTERM):
-            signal.signal(sig, handler)
+@contextlib.contextmanager
+def installed(*signals: int) -> Iterator[None]:
+    """`handler` for these signals (SIGINT and SIGTERM by default) within the block, the previous
+    handlers after it. Only the main thread has signal handlers: elsewhere this does nothing."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    old = {sig: signal.signal(sig, handler) for sig in signals or (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for sig, previous in old.items():
+            signal.signal(sig, previous)
 
 
 def whole(method: Callable[P, R]) -> Callable[P, R]:
