@@ -26,7 +26,9 @@ import argparse
 import contextlib
 import json
 import math
+import subprocess
 import sys
+import tempfile
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -65,15 +67,22 @@ def swarm(n_vehicles: int, control_hz: float = 500.0) -> Scenario:
 
 
 def fly_sitl(s: Scenario, duration_s: float, lockstep: bool, vehicles_per_process: int | None = None):
-    """Plant process(es) + this process's station; returns (record, summary)."""
+    """Plant process(es) + this process's station; returns (record, summary). In lockstep neither
+    side spins (polls without sleeping) while it waits: on a 2-core machine shared with anything
+    else, spinning halves the rate (paper: 1.7x spinning against 3.4x blocking, at a load of 2)."""
     sysids = [v.sysid for v in s.vehicles]
     per = vehicles_per_process or len(sysids)
     extra = ["--control-period", repr(s.control_period_s), "--physics-dt", repr(s.physics_dt_s)]
     with contextlib.ExitStack() as stack:
+        if lockstep:
+            tmp = stack.enter_context(tempfile.TemporaryDirectory(prefix="skein-scale-"))
+            config = Path(tmp) / "plant.toml"
+            config.write_text("lockstep_spin_s = 0.0\n")
+            extra += ["--config", str(config)]
         addresses: dict[int, tuple[str, int]] = {}
         for i in range(0, len(sysids), per):
             addresses.update(stack.enter_context(plant_process(sysids[i:i + per], lockstep=lockstep, extra=extra)))
-        station = Station(s, addresses)
+        station = Station(s, addresses, spin_s=0.0)
         stack.callback(station.close)
         station.connect(120.0)  # a first run after a code change compiles the kernels (numba cache)
         station.configure(30.0)
@@ -103,10 +112,24 @@ def lockstep_rtf(s: Scenario, duration_s: float, vehicles_per_process: int | Non
     return summary["sim_time_s"] / rec.meta["flight_wall_s"]
 
 
+TARGETS = {
+    "realtime": realtime_target,
+    "lockstep_21_rtf": lambda: lockstep_rtf(swarm(21), 6.0),
+    "lockstep_paper_rtf": lambda: lockstep_rtf(load_scenario("paper"), 20.0),
+}
+
+
 def targets() -> dict:
-    return {"realtime": realtime_target(),
-            "lockstep_21_rtf": lockstep_rtf(swarm(21), 6.0),
-            "lockstep_paper_rtf": lockstep_rtf(load_scenario("paper"), 20.0)}
+    """Each target in a fresh process of its own: measured after a 101-vehicle flight in the same
+    process, the lockstep rates came out a third lower (its garbage and memory stay behind)."""
+    out = {}
+    for name in TARGETS:
+        r = subprocess.run([sys.executable, __file__, "--target", name], capture_output=True, text=True,
+                           timeout=240)
+        if r.returncode != 0:
+            raise SystemExit(f"scale.py: target {name} failed: {r.stderr.strip().splitlines()[-1:]}")
+        out[name] = json.loads(r.stdout)
+    return out
 
 
 def scaling_rows(counts: tuple[int, ...]) -> list[dict]:
@@ -153,8 +176,12 @@ def main() -> None:
     ap.add_argument("--table-only", action="store_true")
     ap.add_argument("--counts", default="1,5,10,21,50,101,200")
     ap.add_argument("--plot", default=str(ROOT / "docs" / "figures" / "scale.png"))
+    ap.add_argument("--target", choices=tuple(TARGETS), help=argparse.SUPPRESS)  # one target, for targets()
     args = ap.parse_args()
     t0 = time.monotonic()
+    if args.target:
+        print(json.dumps(TARGETS[args.target]()))
+        return
     if args.realtime_only:
         print(json.dumps(realtime_target(), indent=None if args.json else 2))
         return
