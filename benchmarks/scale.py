@@ -28,7 +28,6 @@ import json
 import math
 import subprocess
 import sys
-import tempfile
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -67,22 +66,18 @@ def swarm(n_vehicles: int, control_hz: float = 500.0) -> Scenario:
 
 
 def fly_sitl(s: Scenario, duration_s: float, lockstep: bool, vehicles_per_process: int | None = None):
-    """Plant process(es) + this process's station; returns (record, summary). In lockstep neither
-    side spins (polls without sleeping) while it waits: on a 2-core machine shared with anything
-    else, spinning halves the rate (paper: 1.7x spinning against 3.4x blocking, at a load of 2)."""
+    """Plant process(es) + this process's station; returns (record, summary). Both sides keep their
+    default lockstep spin (poll without sleeping for 0.5 ms): with a core each that is the fastest
+    (paper, idle machine: 4.5x spinning, 2.6x blocking); with other work on the cores it is the
+    slowest (at a load of 2: 1.7x spinning, 3.4x blocking)."""
     sysids = [v.sysid for v in s.vehicles]
     per = vehicles_per_process or len(sysids)
     extra = ["--control-period", repr(s.control_period_s), "--physics-dt", repr(s.physics_dt_s)]
     with contextlib.ExitStack() as stack:
-        if lockstep:
-            tmp = stack.enter_context(tempfile.TemporaryDirectory(prefix="skein-scale-"))
-            config = Path(tmp) / "plant.toml"
-            config.write_text("lockstep_spin_s = 0.0\n")
-            extra += ["--config", str(config)]
         addresses: dict[int, tuple[str, int]] = {}
         for i in range(0, len(sysids), per):
             addresses.update(stack.enter_context(plant_process(sysids[i:i + per], lockstep=lockstep, extra=extra)))
-        station = Station(s, addresses, spin_s=0.0)
+        station = Station(s, addresses)
         stack.callback(station.close)
         station.connect(120.0)  # a first run after a code change compiles the kernels (numba cache)
         station.configure(30.0)
