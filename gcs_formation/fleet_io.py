@@ -30,6 +30,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numba import njit
 
+from gcs_formation.interrupts import whole
 from mavlink_dialect import fastcodec as fc
 from mavlink_dialect import frames, mavlink
 
@@ -226,6 +227,7 @@ class FleetIO:
 
     # --- receive ----------------------------------------------------------------------------------
 
+    @whole  # a KeyboardInterrupt raised inside a compiled call would come out as a SystemError
     def poll(self, timeout_s: float = 0.0) -> int:
         """Wait up to timeout_s for data on any link, then read and handle what has arrived. Returns
         the number of datagrams read."""
@@ -348,6 +350,7 @@ class FleetIO:
 
     # --- send -------------------------------------------------------------------------------------
 
+    @whole
     def send_wrenches(self, idx: list[int], time_usec: list[int], wrench: np.ndarray) -> None:
         """THRUST_TORQUE_TARGET to links[idx[j]]: time_usec[j], wrench[j] = (thrust N, torque FLU N.m).
         Each link keeps its packed command for `VehicleLink.resend_last` (the lockstep duplicate)."""
