@@ -5,7 +5,9 @@ At a hundred vehicles and 100 Hz the station receives 30,000 messages a second; 
 by one with pymavlink, and converting each frame with numpy calls, takes more than the period
 (profiled: pymavlink decode and per-frame conversion were 90 % of the station's time). Here:
 
-- one `epoll` call finds the links with data; each datagram is read once;
+- one UDP socket serves every unsigned link (each vehicle keeps its own port and system id on the
+  plant), so a plant process can batch its vehicles' frames into one datagram and take their
+  commands in one; one `epoll` call finds what has data; each datagram is read once;
 - all of a poll's datagrams are scanned together (numba); ATTITUDE, LOCAL_POSITION_NED and
   SKEIN_GROUND_TRUTH, sent in one datagram per frame by the plant (the lockstep handshake), are
   decoded as fleet arrays and converted to ENU/FLU in one numpy call per quantity;
@@ -59,6 +61,7 @@ def _float_offsets(layout: fc.MessageLayout, names: tuple[str, ...]) -> np.ndarr
 _RAW = (_float_offsets(LPN, ("x", "y", "z", "vx", "vy", "vz")),
         _float_offsets(ATT, ("roll", "pitch", "yaw", "rollspeed", "pitchspeed", "yawspeed")),
         _float_offsets(GT, ("wind_ned", "accel_ned", "euler_accel")))
+_IDS = np.array([ATT.msgid, LPN.msgid, GT.msgid], dtype=np.int64)
 _GT_TIME = GT.dtype.fields["time_usec"][1]
 _GT_GROUND = GT.dtype.fields["on_ground"][1]
 if GT.dtype.fields["time_usec"][0] != np.dtype("<u8") or GT.dtype.fields["on_ground"][0] != np.dtype("u1"):
@@ -134,24 +137,42 @@ def _telemetry_kernel(buf, start, msgid, sysid, status, signed, datagram, owner,
     return rows[:m], link, t_us, raw, ground, rest[:k], row_link[rest[:k]]
 
 
+def _match_frames(buf: bytes, index: fc.FrameIndex, owner: np.ndarray, src_ok: np.ndarray,
+                  link_of_sysid: np.ndarray, link_sysid: np.ndarray) -> tuple[np.ndarray, ...]:
+    """`_telemetry_kernel` on a scanned buffer (the layouts' offsets filled in)."""
+    return _telemetry_kernel(np.frombuffer(buf, np.uint8), index.start, index.msgid, index.sysid, index.status,
+                             index.signed, index.datagram, owner, src_ok, link_of_sysid, link_sysid, _IDS, *_RAW,
+                             _GT_TIME, _GT_GROUND, int(fc.FrameStatus.UNKNOWN_ID))
+
+
+def telemetry_enu(raw: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Rows of raw NED/FRD frame values (the `_RAW` order) -> meas (pos_enu, vel_enu, euler ENU,
+    omega_flu), true accelerations (ENU, Euler) and wind ENU, each (n, k)."""
+    n = raw.shape[0]
+    meas = np.empty((n, 12))
+    meas[:, 0:3] = frames.ned_to_enu(raw[:, 0:3])
+    meas[:, 3:6] = frames.ned_to_enu(raw[:, 3:6])
+    meas[:, 6:9] = frames.euler_ned_to_enu(raw[:, 6:9])
+    meas[:, 9:12] = frames.body_rates_frd_to_flu(raw[:, 9:12])
+    acc = np.empty((n, 6))
+    acc[:, 0:3] = frames.ned_to_enu(raw[:, 15:18])
+    acc[:, 3:6] = frames.euler_rates_ned_to_enu(raw[:, 18:21])
+    return meas, acc, frames.ned_to_enu(raw[:, 12:15])
+
+
 def warm_up() -> None:
     """Load (the first time: compile) every kernel of the batch path, so no flight pays for it."""
     fc.warm_up()
     parts = [(ATT, ATT.records(1)), (LPN, LPN.records(1)), (GT, GT.records(1))]
     buf, off = fc.pack_frames(parts, np.zeros(1, np.uint8), 1, 1)
     index = fc.scan(buf, None, off)
-    _telemetry_kernel(np.frombuffer(buf, np.uint8), index.start, index.msgid, index.sysid, index.status,
-                      index.signed, index.datagram, np.zeros(1, np.int64), np.ones(1, np.bool_),
-                      np.full(256, -1, np.int64), np.ones(1, np.int64),
-                      np.array([ATT.msgid, LPN.msgid, GT.msgid], dtype=np.int64), *_RAW, _GT_TIME, _GT_GROUND,
-                      int(fc.FrameStatus.UNKNOWN_ID))
+    _match_frames(buf, index, np.zeros(1, np.int64), np.ones(1, np.bool_), np.full(256, -1, np.int64),
+                  np.ones(1, np.int64))
     fc.pack_frames([(TT, TT.records(1))], np.zeros(1, np.uint8), 255, 190)
 
 
 MAX_DATAGRAMS_PER_LINK = 16
 """Per poll: a link flooding the station cannot starve the others or the control loop."""
-KEEP_FRAMES = 32
-"""Frames kept per link for the lockstep handshake (only the newest periods matter)."""
 _SO_TIMESTAMPNS = 35 if sys.platform == "linux" else None
 """Linux: the kernel stamps each datagram's arrival (CLOCK_REALTIME, ns); Python has no name for it."""
 _TIMESPEC = struct.Struct("qq")
@@ -212,8 +233,6 @@ class FleetIO:
         self.sent_at = 0.0
         """When the last `send_wrenches` batch was out (time.time() clock)."""
         self._sysid = np.array([lk.sysid for lk in links], dtype=np.int64)
-        self._ids = np.array([ATT.msgid, LPN.msgid, GT.msgid], dtype=np.int64)
-        self._fast_mask = np.array([lk.signing is None for lk in links])
         self.keep_frames = True
         """Keep each link's frames by time (`VehicleLink.frames`: the lockstep handshake and the
         first frames after a reset); a real-time flight needs only the newest (`frame`)."""
@@ -287,19 +306,15 @@ class FleetIO:
 
     def _decode(self, chunks: list[bytes], owner: np.ndarray, now: float, rx: np.ndarray,
                 src: list[tuple[str, int] | None]) -> None:
-        buf = b"".join(chunks)
-        offsets = np.zeros(len(chunks) + 1, dtype=np.int64)
-        np.cumsum([len(c) for c in chunks], out=offsets[1:])
+        buf, offsets = fc.join_datagrams(chunks)
         index = fc.scan(buf, None, offsets)
         if len(index) == 0:
             return
         # One compiled pass: which rows make complete frames, their values, and the rest.
         known = self._known
         src_ok = np.array([a is not None and a in known for a in src], dtype=np.bool_)
-        g, link_idx, t_us, raw, ground, rest, rest_link = _telemetry_kernel(
-            np.frombuffer(buf, np.uint8), index.start, index.msgid, index.sysid, index.status, index.signed,
-            index.datagram, owner, src_ok, self._link_of_sysid, self._sysid, self._ids, *_RAW, _GT_TIME,
-            _GT_GROUND, int(fc.FrameStatus.UNKNOWN_ID))
+        g, link_idx, t_us, raw, ground, rest, rest_link = _match_frames(
+            buf, index, owner, src_ok, self._link_of_sysid, self._sysid)
         if g.size:
             self._frames(raw, t_us, ground, link_idx, now)
             dg = index.datagram[g]
@@ -321,32 +336,15 @@ class FleetIO:
 
     def _frames(self, raw: np.ndarray, t_us_a: np.ndarray, ground: np.ndarray, link_idx: np.ndarray,
                 now: float) -> None:
-        n = raw.shape[0]
-        meas = np.empty((n, 12))
-        meas[:, 0:3] = frames.ned_to_enu(raw[:, 0:3])
-        meas[:, 3:6] = frames.ned_to_enu(raw[:, 3:6])
-        meas[:, 6:9] = frames.euler_ned_to_enu(raw[:, 6:9])
-        meas[:, 9:12] = frames.body_rates_frd_to_flu(raw[:, 9:12])
-        acc = np.empty((n, 6))
-        acc[:, 0:3] = frames.ned_to_enu(raw[:, 15:18])
-        acc[:, 3:6] = frames.euler_rates_ned_to_enu(raw[:, 18:21])
-        wind = frames.ned_to_enu(raw[:, 12:15])
+        meas, acc, wind = telemetry_enu(raw)
         t_us = t_us_a.tolist()
         on_ground = ground.tolist()
         links = self.links
         frame_cls = self._frame_cls
         keep = self.keep_frames
         for j, li in enumerate(link_idx.tolist()):
-            lk = links[li]
-            f = frame_cls(t_us[j], meas[j], acc[j], wind[j], on_ground[j])
-            lk.frame = f
-            lk.frame_wall = now
-            if keep:
-                lk.frames[f.time_usec] = f
-                if len(lk.frames) > 2 * KEEP_FRAMES:
-                    for key in sorted(lk.frames)[:-KEEP_FRAMES]:
-                        del lk.frames[key]
-        self.frames_decoded += n
+            links[li].take(frame_cls(t_us[j], meas[j], acc[j], wind[j], on_ground[j]), now, keep)
+        self.frames_decoded += raw.shape[0]
 
     # --- send -------------------------------------------------------------------------------------
 

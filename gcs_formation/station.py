@@ -20,7 +20,7 @@ import numpy as np
 
 from gcs_formation.control.backstepping import O_THRUST
 from gcs_formation.control.formation_controller import FormationController
-from gcs_formation.fleet_io import FleetIO
+from gcs_formation.fleet_io import FleetIO, telemetry_enu
 from gcs_formation.metrics import formation_errors
 from gcs_formation.record import DEBUG, ERROR, INFO, WARNING, FlightRecord, Recorder, StepSink
 from gcs_formation.scenario import Scenario, VehicleSpec
@@ -61,6 +61,8 @@ and configuring a hundred vehicles)."""
 ARM_RETRY_S = 0.1
 """Arming re-sends an unanswered ARM this often: the vehicles armed first must get their first command
 within their real-time failsafe's 0.5 s, while a lost ARM or ACK (10 % loss each way) is retried."""
+KEEP_FRAMES = 32
+"""Frames kept per link for the lockstep handshake (only the newest periods matter)."""
 LEADER_HOLD_S = 2.0
 """Real time, the leader lost: the followers hold formation on its last position this long, then land."""
 PROGRESS_EVERY = 50
@@ -229,21 +231,20 @@ class VehicleLink:
 
     def _complete(self, gt: object) -> None:
         att, lpn = self._att, self._lpn
-        meas = np.empty(12)
-        meas[0:3] = frames.ned_to_enu((lpn.x, lpn.y, lpn.z))
-        meas[3:6] = frames.ned_to_enu((lpn.vx, lpn.vy, lpn.vz))
-        meas[6:9] = frames.euler_ned_to_enu((att.roll, att.pitch, att.yaw))
-        meas[9:12] = frames.body_rates_frd_to_flu((att.rollspeed, att.pitchspeed, att.yawspeed))
-        acc = np.empty(6)
-        acc[0:3] = frames.ned_to_enu(gt.accel_ned)
-        acc[3:6] = frames.euler_rates_ned_to_enu(gt.euler_accel)
-        f = Frame(gt.time_usec, meas, acc, frames.ned_to_enu(gt.wind_ned), bool(gt.on_ground))
+        raw = np.array([[lpn.x, lpn.y, lpn.z, lpn.vx, lpn.vy, lpn.vz, att.roll, att.pitch, att.yaw,
+                         att.rollspeed, att.pitchspeed, att.yawspeed, *gt.wind_ned, *gt.accel_ned, *gt.euler_accel]])
+        meas, acc, wind = telemetry_enu(raw)
+        self.take(Frame(gt.time_usec, meas[0], acc[0], wind[0], bool(gt.on_ground)), time.monotonic())
+
+    def take(self, f: Frame, wall: float, keep: bool = True) -> None:
+        """The newest frame (received at `wall`, monotonic), also kept by time if `keep`."""
         self.frame = f
-        self.frame_wall = time.monotonic()
-        self.frames[f.time_usec] = f
-        if len(self.frames) > 64:  # only the newest periods matter for the handshake
-            for key in sorted(self.frames)[:-32]:
-                del self.frames[key]
+        self.frame_wall = wall
+        if keep:
+            self.frames[f.time_usec] = f
+            if len(self.frames) > 2 * KEEP_FRAMES:
+                for key in sorted(self.frames)[:-KEEP_FRAMES]:
+                    del self.frames[key]
 
     # Commands.
     def heartbeat(self) -> None:
