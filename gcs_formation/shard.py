@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import contextlib
 import logging
-import math
 import socket
 import threading
 import time
@@ -127,8 +126,6 @@ class LeaderFeed:
         self._drained = -1
         self._keep = keep
         self.latest: LeaderState | None = None
-        self.latest_wall = -math.inf
-        """time.monotonic() of the newest state's arrival."""
         self._report = Reporter(report, logging.getLogger(__name__))
         self._wake_w, self.wake = socket.socketpair()
         """`wake` becomes readable on every new state: a station can sleep in select on it too."""
@@ -152,7 +149,6 @@ class LeaderFeed:
                     del self._by_k[k]
             if self.latest is None or state.k >= self.latest.k or state.k == 0:
                 self.latest = state
-                self.latest_wall = time.monotonic()
             self._lock.notify_all()
         try:  # noqa: SIM105 (a full wake-up buffer already wakes the reader)
             self._wake_w.send(b"\x00")

@@ -10,18 +10,11 @@ import threading
 import time
 from collections.abc import Iterator
 
+from gcs_formation.launcher import free_port, free_ports
+
 
 def free_udp_ports(n: int) -> list[int]:
-    socks = []
-    try:
-        for _ in range(n):
-            s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-            s.bind(("127.0.0.1", 0))
-            socks.append(s)
-        return [s.getsockname()[1] for s in socks]
-    finally:
-        for s in socks:
-            s.close()
+    return free_ports(n)
 
 
 @contextlib.contextmanager
@@ -66,9 +59,7 @@ def plant_process(sysids: list[int], lockstep: bool = True, extra: list[str] | N
 
 
 def free_tcp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+    return free_port(socket.SOCK_STREAM)
 
 
 def child_pids(pid: int) -> list[int]:

@@ -9,7 +9,6 @@ import contextlib
 import json
 import os
 import re
-import socket
 import subprocess
 import sys
 import threading
@@ -44,16 +43,11 @@ from sitl_plant.wind import PaperWind, WindParams
 from sitl_plant.zenoh_common import BusConfigError as CommonBusConfigError
 from sitl_plant.zenoh_common import WindModel, encode
 from sitl_plant.zenoh_wind import ZenohWind
+from tests.sitl_helpers import free_tcp_port
 
 PAPER = load_scenario("paper")
 SYSIDS = [v.sysid for v in PAPER.vehicles]
 POS = np.zeros((3, 3))
-
-
-def free_tcp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def wait_until(cond: Callable[[], bool], timeout_s: float) -> bool:

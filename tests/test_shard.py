@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import os
-import socket
 import subprocess
 import sys
 import time
@@ -25,6 +24,7 @@ from gcs_formation.shard import (
     shard_scenario,
 )
 from sitl_plant.zenoh_common import BusError, PayloadError, zenoh_config
+from tests.sitl_helpers import free_tcp_port
 
 
 def test_shards_partition_the_followers_and_all_keep_the_leader() -> None:
@@ -57,15 +57,9 @@ def test_leader_state_round_trip_and_refusals() -> None:
             parse_leader_state(bad)
 
 
-def _free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 @pytest.fixture()
 def sessions() -> Iterator[tuple[zenoh.Session, zenoh.Session]]:
-    ep = f"tcp/127.0.0.1:{_free_port()}"
+    ep = f"tcp/127.0.0.1:{free_tcp_port()}"
     a = zenoh.open(zenoh_config(listen=[ep]))
     b = zenoh.open(zenoh_config(connect=[ep]))
     try:
@@ -149,7 +143,7 @@ def test_a_shard_still_arming_keeps_every_leader_frame_shard_0_flew() -> None:
 def _run(*args: str) -> dict:
     r = subprocess.run([sys.executable, "-m", "gcs_formation.cli", "run", "--scenario", "swarm21", "--followers", "4",
                         "--vehicles-per-plant", "5", "--duration", "2.5", "--json", "--no-log", "--zenoh-listen",
-                        f"tcp/127.0.0.1:{_free_port()}", "--run-id", f"sh{os.getpid()}-{len(args)}", *args],
+                        f"tcp/127.0.0.1:{free_tcp_port()}", "--run-id", f"sh{os.getpid()}-{len(args)}", *args],
                        capture_output=True, text=True, timeout=150)
     assert r.returncode == 0, r.stderr
     return json.loads(r.stdout)
