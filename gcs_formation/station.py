@@ -337,7 +337,7 @@ class Station:
         self._leader_optional = False
         """Lockstep, landing: a remote leader's frame may be the last one (shard 0 may be done)."""
         self._io = FleetIO(self.links, GCS_SYSID, GCS_COMPID)
-        self.rt_period: tuple[bool, float] = (False, 0.0)
+        self.rt_fresh = False
         """Every link's telemetry and commands, batched (signed links go through their own path)."""
         self.lost: set[int] = set()
         """Real-time flight: the system ids whose link was lost (no frame for LOST_LINK_S, or a clock
@@ -601,7 +601,7 @@ class Station:
                 stamps.append(f.time_usec)
             self._io.send_wrenches(to, stamps, wrench[to])
             if not lockstep:
-                deadlines.add(self._io.sent_at, self._io.frame_rx[to], *self.rt_period)
+                deadlines.add(self._io.sent_at, self._io.frame_rx[to], self.rt_fresh, sc.control_period_s)
             # The rest comes after the commands are out: in lockstep the plants step meanwhile (the
             # record and its log are a fifth of the station's work per period).
             if k <= end_k:
@@ -699,6 +699,10 @@ class Station:
             last_cmd_wall = time.monotonic()
             k += 1
 
+    def _all_new(self, idx: list[int], served: list[float]) -> bool:
+        """Every link of `idx` has a frame that arrived after `served` (its arrival last period)."""
+        return all(self.links[i].frame_wall > served[i] for i in idx)
+
     def _realtime_frames(self, timeout_s: float, t0: float):
         """Yield the newest frame of every vehicle once per control period of wall time (a lost vehicle's
         last frame before the loss); marks lost vehicles and those whose telemetry came back."""
@@ -716,20 +720,16 @@ class Station:
             # phase, so that each frame they send once a period serves exactly one period and waits
             # the least), and at the end of that window with whatever has come.
             earliest, latest = expected - 0.5 * h, expected + 0.5 * h
+            live = [i for i, lk in enumerate(self.links) if lk.sysid not in self.lost]
             while True:
                 now = time.monotonic()
-                if now >= latest:
-                    break
-                if now >= earliest and all(lk.frame_wall > served[i] for i, lk in enumerate(self.links)
-                                           if lk.sysid not in self.lost):
+                if now >= latest or (now >= earliest and self._all_new(live, served)):
                     break
                 self._poll((earliest if now < earliest else latest) - now)
             self._io.poll(0.0)
-            live = [i for i, lk in enumerate(self.links) if lk.sysid not in self.lost]
-            fresh = all(self.links[i].frame_wall > served[i] for i in live)
-            expected = (max(self.links[i].frame_wall for i in live) if fresh and live else expected) + h
-            self.rt_period = (fresh, h)
-            """(every live vehicle's frame is new, the control period): for the deadline statistics."""
+            self.rt_fresh = self._all_new(live, served)
+            """Every live vehicle's frame is new (for the deadline statistics)."""
+            expected = (max(self.links[i].frame_wall for i in live) if self.rt_fresh and live else expected) + h
             served = [lk.frame_wall for lk in self.links]
             if any(lk.frame is None for lk in self.links):
                 wait_s = REMOTE_START_S if all(lk.remote for lk in self.links if lk.frame is None) else timeout_s
