@@ -444,6 +444,11 @@ class StationBus:
         bus._owns_session = True
         return bus
 
+    @property
+    def session(self) -> zenoh.Session:
+        """The Zenoh session it runs on (others may declare on it too, e.g. the shards' leader state)."""
+        return self._session
+
     def close(self) -> None:
         for sub in self._subs:
             sub.undeclare()

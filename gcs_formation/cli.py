@@ -186,7 +186,7 @@ def _leader_publisher(ops: Any, args: argparse.Namespace, stack: contextlib.Exit
 
     if ops is None:
         raise ScenarioError("--shards: shard 0 needs the Zenoh bus (--bus or a --zenoh-* option)")
-    pub = LeaderPublisher(ops.bus._session, args.run_id)
+    pub = LeaderPublisher(ops.bus.session, args.run_id)
     stack.callback(pub.close)
     return pub
 
