@@ -26,6 +26,7 @@ import argparse
 import contextlib
 import json
 import math
+import os
 import subprocess
 import sys
 import time
@@ -40,7 +41,7 @@ from gcs_formation.metrics import summarize  # noqa: E402
 from gcs_formation.scenario import Scenario, load_scenario  # noqa: E402
 from gcs_formation.simulate import simulate  # noqa: E402
 from gcs_formation.station import Station  # noqa: E402
-from tests.sitl_helpers import plant_process  # noqa: E402
+from tests.sitl_helpers import child_pids, plant_process  # noqa: E402
 
 ANCHORS = [
     ("ArduPilot SITL (1 vehicle per process)", 1, 20.0),
@@ -82,8 +83,21 @@ def fly_sitl(s: Scenario, duration_s: float, lockstep: bool, vehicles_per_proces
         station.connect(120.0)  # a first run after a code change compiles the kernels (numba cache)
         station.configure(30.0)
         station.arm(True, 30.0)
+        plants = child_pids(os.getpid())
+        cpu0, plant0, wall0 = time.process_time(), sum(map(cpu_s, plants)), time.monotonic()
         rec = station.fly(FormationController(s), lockstep=lockstep, duration_s=duration_s)
+        wall = time.monotonic() - wall0
+        # CPU shares of the whole flight (landing included): the station (this process) and the plants.
+        rec.meta["station_cpu_share"] = (time.process_time() - cpu0) / wall
+        rec.meta["plant_cpu_share"] = (sum(map(cpu_s, plants)) - plant0) / wall
     return rec, summarize(rec, s.name, rec.meta["flight_wall_s"], s.metrics_from_s)
+
+
+def cpu_s(pid: int) -> float:
+    """User + system CPU seconds of a process, from /proc."""
+    with open(f"/proc/{pid}/stat") as f:
+        fields = f.read().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def realtime_target(duration_s: float = 10.0) -> dict:
@@ -99,11 +113,15 @@ def realtime_target(duration_s: float = 10.0) -> dict:
             "deadlines_met": rt.get("deadlines_met", 0.0), "p99_latency_ms": rt.get("p99_latency_ms", math.inf),
             "stable": bool(stable), "worst_follower_rms_m": worst_rms, "worst_follower_max_m": worst_max,
             "latency_p50_ms": rt.get("p50_latency_ms"), "latency_max_ms": rt.get("max_latency_ms"),
-            "periods": rt.get("periods")}
+            "periods": rt.get("periods"), "station_cpu_share": rec.meta["station_cpu_share"],
+            "plant_cpu_share": rec.meta["plant_cpu_share"]}
 
 
 def lockstep_rtf(s: Scenario, duration_s: float, vehicles_per_process: int | None = None) -> float:
     rec, summary = fly_sitl(s, duration_s, lockstep=True, vehicles_per_process=vehicles_per_process)
+    # On stderr, outside the JSON: the CPU shares, spinning included.
+    print(f"{s.name} lockstep: station {rec.meta['station_cpu_share']:.2f} of a core, plants "
+          f"{rec.meta['plant_cpu_share']:.2f}", file=sys.stderr)
     return summary["sim_time_s"] / rec.meta["flight_wall_s"]
 
 
