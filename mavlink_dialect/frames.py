@@ -13,10 +13,17 @@ functions shares one formula; the pairs exist so call sites say which way they c
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 __all__ = [
+    "BODY_FLU_FRD",
+    "EULER_ENU_NED",
+    "EULER_YAW_OFFSET",
+    "WORLD_ENU_NED",
+    "SignedAxes",
     "body_rates_flu_to_frd",
     "body_rates_frd_to_flu",
     "enu_to_ned",
@@ -29,6 +36,7 @@ __all__ = [
     "ned_to_enu",
     "rotation_body_to_world",
     "wrap_pi",
+    "wrap_pi_core",
 ]
 
 FloatArray = NDArray[np.float64]
@@ -43,12 +51,26 @@ def _vec3(v: ArrayLike) -> FloatArray:
     return a
 
 
-# Every conversion here is a signed permutation of the axes: index, then multiply (two numpy calls,
-# cheap enough for the per-message hot path of the ground station).
-_SWAP_XY = np.array([1, 0, 2])
-_KEEP = np.array([0, 1, 2])
-_NEG_Z = np.array([1.0, 1.0, -1.0])
-_NEG_YZ = np.array([1.0, -1.0, -1.0])
+class SignedAxes(NamedTuple):
+    """A conversion that is a signed permutation of the axes: out[k] = sign[k] * v[index[k]]. Every
+    conversion here is one (Euler angles also add EULER_YAW_OFFSET to yaw, then wrap): compiled
+    kernels that convert whole frames read these instead of restating the conventions."""
+
+    index: tuple[int, int, int]
+    sign: tuple[float, float, float]
+
+
+WORLD_ENU_NED = SignedAxes((1, 0, 2), (1.0, 1.0, -1.0))
+"""World ENU <-> NED, both ways: (y, x, -z)."""
+BODY_FLU_FRD = SignedAxes((0, 1, 2), (1.0, -1.0, -1.0))
+"""Body FLU <-> FRD, body rates, and Euler angle rates, both ways: (x, -y, -z)."""
+EULER_ENU_NED = BODY_FLU_FRD
+"""Euler angles ENU/FLU <-> NED/FRD, both ways: (roll, -pitch, wrap(EULER_YAW_OFFSET - yaw))."""
+EULER_YAW_OFFSET = np.pi / 2
+
+# Index, then multiply: two numpy calls, cheap enough for the per-message hot path of the station.
+_SWAP_XY, _NEG_Z = np.array(WORLD_ENU_NED.index), np.array(WORLD_ENU_NED.sign)
+_KEEP, _NEG_YZ = np.array(BODY_FLU_FRD.index), np.array(BODY_FLU_FRD.sign)
 
 
 def _swap_xy_neg_z(v: ArrayLike) -> FloatArray:
@@ -81,17 +103,23 @@ def frd_to_flu(v: ArrayLike) -> FloatArray:
 
 def wrap_pi(a: ArrayLike) -> FloatArray:
     """Wrap angles to (-pi, pi]; pi stays pi and -pi becomes pi."""
-    x = np.asarray(a, dtype=np.float64)
+    return wrap_pi_core(np.asarray(a, dtype=np.float64))  # type: ignore[no-any-return]
+
+
+def wrap_pi_core(x):  # type: ignore[no-untyped-def]  # float64 array or float; numba compiles it as is
+    """`wrap_pi` of a float64 array or a float, nothing checked: the one formula, also inside the
+    compiled frame kernels (plant and station), so all of them wrap the same way to the bit."""
     # For x just past +-pi, x - 2*pi is exact (Sterbenz), so pi + eps maps to -pi + eps instead of to pi.
-    r = x - _TWO_PI * np.round(x / _TWO_PI)
-    # round() leaves [-pi, pi] (half-way cases go to even k); fold -pi, and any rounding spill, inside.
+    # rint is numpy's round to 0 decimals (half-way cases go to even k), in numpy and numba alike.
+    r = x - _TWO_PI * np.rint(x / _TWO_PI)
+    # That leaves [-pi, pi]; fold -pi, and any rounding spill, inside.
     return r + _TWO_PI * (r <= -np.pi) - _TWO_PI * (r > np.pi)
 
 
 def _flip_euler(euler: ArrayLike) -> FloatArray:
     """(roll, -pitch, wrap(pi/2 - yaw)): the same map in both directions."""
     out = _vec3(euler)[..., _KEEP] * _NEG_YZ
-    out[..., 2] = wrap_pi(np.pi / 2 + out[..., 2])
+    out[..., 2] = wrap_pi(EULER_YAW_OFFSET + out[..., 2])
     return out
 
 

@@ -32,18 +32,21 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from numba import njit
 
 from mavlink_dialect import fastcodec as fc
 from mavlink_dialect import mavlink
 from mavlink_dialect.frames import (
-    body_rates_flu_to_frd,
+    BODY_FLU_FRD,
+    EULER_ENU_NED,
+    EULER_YAW_OFFSET,
+    WORLD_ENU_NED,
+    SignedAxes,
     body_rates_frd_to_flu,
-    enu_to_ned,
     euler_enu_to_ned,
     euler_ned_to_enu,
-    euler_rates_enu_to_ned,
-    flu_to_frd,
     frd_to_flu,
+    wrap_pi_core,
 )
 from mavlink_dialect.signing import IFLAG_SIGNED, LinkSigning, Verdict
 from sitl_plant.autopilot import (
@@ -204,56 +207,6 @@ _HEADER = struct.Struct("<BBBBBBBHB")
 _CRC = struct.Struct("<H")
 
 
-def frame_payloads(plant: Plant, autopilots: list[Autopilot] | None = None) -> tuple[int, list[list[Payload]]]:
-    """Frame time (us) and, per vehicle, the frame: ATTITUDE, LOCAL_POSITION_NED, SKEIN_GROUND_TRUTH
-    (the last marks the frame's end), stamped with the current simulated time. (`autopilots` is not
-    needed: on_ground is the plant's `resting`, what `Autopilot.on_ground` reads.)
-
-    This is the lockstep hot path: everything is computed for the whole fleet at once (one compiled
-    call for the truth, applied wrench, saturation masks and resting; each numpy call costs
-    microseconds whatever its size) and payloads are packed straight from the values (message
-    objects cost more than the packing itself)."""
-    n = plant.n
-    S = plant.state
-    truth, applied, saturated, resting = plant.frame_outputs()
-    world = enu_to_ned(np.concatenate([S[:, POS:POS + 3], S[:, VEL:VEL + 3], plant.wind_now,
-                                       truth[:, T_FORCE_AERO:T_FORCE_AERO + 3],
-                                       truth[:, T_ACCEL:T_ACCEL + 3]])).reshape(5, n * 3).tolist()
-    body = flu_to_frd(np.concatenate([truth[:, T_TORQUE_AERO:T_TORQUE_AERO + 3],
-                                      applied[:, 1:4]])).reshape(2, n * 3).tolist()
-    eul = euler_enu_to_ned(S[:, EUL:EUL + 3]).ravel().tolist()
-    rates = body_rates_flu_to_frd(S[:, OMG:OMG + 3]).ravel().tolist()
-    eacc = euler_rates_enu_to_ned(truth[:, T_EULER_ACCEL:T_EULER_ACCEL + 3]).ravel().tolist()
-    rotors = S[:, ROT:ROT + 4].ravel().tolist()
-    t_us = round(plant.steps * plant.physics_dt_s * 1e6)
-    cols = (*world, *body, eul, rates, eacc, rotors, applied[:, 0].tolist())
-    flags = list(zip(saturated.tolist(), resting.tolist(), strict=True))
-    try:
-        return t_us, _pack_frames(n, t_us, cols, flags)
-    except OverflowError:
-        # A diverging state can pass float32's range a step before the autopilot stops it: send the
-        # largest float32 then (the checks below the wire see a huge value) rather than die. Off the hot path.
-        clamped = tuple([min(max(v, -_FLT_MAX), _FLT_MAX) for v in col] for col in cols)
-        return t_us, _pack_frames(n, t_us, clamped, flags)
-
-
-def _pack_frames(n: int, t_us: int, cols: tuple[list[float], ...], flags: list[tuple[int, bool]]
-                 ) -> list[list[Payload]]:
-    pos, vel, wind, force, acc, tau_aero, tau_app, eul, rates, eacc, rotors, thrust = cols
-    t_ms = (t_us // 1000) & _U32
-    att, lpn, gt = _ATT.unpacker.pack, _LPN.unpacker.pack, _GT.unpacker.pack
-    out = []
-    for i in range(n):
-        a, b = 3 * i, 3 * i + 3
-        out.append([
-            (_ATT.id, _ATT.crc_extra, att(t_ms, *eul[a:b], *rates[a:b])),
-            (_LPN.id, _LPN.crc_extra, lpn(t_ms, *pos[a:b], *vel[a:b])),
-            (_GT.id, _GT.crc_extra, gt(t_us, *wind[a:b], *force[a:b], *tau_aero[a:b], *rotors[4 * i:4 * i + 4],
-                                       *acc[a:b], *eacc[a:b], thrust[i], *tau_app[a:b], *flags[i])),
-        ])
-    return out
-
-
 _ATT_LAYOUT = fc.MessageLayout.of(_ATT)
 _LPN_LAYOUT = fc.MessageLayout.of(_LPN)
 _GT_LAYOUT = fc.MessageLayout.of(_GT)
@@ -278,7 +231,7 @@ _check_layouts()
 class FleetFrames:
     """The telemetry frame of every vehicle at one sim time, as MAVLink payload records (row = vehicle):
     packed for all unsigned links at once (`pack`), or as payloads for one (`payloads`: signed links,
-    re-sends). The same bytes as `frame_payloads`."""
+    re-sends)."""
 
     def __init__(self, t_us: int, att: np.ndarray, lpn: np.ndarray, gt: np.ndarray) -> None:
         self.t_us, self.att, self.lpn, self.gt = t_us, att, lpn, gt
@@ -293,60 +246,91 @@ class FleetFrames:
                               sysid, compid)
 
 
-class PayloadFrames:
-    """Frames as `frame_payloads` gives them (payloads per vehicle): cheaper than records for a
-    process of one or two vehicles, where packing per vehicle costs less than the fleet's numpy calls."""
-
-    def __init__(self, t_us: int, frames: list[list[Payload]]) -> None:
-        self.t_us, self.frames = t_us, frames
-
-    def payloads(self, i: int) -> list[Payload]:
-        return self.frames[i]
 
 
-Frames = FleetFrames | PayloadFrames
+def _frame_columns() -> np.ndarray:
+    """Per float of a frame (`_N_FLOATS`, wire order): (source, column, sign, wrapped) with source
+    0 state, 1 truth, 2 applied wrench, 3 wind; the signs and orders are `mavlink_dialect.frames`'
+    (ENU -> NED, FLU -> FRD, Euler ENU -> NED), and a wrapped float is yaw: wrap(offset + sign * x)."""
+    def axes(src: int, first: int, a: SignedAxes, wrap_last: bool = False) -> list[tuple[int, int, float, int]]:
+        return [(src, first + i, s, int(wrap_last and k == 2)) for k, (i, s) in enumerate(zip(a.index, a.sign,
+                                                                                              strict=True))]
+    cols = [*axes(0, EUL, EULER_ENU_NED, wrap_last=True), *axes(0, OMG, BODY_FLU_FRD),  # ATTITUDE
+            *axes(0, POS, WORLD_ENU_NED), *axes(0, VEL, WORLD_ENU_NED),  # LOCAL_POSITION_NED
+            # SKEIN_GROUND_TRUTH: wind, aero force, aero torque, rotors, accel, Euler accel, thrust, torque
+            *axes(3, 0, WORLD_ENU_NED), *axes(1, T_FORCE_AERO, WORLD_ENU_NED), *axes(1, T_TORQUE_AERO, BODY_FLU_FRD),
+            *[(0, ROT + i, 1.0, 0) for i in range(4)], *axes(1, T_ACCEL, WORLD_ENU_NED),
+            *axes(1, T_EULER_ACCEL, EULER_ENU_NED), (2, 0, 1.0, 0), *axes(2, 1, BODY_FLU_FRD)]
+    if len(cols) != _N_FLOATS:
+        raise ImportError("fleet_frames: the frame's float columns disagree with _N_FLOATS")
+    return np.array(cols, np.float64)
+
+
+_COLUMNS = _frame_columns()
+_wrap_pi = njit(cache=True)(wrap_pi_core)
+_ATT_F0 = _ATT_LAYOUT.dtype.fields["roll"][1]
+_LPN_F0 = _LPN_LAYOUT.dtype.fields["x"][1]
+_GT_F0 = _GT_LAYOUT.dtype.fields["wind_ned"][1]
+_GT_SAT = _GT_LAYOUT.dtype.fields["saturated_rotors"][1]
+_GT_GROUND = _GT_LAYOUT.dtype.fields["on_ground"][1]
+
+
+@njit(cache=True)
+def _frames_kernel(S, truth, applied, wind, saturated, resting, t_us, columns, yaw_offset, att, lpn, gt):  # type: ignore[no-untyped-def]
+    """Fill the payload bytes of every vehicle's three messages (rows of `att`, `lpn`, `gt`)."""
+    n = S.shape[0]
+    nf = columns.shape[0]
+    F = np.empty((n, nf))
+    for i in range(n):
+        for j in range(nf):
+            src, col, sign = int(columns[j, 0]), int(columns[j, 1]), columns[j, 2]
+            x = S[i, col] if src == 0 else truth[i, col] if src == 1 else applied[i, col] if src == 2 else wind[i, col]
+            x = sign * x
+            F[i, j] = _wrap_pi(yaw_offset + x) if columns[j, 3] != 0.0 else x
+    f32 = np.empty(n * nf, np.float32)
+    clamp = False
+    for k in range(n * nf):
+        v = F.flat[k]
+        f32[k] = np.float32(v)
+        if np.isinf(f32[k]) and not np.isinf(v):
+            clamp = True  # past float32's range: the whole fleet's values clamped, as struct's fallback
+    if clamp:
+        for k in range(n * nf):
+            f32[k] = np.float32(min(max(F.flat[k], -_FLT_MAX), _FLT_MAX))
+    b = f32.view(np.uint8)
+    t_ms = (t_us // 1000) & _U32
+    for i in range(n):
+        o = 4 * nf * i
+        for q in range(4):
+            att[i, q] = (t_ms >> (8 * q)) & 0xFF
+            lpn[i, q] = (t_ms >> (8 * q)) & 0xFF
+        for q in range(8):
+            gt[i, q] = (t_us >> (8 * q)) & 0xFF
+        for q in range(24):
+            att[i, _ATT_F0 + q] = b[o + q]
+            lpn[i, _LPN_F0 + q] = b[o + 24 + q]
+        for q in range(4 * (nf - 12)):
+            gt[i, _GT_F0 + q] = b[o + 48 + q]
+        gt[i, _GT_SAT] = saturated[i]
+        gt[i, _GT_GROUND] = 1 if resting[i] else 0
 
 
 def fleet_frames(plant: Plant) -> FleetFrames:
-    """`frame_payloads` for the whole fleet as records, without a Python step per vehicle: the same
-    conversions, one float64 -> float32 cast of every field (what struct's 'f' does per value, also
-    its overflow: past float32's range the whole fleet's values are clamped, as there)."""
+    """Every vehicle's frame (ATTITUDE, LOCAL_POSITION_NED, SKEIN_GROUND_TRUTH, the last marking the
+    frame's end) at the current simulated time, as records, in one compiled call: the conversions of
+    `mavlink_dialect.frames`, and the float64 -> float32 cast struct's 'f' makes (past float32's range
+    the whole fleet's values are clamped). `tests/frame_reference.py` packs the same bytes value by
+    value. This is the lockstep hot path: one call costs what a few numpy calls do."""
     n = plant.n
-    S = plant.state
     truth, applied, saturated, resting = plant.frame_outputs()
-    world = enu_to_ned(np.concatenate([S[:, POS:POS + 3], S[:, VEL:VEL + 3], plant.wind_now,
-                                       truth[:, T_FORCE_AERO:T_FORCE_AERO + 3],
-                                       truth[:, T_ACCEL:T_ACCEL + 3]])).reshape(5, n, 3)
-    body = flu_to_frd(np.concatenate([truth[:, T_TORQUE_AERO:T_TORQUE_AERO + 3], applied[:, 1:4]])).reshape(2, n, 3)
-    F = np.empty((n, _N_FLOATS))
-    F[:, 0:3] = euler_enu_to_ned(S[:, EUL:EUL + 3])
-    F[:, 3:6] = body_rates_flu_to_frd(S[:, OMG:OMG + 3])
-    F[:, 6:9] = world[0]
-    F[:, 9:12] = world[1]
-    F[:, 12:15] = world[2]
-    F[:, 15:18] = world[3]
-    F[:, 18:21] = body[0]
-    F[:, 21:25] = S[:, ROT:ROT + 4]
-    F[:, 25:28] = world[4]
-    F[:, 28:31] = euler_rates_enu_to_ned(truth[:, T_EULER_ACCEL:T_EULER_ACCEL + 3])
-    F[:, 31] = applied[:, 0]
-    F[:, 32:35] = body[1]
-    with np.errstate(over="ignore", invalid="ignore"):
-        f32 = F.astype(np.float32)
-        if np.isinf(f32).any() and (np.isinf(f32) & ~np.isinf(F)).any():
-            f32 = np.clip(F, -_FLT_MAX, _FLT_MAX).astype(np.float32)
     t_us = round(plant.steps * plant.physics_dt_s * 1e6)
-    t_ms = (t_us // 1000) & _U32
-    att, lpn, gt = _ATT_LAYOUT.records(n), _LPN_LAYOUT.records(n), _GT_LAYOUT.records(n)
-    att["time_boot_ms"] = t_ms
-    att.view(np.uint8).reshape(n, 28)[:, 4:] = f32[:, 0:6].view(np.uint8)
-    lpn["time_boot_ms"] = t_ms
-    lpn.view(np.uint8).reshape(n, 28)[:, 4:] = f32[:, 6:12].view(np.uint8)
-    gt["time_usec"] = t_us
-    gt.view(np.uint8).reshape(n, 102)[:, 8:100] = f32[:, 12:35].view(np.uint8)
-    gt["saturated_rotors"] = saturated
-    gt["on_ground"] = resting
-    return FleetFrames(t_us, att, lpn, gt)
+    att = np.empty((n, _ATT_LAYOUT.dtype.itemsize), np.uint8)
+    lpn = np.empty((n, _LPN_LAYOUT.dtype.itemsize), np.uint8)
+    gt = np.empty((n, _GT_LAYOUT.dtype.itemsize), np.uint8)
+    _frames_kernel(plant.state, truth, applied, plant._wind_c(), saturated, resting, t_us, _COLUMNS,
+                   EULER_YAW_OFFSET, att, lpn, gt)
+    return FleetFrames(t_us, att.view(_ATT_LAYOUT.dtype).reshape(n), lpn.view(_LPN_LAYOUT.dtype).reshape(n),
+                       gt.view(_GT_LAYOUT.dtype).reshape(n))
 
 
 _TTT = mavlink.MAVLink_thrust_torque_target_message
@@ -387,50 +371,76 @@ class CommandBatch:
     torque_flu: np.ndarray
 
 
+@njit(cache=True)
+def _command_plan(t, nd, ttt_id, sat_id):  # type: ignore[no-untyped-def]
+    """Of a scanned batch: per datagram, whether it goes to `Link.decode` (anything but good unsigned
+    commands, or nothing at all); the rows of the others' wrenches, attitude targets, and all their
+    commands in order."""
+    n = t.size
+    slow = np.zeros(nd, np.bool_)
+    seen = np.zeros(nd, np.bool_)
+    for r in range(n):
+        d = t[r].datagram
+        seen[d] = True
+        if not (t[r].ok and not t[r].signed and (t[r].msgid == ttt_id or t[r].msgid == sat_id)):
+            slow[d] = True
+    for d in range(nd):
+        slow[d] |= not seen[d]
+    rows_w = np.empty(n, np.int64)
+    rows_s = np.empty(n, np.int64)
+    rows = np.empty(n, np.int64)
+    nw = ns = k = 0
+    for r in range(n):
+        if not slow[t[r].datagram]:
+            rows[k] = r
+            k += 1
+            if t[r].msgid == ttt_id:
+                rows_w[nw] = r
+                nw += 1
+            else:
+                rows_s[ns] = r
+                ns += 1
+    return slow, rows_w[:nw], rows_s[:ns], rows[:k]
+
+
 def decode_commands(datagrams: list[bytes]) -> CommandBatch:
     """Per datagram (received on unsigned links), its commands when it holds nothing but good unsigned
     MAVLink 2 THRUST_TORQUE_TARGET / SET_ATTITUDE_TARGET frames, else None (for `Link.decode`, which
-    counts what is wrong with it). One `fastcodec` scan and extract for the whole batch."""
+    counts what is wrong with it). One `fastcodec` scan, one plan and one extract per message type for
+    the whole batch."""
     buf, offsets = fc.join_datagrams(datagrams)
     index = fc.scan(buf, _COMMANDS, offsets)
     t = index.table
-    nd = len(datagrams)
-    good = t["ok"] & ~t["signed"]
-    dg = t["datagram"]
-    slow = (np.bincount(dg[~good], minlength=nd) > 0) | (np.bincount(dg, minlength=nd) == 0)
-    out: list[list[FastCommand] | None] = [None if s else [] for s in slow.tolist()]
+    slow, rows_w, rows_s, rows = _command_plan(t, len(datagrams), _TTT_ID, _SAT_ID)
+    out: list[list[FastCommand] | None] = [None if x else [] for x in slow.tolist()]
     by_row: dict[int, FastCommand] = {}
-    msgid = t["msgid"]
-    rows = rows_w = np.flatnonzero(good & (msgid == _TTT_ID) & ~slow[dg])
     wrenches: list[FastCommand] = []
     thrust_w = np.zeros(0)
     torque = np.zeros((0, 3))
-    if rows.size:
-        rec = fc.extract(buf, index, rows, _TTT_LAYOUT)
+    if rows_w.size:
+        rec = fc.extract(buf, index, rows_w, _TTT_LAYOUT)
         thrust_w = rec["thrust"].astype(np.float64)
         torque = frd_to_flu(rec["torque"].astype(np.float64))
-        for k, (r, ts, tgt, thrust) in enumerate(zip(rows.tolist(), rec["time_usec"].tolist(),
+        for k, (r, ts, tgt, thrust) in enumerate(zip(rows_w.tolist(), rec["time_usec"].tolist(),
                                                      rec["target_system"].tolist(), thrust_w.tolist(), strict=True)):
             c = FastCommand()
             c.msgid, c.target_system, c.time_usec, c.thrust, c.torque_flu = _TTT_ID, tgt, ts, thrust, torque[k]
             by_row[r] = c
             wrenches.append(c)
-    rows = np.flatnonzero(good & (msgid == _SAT_ID) & ~slow[dg])
-    if rows.size:
-        rec = fc.extract(buf, index, rows, _SAT_LAYOUT)
+    if rows_s.size:
+        rec = fc.extract(buf, index, rows_s, _SAT_LAYOUT)
         for r, tb, tgt, mask, q, rr, pr, yr, thrust in zip(
-                rows.tolist(), rec["time_boot_ms"].tolist(), rec["target_system"].tolist(), rec["type_mask"].tolist(),
+                rows_s.tolist(), rec["time_boot_ms"].tolist(), rec["target_system"].tolist(), rec["type_mask"].tolist(),
                 rec["q"].tolist(), rec["body_roll_rate"].tolist(), rec["body_pitch_rate"].tolist(),
                 rec["body_yaw_rate"].tolist(), rec["thrust"].tolist(), strict=True):
             c = FastCommand()
             c.msgid, c.target_system, c.time_boot_ms, c.type_mask, c.q = _SAT_ID, tgt, tb, mask, q
             c.body_roll_rate, c.body_pitch_rate, c.body_yaw_rate, c.thrust = rr, pr, yr, thrust
             by_row[r] = c
-    for r, d in zip(np.flatnonzero(good).tolist(), dg[good].tolist(), strict=True):
-        cmds = out[d]
-        if cmds is not None:
-            cmds.append(by_row[r])
-    return CommandBatch(out, wrenches, dg[rows_w] if wrenches else np.zeros(0, np.int64), thrust_w, torque)
+    dg = t["datagram"]
+    for r, d in zip(rows.tolist(), dg[rows].tolist(), strict=True):
+        out[d].append(by_row[r])  # type: ignore[union-attr]
+    return CommandBatch(out, wrenches, dg[rows_w].astype(np.int64), thrust_w, torque)
 
 
 class Link:
@@ -632,7 +642,7 @@ class VehicleEndpoint:
         self.limiter = ReportLimiter()
         self.refusals = RefusalReport()
         self._traced: set[str] = set()
-        self._frames: Frames | None = None
+        self._frames: FleetFrames | None = None
         self._row = 0
         self._last_reset_wall = -math.inf
         self.frame_us: int | None = None
@@ -969,7 +979,7 @@ class VehicleEndpoint:
         while self.ap.events:
             self.statustext(*self.ap.events.pop(0))
 
-    def new_frame(self, frames: Frames, row: int, now: float) -> None:
+    def new_frame(self, frames: FleetFrames, row: int, now: float) -> None:
         """A new telemetry frame, row `row` of `frames` (lockstep: the one that now awaits this vehicle's
         command). The caller sends it: `send_frame`, or packed with the fleet's (`Server`)."""
         if self.lockstep:
@@ -979,7 +989,7 @@ class VehicleEndpoint:
         self._frames, self._row = frames, row
         self.last_frame_wall = now
 
-    def send_frame(self, frames: Frames, row: int, now: float) -> None:
+    def send_frame(self, frames: FleetFrames, row: int, now: float) -> None:
         """`new_frame`, sent on its own (pymavlink-compatible packing, signed when signing is on)."""
         self.new_frame(frames, row, now)
         self.link.send_payloads(self.frame)

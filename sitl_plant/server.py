@@ -68,11 +68,9 @@ from sitl_plant.config import PlantConfig
 from sitl_plant.link import (
     Address,
     FastCommand,
-    PayloadFrames,
     VehicleEndpoint,
     decode_commands,
     fleet_frames,
-    frame_payloads,
 )
 from sitl_plant.plant import Plant
 from sitl_plant.wind import NoWind, PaperWind, WindParams
@@ -92,9 +90,6 @@ _MAX_WAIT_S = 0.05
 _BATCH_DATAGRAMS = 4
 """Datagrams read per endpoint into one batch; an endpoint with more waiting (a flood) then gets its
 own bounded poll (`VehicleEndpoint.poll`: count and wall-time budget)."""
-_FLEET_PACK_MIN = 3
-"""From this many vehicles, telemetry frames are built and packed for the fleet at once (fastcodec);
-below, per vehicle (measured: equal at 3, 2x cheaper at 10, 3x at 100)."""
 _BATCH_MIN = 4
 """From this many datagrams on unsigned links, a batch's commands are decoded together
 (`link.decode_commands`, one compiled scan); fewer are cheaper through pymavlink one by one."""
@@ -164,7 +159,6 @@ class Server:
         fleet.control(1e9, realtime=True)  # failsafe: attitude controller, allocation
         scratch.step(2)
         fleet.after_step()
-        frame_payloads(scratch, fleet.autopilots)
         fastcodec.warm_up()
         fleet_frames(scratch).pack(np.zeros(1, np.uint8), np.ones(1, np.uint8), np.ones(1, np.uint8))
         mav = mavlink.MAVLink(None, 255, 190)
@@ -233,22 +227,6 @@ class Server:
         own sequence numbers), signed links each through `Link.pack` with signing. The frames of
         unsigned links with the same destinations go out as one datagram (`_send_batched`)."""
         eps = self.endpoints
-        if len(eps) < _FLEET_PACK_MIN:
-            t_us, payloads = frame_payloads(self.plant)
-            small = PayloadFrames(t_us, payloads)
-            groups: dict[tuple[Address, ...], list[tuple[VehicleEndpoint, bytes]]] = {}
-            for i, ep in enumerate(eps):
-                link = ep.link
-                if link.signing is not None or not self._routing:
-                    ep.send_frame(small, i, now)
-                else:
-                    ep.new_frame(small, i, now)
-                    dest = link.destinations()
-                    if dest:  # else nothing is sent, no seq is used
-                        groups.setdefault(tuple(dest), []).append((ep, b"".join([link.pack(*p) for p in payloads[i]])))
-            self._send_batched(groups)
-            self._flush_events(now)
-            return
         frames = fleet_frames(self.plant)
         seq = self._seq
         for i, ep in enumerate(eps):

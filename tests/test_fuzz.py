@@ -351,14 +351,14 @@ def test_state_beyond_float32_neither_kills_the_telemetry_nor_flies_on() -> None
     """Found by the fuzzer: absurd but in-range parameters made the state diverge; a value past
     float32's range made packing the frame raise, and the plant's loop died."""
     from sitl_plant.dynamics import OMG, POS
-    from sitl_plant.link import frame_payloads
+    from sitl_plant.link import fleet_frames
 
     srv = Server(PlantConfig(vehicles=(VehicleConfig(sysid=1, port=0),)))
     try:
         ap = srv.autopilots[0]
         srv.plant.state[0, OMG] = 1e39  # finite in float64, not in float32
-        _, frames = frame_payloads(srv.plant, srv.autopilots)
-        att = mavlink.MAVLink_attitude_message.unpacker.unpack(frames[0][0][2])
+        frame = fleet_frames(srv.plant).payloads(0)
+        att = mavlink.MAVLink_attitude_message.unpacker.unpack(frame[0][2])
         assert att[4] == pytest.approx(FLT_MAX)  # rollspeed: the largest float32, not an exception
         assert ap.arm(0.0) is None
         srv.plant.state[0, POS] = 2e12

@@ -3,7 +3,7 @@ states, events and counters, bit for bit.
 
 - `Fleet.control` / `Fleet.after_step` (one compiled check, Python only where needed) against each
   autopilot's own `control` / `after_step`;
-- `fleet_frames` (records, fastcodec packing) against `frame_payloads` + `Link.pack`;
+- `fleet_frames` (one compiled call, fastcodec packing) against `tests/frame_reference.py` + `Link.pack`;
 - `decode_commands` (one fastcodec scan per batch) against pymavlink's decode, datagram by datagram;
 - whole lockstep sessions of a many-vehicle process with the fleet paths on and off;
 - housekeeping spread over its period, and the VFR_HUD default for many vehicles.
@@ -31,12 +31,13 @@ from sitl_plant import server as server_mod
 from sitl_plant.autopilot import Fleet
 from sitl_plant.config import PlantConfig, VehicleConfig, config_from_dict
 from sitl_plant.dynamics import resting, resting_fleet
-from sitl_plant.link import Link, LinkStats, decode_commands, fleet_frames, frame_payloads
+from sitl_plant.link import Link, LinkStats, decode_commands, fleet_frames
 from sitl_plant.params import InitialState, VehicleParams
 from sitl_plant.plant import Plant
 from sitl_plant.rotors import mix, mix_checked, rotor_thrusts, saturated_bits, wrench, wrench_fleet
 from sitl_plant.server import Server, _Rota, run_in_thread
 from sitl_plant.wind import PaperWind, WindParams
+from tests.frame_reference import frame_payloads
 
 P = VehicleParams()
 W = P.hover_thrust_n
@@ -174,7 +175,7 @@ def test_fleet_periods_equal_per_vehicle_periods_bit_for_bit() -> None:
 # --- telemetry frames --------------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("case", ["nominal", "nan", "inf", "float32 overflow"])
+@pytest.mark.parametrize("case", ["nominal", "nan", "inf", "float32 overflow", "yaw wrap edges"])
 def test_fleet_frames_are_frame_payloads(case: str) -> None:
     plant = _fleet_plant(30, 7)
     rng = np.random.default_rng(8)
@@ -188,6 +189,10 @@ def test_fleet_frames_are_frame_payloads(case: str) -> None:
     elif case == "float32 overflow":
         plant.state[5, 9] = 1e39
         plant.state[6, 2] = math.inf  # clamped too, as struct's fallback does for the whole fleet
+    elif case == "yaw wrap edges":  # yaw_ned = wrap(pi/2 - yaw): exactly +-pi, just past, and far out
+        edges = [-math.pi / 2, 3 * math.pi / 2, -math.pi / 2 + 1e-15, -math.pi / 2 - 1e-15, 101.0, -57.3, 0.0]
+        for i, yaw in enumerate(edges):
+            plant.state[i, 8] = yaw
     t_us, ref = frame_payloads(plant)
     ff = fleet_frames(plant)
     assert ff.t_us == t_us
@@ -403,7 +408,6 @@ def _session(n: int, steps: int) -> tuple[list[list[tuple[int, bytes]]], list[di
 def test_many_vehicle_lockstep_is_the_same_with_and_without_the_fleet_paths(
         monkeypatch: pytest.MonkeyPatch) -> None:
     fast = _session(10, 150)
-    monkeypatch.setattr(server_mod, "_FLEET_PACK_MIN", 10**9)  # per-vehicle frames
     monkeypatch.setattr(server_mod, "_BATCH_MIN", 10**9)  # pymavlink decode
     slow = _session(10, 150)
     assert fast[0] == slow[0]
@@ -552,8 +556,7 @@ def _shared_session(n: int, steps: int, batched: bool) -> dict[str, Any]:
 def test_one_station_socket_gets_one_datagram_per_period_and_routes_commands(
         path: str, monkeypatch: pytest.MonkeyPatch) -> None:
     n, steps = 3, 60
-    if path == "per-vehicle":  # per-vehicle frames and pymavlink decoding (the fleet path: fastcodec both ways)
-        monkeypatch.setattr(server_mod, "_FLEET_PACK_MIN", 10**9)
+    if path == "per-vehicle":  # pymavlink decoding (the fleet path: fastcodec)
         monkeypatch.setattr(server_mod, "_BATCH_MIN_BYTES", 10**9)
     else:
         monkeypatch.setattr(server_mod, "_BATCH_MIN_BYTES", 1)
