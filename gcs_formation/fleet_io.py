@@ -44,6 +44,46 @@ LPN = fc.MessageLayout.of(mavlink.MAVLink_local_position_ned_message)
 GT = fc.MessageLayout.of(mavlink.MAVLink_skein_ground_truth_message)
 TT = fc.MessageLayout.of(mavlink.MAVLink_thrust_torque_target_message)
 
+_TT_OFF = np.array([TT.dtype.fields[f][1] for f in ("time_usec", "thrust", "torque", "target_system",
+                                                     "target_component")], np.int64)
+_TT_META = np.array([[TT.dtype.itemsize, TT.msgid, TT.crc_extra]], np.int64)
+_FRD = np.array(frames.column_map(frames.BODY_FLU_FRD, 1), np.float64)
+"""Wrench columns 1..3 (torque FLU) -> THRUST_TORQUE_TARGET's torque (FRD)."""
+if (TT.dtype.fields["time_usec"][0] != np.dtype("<u8") or TT.dtype.fields["thrust"][0] != np.dtype("<f4")
+        or TT.dtype.fields["torque"][0] != np.dtype(("<f4", (3,)))):
+    raise TypeError("THRUST_TORQUE_TARGET: expected uint64 time_usec, float thrust, float[3] torque")
+
+
+@njit(cache=True)
+def _wrench_kernel(time_usec, wrench, target, seq, src_sys, src_comp, meta, off, frd):  # type: ignore[no-untyped-def]
+    """THRUST_TORQUE_TARGET frames (one per row: time_usec, thrust N, torque FLU -> FRD, target system,
+    component 1), packed by `fastcodec.pack_payloads`; seq advanced in place."""
+    n = seq.size
+    size = meta[0, 0]
+    payloads = np.zeros(n * size, np.uint8)
+    f = np.empty(4, np.float32)
+    fb = f.view(np.uint8)
+    for i in range(n):
+        base = i * size
+        t = np.uint64(time_usec[i])
+        for b in range(8):
+            payloads[base + off[0] + b] = (t >> np.uint64(8 * b)) & np.uint64(0xFF)
+        f[0] = wrench[i, 0]
+        for k in range(3):
+            f[1 + k] = frames.convert_component(wrench[i, int(frd[k, 0])], frd[k, 1], frd[k, 2] != 0.0)
+        for b in range(4):
+            payloads[base + off[1] + b] = fb[b]
+        for b in range(12):
+            payloads[base + off[2] + b] = fb[4 + b]
+        payloads[base + off[3]] = target[i]
+        payloads[base + off[4]] = 1
+    sysid = np.empty(n, np.uint8)
+    sysid.fill(src_sys)
+    compid = np.empty(n, np.uint8)
+    compid.fill(src_comp)
+    return fc.pack_payloads(payloads, meta, seq, sysid, compid)
+
+
 def _float_offsets(layout: fc.MessageLayout, names: tuple[str, ...]) -> np.ndarray:
     """Payload offsets (bytes) of float32 fields (arrays expanded), for the kernel below."""
     out = []
@@ -62,6 +102,12 @@ _RAW = (_float_offsets(LPN, ("x", "y", "z", "vx", "vy", "vz")),
         _float_offsets(ATT, ("roll", "pitch", "yaw", "rollspeed", "pitchspeed", "yawspeed")),
         _float_offsets(GT, ("wind_ned", "accel_ned", "euler_accel")))
 _IDS = np.array([ATT.msgid, LPN.msgid, GT.msgid], dtype=np.int64)
+_ENU = np.array([*frames.column_map(frames.WORLD_ENU_NED, 0), *frames.column_map(frames.WORLD_ENU_NED, 3),
+                 *frames.column_map(frames.EULER_ENU_NED, 6, euler=True), *frames.column_map(frames.BODY_FLU_FRD, 9),
+                 *frames.column_map(frames.WORLD_ENU_NED, 12), *frames.column_map(frames.WORLD_ENU_NED, 15),
+                 *frames.column_map(frames.EULER_ENU_NED, 18)], np.float64)
+"""Raw column j (the `_RAW` order) -> ENU/FLU column j: (source column, sign, wrapped), from
+`mavlink_dialect.frames`: pos, vel, Euler, omega, wind, accel, Euler accel."""
 _GT_TIME = GT.dtype.fields["time_usec"][1]
 _GT_GROUND = GT.dtype.fields["on_ground"][1]
 if GT.dtype.fields["time_usec"][0] != np.dtype("<u8") or GT.dtype.fields["on_ground"][0] != np.dtype("u1"):
@@ -81,11 +127,12 @@ def _payload_f32(buf: np.ndarray, start: int, off: int) -> float:
 
 @njit(cache=True)
 def _telemetry_kernel(buf, start, msgid, sysid, status, signed, datagram, owner, src_ok, link_of_sysid, link_sysid,
-                      ids, lpn_off, att_off, gt_off, gt_time, gt_ground, ok_max):
+                      ids, lpn_off, att_off, gt_off, gt_time, gt_ground, ok_max, enu):
     """Complete frames (SKEIN_GROUND_TRUTH preceded by LOCAL_POSITION_NED and ATTITUDE in the same
     datagram, all good, unsigned and from a system the station flies: the one of the link's own
     socket, or on the shared socket any of them, from a known vehicle address): their link, time,
-    raw values and ground flag; and the other rows of those systems (with their links) for pymavlink."""
+    values in ENU/FLU (`_convert`) and ground flag; and the other rows of those systems (with their
+    links) for pymavlink."""
     n = start.size
     mine = np.zeros(n, np.bool_)
     row_link = np.full(n, -1, np.int64)
@@ -134,7 +181,16 @@ def _telemetry_kernel(buf, start, msgid, sysid, status, signed, datagram, owner,
         if not hot[r] and mine[r] and status[r] <= ok_max:
             rest[k] = r
             k += 1
-    return rows[:m], link, t_us, raw, ground, rest[:k], row_link[rest[:k]]
+    return rows[:m], link, t_us, _convert(raw, enu), ground, rest[:k], row_link[rest[:k]]
+
+
+@njit(cache=True)
+def _convert(raw, enu):  # type: ignore[no-untyped-def]
+    out = np.empty_like(raw)
+    for i in range(raw.shape[0]):
+        for j in range(enu.shape[0]):
+            out[i, j] = frames.convert_component(raw[i, int(enu[j, 0])], enu[j, 1], enu[j, 2] != 0.0)
+    return out
 
 
 def _match_frames(buf: bytes, index: fc.FrameIndex, owner: np.ndarray, src_ok: np.ndarray,
@@ -142,22 +198,19 @@ def _match_frames(buf: bytes, index: fc.FrameIndex, owner: np.ndarray, src_ok: n
     """`_telemetry_kernel` on a scanned buffer (the layouts' offsets filled in)."""
     return _telemetry_kernel(np.frombuffer(buf, np.uint8), index.start, index.msgid, index.sysid, index.status,
                              index.signed, index.datagram, owner, src_ok, link_of_sysid, link_sysid, _IDS, *_RAW,
-                             _GT_TIME, _GT_GROUND, int(fc.FrameStatus.UNKNOWN_ID))
+                             _GT_TIME, _GT_GROUND, int(fc.FrameStatus.UNKNOWN_ID), _ENU)
 
 
-def telemetry_enu(raw: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Rows of raw NED/FRD frame values (the `_RAW` order) -> meas (pos_enu, vel_enu, euler ENU,
-    omega_flu), true accelerations (ENU, Euler) and wind ENU, each (n, k)."""
-    n = raw.shape[0]
-    meas = np.empty((n, 12))
-    meas[:, 0:3] = frames.ned_to_enu(raw[:, 0:3])
-    meas[:, 3:6] = frames.ned_to_enu(raw[:, 3:6])
-    meas[:, 6:9] = frames.euler_ned_to_enu(raw[:, 6:9])
-    meas[:, 9:12] = frames.body_rates_frd_to_flu(raw[:, 9:12])
-    acc = np.empty((n, 6))
-    acc[:, 0:3] = frames.ned_to_enu(raw[:, 15:18])
-    acc[:, 3:6] = frames.euler_rates_ned_to_enu(raw[:, 18:21])
-    return meas, acc, frames.ned_to_enu(raw[:, 12:15])
+def telemetry_enu(raw: np.ndarray) -> np.ndarray:
+    """Rows of raw NED/FRD frame values (the `_RAW` order) -> the same rows in ENU/FLU (the kernel's
+    conversion, for a frame pymavlink decoded): `split_enu` names the parts."""
+    return _convert(np.ascontiguousarray(raw, dtype=np.float64), _ENU)  # type: ignore[no-any-return]
+
+
+def split_enu(enu: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Converted rows -> meas (pos_enu, vel_enu, euler ENU, omega_flu), true accelerations (ENU,
+    Euler) and wind ENU: views, each (n, k)."""
+    return enu[:, 0:12], enu[:, 15:21], enu[:, 12:15]
 
 
 def warm_up() -> None:
@@ -168,7 +221,8 @@ def warm_up() -> None:
     index = fc.scan(buf, None, off)
     _match_frames(buf, index, np.zeros(1, np.int64), np.ones(1, np.bool_), np.full(256, -1, np.int64),
                   np.ones(1, np.int64))
-    fc.pack_frames([(TT, TT.records(1))], np.zeros(1, np.uint8), 255, 190)
+    _wrench_kernel(np.zeros(1, np.int64), np.zeros((1, 4)), np.ones(1, np.uint8), np.zeros(1, np.uint8), 255, 190,
+                   _TT_META, _TT_OFF, _FRD)
 
 
 MAX_DATAGRAMS_PER_LINK = 16
@@ -233,6 +287,7 @@ class FleetIO:
         self.sent_at = 0.0
         """When the last `send_wrenches` batch was out (time.time() clock)."""
         self._sysid = np.array([lk.sysid for lk in links], dtype=np.int64)
+        self._sysid_u8 = self._sysid.astype(np.uint8)
         self.keep_frames = True
         """Keep each link's frames by time (`VehicleLink.frames`: the lockstep handshake and the
         first frames after a reset); a real-time flight needs only the newest (`frame`)."""
@@ -313,10 +368,10 @@ class FleetIO:
         # One compiled pass: which rows make complete frames, their values, and the rest.
         known = self._known
         src_ok = np.array([a is not None and a in known for a in src], dtype=np.bool_)
-        g, link_idx, t_us, raw, ground, rest, rest_link = _match_frames(
+        g, link_idx, t_us, enu, ground, rest, rest_link = _match_frames(
             buf, index, owner, src_ok, self._link_of_sysid, self._sysid)
         if g.size:
-            self._frames(raw, t_us, ground, link_idx, now)
+            self._frames(enu, t_us, ground, link_idx, now)
             dg = index.datagram[g]
             self.frame_rx[link_idx] = rx[dg]
             if self.shared is not None:
@@ -334,9 +389,9 @@ class FleetIO:
                 continue
             lk._handle(msg)
 
-    def _frames(self, raw: np.ndarray, t_us_a: np.ndarray, ground: np.ndarray, link_idx: np.ndarray,
+    def _frames(self, enu: np.ndarray, t_us_a: np.ndarray, ground: np.ndarray, link_idx: np.ndarray,
                 now: float) -> None:
-        meas, acc, wind = telemetry_enu(raw)
+        meas, acc, wind = split_enu(enu)
         t_us = t_us_a.tolist()
         on_ground = ground.tolist()
         links = self.links
@@ -344,7 +399,7 @@ class FleetIO:
         keep = self.keep_frames
         for j, li in enumerate(link_idx.tolist()):
             links[li].take(frame_cls(t_us[j], meas[j], acc[j], wind[j], on_ground[j]), now, keep)
-        self.frames_decoded += raw.shape[0]
+        self.frames_decoded += enu.shape[0]
 
     # --- send -------------------------------------------------------------------------------------
 
@@ -360,16 +415,11 @@ class FleetIO:
         if not fast:
             return
         sel = [idx[j] for j in fast]
-        n = len(sel)
-        rec = TT.records(n)
-        rec["time_usec"] = [time_usec[j] for j in fast]
-        w = wrench[fast]
-        rec["thrust"] = w[:, 0]
-        rec["torque"] = frames.flu_to_frd(w[:, 1:4])
-        rec["target_system"] = self._sysid[sel]
-        rec["target_component"] = 1
         seq = np.array([links[i].mav.seq for i in sel], dtype=np.uint8)
-        buf, off = fc.pack_frames([(TT, rec)], seq, *self._src)
+        out, off = _wrench_kernel(np.array([time_usec[j] for j in fast], np.int64),
+                                  np.ascontiguousarray(wrench[fast], np.float64), self._sysid_u8[sel],
+                                  seq, *self._src, _TT_META, _TT_OFF, _FRD)
+        buf = out.tobytes()
         off_l = off.tolist()
         seq_l = seq.tolist()
         batches: dict[tuple[str, int], list[bytes]] = {}

@@ -20,7 +20,7 @@ import numpy as np
 
 from gcs_formation.control.backstepping import O_THRUST
 from gcs_formation.control.formation_controller import FormationController
-from gcs_formation.fleet_io import FleetIO, telemetry_enu
+from gcs_formation.fleet_io import FleetIO, split_enu, telemetry_enu
 from gcs_formation.metrics import formation_errors
 from gcs_formation.record import DEBUG, ERROR, INFO, WARNING, FlightRecord, Recorder, StepSink
 from gcs_formation.scenario import Scenario, VehicleSpec
@@ -233,7 +233,7 @@ class VehicleLink:
         att, lpn = self._att, self._lpn
         raw = np.array([[lpn.x, lpn.y, lpn.z, lpn.vx, lpn.vy, lpn.vz, att.roll, att.pitch, att.yaw,
                          att.rollspeed, att.pitchspeed, att.yawspeed, *gt.wind_ned, *gt.accel_ned, *gt.euler_accel]])
-        meas, acc, wind = telemetry_enu(raw)
+        meas, acc, wind = split_enu(telemetry_enu(raw))
         self.take(Frame(gt.time_usec, meas[0], acc[0], wind[0], bool(gt.on_ground)), time.monotonic())
 
     def take(self, f: Frame, wall: float, keep: bool = True) -> None:

@@ -309,6 +309,11 @@ def _pack_kernel(payloads: np.ndarray, meta: np.ndarray, seq: np.ndarray, sysid:
     return out[:pos], offsets
 
 
+pack_payloads = _pack_kernel
+"""The packing kernel itself, for compiled callers that write their payloads in their own kernel
+(`pack_frames` checks and lays out records for it): same arguments, same bytes."""
+
+
 @njit(cache=True)
 def _lookup(ids: np.ndarray, msgid: int) -> int:
     """Index of msgid in the sorted ids, or -1."""

@@ -16,6 +16,7 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
+from numba import njit
 from numpy.typing import ArrayLike, NDArray
 
 __all__ = [
@@ -26,6 +27,8 @@ __all__ = [
     "SignedAxes",
     "body_rates_flu_to_frd",
     "body_rates_frd_to_flu",
+    "column_map",
+    "convert_component",
     "enu_to_ned",
     "euler_enu_to_ned",
     "euler_ned_to_enu",
@@ -67,6 +70,13 @@ BODY_FLU_FRD = SignedAxes((0, 1, 2), (1.0, -1.0, -1.0))
 EULER_ENU_NED = BODY_FLU_FRD
 """Euler angles ENU/FLU <-> NED/FRD, both ways: (roll, -pitch, wrap(EULER_YAW_OFFSET - yaw))."""
 EULER_YAW_OFFSET = np.pi / 2
+
+def column_map(axes: SignedAxes, first: int, euler: bool = False) -> list[tuple[int, float, bool]]:
+    """The conversion of a 3-vector stored from column `first` as data for a compiled kernel: per
+    output component, (source column, sign, wrapped); `euler`: the third is yaw, wrapped with the
+    offset. A kernel converts each value with `convert_component`."""
+    return [(first + i, s, euler and k == 2) for k, (i, s) in enumerate(zip(axes.index, axes.sign, strict=True))]
+
 
 # Index, then multiply: two numpy calls, cheap enough for the per-message hot path of the station.
 _SWAP_XY, _NEG_Z = np.array(WORLD_ENU_NED.index), np.array(WORLD_ENU_NED.sign)
@@ -114,6 +124,16 @@ def wrap_pi_core(x):  # type: ignore[no-untyped-def]  # float64 array or float; 
     r = x - _TWO_PI * np.rint(x / _TWO_PI)
     # That leaves [-pi, pi]; fold -pi, and any rounding spill, inside.
     return r + _TWO_PI * (r <= -np.pi) - _TWO_PI * (r > np.pi)
+
+
+_wrap_pi_compiled = njit(cache=True)(wrap_pi_core)
+
+
+@njit(cache=True)
+def convert_component(x: float, sign: float, wrapped: bool) -> float:
+    """One converted value, as `column_map` describes it: the functions above, to the bit, in numba."""
+    v = sign * x
+    return _wrap_pi_compiled(EULER_YAW_OFFSET + v) if wrapped else v  # type: ignore[no-any-return]
 
 
 def _flip_euler(euler: ArrayLike) -> FloatArray:

@@ -39,14 +39,14 @@ from mavlink_dialect import mavlink
 from mavlink_dialect.frames import (
     BODY_FLU_FRD,
     EULER_ENU_NED,
-    EULER_YAW_OFFSET,
     WORLD_ENU_NED,
     SignedAxes,
     body_rates_frd_to_flu,
+    column_map,
+    convert_component,
     euler_enu_to_ned,
     euler_ned_to_enu,
     frd_to_flu,
-    wrap_pi_core,
 )
 from mavlink_dialect.signing import IFLAG_SIGNED, LinkSigning, Verdict
 from sitl_plant.autopilot import (
@@ -250,24 +250,21 @@ class FleetFrames:
 
 def _frame_columns() -> np.ndarray:
     """Per float of a frame (`_N_FLOATS`, wire order): (source, column, sign, wrapped) with source
-    0 state, 1 truth, 2 applied wrench, 3 wind; the signs and orders are `mavlink_dialect.frames`'
-    (ENU -> NED, FLU -> FRD, Euler ENU -> NED), and a wrapped float is yaw: wrap(offset + sign * x)."""
-    def axes(src: int, first: int, a: SignedAxes, wrap_last: bool = False) -> list[tuple[int, int, float, int]]:
-        return [(src, first + i, s, int(wrap_last and k == 2)) for k, (i, s) in enumerate(zip(a.index, a.sign,
-                                                                                              strict=True))]
-    cols = [*axes(0, EUL, EULER_ENU_NED, wrap_last=True), *axes(0, OMG, BODY_FLU_FRD),  # ATTITUDE
-            *axes(0, POS, WORLD_ENU_NED), *axes(0, VEL, WORLD_ENU_NED),  # LOCAL_POSITION_NED
+    0 state, 1 truth, 2 applied wrench, 3 wind, and the conversion of `mavlink_dialect.frames`."""
+    def of(src: int, first: int, axes: SignedAxes, euler: bool = False) -> list[tuple[int, int, float, bool]]:
+        return [(src, *c) for c in column_map(axes, first, euler)]
+    cols = [*of(0, EUL, EULER_ENU_NED, euler=True), *of(0, OMG, BODY_FLU_FRD),  # ATTITUDE
+            *of(0, POS, WORLD_ENU_NED), *of(0, VEL, WORLD_ENU_NED),  # LOCAL_POSITION_NED
             # SKEIN_GROUND_TRUTH: wind, aero force, aero torque, rotors, accel, Euler accel, thrust, torque
-            *axes(3, 0, WORLD_ENU_NED), *axes(1, T_FORCE_AERO, WORLD_ENU_NED), *axes(1, T_TORQUE_AERO, BODY_FLU_FRD),
-            *[(0, ROT + i, 1.0, 0) for i in range(4)], *axes(1, T_ACCEL, WORLD_ENU_NED),
-            *axes(1, T_EULER_ACCEL, EULER_ENU_NED), (2, 0, 1.0, 0), *axes(2, 1, BODY_FLU_FRD)]
+            *of(3, 0, WORLD_ENU_NED), *of(1, T_FORCE_AERO, WORLD_ENU_NED), *of(1, T_TORQUE_AERO, BODY_FLU_FRD),
+            *[(0, ROT + i, 1.0, False) for i in range(4)], *of(1, T_ACCEL, WORLD_ENU_NED),
+            *of(1, T_EULER_ACCEL, EULER_ENU_NED), (2, 0, 1.0, False), *of(2, 1, BODY_FLU_FRD)]
     if len(cols) != _N_FLOATS:
         raise ImportError("fleet_frames: the frame's float columns disagree with _N_FLOATS")
     return np.array(cols, np.float64)
 
 
 _COLUMNS = _frame_columns()
-_wrap_pi = njit(cache=True)(wrap_pi_core)
 _ATT_F0 = _ATT_LAYOUT.dtype.fields["roll"][1]
 _LPN_F0 = _LPN_LAYOUT.dtype.fields["x"][1]
 _GT_F0 = _GT_LAYOUT.dtype.fields["wind_ned"][1]
@@ -276,7 +273,7 @@ _GT_GROUND = _GT_LAYOUT.dtype.fields["on_ground"][1]
 
 
 @njit(cache=True)
-def _frames_kernel(S, truth, applied, wind, saturated, resting, t_us, columns, yaw_offset, att, lpn, gt):  # type: ignore[no-untyped-def]
+def _frames_kernel(S, truth, applied, wind, saturated, resting, t_us, columns, att, lpn, gt):  # type: ignore[no-untyped-def]
     """Fill the payload bytes of every vehicle's three messages (rows of `att`, `lpn`, `gt`)."""
     n = S.shape[0]
     nf = columns.shape[0]
@@ -285,8 +282,7 @@ def _frames_kernel(S, truth, applied, wind, saturated, resting, t_us, columns, y
         for j in range(nf):
             src, col, sign = int(columns[j, 0]), int(columns[j, 1]), columns[j, 2]
             x = S[i, col] if src == 0 else truth[i, col] if src == 1 else applied[i, col] if src == 2 else wind[i, col]
-            x = sign * x
-            F[i, j] = _wrap_pi(yaw_offset + x) if columns[j, 3] != 0.0 else x
+            F[i, j] = convert_component(x, sign, columns[j, 3] != 0.0)
     f32 = np.empty(n * nf, np.float32)
     clamp = False
     for k in range(n * nf):
@@ -327,8 +323,7 @@ def fleet_frames(plant: Plant) -> FleetFrames:
     att = np.empty((n, _ATT_LAYOUT.dtype.itemsize), np.uint8)
     lpn = np.empty((n, _LPN_LAYOUT.dtype.itemsize), np.uint8)
     gt = np.empty((n, _GT_LAYOUT.dtype.itemsize), np.uint8)
-    _frames_kernel(plant.state, truth, applied, plant._wind_c(), saturated, resting, t_us, _COLUMNS,
-                   EULER_YAW_OFFSET, att, lpn, gt)
+    _frames_kernel(plant.state, truth, applied, plant._wind_c(), saturated, resting, t_us, _COLUMNS, att, lpn, gt)
     return FleetFrames(t_us, att.view(_ATT_LAYOUT.dtype).reshape(n), lpn.view(_LPN_LAYOUT.dtype).reshape(n),
                        gt.view(_GT_LAYOUT.dtype).reshape(n))
 
