@@ -115,17 +115,6 @@ if GT.dtype.fields["time_usec"][0] != np.dtype("<u8") or GT.dtype.fields["on_gro
 
 
 @njit(cache=True)
-def _payload_f32(buf: np.ndarray, start: int, off: int) -> float:
-    """A little-endian float32 of a MAVLink 2 payload, zero where the frame's truncation cut it."""
-    plen = np.int64(buf[start + 1])
-    b = np.zeros(4, np.uint8)
-    for j in range(4):
-        if off + j < plen:
-            b[j] = buf[start + 10 + off + j]
-    return float(b.view(np.float32)[0])
-
-
-@njit(cache=True)
 def _telemetry_kernel(buf, start, msgid, sysid, status, signed, datagram, owner, src_ok, link_of_sysid, link_sysid,
                       ids, lpn_off, att_off, gt_off, gt_time, gt_ground, ok_max, enu):
     """Complete frames (SKEIN_GROUND_TRUTH preceded by LOCAL_POSITION_NED and ATTITUDE in the same
@@ -163,18 +152,13 @@ def _telemetry_kernel(buf, start, msgid, sysid, status, signed, datagram, owner,
         r = rows[j]
         link[j] = row_link[r]
         for c in range(nl):
-            raw[j, c] = _payload_f32(buf, start[r - 1], lpn_off[c])
+            raw[j, c] = fc.payload_f32(buf, start[r - 1], lpn_off[c])
         for c in range(na):
-            raw[j, nl + c] = _payload_f32(buf, start[r - 2], att_off[c])
+            raw[j, nl + c] = fc.payload_f32(buf, start[r - 2], att_off[c])
         for c in range(ng):
-            raw[j, nl + na + c] = _payload_f32(buf, start[r], gt_off[c])
-        s0, plen = start[r], np.int64(buf[start[r] + 1])
-        t = np.uint64(0)
-        for b in range(8):
-            if gt_time + b < plen:
-                t |= np.uint64(buf[s0 + 10 + gt_time + b]) << np.uint64(8 * b)
-        t_us[j] = np.int64(t)
-        ground[j] = gt_ground < plen and buf[s0 + 10 + gt_ground] != 0
+            raw[j, nl + na + c] = fc.payload_f32(buf, start[r], gt_off[c])
+        t_us[j] = fc.payload_uint(buf, start[r], gt_time, 8)
+        ground[j] = fc.payload_uint(buf, start[r], gt_ground, 1) != 0
     rest = np.empty(n, np.int64)
     k = 0
     for r in range(n):

@@ -309,6 +309,29 @@ def _pack_kernel(payloads: np.ndarray, meta: np.ndarray, seq: np.ndarray, sysid:
     return out[:pos], offsets
 
 
+@njit(cache=True)
+def payload_f32(buf: np.ndarray, start: int, off: int) -> float:
+    """For compiled readers of `scan`ned frames: the little-endian float32 at payload offset `off` of
+    the MAVLink 2 frame starting at `start`, zero where its truncation cut it (pymavlink's padding)."""
+    plen = np.int64(buf[start + 1])
+    b = np.zeros(4, np.uint8)
+    for j in range(4):
+        if off + j < plen:
+            b[j] = buf[start + HEADER_V2 + off + j]
+    return float(b.view(np.float32)[0])
+
+
+@njit(cache=True)
+def payload_uint(buf: np.ndarray, start: int, off: int, size: int) -> int:
+    """`payload_f32` for a little-endian unsigned integer of `size` bytes (1 to 8; 8 read as int64)."""
+    plen = np.int64(buf[start + 1])
+    t = np.uint64(0)
+    for b in range(size):
+        if off + b < plen:
+            t |= np.uint64(buf[start + HEADER_V2 + off + b]) << np.uint64(8 * b)
+    return np.int64(t)
+
+
 pack_payloads = _pack_kernel
 """The packing kernel itself, for compiled callers that write their payloads in their own kernel
 (`pack_frames` checks and lays out records for it): same arguments, same bytes."""

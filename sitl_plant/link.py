@@ -398,6 +398,36 @@ def _command_plan(t, nd, ttt_id, sat_id):  # type: ignore[no-untyped-def]
     return slow, rows_w[:nw], rows_s[:ns], rows[:k]
 
 
+_TTT_OFF = np.array([_TTT_LAYOUT.dtype.fields[f][1] for f in ("time_usec", "thrust", "torque", "target_system")],
+                    np.int64)
+_FLU = np.array(column_map(BODY_FLU_FRD, 0), np.float64)
+"""THRUST_TORQUE_TARGET's torque (FRD) -> FLU."""
+
+
+@njit(cache=True)
+def _wrench_rows(buf, t, rows, off, flu):  # type: ignore[no-untyped-def]
+    """The wrenches of these rows: time_usec, target system, thrust N, torque FLU, datagram."""
+    n = rows.size
+    time_usec = np.empty(n, np.int64)
+    target = np.empty(n, np.int64)
+    thrust = np.empty(n)
+    torque = np.empty((n, 3))
+    datagram = np.empty(n, np.int64)
+    frd = np.empty(3)
+    for j in range(n):
+        r = rows[j]
+        s = t[r].start
+        time_usec[j] = fc.payload_uint(buf, s, off[0], 8)
+        thrust[j] = fc.payload_f32(buf, s, off[1])
+        for k in range(3):
+            frd[k] = fc.payload_f32(buf, s, off[2] + 4 * k)
+        for k in range(3):
+            torque[j, k] = convert_component(frd[int(flu[k, 0])], flu[k, 1], flu[k, 2] != 0.0)
+        target[j] = fc.payload_uint(buf, s, off[3], 1)
+        datagram[j] = t[r].datagram
+    return time_usec, target, thrust, torque, datagram
+
+
 def decode_commands(datagrams: list[bytes]) -> CommandBatch:
     """Per datagram (received on unsigned links), its commands when it holds nothing but good unsigned
     MAVLink 2 THRUST_TORQUE_TARGET / SET_ATTITUDE_TARGET frames, else None (for `Link.decode`, which
@@ -412,12 +442,12 @@ def decode_commands(datagrams: list[bytes]) -> CommandBatch:
     wrenches: list[FastCommand] = []
     thrust_w = np.zeros(0)
     torque = np.zeros((0, 3))
+    datagram_w = np.zeros(0, np.int64)
     if rows_w.size:
-        rec = fc.extract(buf, index, rows_w, _TTT_LAYOUT)
-        thrust_w = rec["thrust"].astype(np.float64)
-        torque = frd_to_flu(rec["torque"].astype(np.float64))
-        for k, (r, ts, tgt, thrust) in enumerate(zip(rows_w.tolist(), rec["time_usec"].tolist(),
-                                                     rec["target_system"].tolist(), thrust_w.tolist(), strict=True)):
+        time_usec, target, thrust_w, torque, datagram_w = _wrench_rows(np.frombuffer(buf, np.uint8), t, rows_w,
+                                                                     _TTT_OFF, _FLU)
+        for k, (r, ts, tgt, thrust) in enumerate(zip(rows_w.tolist(), time_usec.tolist(), target.tolist(),
+                                                     thrust_w.tolist(), strict=True)):
             c = FastCommand()
             c.msgid, c.target_system, c.time_usec, c.thrust, c.torque_flu = _TTT_ID, tgt, ts, thrust, torque[k]
             by_row[r] = c
@@ -432,10 +462,13 @@ def decode_commands(datagrams: list[bytes]) -> CommandBatch:
             c.msgid, c.target_system, c.time_boot_ms, c.type_mask, c.q = _SAT_ID, tgt, tb, mask, q
             c.body_roll_rate, c.body_pitch_rate, c.body_yaw_rate, c.thrust = rr, pr, yr, thrust
             by_row[r] = c
-    dg = t["datagram"]
-    for r, d in zip(rows.tolist(), dg[rows].tolist(), strict=True):
-        out[d].append(by_row[r])  # type: ignore[union-attr]
-    return CommandBatch(out, wrenches, dg[rows_w].astype(np.int64), thrust_w, torque)
+    if len(out) == 1:
+        if out[0] is not None:
+            out[0] += [by_row[r] for r in rows.tolist()]
+    else:
+        for r, d in zip(rows.tolist(), t["datagram"][rows].tolist(), strict=True):
+            out[d].append(by_row[r])  # type: ignore[union-attr]
+    return CommandBatch(out, wrenches, datagram_w, thrust_w, torque)
 
 
 class Link:

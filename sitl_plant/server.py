@@ -93,9 +93,9 @@ own bounded poll (`VehicleEndpoint.poll`: count and wall-time budget)."""
 _BATCH_MIN = 4
 """From this many datagrams on unsigned links, a batch's commands are decoded together
 (`link.decode_commands`, one compiled scan); fewer are cheaper through pymavlink one by one."""
-_BATCH_MIN_BYTES = 150
-"""The same from this many bytes (about 4 THRUST_TORQUE_TARGETs): one datagram holding the commands
-of many vehicles (routing) is worth the compiled scan too."""
+_BATCH_MIN_BYTES = 100
+"""The same from this many bytes (3 THRUST_TORQUE_TARGETs are 120): one datagram holding the commands
+of several vehicles (routing) is worth the compiled scan too (measured: 10 % cheaper at 3)."""
 _MAX_DATAGRAM_BYTES = 60000
 """A batched telemetry datagram stays below this (UDP's limit is 65507): past ~300 vehicles sharing
 one destination, their frames are split over several datagrams."""
