@@ -115,31 +115,35 @@ if GT.dtype.fields["time_usec"][0] != np.dtype("<u8") or GT.dtype.fields["on_gro
 
 
 @njit(cache=True)
-def _telemetry_kernel(buf, start, msgid, sysid, status, signed, datagram, owner, src_ok, link_of_sysid, link_sysid,
+def _telemetry_kernel(buf, bounds, known_ids, known_crc, owner, src_ok, link_of_sysid, link_sysid,
                       ids, lpn_off, att_off, gt_off, gt_time, gt_ground, ok_max, enu):
-    """Complete frames (SKEIN_GROUND_TRUTH preceded by LOCAL_POSITION_NED and ATTITUDE in the same
+    """The scan (`fastcodec.scan_table`, whole dialect) of the datagrams buf[bounds[d]:bounds[d + 1]],
+    and of its rows: complete frames (SKEIN_GROUND_TRUTH preceded by LOCAL_POSITION_NED and ATTITUDE in the same
     datagram, all good, unsigned and from a system the station flies: the one of the link's own
     socket, or on the shared socket any of them, from a known vehicle address): their link, time,
     values in ENU/FLU (`_convert`) and ground flag; and the other rows of those systems (with their
-    links) for pymavlink."""
-    n = start.size
+    links) for pymavlink; and the scan's table."""
+    t = fc.scan_table(buf, bounds, known_ids, known_crc, fc.MAX_FAILURES)
+    n = t.size
     mine = np.zeros(n, np.bool_)
     row_link = np.full(n, -1, np.int64)
     for r in range(n):
-        d = datagram[r]
+        d = t[r].datagram
         li = owner[d]
+        sy = np.int64(t[r].sysid)
         if li < 0:
-            li = link_of_sysid[sysid[r]] if src_ok[d] and 0 <= sysid[r] < link_of_sysid.size else -1
-        if li >= 0 and sysid[r] == link_sysid[li]:
+            li = link_of_sysid[sy] if src_ok[d] else -1
+        if li >= 0 and sy == link_sysid[li]:
             mine[r] = True
             row_link[r] = li
     hot = np.zeros(n, np.bool_)
     m = 0
     rows = np.empty(n, np.int64)
     for r in range(2, n):
-        if (msgid[r] == ids[2] and status[r] == 0 and not signed[r] and mine[r]
-                and msgid[r - 1] == ids[1] and status[r - 1] == 0 and mine[r - 1] and datagram[r - 1] == datagram[r]
-                and msgid[r - 2] == ids[0] and status[r - 2] == 0 and mine[r - 2] and datagram[r - 2] == datagram[r]):
+        a, b, c = t[r - 2], t[r - 1], t[r]
+        if (c.msgid == ids[2] and c.status == 0 and not c.signed and mine[r]
+                and b.msgid == ids[1] and b.status == 0 and mine[r - 1] and b.datagram == c.datagram
+                and a.msgid == ids[0] and a.status == 0 and mine[r - 2] and a.datagram == c.datagram):
             rows[m] = r
             m += 1
             hot[r] = hot[r - 1] = hot[r - 2] = True
@@ -151,21 +155,22 @@ def _telemetry_kernel(buf, start, msgid, sysid, status, signed, datagram, owner,
     for j in range(m):
         r = rows[j]
         link[j] = row_link[r]
+        s_att, s_lpn, s_gt = t[r - 2].start, t[r - 1].start, t[r].start
         for c in range(nl):
-            raw[j, c] = fc.payload_f32(buf, start[r - 1], lpn_off[c])
+            raw[j, c] = fc.payload_f32(buf, s_lpn, lpn_off[c])
         for c in range(na):
-            raw[j, nl + c] = fc.payload_f32(buf, start[r - 2], att_off[c])
+            raw[j, nl + c] = fc.payload_f32(buf, s_att, att_off[c])
         for c in range(ng):
-            raw[j, nl + na + c] = fc.payload_f32(buf, start[r], gt_off[c])
-        t_us[j] = fc.payload_uint(buf, start[r], gt_time, 8)
-        ground[j] = fc.payload_uint(buf, start[r], gt_ground, 1) != 0
+            raw[j, nl + na + c] = fc.payload_f32(buf, s_gt, gt_off[c])
+        t_us[j] = fc.payload_uint(buf, s_gt, gt_time, 8)
+        ground[j] = fc.payload_uint(buf, s_gt, gt_ground, 1) != 0
     rest = np.empty(n, np.int64)
     k = 0
     for r in range(n):
-        if not hot[r] and mine[r] and status[r] <= ok_max:
+        if not hot[r] and mine[r] and t[r].status <= ok_max:
             rest[k] = r
             k += 1
-    return rows[:m], link, t_us, _convert(raw, enu), ground, rest[:k], row_link[rest[:k]]
+    return rows[:m], link, t_us, _convert(raw, enu), ground, rest[:k], row_link[rest[:k]], t
 
 
 @njit(cache=True)
@@ -177,12 +182,16 @@ def _convert(raw, enu):  # type: ignore[no-untyped-def]
     return out
 
 
-def _match_frames(buf: bytes, index: fc.FrameIndex, owner: np.ndarray, src_ok: np.ndarray,
+_KNOWN = fc.KnownMessages.of()
+"""The whole dialect: telemetry is matched from it, the rest (heartbeats, acks, text) decoded by pymavlink."""
+
+
+def _match_frames(buf: bytes, offsets: np.ndarray, owner: np.ndarray, src_ok: np.ndarray,
                   link_of_sysid: np.ndarray, link_sysid: np.ndarray) -> tuple[np.ndarray, ...]:
-    """`_telemetry_kernel` on a scanned buffer (the layouts' offsets filled in)."""
-    return _telemetry_kernel(np.frombuffer(buf, np.uint8), index.start, index.msgid, index.sysid, index.status,
-                             index.signed, index.datagram, owner, src_ok, link_of_sysid, link_sysid, _IDS, *_RAW,
-                             _GT_TIME, _GT_GROUND, int(fc.FrameStatus.UNKNOWN_ID), _ENU)
+    """`_telemetry_kernel` on joined datagrams (the layouts' offsets filled in)."""
+    a = np.frombuffer(buf, np.uint8)
+    return _telemetry_kernel(a, offsets, _KNOWN.ids, _KNOWN.crc_extra, owner, src_ok, link_of_sysid, link_sysid,
+                             _IDS, *_RAW, _GT_TIME, _GT_GROUND, int(fc.FrameStatus.UNKNOWN_ID), _ENU)
 
 
 def telemetry_enu(raw: np.ndarray) -> np.ndarray:
@@ -202,8 +211,7 @@ def warm_up() -> None:
     fc.warm_up()
     parts = [(ATT, ATT.records(1)), (LPN, LPN.records(1)), (GT, GT.records(1))]
     buf, off = fc.pack_frames(parts, np.zeros(1, np.uint8), 1, 1)
-    index = fc.scan(buf, None, off)
-    _match_frames(buf, index, np.zeros(1, np.int64), np.ones(1, np.bool_), np.full(256, -1, np.int64),
+    _match_frames(buf, off, np.zeros(1, np.int64), np.ones(1, np.bool_), np.full(256, -1, np.int64),
                   np.ones(1, np.int64))
     _wrench_kernel(np.zeros(1, np.int64), np.zeros((1, 4)), np.ones(1, np.uint8), np.zeros(1, np.uint8), 255, 190,
                    _TT_META, _TT_OFF, _FRD)
@@ -346,17 +354,14 @@ class FleetIO:
     def _decode(self, chunks: list[bytes], owner: np.ndarray, now: float, rx: np.ndarray,
                 src: list[tuple[str, int] | None]) -> None:
         buf, offsets = fc.join_datagrams(chunks)
-        index = fc.scan(buf, None, offsets)
-        if len(index) == 0:
-            return
-        # One compiled pass: which rows make complete frames, their values, and the rest.
+        # One compiled pass: the scan, which rows make complete frames, their values, and the rest.
         known = self._known
         src_ok = np.array([a is not None and a in known for a in src], dtype=np.bool_)
-        g, link_idx, t_us, enu, ground, rest, rest_link = _match_frames(
-            buf, index, owner, src_ok, self._link_of_sysid, self._sysid)
+        g, link_idx, t_us, enu, ground, rest, rest_link, table = _match_frames(
+            buf, offsets, owner, src_ok, self._link_of_sysid, self._sysid)
         if g.size:
             self._frames(enu, t_us, ground, link_idx, now)
-            dg = index.datagram[g]
+            dg = table["datagram"][g]
             self.frame_rx[link_idx] = rx[dg]
             if self.shared is not None:
                 for li, d in zip(link_idx.tolist(), dg.tolist(), strict=True):
@@ -366,9 +371,9 @@ class FleetIO:
         links = self.links
         for r, li in zip(rest.tolist(), rest_link.tolist(), strict=True):
             lk = links[li]
-            a = int(index.start[r])
+            a = int(table["start"][r])
             try:
-                msg = lk.mav.decode(bytearray(buf[a:a + int(index.length[r])]))
+                msg = lk.mav.decode(bytearray(buf[a:a + int(table["length"][r])]))
             except Exception:  # pymavlink's verdict on a frame the scan let through: dropped, as before
                 continue
             lk._handle(msg)

@@ -310,6 +310,18 @@ def _pack_kernel(payloads: np.ndarray, meta: np.ndarray, seq: np.ndarray, sysid:
 
 
 @njit(cache=True)
+def scan_table(buf: np.ndarray, bounds: np.ndarray, ids: np.ndarray, crc_extra: np.ndarray,
+               max_failures: int) -> np.ndarray:
+    """`scan` for compiled callers (a read-only uint8 buffer, int64 bounds, `KnownMessages` arrays):
+    the `FrameIndex` table."""
+    nd = bounds.size - 1
+    # Rows: accepted frames are >= 8 bytes, at most max_failures + 1 failures and one SKIPPED per
+    # datagram, and garbage rows only between the others; and never more rows than bytes.
+    capacity = min(buf.size, buf.size // 4 + nd * (2 * max_failures + 4))
+    return _scan_kernel(buf, bounds, ids, crc_extra, max_failures, capacity)
+
+
+@njit(cache=True)
 def payload_f32(buf: np.ndarray, start: int, off: int) -> float:
     """For compiled readers of `scan`ned frames: the little-endian float32 at payload offset `off` of
     the MAVLink 2 frame starting at `start`, zero where its truncation cut it (pymavlink's padding)."""
@@ -577,11 +589,7 @@ def scan(buf: bytes | bytearray | memoryview | np.ndarray, known: KnownMessages 
             bounds = bounds.copy()
     if max_failures < 0:
         raise ValueError("max_failures must be >= 0")
-    nd = bounds.size - 1
-    # Rows: accepted frames are >= 8 bytes, at most max_failures + 1 failures and one SKIPPED per
-    # datagram, and garbage rows only between the others; and never more rows than bytes.
-    capacity = min(a.size, a.size // 4 + nd * (2 * max_failures + 4))
-    return FrameIndex(_scan_kernel(a, bounds, k.ids, k.crc_extra, max_failures, capacity))
+    return FrameIndex(scan_table(a, bounds, k.ids, k.crc_extra, max_failures))
 
 
 def extract(buf: bytes | bytearray | memoryview | np.ndarray, index: FrameIndex, rows: ArrayLike,

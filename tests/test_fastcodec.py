@@ -459,7 +459,7 @@ def test_import_compiles_nothing_and_warm_up_loads_everything() -> None:
 import numpy as np
 import mavlink_dialect.fastcodec as f
 from mavlink_dialect import mavlink
-ks = (f._pack_kernel, f._scan_kernel, f._rows_kernel, f._extract_kernel)
+ks = (f._pack_kernel, f.scan_table, f._rows_kernel, f._extract_kernel)
 assert not any(k.signatures for k in ks)
 f.warm_up()
 att = f.MessageLayout.of(mavlink.MAVLink_attitude_message)
