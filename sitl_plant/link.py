@@ -61,7 +61,7 @@ from sitl_plant.autopilot import (
     VehicleStatus,
 )
 from sitl_plant.config import VehicleConfig
-from sitl_plant.dynamics import EUL, OMG, POS, ROT, VEL
+from sitl_plant.dynamics import EUL, OMG, POS, ROT, VEL, frame_outputs
 from sitl_plant.plant import T_ACCEL, T_EULER_ACCEL, T_FORCE_AERO, T_TORQUE_AERO, Plant
 
 Address = tuple[str, int]
@@ -229,23 +229,32 @@ _check_layouts()
 
 
 class FleetFrames:
-    """The telemetry frame of every vehicle at one sim time, as MAVLink payload records (row = vehicle):
-    packed for all unsigned links at once (`pack`), or as payloads for one (`payloads`: signed links,
-    re-sends)."""
+    """The telemetry frame of every vehicle at one sim time, as MAVLink payload records (row = vehicle)
+    over one block (`fastcodec.pack_payloads`' layout: all ATTITUDEs, then all LOCAL_POSITION_NEDs,
+    then all SKEIN_GROUND_TRUTHs): packed for all unsigned links at once (`pack`), or as payloads for
+    one (`payloads`: signed links, re-sends)."""
 
-    def __init__(self, t_us: int, att: np.ndarray, lpn: np.ndarray, gt: np.ndarray) -> None:
-        self.t_us, self.att, self.lpn, self.gt = t_us, att, lpn, gt
+    def __init__(self, t_us: int, block: np.ndarray, n: int) -> None:
+        self.t_us, self.block = t_us, block
+        a, b = n * _ATT_SIZE, n * (_ATT_SIZE + _LPN_SIZE)
+        self.att = block[:a].view(_ATT_LAYOUT.dtype)
+        self.lpn = block[a:b].view(_LPN_LAYOUT.dtype)
+        self.gt = block[b:].view(_GT_LAYOUT.dtype)
 
     def payloads(self, i: int) -> list[Payload]:
         return [(_ATT.id, _ATT.crc_extra, self.att[i].tobytes()), (_LPN.id, _LPN.crc_extra, self.lpn[i].tobytes()),
                 (_GT.id, _GT.crc_extra, self.gt[i].tobytes())]
 
     def pack(self, seq: np.ndarray, sysid: np.ndarray, compid: np.ndarray) -> tuple[bytes, np.ndarray]:
-        """Every vehicle's frame as one datagram (`fastcodec.pack_frames`: buffer, offsets); seq advanced."""
-        return fc.pack_frames([(_ATT_LAYOUT, self.att), (_LPN_LAYOUT, self.lpn), (_GT_LAYOUT, self.gt)], seq,
-                              sysid, compid)
+        """Every vehicle's frame as one datagram (buffer, offsets), from seq (uint8, advanced in place),
+        sysid and compid (uint8, one per vehicle)."""
+        out, offsets = fc.pack_payloads(self.block, _FRAME_META, seq, sysid, compid)
+        return out.tobytes(), offsets
 
 
+_ATT_SIZE, _LPN_SIZE, _GT_SIZE = (lay.dtype.itemsize for lay in (_ATT_LAYOUT, _LPN_LAYOUT, _GT_LAYOUT))
+_FRAME_META = np.array([(lay.dtype.itemsize, lay.msgid, lay.crc_extra) for lay in (_ATT_LAYOUT, _LPN_LAYOUT,
+                                                                                   _GT_LAYOUT)], np.int64)
 
 
 def _frame_columns() -> np.ndarray:
@@ -273,9 +282,14 @@ _GT_GROUND = _GT_LAYOUT.dtype.fields["on_ground"][1]
 
 
 @njit(cache=True)
-def _frames_kernel(S, truth, applied, wind, saturated, resting, t_us, columns, att, lpn, gt):  # type: ignore[no-untyped-def]
-    """Fill the payload bytes of every vehicle's three messages (rows of `att`, `lpn`, `gt`)."""
+def _frames_kernel(S, rotor_cmd, wind, P, t_us, columns):  # type: ignore[no-untyped-def]
+    """The payload block of every vehicle's three messages (`FleetFrames`)."""
+    truth, applied, saturated, resting = frame_outputs(S, rotor_cmd, wind, P)
     n = S.shape[0]
+    block = np.empty(n * (_ATT_SIZE + _LPN_SIZE + _GT_SIZE), np.uint8)
+    att = block[:n * _ATT_SIZE].reshape(n, _ATT_SIZE)
+    lpn = block[n * _ATT_SIZE:n * (_ATT_SIZE + _LPN_SIZE)].reshape(n, _LPN_SIZE)
+    gt = block[n * (_ATT_SIZE + _LPN_SIZE):].reshape(n, _GT_SIZE)
     nf = columns.shape[0]
     F = np.empty((n, nf))
     for i in range(n):
@@ -309,6 +323,7 @@ def _frames_kernel(S, truth, applied, wind, saturated, resting, t_us, columns, a
             gt[i, _GT_F0 + q] = b[o + 48 + q]
         gt[i, _GT_SAT] = saturated[i]
         gt[i, _GT_GROUND] = 1 if resting[i] else 0
+    return block
 
 
 def fleet_frames(plant: Plant) -> FleetFrames:
@@ -317,15 +332,9 @@ def fleet_frames(plant: Plant) -> FleetFrames:
     `mavlink_dialect.frames`, and the float64 -> float32 cast struct's 'f' makes (past float32's range
     the whole fleet's values are clamped). `tests/frame_reference.py` packs the same bytes value by
     value. This is the lockstep hot path: one call costs what a few numpy calls do."""
-    n = plant.n
-    truth, applied, saturated, resting = plant.frame_outputs()
     t_us = round(plant.steps * plant.physics_dt_s * 1e6)
-    att = np.empty((n, _ATT_LAYOUT.dtype.itemsize), np.uint8)
-    lpn = np.empty((n, _LPN_LAYOUT.dtype.itemsize), np.uint8)
-    gt = np.empty((n, _GT_LAYOUT.dtype.itemsize), np.uint8)
-    _frames_kernel(plant.state, truth, applied, plant._wind_c(), saturated, resting, t_us, _COLUMNS, att, lpn, gt)
-    return FleetFrames(t_us, att.view(_ATT_LAYOUT.dtype).reshape(n), lpn.view(_LPN_LAYOUT.dtype).reshape(n),
-                       gt.view(_GT_LAYOUT.dtype).reshape(n))
+    block = _frames_kernel(plant.state, plant.rotor_cmd, plant._wind_c(), plant.packed_params, t_us, _COLUMNS)
+    return FleetFrames(t_us, block, plant.n)
 
 
 _TTT = mavlink.MAVLink_thrust_torque_target_message

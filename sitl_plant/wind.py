@@ -61,17 +61,26 @@ class NoWind:
         return np.zeros((len(pos_enu), 3))
 
 
+def _noise_bin(t: float, period: float) -> int:
+    """The noise bin of time t. Small epsilon: t = k * period must land in bin k despite float rounding."""
+    return math.floor(max(t, 0.0) / period + 1e-9)
+
+
+_noise_bin_compiled = njit(cache=True)(_noise_bin)
+
+
 @njit(cache=True)
-def _paper_wind(t: float, table: np.ndarray, noise: np.ndarray, bins: np.ndarray) -> np.ndarray:
+def _paper_wind(t: float, table: np.ndarray, noise: np.ndarray) -> np.ndarray:
     out = np.empty((table.shape[0], 3))
     for i in range(table.shape[0]):
-        v0, b0, om, dv, db, amp, _, vz, const = table[i]
+        v0, b0, om, dv, db, amp, period, vz, const = table[i]
+        b = _noise_bin_compiled(t, period)
         s = math.sin(om * t)
         speed = v0 * (1.0 + dv * s)
         # constant_direction: the paper's literal beta0 + dbeta0; the speed still varies (its V_w(t)).
         beta = b0 * (1.0 + db * (1.0 if const > 0.5 else s))
-        out[i, 0] = speed * math.cos(beta) + amp * noise[i, bins[i], 0]
-        out[i, 1] = speed * math.sin(beta) + amp * noise[i, bins[i], 1]
+        out[i, 0] = speed * math.cos(beta) + amp * noise[i, b, 0]
+        out[i, 1] = speed * math.sin(beta) + amp * noise[i, b, 1]
         out[i, 2] = vz
     return out
 
@@ -96,7 +105,8 @@ class PaperWind:
         self._table = np.array([(w.speed_mps, w.direction_rad, w.omega_radps, w.speed_variation,
                                  w.direction_variation, w.noise_mps, w.noise_period_s, w.vertical_mps,
                                  float(w.constant_direction)) for w in self.params]).reshape(-1, 9)
-        self._period = self._table[:, 6].copy()
+        self._shortest = float(self._table[:, 6].min()) if len(self.params) else 1.0
+        """The shortest noise period: the latest bin (`_noise_bin` is monotonic in the period)."""
         self._rngs = [np.random.default_rng([self.seed, k]) for k in self.keys]
         self._noise = np.zeros((len(self.params), 0, 2))
 
@@ -110,8 +120,7 @@ class PaperWind:
     def wind_enu(self, t_s: float, pos_enu: np.ndarray) -> np.ndarray:
         if not len(self.params):
             return np.zeros((0, 3))
-        # Small epsilon: t = k * period must land in bin k despite float rounding.
-        bins = np.floor(max(t_s, 0.0) / self._period + 1e-9).astype(np.int64)
-        if bins.max() >= self._noise.shape[1]:
-            self._extend(int(bins.max()) + 1)
-        return _paper_wind(float(t_s), self._table, self._noise, bins)
+        last = _noise_bin(float(t_s), self._shortest)
+        if last >= self._noise.shape[1]:
+            self._extend(last + 1)
+        return _paper_wind(float(t_s), self._table, self._noise)
