@@ -280,6 +280,8 @@ class FleetIO:
         """When the last `send_wrenches` batch was out (time.time() clock)."""
         self._sysid = np.array([lk.sysid for lk in links], dtype=np.int64)
         self._sysid_u8 = self._sysid.astype(np.uint8)
+        self._is_fast = [lk.signing is None and lk.sock is not None for lk in links]
+        """Per link: its commands are packed here (unsigned MAVLink link), else by the link itself."""
         self.keep_frames = True
         """Keep each link's frames by time (`VehicleLink.frames`: the lockstep handshake and the
         first frames after a reset); a real-time flight needs only the newest (`frame`)."""
@@ -397,16 +399,19 @@ class FleetIO:
         """THRUST_TORQUE_TARGET to links[idx[j]]: time_usec[j], wrench[j] = (thrust N, torque FLU N.m).
         Each link keeps its packed command for `VehicleLink.resend_last` (the lockstep duplicate)."""
         links = self.links
-        fast = [j for j, i in enumerate(idx) if links[i].signing is None and links[i].sock is not None]
-        for j, i in enumerate(idx):
-            if links[i].signing is not None or links[i].sock is None:
-                links[i].wrench(time_usec[j], float(wrench[j, 0]), wrench[j, 1:4])
-        if not fast:
-            return
-        sel = [idx[j] for j in fast]
+        is_fast = self._is_fast
+        if all(is_fast[i] for i in idx):
+            sel, times, w = idx, time_usec, wrench
+        else:
+            for j, i in enumerate(idx):
+                if not is_fast[i]:
+                    links[i].wrench(time_usec[j], float(wrench[j, 0]), wrench[j, 1:4])
+            fast = [j for j, i in enumerate(idx) if is_fast[i]]
+            if not fast:
+                return
+            sel, times, w = [idx[j] for j in fast], [time_usec[j] for j in fast], wrench[fast]
         seq = np.array([links[i].mav.seq for i in sel], dtype=np.uint8)
-        out, off = _wrench_kernel(np.array([time_usec[j] for j in fast], np.int64),
-                                  np.ascontiguousarray(wrench[fast], np.float64), self._sysid_u8[sel],
+        out, off = _wrench_kernel(np.array(times, np.int64), np.ascontiguousarray(w, np.float64), self._sysid_u8[sel],
                                   seq, *self._src, _TT_META, _TT_OFF, _FRD)
         buf = out.tobytes()
         off_l = off.tolist()

@@ -540,7 +540,7 @@ class Station:
         frames_it = step(frame_timeout_s, t0)
         while True:
             try:
-                k, t_s, frames_k = next(frames_it)
+                k, t_s, frames_k, meas = next(frames_it)
             except StopIteration:
                 break
             except StationError as exc:  # a lost link: in the log before it ends the flight
@@ -548,7 +548,6 @@ class Station:
                 raise
             self.t_s = t_s
             self._vehicle_events(rec, status)
-            meas = np.stack([f.meas for f in frames_k])
             for sysid in sorted(self.lost - reported):
                 reported.add(sysid)
                 self.note(f"lost link: system id {sysid}", ERROR, rec)
@@ -655,13 +654,15 @@ class Station:
         return path
 
     def _lockstep_frames(self, timeout_s: float, t0: float):
-        """Yield (k, t_s, frames) in lockstep: frame k of every vehicle, one period apart. A vehicle
-        whose state jumps (a frame older than the previous period's, as from a restarted plant, or a
-        position jump of more than JUMP_M in one period) ends the flight: StationError naming it."""
+        """Yield (k, t_s, frames, meas) in lockstep: frame k of every vehicle, one period apart (meas:
+        their measurements stacked). A vehicle whose state jumps (a frame older than the previous
+        period's, as from a restarted plant, or a position jump of more than JUMP_M in one period) ends
+        the flight: StationError naming it."""
         h_us = round(self.scenario.control_period_s * 1e6)
         k = 0
         last_cmd_wall = time.monotonic()
-        previous: list[Frame] | None = None
+        previous: np.ndarray | None = None
+        """The positions of the previous period."""
         while True:
             usec = k * h_us
             spin_from = time.monotonic()
@@ -692,10 +693,11 @@ class Station:
                     self._io.poll(0.05)
             frames_k = [lk.frames.pop(usec) if usec in lk.frames or not lk.remote else lk.frame
                         for lk in self.links]
+            meas = np.stack([f.meas for f in frames_k])
             if previous is not None:
-                self._check_continuity(previous, frames_k)
-            previous = frames_k
-            yield k, usec / 1e6, frames_k
+                self._check_continuity(previous, meas, frames_k)
+            previous = meas[:, 0:3].copy()
+            yield k, usec / 1e6, frames_k, meas
             last_cmd_wall = time.monotonic()
             k += 1
 
@@ -704,8 +706,9 @@ class Station:
         return all(self.links[i].frame_wall > served[i] for i in idx)
 
     def _realtime_frames(self, timeout_s: float, t0: float):
-        """Yield the newest frame of every vehicle once per control period of wall time (a lost vehicle's
-        last frame before the loss); marks lost vehicles and those whose telemetry came back."""
+        """Yield (k, t_s, frames, meas): the newest frame of every vehicle once per control period of wall
+        time (a lost vehicle's last frame before the loss), and their measurements stacked; marks lost
+        vehicles and those whose telemetry came back."""
         h = self.scenario.control_period_s
         k = 0
         last: dict[int, tuple[Frame, float]] = {}
@@ -759,29 +762,31 @@ class Station:
                 ids = ", ".join(str(lk.sysid) for lk in self.links)
                 raise StationError(f"lost link: system id {ids} silent")
             if not self._lost_info:
-                yield k, k * h, [lk.frame for lk in self.links]
+                frames_k = [lk.frame for lk in self.links]
+                yield k, k * h, frames_k, np.stack([f.meas for f in frames_k])
             else:
                 if now >= self._next_heartbeat:  # so that a restarted plant learns where we are
                     self._next_heartbeat = now + LOST_HEARTBEAT_S
                     for lk in self.links:
                         if lk.sysid in self._lost_info and not self._lost_info[lk.sysid].back:
                             lk.heartbeat()
-                yield k, k * h, [self._lost_info[lk.sysid].frame if lk.sysid in self._lost_info else lk.frame
-                                 for lk in self.links]
+                frames_k = [self._lost_info[lk.sysid].frame if lk.sysid in self._lost_info else lk.frame
+                            for lk in self.links]
+                yield k, k * h, frames_k, np.stack([f.meas for f in frames_k])
             k += 1
 
     def _lose(self, sysid: int, lost: LostVehicle) -> None:
         self.lost.add(sysid)
         self._lost_info[sysid] = lost
 
-    def _check_continuity(self, previous: list[Frame], frames_k: list[Frame]) -> None:
-        """Lockstep: no vehicle moved more than JUMP_M between two consecutive periods."""
-        for lk, a, b in zip(self.links, previous, frames_k, strict=True):
-            d = b.meas[0:3] - a.meas[0:3]
-            moved = math.sqrt(float(d @ d))
-            if not moved <= JUMP_M:  # NaN too
-                raise StationError(f"system id {lk.sysid}: state jumped (plant restarted?): moved {moved:.3g} m "
-                                   f"in one control period at t = {b.time_usec / 1e6:.3f} s")
+    def _check_continuity(self, previous: np.ndarray, meas: np.ndarray, frames_k: list[Frame]) -> None:
+        """Lockstep: no vehicle moved more than JUMP_M between two consecutive periods (positions)."""
+        d = meas[:, 0:3] - previous
+        moved = np.sqrt(np.einsum("ij,ij->i", d, d))
+        if not moved.max() <= JUMP_M:  # NaN too
+            i = int(np.flatnonzero(~(moved <= JUMP_M))[0])
+            raise StationError(f"system id {self.links[i].sysid}: state jumped (plant restarted?): moved "
+                               f"{moved[i]:.3g} m in one control period at t = {frames_k[i].time_usec / 1e6:.3f} s")
 
     def _service_lost(self, rec: Recorder) -> None:
         """Real time: report lost vehicles whose telemetry came back, and re-send a restarted plant's

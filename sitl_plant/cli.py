@@ -14,6 +14,7 @@ stderr naming the key, exit code 2. Keys are never printed: a key id (a hash) na
 from __future__ import annotations
 
 import argparse
+import gc
 import os
 import signal
 import sys
@@ -214,6 +215,10 @@ def main(argv: list[str] | None = None) -> int:
     loss = (f", dropping {cfg.loss_rate * 100:g}% of datagrams each way (seed {cfg.loss_seed})"
             if cfg.loss_rate > 0 else "")
     print(f"sitl-plant: running ({mode}, control period {cfg.control_period_s:g} s{loss})", flush=True)
+    # Everything made so far (modules, kernels, configuration) lives as long as the process: out of
+    # the collector's sight, a full collection no longer walks it (a pause of milliseconds, which the
+    # loop would pay in whatever period it fell).
+    gc.freeze()
     try:
         server.run(stop)
     finally:
