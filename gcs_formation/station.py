@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
+from numba import njit
 
 from gcs_formation.control.backstepping import O_THRUST
 from gcs_formation.control.formation_controller import FormationController
@@ -89,6 +90,21 @@ class Frame:
     """accel_enu (3), Euler accelerations (3)."""
     wind_enu: np.ndarray
     on_ground: bool
+
+
+@njit(cache=True)
+def _first_jump(previous: np.ndarray, meas: np.ndarray, limit_m: float) -> tuple[int, float]:
+    """The first vehicle whose position (meas[:, 0:3]) is more than limit_m (or NaN) from `previous`,
+    and how far; (-1, 0) if none (one compiled call: this runs every lockstep period)."""
+    for i in range(previous.shape[0]):
+        s = 0.0
+        for j in range(3):
+            d = meas[i, j] - previous[i, j]
+            s += d * d
+        moved = math.sqrt(s)
+        if not moved <= limit_m:
+            return i, moved
+    return -1, 0.0
 
 
 @dataclass
@@ -337,8 +353,9 @@ class Station:
         self._leader_optional = False
         """Lockstep, landing: a remote leader's frame may be the last one (shard 0 may be done)."""
         self._io = FleetIO(self.links, GCS_SYSID, GCS_COMPID)
-        self.rt_fresh = False
         """Every link's telemetry and commands, batched (signed links go through their own path)."""
+        _first_jump(np.zeros((1, 3)), np.zeros((1, 12)), JUMP_M)  # loaded now, not in the first period
+        self.rt_fresh = False
         self.lost: set[int] = set()
         """Real-time flight: the system ids whose link was lost (no frame for LOST_LINK_S, or a clock
         that went back); out of the formation for the rest of the flight, even when they come back."""
@@ -781,12 +798,10 @@ class Station:
 
     def _check_continuity(self, previous: np.ndarray, meas: np.ndarray, frames_k: list[Frame]) -> None:
         """Lockstep: no vehicle moved more than JUMP_M between two consecutive periods (positions)."""
-        d = meas[:, 0:3] - previous
-        moved = np.sqrt(np.einsum("ij,ij->i", d, d))
-        if not moved.max() <= JUMP_M:  # NaN too
-            i = int(np.flatnonzero(~(moved <= JUMP_M))[0])
+        i, moved = _first_jump(previous, meas, JUMP_M)
+        if i >= 0:
             raise StationError(f"system id {self.links[i].sysid}: state jumped (plant restarted?): moved "
-                               f"{moved[i]:.3g} m in one control period at t = {frames_k[i].time_usec / 1e6:.3f} s")
+                               f"{moved:.3g} m in one control period at t = {frames_k[i].time_usec / 1e6:.3f} s")
 
     def _service_lost(self, rec: Recorder) -> None:
         """Real time: report lost vehicles whose telemetry came back, and re-send a restarted plant's
