@@ -560,6 +560,8 @@ def _as_bytes_array(buf: bytes | bytearray | memoryview | np.ndarray) -> np.ndar
 
 def join_datagrams(datagrams: Sequence[bytes | bytearray | memoryview]) -> tuple[bytes, np.ndarray]:
     """Datagrams received one by one as one buffer and its bounds, for one `scan` of them all."""
+    if len(datagrams) == 1:  # the lockstep case: one datagram a period
+        return bytes(datagrams[0]), np.array([0, len(datagrams[0])], np.int64)
     offsets = np.zeros(len(datagrams) + 1, np.int64)
     np.cumsum([len(d) for d in datagrams], out=offsets[1:])
     return b"".join(datagrams), offsets

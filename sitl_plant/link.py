@@ -373,14 +373,25 @@ class CommandBatch:
     datagram: np.ndarray
     thrust: np.ndarray
     torque_flu: np.ndarray
+    vehicle: np.ndarray
+    """Per wrench, the index of the vehicle it is for (`decode_commands`' owner and index_of)."""
+
+
+_TTT_OFF = np.array([_TTT_LAYOUT.dtype.fields[f][1] for f in ("time_usec", "thrust", "torque", "target_system")],
+                    np.int64)
+_FLU = np.array(column_map(BODY_FLU_FRD, 0), np.float64)
+"""THRUST_TORQUE_TARGET's torque (FRD) -> FLU."""
 
 
 @njit(cache=True)
-def _command_plan(t, nd, ttt_id, sat_id):  # type: ignore[no-untyped-def]
-    """Of a scanned batch: per datagram, whether it goes to `Link.decode` (anything but good unsigned
-    commands, or nothing at all); the rows of the others' wrenches, attitude targets, and all their
-    commands in order."""
-    n = t.size
+def _command_kernel(buf, bounds, ids, crc_extra, ttt_id, sat_id, off, flu, owner, index_of):  # type: ignore[no-untyped-def]
+    """The scan of the datagrams buf[bounds[d]:bounds[d + 1]], and of it: per datagram, whether it goes
+    to `Link.decode` (anything but good unsigned commands, or nothing at all); the rows of the others'
+    attitude targets and of all their commands in order; their wrenches (row, time_usec, target
+    system, thrust N, torque FLU, datagram, and the vehicle each is for: its target's index when
+    index_of has one, else its datagram's owner); and the scan's table."""
+    t = fc.scan_table(buf, bounds, ids, crc_extra, fc.MAX_FAILURES)
+    n, nd = t.size, bounds.size - 1
     slow = np.zeros(nd, np.bool_)
     seen = np.zeros(nd, np.bool_)
     for r in range(n):
@@ -404,65 +415,56 @@ def _command_plan(t, nd, ttt_id, sat_id):  # type: ignore[no-untyped-def]
             else:
                 rows_s[ns] = r
                 ns += 1
-    return slow, rows_w[:nw], rows_s[:ns], rows[:k]
-
-
-_TTT_OFF = np.array([_TTT_LAYOUT.dtype.fields[f][1] for f in ("time_usec", "thrust", "torque", "target_system")],
-                    np.int64)
-_FLU = np.array(column_map(BODY_FLU_FRD, 0), np.float64)
-"""THRUST_TORQUE_TARGET's torque (FRD) -> FLU."""
-
-
-@njit(cache=True)
-def _wrench_rows(buf, t, rows, off, flu):  # type: ignore[no-untyped-def]
-    """The wrenches of these rows: time_usec, target system, thrust N, torque FLU, datagram."""
-    n = rows.size
-    time_usec = np.empty(n, np.int64)
-    target = np.empty(n, np.int64)
-    thrust = np.empty(n)
-    torque = np.empty((n, 3))
-    datagram = np.empty(n, np.int64)
+    time_usec = np.empty(nw, np.int64)
+    target = np.empty(nw, np.int64)
+    thrust = np.empty(nw)
+    torque = np.empty((nw, 3))
+    datagram = np.empty(nw, np.int64)
+    vehicle = np.empty(nw, np.int64)
     frd = np.empty(3)
-    for j in range(n):
-        r = rows[j]
+    for j in range(nw):
+        r = rows_w[j]
         s = t[r].start
         time_usec[j] = fc.payload_uint(buf, s, off[0], 8)
         thrust[j] = fc.payload_f32(buf, s, off[1])
-        for k in range(3):
-            frd[k] = fc.payload_f32(buf, s, off[2] + 4 * k)
-        for k in range(3):
-            torque[j, k] = convert_component(frd[int(flu[k, 0])], flu[k, 1], flu[k, 2] != 0.0)
+        for q in range(3):
+            frd[q] = fc.payload_f32(buf, s, off[2] + 4 * q)
+        for q in range(3):
+            torque[j, q] = convert_component(frd[int(flu[q, 0])], flu[q, 1], flu[q, 2] != 0.0)
         target[j] = fc.payload_uint(buf, s, off[3], 1)
         datagram[j] = t[r].datagram
-    return time_usec, target, thrust, torque, datagram
+        routed = index_of[target[j]]
+        vehicle[j] = routed if routed >= 0 else owner[datagram[j]]
+    return slow, rows_w[:nw], rows_s[:ns], rows[:k], time_usec, target, thrust, torque, datagram, vehicle, t
 
 
-def decode_commands(datagrams: list[bytes]) -> CommandBatch:
+_NO_ROUTES = np.full(256, -1, np.int64)
+
+
+def decode_commands(datagrams: list[bytes], owner: np.ndarray | None = None,
+                    index_of: np.ndarray | None = None) -> CommandBatch:
     """Per datagram (received on unsigned links), its commands when it holds nothing but good unsigned
     MAVLink 2 THRUST_TORQUE_TARGET / SET_ATTITUDE_TARGET frames, else None (for `Link.decode`, which
-    counts what is wrong with it). One `fastcodec` scan, one plan and one extract per message type for
-    the whole batch."""
+    counts what is wrong with it). One compiled call (scan, plan, wrenches) for the whole batch.
+    `owner`: per datagram, the index of the vehicle that received it; `index_of`: system id -> index
+    of the vehicle it routes to (-1: none); they give each wrench's `CommandBatch.vehicle`."""
     buf, offsets = fc.join_datagrams(datagrams)
-    index = fc.scan(buf, _COMMANDS, offsets)
-    t = index.table
-    slow, rows_w, rows_s, rows = _command_plan(t, len(datagrams), _TTT_ID, _SAT_ID)
+    a = np.frombuffer(buf, np.uint8)
+    own = owner if owner is not None else np.zeros(len(datagrams), np.int64)
+    slow, rows_w, rows_s, rows, time_usec, target, thrust_w, torque, datagram_w, vehicle, t = _command_kernel(
+        a, offsets, _COMMANDS.ids, _COMMANDS.crc_extra, _TTT_ID, _SAT_ID, _TTT_OFF, _FLU, own,
+        index_of if index_of is not None else _NO_ROUTES)
     out: list[list[FastCommand] | None] = [None if x else [] for x in slow.tolist()]
     by_row: dict[int, FastCommand] = {}
     wrenches: list[FastCommand] = []
-    thrust_w = np.zeros(0)
-    torque = np.zeros((0, 3))
-    datagram_w = np.zeros(0, np.int64)
-    if rows_w.size:
-        time_usec, target, thrust_w, torque, datagram_w = _wrench_rows(np.frombuffer(buf, np.uint8), t, rows_w,
-                                                                     _TTT_OFF, _FLU)
-        for k, (r, ts, tgt, thrust) in enumerate(zip(rows_w.tolist(), time_usec.tolist(), target.tolist(),
-                                                     thrust_w.tolist(), strict=True)):
-            c = FastCommand()
-            c.msgid, c.target_system, c.time_usec, c.thrust, c.torque_flu = _TTT_ID, tgt, ts, thrust, torque[k]
-            by_row[r] = c
-            wrenches.append(c)
+    for k, (r, ts, tgt, thrust) in enumerate(zip(rows_w.tolist(), time_usec.tolist(), target.tolist(),
+                                                 thrust_w.tolist(), strict=True)):
+        c = FastCommand()
+        c.msgid, c.target_system, c.time_usec, c.thrust, c.torque_flu = _TTT_ID, tgt, ts, thrust, torque[k]
+        by_row[r] = c
+        wrenches.append(c)
     if rows_s.size:
-        rec = fc.extract(buf, index, rows_s, _SAT_LAYOUT)
+        rec = fc.extract(buf, fc.FrameIndex(t), rows_s, _SAT_LAYOUT)
         for r, tb, tgt, mask, q, rr, pr, yr, thrust in zip(
                 rows_s.tolist(), rec["time_boot_ms"].tolist(), rec["target_system"].tolist(), rec["type_mask"].tolist(),
                 rec["q"].tolist(), rec["body_roll_rate"].tolist(), rec["body_pitch_rate"].tolist(),
@@ -477,7 +479,7 @@ def decode_commands(datagrams: list[bytes]) -> CommandBatch:
     else:
         for r, d in zip(rows.tolist(), t["datagram"][rows].tolist(), strict=True):
             out[d].append(by_row[r])  # type: ignore[union-attr]
-    return CommandBatch(out, wrenches, datagram_w, thrust_w, torque)
+    return CommandBatch(out, wrenches, datagram_w, thrust_w, torque, vehicle)
 
 
 class Link:

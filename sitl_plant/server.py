@@ -95,7 +95,8 @@ _BATCH_MIN = 4
 (`link.decode_commands`, one compiled scan); fewer are cheaper through pymavlink one by one."""
 _BATCH_MIN_BYTES = 100
 """The same from this many bytes (3 THRUST_TORQUE_TARGETs are 120): one datagram holding the commands
-of several vehicles (routing) is worth the compiled scan too (measured: 10 % cheaper at 3)."""
+of several vehicles (routing) is worth the compiled scan too (measured at 3: 30 us against 50 through
+pymavlink, receive to commands held; at 1, pymavlink is a tenth cheaper)."""
 _MAX_DATAGRAM_BYTES = 60000
 """A batched telemetry datagram stays below this (UDP's limit is 65507): past ~300 vehicles sharing
 one destination, their frames are split over several datagrams."""
@@ -324,14 +325,10 @@ class Server:
         """`decode_commands` of the unsigned links' datagrams, the wrenches mixed for all at once (for
         the vehicle each is routed to: its target when that is an unsigned vehicle of the process, else
         the receiving vehicle)."""
-        cmds = decode_commands(unsigned)
+        owner = np.array([ep.ap.i for ep, got in batch if ep.link.signing is None for _ in got], np.int64)
+        cmds = decode_commands(unsigned, owner, self._index_of if self._routing else None)
         if cmds.wrenches:
-            owner = np.array([ep.ap.i for ep, got in batch if ep.link.signing is None for _ in got], np.int64)
-            owner = owner[cmds.datagram]
-            if self._routing:
-                routed = self._index_of[np.array([c.target_system for c in cmds.wrenches], np.int64)]
-                owner = np.where(routed >= 0, routed, owner)
-            for c, pre in zip(cmds.wrenches, self.fleet.premix(owner, cmds.thrust, cmds.torque_flu),
+            for c, pre in zip(cmds.wrenches, self.fleet.premix(cmds.vehicle, cmds.thrust, cmds.torque_flu),
                               strict=True):
                 c.premixed = pre
         return cmds.per_datagram
