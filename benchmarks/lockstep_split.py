@@ -4,13 +4,14 @@
 
 A lockstep period is a strict round trip: the station reads frame k of every vehicle, computes and
 sends the commands, then the plant steps and sends frame k + 1. Per period this prints (median and
-90th percentile, microseconds, over the flight):
+90th percentile, microseconds, over the flight); period = station_decode + station_compute +
+plant_turn:
 
 - `station_decode`: the station's receive of the frames (one poll: scan, match, convert);
 - `station_compute`: frames in to commands out (controller, packing, the send syscall);
-- `station_tail`: what the station does after the send (the record), while the plant works;
-- `plant_and_wire`: commands out to the next frames in, less the station's decode and tail: the
-  plant's receive, step and send, and both wire crossings;
+- `plant_turn`: commands out to the next frames in, less the station's decode: the plant's
+  receive, step and send, and both wire crossings;
+- `station_tail`: what the station does after the send (the record), during the plant's turn;
 - `period`: the whole round trip.
 
 The timings come from wrapping three of the station's methods with clock reads (about 1 us each),
@@ -84,8 +85,8 @@ class Marks:
         parts = {
             "station_decode": decode,
             "station_compute": sent[:n] - got[:n],
+            "plant_turn": got[1:n + 1] - sent[:n] - decode,
             "station_tail": res[:n] - sent[:n],
-            "plant_and_wire": got[1:n + 1] - res[:n] - decode,
             "period": got[1:n + 1] - got[:n],
         }
         return {k: {"median_us": float(np.median(v) * 1e6), "p90_us": float(np.percentile(v, 90) * 1e6)}
