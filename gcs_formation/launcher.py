@@ -285,7 +285,7 @@ def merge_summaries(summaries: list[dict[str, Any]]) -> dict[str, Any]:
     out["wall_time_s"] = max(s["wall_time_s"] for s in summaries)
     out["scenario"] = out["scenario"].rsplit("-shard", 1)[0]
     if len(summaries) > 1:
-        out["shards"] = [{k: s[k] for k in ("scenario", "wall_time_s") if k in s}
+        out["shards"] = [{k: s[k] for k in ("scenario", "sim_time_s", "wall_time_s") if k in s}
                          | ({"realtime": s["realtime"]} if "realtime" in s else {}) for s in summaries]
     return out
 

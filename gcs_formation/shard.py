@@ -29,7 +29,8 @@ from gcs_formation.scenario import Scenario, ScenarioError
 from sitl_plant.zenoh_common import BusError, Keys, PayloadError, Reporter, check_keys, decode, encode, integer, number
 
 LEADER_STATE = "leader_state"
-"""Schema `skein.leader_state`: {k, t_s, meas: 12 numbers (pos_enu, vel_enu, euler ENU, omega FLU)}."""
+"""Schema `skein.leader_state`: {k, t_s, meas: 12 numbers (pos_enu, vel_enu, euler ENU, omega FLU),
+end_k}; end_k (optional, -1: not given) is the last period shard 0 records before its landing."""
 
 
 def leader_state_key(keys: Keys) -> str:
@@ -64,21 +65,25 @@ class LeaderState:
     t_s: float
     meas: np.ndarray
     """(12,) pos_enu, vel_enu, euler (ENU), omega_flu."""
+    end_k: int = -1
+    """The last period shard 0 records before it lands (the scenario's end, or an operator's `land`,
+    or a lost leader's hold): the other shards land after the same period. -1: not given."""
 
 
 def encode_leader_state(state: LeaderState) -> bytes:
     return encode(LEADER_STATE, {"k": int(state.k), "t_s": float(state.t_s),
-                                 "meas": [float(x) for x in state.meas]})
+                                 "meas": [float(x) for x in state.meas], "end_k": int(state.end_k)})
 
 
 def parse_leader_state(data: bytes) -> LeaderState:
-    obj = check_keys(decode(data, LEADER_STATE), LEADER_STATE, {"schema", "version", "k", "t_s", "meas"})
+    obj = check_keys(decode(data, LEADER_STATE), LEADER_STATE, {"schema", "version", "k", "t_s", "meas"}, {"end_k"})
     meas = obj["meas"]
     if not isinstance(meas, list) or len(meas) != 12:
         raise PayloadError("leader_state.meas: must be a list of 12 numbers")
     values = [number(x, f"leader_state.meas[{i}]") for i, x in enumerate(meas)]
+    end_k = integer(obj["end_k"], "leader_state.end_k", -1, 2**62) if "end_k" in obj else -1
     return LeaderState(integer(obj["k"], "leader_state.k", 0, 2**62),
-                       number(obj["t_s"], "leader_state.t_s", 0.0), np.array(values))
+                       number(obj["t_s"], "leader_state.t_s", 0.0), np.array(values), end_k)
 
 
 class LeaderPublisher:
@@ -92,8 +97,8 @@ class LeaderPublisher:
                                               reliability=zenoh.Reliability.RELIABLE,
                                               priority=zenoh.Priority.REAL_TIME)
 
-    def put(self, k: int, t_s: float, meas: np.ndarray) -> None:
-        self._pub.put(encode_leader_state(LeaderState(k, t_s, meas)))
+    def put(self, k: int, t_s: float, meas: np.ndarray, end_k: int = -1) -> None:
+        self._pub.put(encode_leader_state(LeaderState(k, t_s, meas, end_k)))
 
     def wait_for_shards(self, count: int, timeout_s: float, poll_s: float = 0.05) -> None:
         """Return once `count` other shards listen (each one's `LeaderFeed` token, declared after its
@@ -212,6 +217,8 @@ class RemoteLeaderLink:
         self.statustext: list[tuple[int, str]] = []
         self.params: dict[str, float] = {}
         self.acks: dict[int, int] = {}
+        self.end_k = -1
+        """The last period shard 0 records before landing, as its newest state says (-1: not said)."""
         self.keep = 1 << 20
         """Frames kept: every one not yet flown in lockstep, since shard 0 may run ahead of this shard;
         the newest few in real time (both set by the station's flight). Every one until then: shard 0
@@ -227,6 +234,8 @@ class RemoteLeaderLink:
                                 bool(st.meas[2] < 0.02))
             self.frames[f.time_usec] = f
             self.frame = f
+            if st.end_k >= 0:
+                self.end_k = st.end_k
         self.frame_wall = self.heartbeat_wall = now
         if len(self.frames) > 2 * self.keep:
             for key in sorted(self.frames)[:-self.keep]:

@@ -549,6 +549,8 @@ class Station:
         self._tick = getattr(self.sink, "tick", None) or (lambda: None)
         reported: set[int] = set()
         lead_sysid = self.links[controller.leader].sysid
+        remote_lead = next((lk for lk in self.links if lk.remote), None)
+        """Shards 1..N-1: the leader's stand-in, whose states also say when shard 0 lands."""
         frozen_lead: np.ndarray | None = None
         """The leader lost: its last measured state, at rest, is the followers' formation reference."""
         self._rec = rec
@@ -585,14 +587,16 @@ class Station:
                 if landing is not None:  # a virtual leader on the landing path leads the followers down
                     p, v, _ = landing.sample_acc(t_s)
                     meas[controller.leader, 0:3], meas[controller.leader, 3:6] = p, v
-            if self.leader_pub is not None:  # the other shards fly on the leader as flown here
-                self.leader_pub.put(k, t_s, meas[controller.leader])
             if ops is not None:
                 ops.service(controller, t_s, landing is not None)
                 if ops.land_requested and landing is None and end_k > k:
                     end_k = k  # this period is the last one recorded; the landing starts with the next
                 if landing is None:
                     self.state = ops.state
+            if remote_lead is not None and landing is None and 0 <= remote_lead.end_k < end_k:
+                end_k = max(remote_lead.end_k, k - 1)  # shard 0 lands (an operator's land): so does this one
+            if self.leader_pub is not None:  # the other shards fly on the leader as flown here, and land with it
+                self.leader_pub.put(k, t_s, meas[controller.leader], end_k)
             if k == end_k + 1 and landing is None:
                 landing = self._landing_path(controller, meas, t_s, rec)
                 self._leader_optional = True

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import subprocess
 import sys
 import time
@@ -46,11 +47,14 @@ def test_shards_partition_the_followers_and_all_keep_the_leader() -> None:
 
 
 def test_leader_state_round_trip_and_refusals() -> None:
-    st = LeaderState(7, 0.014, np.arange(12.0))
+    st = LeaderState(7, 0.014, np.arange(12.0), end_k=1500)
     back = parse_leader_state(encode_leader_state(st))
-    assert back.k == 7 and back.t_s == 0.014 and np.array_equal(back.meas, st.meas)
+    assert back.k == 7 and back.t_s == 0.014 and np.array_equal(back.meas, st.meas) and back.end_k == 1500
     good = encode_leader_state(st).decode()
+    assert parse_leader_state(good.replace(',"end_k":1500', "").encode()).end_k == -1  # an older shard 0
     for bad in (b"not json", good.replace('"k":7', '"k":-1').encode(),
+                good.replace('"end_k":1500', '"end_k":-2').encode(),
+                good.replace('"end_k":1500', '"end_k":1.5').encode(),
                 good.replace("[0.0,", "[").encode(), good.replace("leader_state", "wind").encode(),
                 good.replace("1.0,", '"x",').encode(), good.replace('"version":1', '"version":9').encode()):
         with pytest.raises(PayloadError):
@@ -138,6 +142,15 @@ def test_a_shard_still_arming_keeps_every_leader_frame_shard_0_flew() -> None:
     link = RemoteLeaderLink(1, _Feed([LeaderState(k, k * 0.002, np.full(12, float(k))) for k in range(500)]))
     link.poll()
     assert len(link.frames) == 500 and link.frames[0].meas[0] == 0.0 and link.frame.time_usec == 998_000
+    assert link.end_k == -1
+
+
+def test_the_remote_leader_says_when_shard_0_lands() -> None:
+    """Shard 0's newest end_k (its operator's `land`: the last period it records) is the other shards'."""
+    states = [LeaderState(k, k * 0.002, np.zeros(12), end_k=5000 if k < 8 else 9) for k in range(12)]
+    link = RemoteLeaderLink(1, _Feed(states))
+    link.poll()
+    assert link.end_k == 9
 
 
 def _run(*args: str) -> dict:
@@ -159,6 +172,38 @@ def test_a_sharded_lockstep_run_flies_exactly_as_the_unsharded_one() -> None:
     assert [v["sysid"] for v in two["vehicles"]] == [v["sysid"] for v in one["vehicles"]] == [1, 2, 3, 4, 5]
     for a, b in zip(one["vehicles"], two["vehicles"], strict=True):
         assert a["rms_error_m"] == b["rms_error_m"] and a["max_error_m"] == b["max_error_m"], (a, b)
+
+
+def test_an_operator_land_lands_every_shard_after_the_same_period() -> None:
+    """`land` reaches shard 0 (the operator bus); the other shards land after the very period it
+    records last, as the leader's state tells them."""
+    ep = f"tcp/127.0.0.1:{free_tcp_port()}"
+    run_id = f"shland{os.getpid()}"
+    proc = subprocess.Popen([sys.executable, "-m", "gcs_formation.cli", "run", "--scenario", "swarm21", "--followers",
+                             "4", "--vehicles-per-plant", "5", "--duration", "20", "--json", "--no-log", "--gcs-shards",
+                             "2", "--zenoh-listen", ep, "--run-id", run_id], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        op = [sys.executable, "-m", "gcs_formation.cli", "--run-id", run_id, "--zenoh-connect", ep]
+        deadline = time.monotonic() + 90
+        while True:
+            r = subprocess.run([*op[:3], "status", *op[3:], "--once", "--json", "--timeout", "2"], capture_output=True,
+                               text=True, timeout=60)
+            if r.returncode == 0 and json.loads(r.stdout)["t_s"] > 2.0:
+                break
+            assert time.monotonic() < deadline and proc.poll() is None, r.stderr
+        r = subprocess.run([*op[:3], "land", *op[3:], "--wait"], capture_output=True, text=True, timeout=90)
+        assert r.returncode == 0, r.stderr
+        t_land = float(re.search(r"landing from t = ([\d.]+) s", r.stdout).group(1))
+        out, err = proc.communicate(timeout=90)
+        assert proc.returncode == 0, err
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate(timeout=30)
+    summary = json.loads(out)
+    assert t_land < 19.0 and summary["sim_time_s"] == pytest.approx(t_land, abs=1e-9)
+    assert [s["sim_time_s"] for s in summary["shards"]] == [summary["sim_time_s"]] * 2
 
 
 def test_too_many_shards_is_a_clear_error() -> None:
