@@ -115,7 +115,7 @@ if GT.dtype.fields["time_usec"][0] != np.dtype("<u8") or GT.dtype.fields["on_gro
 
 
 @njit(cache=True)
-def _telemetry_kernel(buf, bounds, known_ids, known_crc, owner, src_ok, link_of_sysid, link_sysid,
+def _telemetry_kernel(buf, bounds, known_ids, known_crc, max_failures, owner, src_ok, link_of_sysid, link_sysid,
                       ids, lpn_off, att_off, gt_off, gt_time, gt_ground, ok_max, enu):
     """The scan (`fastcodec.scan_table`, whole dialect) of the datagrams buf[bounds[d]:bounds[d + 1]],
     and of its rows: complete frames (SKEIN_GROUND_TRUTH preceded by LOCAL_POSITION_NED and ATTITUDE in the same
@@ -123,7 +123,7 @@ def _telemetry_kernel(buf, bounds, known_ids, known_crc, owner, src_ok, link_of_
     socket, or on the shared socket any of them, from a known vehicle address): their link, time,
     values in ENU/FLU (`_convert`) and ground flag; and the other rows of those systems (with their
     links) for pymavlink; and the scan's table."""
-    t = fc.scan_table(buf, bounds, known_ids, known_crc, fc.MAX_FAILURES)
+    t = fc.scan_table(buf, bounds, known_ids, known_crc, max_failures)
     n = t.size
     mine = np.zeros(n, np.bool_)
     row_link = np.full(n, -1, np.int64)
@@ -190,8 +190,8 @@ def _match_frames(buf: bytes, offsets: np.ndarray, owner: np.ndarray, src_ok: np
                   link_of_sysid: np.ndarray, link_sysid: np.ndarray) -> tuple[np.ndarray, ...]:
     """`_telemetry_kernel` on joined datagrams (the layouts' offsets filled in)."""
     a = np.frombuffer(buf, np.uint8)
-    return _telemetry_kernel(a, offsets, _KNOWN.ids, _KNOWN.crc_extra, owner, src_ok, link_of_sysid, link_sysid,
-                             _IDS, *_RAW, _GT_TIME, _GT_GROUND, int(fc.FrameStatus.UNKNOWN_ID), _ENU)
+    return _telemetry_kernel(a, offsets, _KNOWN.ids, _KNOWN.crc_extra, fc.MAX_FAILURES, owner, src_ok, link_of_sysid,
+                             link_sysid, _IDS, *_RAW, _GT_TIME, _GT_GROUND, int(fc.FrameStatus.UNKNOWN_ID), _ENU)
 
 
 def telemetry_enu(raw: np.ndarray) -> np.ndarray:

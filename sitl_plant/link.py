@@ -384,13 +384,13 @@ _FLU = np.array(column_map(BODY_FLU_FRD, 0), np.float64)
 
 
 @njit(cache=True)
-def _command_kernel(buf, bounds, ids, crc_extra, ttt_id, sat_id, off, flu, owner, index_of):  # type: ignore[no-untyped-def]
+def _command_kernel(buf, bounds, ids, crc_extra, max_failures, ttt_id, sat_id, off, flu, owner, index_of):  # type: ignore[no-untyped-def]
     """The scan of the datagrams buf[bounds[d]:bounds[d + 1]], and of it: per datagram, whether it goes
     to `Link.decode` (anything but good unsigned commands, or nothing at all); the rows of the others'
     attitude targets and of all their commands in order; their wrenches (row, time_usec, target
     system, thrust N, torque FLU, datagram, and the vehicle each is for: its target's index when
     index_of has one, else its datagram's owner); and the scan's table."""
-    t = fc.scan_table(buf, bounds, ids, crc_extra, fc.MAX_FAILURES)
+    t = fc.scan_table(buf, bounds, ids, crc_extra, max_failures)
     n, nd = t.size, bounds.size - 1
     slow = np.zeros(nd, np.bool_)
     seen = np.zeros(nd, np.bool_)
@@ -452,7 +452,7 @@ def decode_commands(datagrams: list[bytes], owner: np.ndarray | None = None,
     a = np.frombuffer(buf, np.uint8)
     own = owner if owner is not None else np.zeros(len(datagrams), np.int64)
     slow, rows_w, rows_s, rows, time_usec, target, thrust_w, torque, datagram_w, vehicle, t = _command_kernel(
-        a, offsets, _COMMANDS.ids, _COMMANDS.crc_extra, _TTT_ID, _SAT_ID, _TTT_OFF, _FLU, own,
+        a, offsets, _COMMANDS.ids, _COMMANDS.crc_extra, fc.MAX_FAILURES, _TTT_ID, _SAT_ID, _TTT_OFF, _FLU, own,
         index_of if index_of is not None else _NO_ROUTES)
     out: list[list[FastCommand] | None] = [None if x else [] for x in slow.tolist()]
     by_row: dict[int, FastCommand] = {}
