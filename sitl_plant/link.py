@@ -734,17 +734,11 @@ class VehicleEndpoint:
         """Handle one received datagram; True if its sender is the new reply address. `fast`: its
         messages already decoded by `decode_commands` (unsigned link, nothing but good commands)."""
         link = self.link
-        router = self.router
         if fast is not None:
             new_peer = addr != link.peer
             if new_peer:
                 link.peer = addr
-            if router is None:
-                for c in fast:
-                    self.handle_fast(c, now)
-            else:
-                for c in fast:
-                    router.get(c.target_system, self).routed(self, addr).handle_fast(c, now)
+            self._deliver(addr, fast, now, VehicleEndpoint.handle_fast)
             return new_peer
         msgs, refused = link.decode(data)
         for verdict, m in refused:
@@ -755,14 +749,17 @@ class VehicleEndpoint:
         new_peer = addr != link.peer and any(not isinstance(m, mavlink.MAVLink_unknown) for m in msgs)
         if new_peer:
             link.peer = addr
-        if router is None:
-            for m in msgs:
-                self.handle(m, now)
-        else:
-            for m in msgs:
-                target = getattr(m, "target_system", 0)
-                (self if target == self.sysid else router.get(target, self).routed(self, addr)).handle(m, now)
+        self._deliver(addr, msgs, now, VehicleEndpoint.handle)
         return new_peer
+
+    def _deliver(self, addr: Address, msgs: list[Any], now: float,
+                 handle: Callable[[VehicleEndpoint, Any, float], None]) -> None:
+        """Each message to the vehicle of the process it targets (routing), else to this one."""
+        router = self.router
+        for m in msgs:
+            target = getattr(m, "target_system", 0)
+            ep = self if router is None or target == self.sysid else router.get(target, self).routed(self, addr)
+            handle(ep, m, now)
 
     def routed(self, via: VehicleEndpoint, addr: Address) -> VehicleEndpoint:
         """This vehicle is about to handle a message that arrived on `via`'s port from `addr`: it learns
