@@ -84,10 +84,15 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
+PARENT_GRACE_S = 3.0
+"""`fly --exit-with-parent`: time to close the log after the supervisor died (its SIGTERM comes at once)."""
+
+
 def cmd_fly(args: argparse.Namespace) -> int:
     from gcs_formation.control.formation_controller import FormationController
     from gcs_formation.metrics import summarize
     from gcs_formation.station import Station
+    from sitl_plant.lifecycle import watch_parent
 
     scenario = _load(args)
     if args.shards != 1 or args.shard != 0:
@@ -124,14 +129,17 @@ def cmd_fly(args: argparse.Namespace) -> int:
     def progress(p: dict) -> None:  # for `run`: one JSON object per line on stderr
         print(json.dumps(p), file=sys.stderr, flush=True)
 
+    if args.exit_with_parent:
+        watch_parent(PARENT_GRACE_S)
     # SIGTERM (`run` stopping its children) unwinds like Ctrl-C, so the log is closed, not cut; neither
-    # cuts a log write short (which would lose its chunk).
-    with interrupts.installed(signal.SIGINT, signal.SIGTERM), _open_log(args, scenario, "fly") as sink, \
-            contextlib.ExitStack() as stack:
+    # cuts a log write short (which would lose its chunk). The log closes before the Zenoh sessions,
+    # whose close can hang when their peers died too.
+    with interrupts.installed(signal.SIGINT, signal.SIGTERM), contextlib.ExitStack() as stack:
         shard = _open_shard(args, scenario, stack)
         ops = _open_operations(args, scenario, stack) if args.shard == 0 else None
         if args.shards > 1 and args.shard == 0:
             shard["leader_pub"] = _leader_publisher(ops, args, stack)
+        sink = stack.enter_context(_open_log(args, scenario, "fly"))
         spin = {} if args.lockstep_spin is None else {"spin_s": args.lockstep_spin}
         station = Station(scenario, addresses, log=log, sink=sink, ops=ops, signing_keys=keys, **spin, **shard)
         stack.callback(station.close)
@@ -248,6 +256,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="with --shards: this shard's index; 0 flies the leader and publishes its state over Zenoh")
     p.add_argument("--lockstep-spin", type=float, metavar="S",
                    help="lockstep: poll without blocking this long before sleeping (default 0.0005 s)")
+    p.add_argument("--exit-with-parent", action="store_true",
+                   help=f"exit at the latest {PARENT_GRACE_S:g} s after the process that started this one dies "
+                        "(for supervisors such as `run`)")
     add_zenoh_arguments(p)
     p.set_defaults(func=cmd_fly)
     p = sub.add_parser("review", help="summary, the paper's figures and CSV time series from MCAP logs")

@@ -209,10 +209,10 @@ def plan_run(scenario_arg: str, scenario: Scenario, *, lockstep: bool = True, es
             args.append("--lockstep")
         ids = ", ".join(map(str, group))
         plants.append(Child(f"plant (system id{'s' if len(group) > 1 else ''} {ids})", args))
-    wind = Child("wind service", [py, "-m", "gcs_formation.cli", "wind", "--scenario", scenario_arg,
-                                  *scenario_options, *wind_bus])
-    station = [py, "-m", "gcs_formation.cli", "fly", "--scenario", scenario_arg, *scenario_options, "--json",
-               "--progress", "--connect-timeout", repr(connect_timeout_s), *station_bus]
+    wind = Child("wind service", [py, "-m", "gcs_formation.cli", "wind", "--exit-with-parent", "--scenario",
+                                  scenario_arg, *scenario_options, *wind_bus])
+    station = [py, "-m", "gcs_formation.cli", "fly", "--exit-with-parent", "--scenario", scenario_arg,
+               *scenario_options, "--json", "--progress", "--connect-timeout", repr(connect_timeout_s), *station_bus]
     if lockstep:
         station.append("--lockstep")
     if not estimation:

@@ -19,6 +19,7 @@ from collections.abc import Callable, Sequence
 import zenoh
 
 from gcs_formation.scenario import Scenario, ScenarioError, add_formation_arguments, load_with_formation
+from sitl_plant.lifecycle import watch_parent
 from sitl_plant.zenoh_common import (
     WIND_ENDPOINT,
     BusError,
@@ -88,8 +89,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scenario", default="paper", help="built-in name or TOML path (default paper)")
     p.add_argument("--rate-hz", type=float, default=2.0, help="re-publication rate (default 2)")
     p.add_argument("--from-t", type=float, default=0.0, help="simulated time from which the models apply")
+    p.add_argument("--exit-with-parent", action="store_true",
+                   help="exit when the process that started this one dies (for supervisors such as `run`)")
     add_formation_arguments(p)
     add_zenoh_arguments(p)
+
+
+PARENT_GRACE_S = 2.0
+"""`--exit-with-parent`: the service stops on the supervisor's SIGTERM; this is the backstop."""
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -104,6 +111,8 @@ def serve(args: argparse.Namespace) -> int:
     if threading.current_thread() is threading.main_thread():
         for sig in (signal.SIGTERM, signal.SIGINT):
             signal.signal(sig, lambda *_: stop.set())
+    if args.exit_with_parent:
+        watch_parent(PARENT_GRACE_S)
     try:
         scenario = load_with_formation(args)
         if not args.from_t >= 0.0:

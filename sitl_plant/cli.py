@@ -19,8 +19,6 @@ import os
 import signal
 import sys
 import threading
-import time
-from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
 from typing import Any, NoReturn
@@ -36,6 +34,7 @@ from sitl_plant.config import (
     parse_vehicle_spec,
     signing_key_from,
 )
+from sitl_plant.lifecycle import close_within, watch_parent
 from sitl_plant.zenoh_common import add_zenoh_arguments, zenoh_requested
 
 
@@ -198,7 +197,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     stop = threading.Event()
     if args.exit_with_parent:
-        threading.Thread(target=_exit_with_parent, args=(os.getppid(),), daemon=True).start()
+        watch_parent(PARENT_GRACE_S)
 
     def _stop(signum: int, frame: object) -> None:
         stop.set()
@@ -223,7 +222,7 @@ def main(argv: list[str] | None = None) -> int:
         server.run(stop)
     finally:
         server.close()
-        if wind is not None and not _close_within(wind.close, CLOSE_TIMEOUT_S):
+        if wind is not None and not close_within(wind.close, CLOSE_TIMEOUT_S):
             # A Zenoh session whose peers died can hang in close: a stopped plant must still exit.
             print("sitl-plant: stopped (Zenoh session did not close)", file=sys.stderr, flush=True)
             os._exit(0)
@@ -233,24 +232,6 @@ def main(argv: list[str] | None = None) -> int:
 
 CLOSE_TIMEOUT_S = 2.0
 PARENT_GRACE_S = 2.0
-
-
-def _exit_with_parent(parent: int) -> None:
-    """Exit, at the latest PARENT_GRACE_S after the parent died. The supervisor's death signal asks
-    for a clean stop first; this is the backstop when a native call (a Zenoh session whose peers
-    died with the parent) keeps the main thread from ever running the signal handler."""
-    while os.getppid() == parent:
-        time.sleep(0.25)
-    time.sleep(PARENT_GRACE_S)
-    os._exit(0)
-
-
-def _close_within(close: Callable[[], None], timeout_s: float) -> bool:
-    """Run close() in a daemon thread; whether it finished within timeout_s."""
-    t = threading.Thread(target=close, daemon=True)
-    t.start()
-    t.join(timeout_s)
-    return not t.is_alive()
 
 
 if __name__ == "__main__":

@@ -905,9 +905,11 @@ class VehicleEndpoint:
         result, why = self.ap.command_attitude(AttitudeSetpoint(euler, rates_flu, thrust_n), now)
         self._count(result, why, "attitude", now)
 
-    def _ack(self, m: Message, result: int) -> None:
-        self.link.send([mavlink.MAVLink_command_ack_message(m.command, result, 0, 0, m.get_srcSystem(),
-                                                            m.get_srcComponent())])
+    def _ack(self, m: Message, result: int, heartbeat: bool = False) -> None:
+        """COMMAND_ACK to the sender; with `heartbeat`, the new state at once in the same datagram (the
+        ground need not wait up to a second for the periodic one to learn it is armed and active)."""
+        ack = mavlink.MAVLink_command_ack_message(m.command, result, 0, 0, m.get_srcSystem(), m.get_srcComponent())
+        self.link.send([ack, self._heartbeat()] if heartbeat else [ack])
 
     def _on_command(self, m: Message, now: float) -> None:
         cmd = m.command
@@ -918,11 +920,11 @@ class VehicleEndpoint:
                 if why:
                     self.stats.refused_commands += 1
                     self.statustext(SEV_WARNING, f"arming refused: {why}")
-                self._ack(m, mavlink.MAV_RESULT_DENIED if why else mavlink.MAV_RESULT_ACCEPTED)
+                self._ack(m, mavlink.MAV_RESULT_DENIED if why else mavlink.MAV_RESULT_ACCEPTED, heartbeat=not why)
             elif p1 == 0.0:
                 airborne = self.ap.armed and not self.ap.on_ground()
                 self.ap.disarm("in flight" if airborne else "")
-                self._ack(m, mavlink.MAV_RESULT_ACCEPTED)
+                self._ack(m, mavlink.MAV_RESULT_ACCEPTED, heartbeat=True)
             else:
                 self._bad_command(m, now)
         elif cmd == mavlink.MAV_CMD_SKEIN_SIM_RESET:
