@@ -93,10 +93,10 @@ own bounded poll (`VehicleEndpoint.poll`: count and wall-time budget)."""
 _BATCH_MIN = 4
 """From this many datagrams on unsigned links, a batch's commands are decoded together
 (`link.decode_commands`, one compiled scan); fewer are cheaper through pymavlink one by one."""
-_BATCH_MIN_BYTES = 100
-"""The same from this many bytes (3 THRUST_TORQUE_TARGETs are 120): one datagram holding the commands
-of several vehicles (routing) is worth the compiled scan too (measured at 3: 30 us against 50 through
-pymavlink, receive to commands held; at 1, pymavlink is a tenth cheaper)."""
+_BATCH_MIN_BYTES = 80
+"""The same from this many bytes (2 THRUST_TORQUE_TARGETs): one datagram holding the commands of
+several vehicles (routing) is worth the compiled scan too (`benchmarks/bench_commands.py`: per
+datagram 33 against 43 us at 2 wrenches, 37 against 56 at 3; about even at 1)."""
 _MAX_DATAGRAM_BYTES = 60000
 """A batched telemetry datagram stays below this (UDP's limit is 65507): past ~300 vehicles sharing
 one destination, their frames are split over several datagrams."""
