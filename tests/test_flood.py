@@ -11,6 +11,7 @@
 
 from __future__ import annotations
 
+import gc
 import itertools
 import math
 import socket
@@ -54,7 +55,19 @@ class Observed:
 def _fly_and_flood(station: Gcs, flooder: socket.socket, flood: list[bytes], station_cmd: Callable[[], None] | None,
                    addr: tuple[str, int]) -> tuple[Observed, int]:
     """For FLOOD_S: `flood` datagrams from `flooder` at FLOOD_HZ, the station's own commands at NORMAL_HZ
-    (if given), a PARAM_REQUEST_READ every PARAM_PERIOD_S; everything the station receives recorded."""
+    (if given), a PARAM_REQUEST_READ every PARAM_PERIOD_S; everything the station receives recorded.
+    The test process's garbage collector is held meanwhile: late in a test session a full collection
+    of its own heap can pause this loop for a tenth of a second, which would read as a plant stall."""
+    gc.collect()
+    gc.disable()
+    try:
+        return _flood_loop(station, flooder, flood, station_cmd, addr)
+    finally:
+        gc.enable()
+
+
+def _flood_loop(station: Gcs, flooder: socket.socket, flood: list[bytes], station_cmd: Callable[[], None] | None,
+                addr: tuple[str, int]) -> tuple[Observed, int]:
     obs = Observed()
     pending: dict[int, float] = {}
     sent = k_station = 0
