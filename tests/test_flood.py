@@ -56,9 +56,9 @@ def _fly_and_flood(station: Gcs, flooder: socket.socket, flood: list[bytes], sta
                    addr: tuple[str, int]) -> tuple[Observed, int]:
     """For FLOOD_S: `flood` datagrams from `flooder` at FLOOD_HZ, the station's own commands at NORMAL_HZ
     (if given), a PARAM_REQUEST_READ every PARAM_PERIOD_S; everything the station receives recorded.
-    The test process's garbage collector is held meanwhile: late in a test session a full collection
-    of its own heap can pause this loop for a tenth of a second, which would read as a plant stall."""
-    gc.collect()
+    The test process's garbage collector is held meanwhile (not run first: frames queued during a
+    collection would all read as received at its end): late in a test session a full collection of
+    its own heap can pause this loop for a tenth of a second, which would read as a plant stall."""
     gc.disable()
     try:
         return _flood_loop(station, flooder, flood, station_cmd, addr)
