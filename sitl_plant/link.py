@@ -799,38 +799,27 @@ class VehicleEndpoint:
         if handler is None:
             self.stats.unknown_messages += 1
             return
-        target = getattr(msg, "target_system", 0)
-        if target not in (0, self.sysid):
-            self.stats.wrong_target += 1
-            self._report("target", SEV_WARNING, f"ignored {msg.get_type()} for system {target}", now)
-            return
-        try:
-            handler(msg, now)
-        except Exception as exc:  # a bug must not let one frame stop the vehicle: counted, shown, survived
-            self.stats.internal_errors += 1
-            kind = msg.get_type()
-            if kind not in self._traced:
-                self._traced.add(kind)
-                traceback.print_exc(file=sys.stderr)
-            self._report(f"internal:{kind}", SEV_CRITICAL, f"internal error on {kind}: {type(exc).__name__}", now)
+        self._checked(msg, now, handler)
 
     def handle_fast(self, c: FastCommand, now: float) -> None:
         """`handle` for a command decoded by `decode_commands`: the same counting, target check, lockstep
         gate and validation, without a pymavlink message."""
         self.stats.rx_frames += 1
-        target = c.target_system
+        self._checked(c, now, self._on_fast_wrench if c.msgid == _TTT_ID else self._on_attitude)
+
+    def _checked(self, m: Any, now: float, handler: Callable[[Any, float], None]) -> None:
+        """`handler(m, now)` for a message targeted at this vehicle (or at all); a message for another
+        system is counted and reported, and a handler's exception counted, shown once, survived."""
+        target = getattr(m, "target_system", 0)
         if target not in (0, self.sysid):
             self.stats.wrong_target += 1
-            self._report("target", SEV_WARNING, f"ignored {c.get_type()} for system {target}", now)
+            self._report("target", SEV_WARNING, f"ignored {m.get_type()} for system {target}", now)
             return
         try:
-            if c.msgid == _TTT_ID:
-                self._on_fast_wrench(c, now)
-            else:
-                self._on_attitude(c, now)
-        except Exception as exc:  # as in `handle`
+            handler(m, now)
+        except Exception as exc:  # a bug must not let one frame stop the vehicle: counted, shown, survived
             self.stats.internal_errors += 1
-            kind = c.get_type()
+            kind = m.get_type()
             if kind not in self._traced:
                 self._traced.add(kind)
                 traceback.print_exc(file=sys.stderr)
