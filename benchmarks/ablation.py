@@ -9,10 +9,11 @@ import argparse
 import json
 from dataclasses import replace
 
-from gcs_formation.metrics import summarize
-from gcs_formation.scenario import Scenario, load_scenario
+from gcs_formation.log.metrics import summarize
+from gcs_formation.scenario.model import Scenario
+from gcs_formation.scenario.parse import load_scenario
+from gcs_formation.scenario.trajectory import WaypointTrajectory
 from gcs_formation.simulate import simulate
-from gcs_formation.trajectory import WaypointTrajectory
 
 
 def steps(frame: str) -> list[tuple[str, Scenario]]:

@@ -21,9 +21,9 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from mavlink_dialect import mavlink
-from sitl_plant import server as server_mod
 from sitl_plant.config import PlantConfig, VehicleConfig
-from sitl_plant.server import Server
+from sitl_plant.wire import server as server_mod
+from sitl_plant.wire.server import Server
 
 
 def per_datagram_us(n: int, rounds: int, compiled: bool) -> float:

@@ -30,10 +30,10 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from sitl_plant.dynamics import step_fleet
-from sitl_plant.params import PAPER_VARIATION, InitialState, VehicleParams
-from sitl_plant.plant import Plant
-from sitl_plant.wind import PaperWind, WindParams
+from sitl_plant.physics.dynamics import step_fleet
+from sitl_plant.physics.params import PAPER_VARIATION, InitialState, VehicleParams
+from sitl_plant.physics.plant import Plant
+from sitl_plant.physics.wind import PaperWind, WindParams
 
 TARGET_SINGLE_US = 30.0
 TARGET_FLEET_US = 5.0

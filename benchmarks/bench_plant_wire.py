@@ -36,7 +36,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from mavlink_dialect import mavlink
-from sitl_plant.params import VehicleParams
+from sitl_plant.physics.params import VehicleParams
 
 HOVER_N = VehicleParams().hover_thrust_n
 

@@ -17,9 +17,9 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from gcs_formation.control.formation_controller import FormationController
-from gcs_formation.metrics import summarize
-from gcs_formation.scenario import load_scenario
-from gcs_formation.station import Station
+from gcs_formation.log.metrics import summarize
+from gcs_formation.scenario.parse import load_scenario
+from gcs_formation.station.station import Station
 from tests.sitl_helpers import plant_process
 
 

@@ -16,8 +16,8 @@ import tempfile
 import time
 
 from gcs_formation.control.registry import CONTROLLERS
-from gcs_formation.scenario import load_scenario
-from gcs_formation.study import StudyConfig, parse_dist, run_study
+from gcs_formation.scenario.parse import load_scenario
+from gcs_formation.study.study import StudyConfig, parse_dist, run_study
 
 TARGET_S = 120.0
 

@@ -34,9 +34,9 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from benchmarks.scale import fly_sitl  # noqa: E402
-from gcs_formation.fleet_io import FleetIO  # noqa: E402
-from gcs_formation.scenario import load_scenario  # noqa: E402
-from gcs_formation.station import Station  # noqa: E402
+from gcs_formation.scenario.parse import load_scenario  # noqa: E402
+from gcs_formation.station.fleet_io import FleetIO  # noqa: E402
+from gcs_formation.station.station import Station  # noqa: E402
 
 
 class Marks:

@@ -22,9 +22,10 @@ from dataclasses import replace
 
 import numpy as np
 
-from gcs_formation.metrics import summarize
-from gcs_formation.record import FlightRecord
-from gcs_formation.scenario import Scenario, load_scenario
+from gcs_formation.log.metrics import summarize
+from gcs_formation.log.record import FlightRecord
+from gcs_formation.scenario.model import Scenario
+from gcs_formation.scenario.parse import load_scenario
 from gcs_formation.simulate import simulate
 from mavlink_dialect.frames import rotation_body_to_world
 

@@ -25,10 +25,11 @@ from dataclasses import replace
 import numpy as np
 
 from gcs_formation.control.gains import Gains
-from gcs_formation.metrics import summarize
-from gcs_formation.scenario import Scenario, load_scenario
+from gcs_formation.log.metrics import summarize
+from gcs_formation.scenario.model import Scenario
+from gcs_formation.scenario.parse import load_scenario
+from gcs_formation.scenario.trajectory import WaypointTrajectory
 from gcs_formation.simulate import simulate
-from gcs_formation.trajectory import WaypointTrajectory
 
 # The searched gains: (field, index or None for scalars) and the log-space spread of the search.
 SCENARIO_KEYS = ("assembly_s", "blend_s")

@@ -12,10 +12,10 @@ import numpy as np
 
 from gcs_formation.control.backstepping import O_THRUST
 from gcs_formation.control.formation_controller import FormationController
-from gcs_formation.record import FlightRecord, Recorder, StepSink
-from gcs_formation.scenario import Scenario
-from sitl_plant.plant import T_ACCEL, T_EULER_ACCEL, Plant
-from sitl_plant.wind import PaperWind
+from gcs_formation.log.record import FlightRecord, Recorder, StepSink
+from gcs_formation.scenario.model import Scenario
+from sitl_plant.physics.plant import T_ACCEL, T_EULER_ACCEL, Plant
+from sitl_plant.physics.wind import PaperWind
 
 
 def build_plant(scenario: Scenario) -> Plant:

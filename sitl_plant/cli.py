@@ -24,6 +24,8 @@ from pathlib import Path
 from typing import Any, NoReturn
 
 from mavlink_dialect.signing import key_file_warning, key_id
+from sitl_plant.bus.session import add_zenoh_arguments, zenoh_requested
+from sitl_plant.common.lifecycle import close_within, watch_parent
 from sitl_plant.config import (
     MAX_LOSS_RATE,
     ConfigError,
@@ -34,8 +36,6 @@ from sitl_plant.config import (
     parse_vehicle_spec,
     signing_key_from,
 )
-from sitl_plant.lifecycle import close_within, watch_parent
-from sitl_plant.zenoh_common import add_zenoh_arguments, zenoh_requested
 
 
 class _Parser(argparse.ArgumentParser):
@@ -170,7 +170,7 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as exc:
         print(f"sitl-plant: error: {exc}", file=sys.stderr)
         return 2
-    from sitl_plant.server import Server  # after validation: importing compiles/loads numba kernels
+    from sitl_plant.wire.server import Server  # after validation: importing compiles/loads numba kernels
 
     for path in sorted({v.signing_key_file for v in cfg.vehicles if v.signing_key_file}):
         warning = key_file_warning(path)
@@ -179,8 +179,9 @@ def main(argv: list[str] | None = None) -> int:
 
     wind = None
     if zenoh_requested(args):
-        from sitl_plant.zenoh_common import BusError, config_from_args
-        from sitl_plant.zenoh_wind import ZenohWind
+        from sitl_plant.bus.envelope import BusError
+        from sitl_plant.bus.session import config_from_args
+        from sitl_plant.bus.wind_source import ZenohWind
 
         try:
             wind = ZenohWind.open(config_from_args(args), args.run_id, [v.sysid for v in cfg.vehicles],

@@ -37,15 +37,15 @@ TOML schema (every key optional; units SI, world ENU, body FLU as inside the pro
 
 from __future__ import annotations
 
-import math
 import tomllib
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
 from mavlink_dialect.signing import KeyFileError, load_key
-from sitl_plant.params import InitialState, VehicleParams
-from sitl_plant.wind import WindParams
+from sitl_plant.common.validate import Checks
+from sitl_plant.physics.params import InitialState, VehicleParams
+from sitl_plant.physics.wind import WindParams
 
 DEFAULT_HOST = "127.0.0.1"
 DEFAULT_PORT = 14560
@@ -123,58 +123,13 @@ _VEHICLE_KEYS = {"sysid", "compid", "host", "port", "out", "command_timeout_s", 
 MAX_LOSS_RATE = 0.5
 
 
-def _number(value: Any, key: str, lo: float | None = None, hi: float | None = None,
-            lo_open: bool = False) -> float:
-    # bool is an int in Python; a TOML `true` where a number belongs is a mistake worth naming.
-    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
-        raise ConfigError(f"{key}: expected a finite number, got {value!r}")
-    v = float(value)
-    if lo is not None and (v < lo or (lo_open and v == lo)):
-        raise ConfigError(f"{key}: must be {'>' if lo_open else '>='} {lo}, got {v}")
-    if hi is not None and v > hi:
-        raise ConfigError(f"{key}: must be <= {hi}, got {v}")
-    return v
-
-
-def _integer(value: Any, key: str, lo: int, hi: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, int) or not lo <= value <= hi:
-        raise ConfigError(f"{key}: expected an integer in {lo}..{hi}, got {value!r}")
-    return value
+CHECK = Checks(ConfigError)
+"""The project's validators, raising ConfigError naming the key."""
 
 
 def parse_address(text: Any, key: str) -> tuple[str, int]:
     """'HOST:PORT' -> (host, port); port 0 means any free port."""
-    if not isinstance(text, str) or ":" not in text:
-        raise ConfigError(f"{key}: expected HOST:PORT, got {text!r}")
-    host, _, port = text.rpartition(":")
-    if not host or not port.isdigit() or not 0 <= int(port) <= 65535:
-        raise ConfigError(f"{key}: expected HOST:PORT with a port in 0..65535, got {text!r}")
-    return host, int(port)
-
-
-def _table(value: Any, key: str) -> dict[str, Any]:
-    if not isinstance(value, dict):
-        raise ConfigError(f"{key}: expected a table, got {value!r}")
-    return value
-
-
-def _dataclass_from(cls: type, table: dict[str, Any], key: str, base: Any = None) -> Any:
-    """Build a frozen params dataclass from a table, naming the offending key on error."""
-    names = {f.name for f in fields(cls)}
-    kw: dict[str, Any] = {}
-    for k, v in table.items():
-        if k not in names:
-            raise ConfigError(f"{key}.{k}: unknown key (known: {', '.join(sorted(names))})")
-        if isinstance(v, list):
-            kw[k] = tuple(_number(x, f"{key}.{k}") for x in v)
-        elif isinstance(v, bool):
-            kw[k] = v
-        else:
-            kw[k] = _number(v, f"{key}.{k}")
-    try:
-        return replace(base, **kw) if base is not None else cls(**kw)
-    except (ValueError, TypeError) as exc:
-        raise ConfigError(f"{key}: {exc}") from None
+    return CHECK.address(text, key, any_port=True)
 
 
 def signing_key_from(path: Any, key: str, base_dir: Path | None = None) -> tuple[bytes, str]:
@@ -189,35 +144,17 @@ def signing_key_from(path: Any, key: str, base_dir: Path | None = None) -> tuple
 
 
 def _vehicle(table: dict[str, Any], key: str, default_host: str, base_dir: Path | None) -> VehicleConfig:
-    for k in table:
-        if k not in _VEHICLE_KEYS:
-            raise ConfigError(f"{key}.{k}: unknown key (known: {', '.join(sorted(_VEHICLE_KEYS))})")
-    params = _dataclass_from(VehicleParams, _table(table.get("params", {}), f"{key}.params"),
-                             f"{key}.params")
-    mass_f = _number(table.get("mass_factor", 1.0), f"{key}.mass_factor", 0.0, lo_open=True)
-    inertia_f = _number(table.get("inertia_factor", 1.0), f"{key}.inertia_factor", 0.0, lo_open=True)
+    CHECK.keys(table, key, optional=_VEHICLE_KEYS)
+    params = CHECK.fields(VehicleParams, VehicleParams(), table.get("params", {}), f"{key}.params")
+    mass_f = CHECK.number(table.get("mass_factor", 1.0), f"{key}.mass_factor", 0.0, strict_lo=True)
+    inertia_f = CHECK.number(table.get("inertia_factor", 1.0), f"{key}.inertia_factor", 0.0, strict_lo=True)
     params = params.varied(mass_f, inertia_f)
     initial = InitialState()
     if "initial" in table:
-        init_t = _table(table["initial"], f"{key}.initial")
-        known = {f.name for f in fields(InitialState)}
-        kw: dict[str, Any] = {}
-        for k, v in init_t.items():
-            if k not in known:
-                raise ConfigError(f"{key}.initial.{k}: unknown key (known: {', '.join(sorted(known))})")
-            if k == "yaw_rad":
-                kw[k] = _number(v, f"{key}.initial.{k}")
-            else:
-                if not isinstance(v, list) or len(v) != 3:
-                    raise ConfigError(f"{key}.initial.{k}: expected [x, y, z], got {v!r}")
-                kw[k] = tuple(_number(x, f"{key}.initial.{k}") for x in v)
-        try:
-            initial = InitialState(**kw)
-        except ValueError as exc:
-            raise ConfigError(f"{key}.initial: {exc}") from None
+        initial = CHECK.fields(InitialState, InitialState(), table["initial"], f"{key}.initial")
     wind = CALM
     if "wind" in table:
-        wind = _dataclass_from(WindParams, _table(table["wind"], f"{key}.wind"), f"{key}.wind")
+        wind = CHECK.fields(WindParams, WindParams(), table["wind"], f"{key}.wind")
     out = parse_address(table["out"], f"{key}.out") if "out" in table else None
     host = table.get("host", default_host)
     if not isinstance(host, str) or not host:
@@ -226,13 +163,13 @@ def _vehicle(table: dict[str, Any], key: str, default_host: str, base_dir: Path 
     if "signing_key_file" in table:
         signing_key, signing_file = signing_key_from(table["signing_key_file"], f"{key}.signing_key_file", base_dir)
     return VehicleConfig(
-        sysid=_integer(table.get("sysid", 1), f"{key}.sysid", 1, 255),
-        compid=_integer(table.get("compid", 1), f"{key}.compid", 1, 255),
+        sysid=CHECK.integer(table.get("sysid", 1), f"{key}.sysid", 1, 255),
+        compid=CHECK.integer(table.get("compid", 1), f"{key}.compid", 1, 255),
         host=host,
-        port=_integer(table.get("port", DEFAULT_PORT), f"{key}.port", 0, 65535),
+        port=CHECK.integer(table.get("port", DEFAULT_PORT), f"{key}.port", 0, 65535),
         out=out, params=params, initial=initial, wind=wind,
-        command_timeout_s=_number(table.get("command_timeout_s", 0.5), f"{key}.command_timeout_s",
-                                  0.0, 3600.0, lo_open=True),
+        command_timeout_s=CHECK.number(table.get("command_timeout_s", 0.5), f"{key}.command_timeout_s",
+                                  0.0, 3600.0, strict_lo=True),
         signing_key=signing_key, signing_key_file=signing_file)
 
 
@@ -241,22 +178,20 @@ def config_from_dict(d: dict[str, Any], vehicle_keys: list[str] | None = None,
     """Validate a TOML-shaped dict. `vehicle_keys` names each vehicle table in error messages
     (default 'vehicle[i]'), so that command-line vehicles are reported by their option;
     `base_dirs[i]` is where vehicle i's relative key file path starts (default: the working directory)."""
-    for k in d:
-        if k not in _TOP_KEYS:
-            raise ConfigError(f"{k}: unknown key (known: {', '.join(sorted(_TOP_KEYS))})")
+    CHECK.keys(d, "", optional=_TOP_KEYS)
     bind = d.get("bind", DEFAULT_HOST)
     if not isinstance(bind, str) or not bind:
         raise ConfigError(f"bind: expected a host name or address, got {bind!r}")
     lockstep = d.get("lockstep", False)
     if not isinstance(lockstep, bool):
         raise ConfigError(f"lockstep: expected true or false, got {lockstep!r}")
-    physics_dt = _number(d.get("physics_dt_s", 0.001), "physics_dt_s", 1e-5, 0.1)
-    control = _number(d.get("control_period_s", 0.002), "control_period_s", 1e-5, 1.0)
+    physics_dt = CHECK.number(d.get("physics_dt_s", 0.001), "physics_dt_s", 1e-5, 0.1)
+    control = CHECK.number(d.get("control_period_s", 0.002), "control_period_s", 1e-5, 1.0)
     n = round(control / physics_dt)
     if n < 1 or abs(n * physics_dt - control) > 1e-9 * control:
         raise ConfigError(f"control_period_s: must be a whole number of physics_dt_s ({physics_dt}), "
                           f"got {control}")
-    telemetry = _number(d.get("telemetry_period_s", control), "telemetry_period_s", 0.0, 60.0)
+    telemetry = CHECK.number(d.get("telemetry_period_s", control), "telemetry_period_s", 0.0, 60.0)
     m = round(telemetry / control)
     if m < 1 or abs(m * control - telemetry) > 1e-9 * telemetry:
         raise ConfigError(f"telemetry_period_s: must be a whole number of control_period_s ({control}), "
@@ -266,7 +201,7 @@ def config_from_dict(d: dict[str, Any], vehicle_keys: list[str] | None = None,
         raise ConfigError("vehicle: expected one or more [[vehicle]] tables")
     labels = vehicle_keys or [f"vehicle[{i}]" for i in range(len(raw_vehicles))]
     dirs = base_dirs or [None] * len(raw_vehicles)
-    vehicles = [_vehicle(_table(v, labels[i]), labels[i], bind, dirs[i]) for i, v in enumerate(raw_vehicles)]
+    vehicles = [_vehicle(CHECK.table(v, labels[i]), labels[i], bind, dirs[i]) for i, v in enumerate(raw_vehicles)]
     seen_sys: dict[int, str] = {}
     seen_addr: dict[tuple[str, int], str] = {}
     for label, v in zip(labels, vehicles, strict=True):
@@ -279,14 +214,14 @@ def config_from_dict(d: dict[str, Any], vehicle_keys: list[str] | None = None,
     return PlantConfig(
         vehicles=tuple(vehicles), lockstep=lockstep, physics_dt_s=physics_dt, control_period_s=control,
         telemetry_period_s=telemetry,
-        heartbeat_period_s=_number(d.get("heartbeat_period_s", 1.0), "heartbeat_period_s", 0.01, 60.0),
-        status_period_s=_number(d.get("status_period_s", 1.0), "status_period_s", 0.01, 60.0),
-        hud_period_s=_number(d["hud_period_s"], "hud_period_s", 0.0, 60.0) if "hud_period_s" in d else None,
-        keepalive_s=_number(d.get("keepalive_s", 0.2), "keepalive_s", 0.001, 60.0, lo_open=True),
-        lockstep_spin_s=_number(d.get("lockstep_spin_s", 0.0005), "lockstep_spin_s", 0.0, 0.1),
-        seed=_integer(d.get("seed", 0), "seed", 0, 2**24),
-        loss_rate=_number(d.get("loss_rate", 0.0), "loss_rate", 0.0, MAX_LOSS_RATE),
-        loss_seed=_integer(d.get("loss_seed", 0), "loss_seed", 0, 2**32 - 1))
+        heartbeat_period_s=CHECK.number(d.get("heartbeat_period_s", 1.0), "heartbeat_period_s", 0.01, 60.0),
+        status_period_s=CHECK.number(d.get("status_period_s", 1.0), "status_period_s", 0.01, 60.0),
+        hud_period_s=CHECK.number(d["hud_period_s"], "hud_period_s", 0.0, 60.0) if "hud_period_s" in d else None,
+        keepalive_s=CHECK.number(d.get("keepalive_s", 0.2), "keepalive_s", 0.001, 60.0, strict_lo=True),
+        lockstep_spin_s=CHECK.number(d.get("lockstep_spin_s", 0.0005), "lockstep_spin_s", 0.0, 0.1),
+        seed=CHECK.integer(d.get("seed", 0), "seed", 0, 2**24),
+        loss_rate=CHECK.number(d.get("loss_rate", 0.0), "loss_rate", 0.0, MAX_LOSS_RATE),
+        loss_seed=CHECK.integer(d.get("loss_seed", 0), "loss_seed", 0, 2**32 - 1))
 
 
 def load_toml(path: str | Path) -> dict[str, Any]:

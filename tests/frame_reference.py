@@ -1,5 +1,5 @@
 """The plant's telemetry frame packed value by value (struct, `mavlink_dialect.frames` functions):
-the independent reference the compiled `sitl_plant.link.fleet_frames` is tested against, bit for bit."""
+the independent reference the compiled `sitl_plant.wire.telemetry.fleet_frames` is tested against, bit for bit."""
 
 from __future__ import annotations
 
@@ -13,8 +13,8 @@ from mavlink_dialect.frames import (
     euler_rates_enu_to_ned,
     flu_to_frd,
 )
-from sitl_plant.dynamics import EUL, OMG, POS, ROT, VEL
-from sitl_plant.plant import T_ACCEL, T_EULER_ACCEL, T_FORCE_AERO, T_TORQUE_AERO, Plant
+from sitl_plant.physics.dynamics import EUL, OMG, POS, ROT, VEL
+from sitl_plant.physics.plant import T_ACCEL, T_EULER_ACCEL, T_FORCE_AERO, T_TORQUE_AERO, Plant
 
 Payload = tuple[int, int, bytes]
 _ATT = mavlink.MAVLink_attitude_message

@@ -29,7 +29,7 @@ DURATION_S = {"paper": 20.0, "paper-yaw": 20.0, "paper-tuned": 20.0, "swarm21": 
 
 def fingerprint(record: object) -> dict[str, str]:
     """sha256 of each recorded array's dtype, shape and bytes, by array name."""
-    from gcs_formation.record import ARRAYS
+    from gcs_formation.log.record import ARRAYS
 
     out = {}
     for name in ARRAYS:
@@ -42,8 +42,8 @@ def fingerprint(record: object) -> dict[str, str]:
 
 def lockstep_fingerprint(scenario: str) -> dict[str, str]:
     """Fly `gcs-formation run --lockstep` on loopback and fingerprint the arrays its log holds."""
-    from gcs_formation.launcher import free_port
-    from gcs_formation.log import read_log
+    from gcs_formation.log.mcap_log import read_log
+    from gcs_formation.run.launcher import free_port
 
     with tempfile.TemporaryDirectory() as tmp:
         log = Path(tmp) / "run.mcap"
@@ -57,7 +57,7 @@ def lockstep_fingerprint(scenario: str) -> dict[str, str]:
 
 
 def simulate_fingerprint(scenario: str) -> dict[str, str]:
-    from gcs_formation.scenario import load_scenario
+    from gcs_formation.scenario.parse import load_scenario
     from gcs_formation.simulate import simulate
 
     rec, _ = simulate(load_scenario(scenario), True, duration_s=DURATION_S[scenario])

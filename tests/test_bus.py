@@ -20,29 +20,22 @@ import numpy as np
 import pytest
 import zenoh
 
-from gcs_formation import bus
-from gcs_formation.bus import (
-    BusConfigError,
-    BusTimeoutError,
-    Command,
-    OffsetsUpdate,
-    PayloadError,
-    StationBus,
-    TrajectoryUpdate,
-    apply_update,
-    encode_wind,
-    parse_wind,
-    zenoh_config,
-)
+from gcs_formation.bus import keys as bus_keys
+from gcs_formation.bus import operator, payloads
+from gcs_formation.bus.payloads import Command, OffsetsUpdate, TrajectoryUpdate, apply_update
+from gcs_formation.bus.station import StationBus
+from gcs_formation.bus.wind_service import run_wind_service, scenario_wind_models
 from gcs_formation.control.formation_controller import FormationController
-from gcs_formation.scenario import load_scenario
-from gcs_formation.trajectory import WaypointTrajectory
-from gcs_formation.wind_service import run_wind_service, scenario_wind_models
-from sitl_plant.plant import Plant
-from sitl_plant.wind import PaperWind, WindParams
-from sitl_plant.zenoh_common import BusConfigError as CommonBusConfigError
-from sitl_plant.zenoh_common import WindModel, encode
-from sitl_plant.zenoh_wind import ZenohWind
+from gcs_formation.scenario import model as scenario_model
+from gcs_formation.scenario.parse import load_scenario
+from gcs_formation.scenario.trajectory import WaypointTrajectory
+from sitl_plant.bus.envelope import BusConfigError, BusTimeoutError, PayloadError, encode
+from sitl_plant.bus.envelope import BusConfigError as CommonBusConfigError
+from sitl_plant.bus.session import zenoh_config
+from sitl_plant.bus.wind import WindModel, encode_wind, parse_wind
+from sitl_plant.bus.wind_source import ZenohWind
+from sitl_plant.physics.plant import Plant
+from sitl_plant.physics.wind import PaperWind, WindParams
 from tests.sitl_helpers import free_tcp_port
 
 PAPER = load_scenario("paper")
@@ -144,39 +137,39 @@ def test_wind_payload_round_trip_and_refusals():
 
 def test_trajectory_offsets_command_status_schemas(tmp_path):
     traj = TrajectoryUpdate(WaypointTrajectory([0.0, 2.0], [[0, 0, 1], [1, 0, 1]]), yaw_rad=0.5, time_base="applied")
-    back = bus.parse_trajectory(encode("trajectory", traj.body()))
+    back = payloads.parse_trajectory(encode("trajectory", traj.body()))
     assert back.trajectory.times_s == [0.0, 2.0] and back.yaw_rad == 0.5 and back == traj
     assert back.resolve(10.0).times_s == [10.0, 12.0]
     blended = TrajectoryUpdate(WaypointTrajectory([0.0, 2.0, 4.0], [[0, 0, 1], [1, 0, 1], [1, 1, 1]], blend_s=0.5))
-    assert bus.parse_trajectory(encode("trajectory", blended.body())).resolve(3.0).blend_s == 0.5
+    assert payloads.parse_trajectory(encode("trajectory", blended.body())).resolve(3.0).blend_s == 0.5
     off = OffsetsUpdate({2: WaypointTrajectory.constant([1, 0, 0]),
                          3: WaypointTrajectory([0.0, 5.0], [[2, 0, 0], [3, 0, 0]])})
-    back_off = bus.parse_offsets(encode("offsets", off.body()))
+    back_off = payloads.parse_offsets(encode("offsets", off.body()))
     assert sorted(back_off.offsets) == [2, 3] and back_off.offsets[3].times_s == [0.0, 5.0]
     for bad, why in [({"waypoints": []}, "waypoints"),
                      ({"waypoints": [{"t": 1.0, "p": [0, 0, 0]}, {"t": 0.5, "p": [0, 0, 0]}]}, "increase"),
                      ({"waypoints": [{"t": 0.0, "p": [0, 0]}]}, r"p: must be a list of 3"),
                      ({"waypoints": [{"t": 0.0, "p": [0, 0, 0]}], "time_base": "wall"}, "time_base")]:
         with pytest.raises(PayloadError, match=why):
-            bus.parse_trajectory(encode("trajectory", bad))
+            payloads.parse_trajectory(encode("trajectory", bad))
     with pytest.raises(PayloadError, match="given twice"):
-        bus.parse_offsets(encode("offsets", {"followers": [{"sysid": 2, "offset_m": [0, 0, 0]}] * 2}))
+        payloads.parse_offsets(encode("offsets", {"followers": [{"sysid": 2, "offset_m": [0, 0, 0]}] * 2}))
     with pytest.raises(PayloadError, match=r"command\.command"):
-        bus.parse_command(encode("command", {"id": "x", "command": "fly"}))
+        payloads.parse_command(encode("command", {"id": "x", "command": "fly"}))
     with pytest.raises(PayloadError, match=r"command\.payload"):
-        bus.parse_command(encode("command", {"id": "x", "command": "offsets"}))
-    cmd = bus.parse_command(encode("command", Command("abc", "trajectory", traj).body()))
+        payloads.parse_command(encode("command", {"id": "x", "command": "offsets"}))
+    cmd = payloads.parse_command(encode("command", Command("abc", "trajectory", traj).body()))
     assert cmd.update == traj
     # Files: a [trajectory] table, [[followers]] tables, or a whole scenario.
     f = tmp_path / "t.toml"
     f.write_text('[trajectory]\ntime_base = "applied"\nwaypoints = [{t = 0, p = [0, 0, 1]}, {t = 3, p = [1, 1, 1]}]\n')
-    assert bus.load_trajectory(f).time_base == "applied"
+    assert payloads.load_trajectory(f).time_base == "applied"
     f.write_text("[[followers]]\nsysid = 2\noffset_m = [1, 2, 0]\n")
-    assert bus.load_offsets(f).offsets[2].points.tolist() == [[1.0, 2.0, 0.0]]
+    assert payloads.load_offsets(f).offsets[2].points.tolist() == [[1.0, 2.0, 0.0]]
     f.write_text("[[followers]]\nsysid = 2\noffset = [1, 2, 0]\n")
-    with pytest.raises(bus.ScenarioError, match=r"followers\[0\].offset: unknown key"):
-        bus.load_offsets(f)
-    assert sorted(bus.load_offsets(PAPER).offsets) == [2, 3]
+    with pytest.raises(scenario_model.ScenarioError, match=r"followers\[0\].offset: unknown key"):
+        payloads.load_offsets(f)
+    assert sorted(payloads.load_offsets(PAPER).offsets) == [2, 3]
 
 
 def test_config_is_loopback_explicit_and_quiet():
@@ -195,7 +188,7 @@ def test_config_is_loopback_explicit_and_quiet():
     with pytest.raises(BusConfigError):
         zenoh_config(connect=["127.0.0.1:7447"])
     with pytest.raises(BusConfigError):
-        bus.Keys("a/b")
+        bus_keys.StationKeys("a/b")
 
 
 def _socket_inodes() -> set[str]:
@@ -253,7 +246,7 @@ def test_wind_broadcast_refuses_bad_payloads_and_keeps_the_last_good(pair):
     reports: list[str] = []
     with ZenohWind(b, run, [2], report=reports.append) as wind:
         assert np.array_equal(wind.wind_enu(1.0, POS[:1]), np.zeros((1, 3)))  # still air until a model
-        pub = a.declare_publisher(bus.Keys(run).wind(2))
+        pub = a.declare_publisher(bus_keys.StationKeys(run).wind(2))
         publish_until(pub, encode_wind(MODEL), lambda: wind.wait_for_models(0.0))
         expected = PaperWind([MODEL.params], MODEL.seed, keys=[2]).wind_enu(1.0, POS[:1])
         assert np.array_equal(wind.wind_enu(1.0, POS[:1]), expected)
@@ -323,7 +316,7 @@ def test_fallback_before_the_first_model_applies(pair):
     config_wind = PaperWind([WindParams(speed_mps=3.0)], 0, keys=[4])
     later = WindModel(4, 11, 2.0, WindParams(speed_mps=6.0, direction_rad=1.0))
     with ZenohWind(b, run, [4], fallback=config_wind) as zw:
-        pub = a.declare_publisher(bus.Keys(run).wind(4))
+        pub = a.declare_publisher(bus_keys.StationKeys(run).wind(4))
         publish_until(pub, encode_wind(later), lambda: zw.wait_for_models(0.0))
         assert np.array_equal(zw.wind_enu(1.0, POS[:1]), config_wind.wind_enu(1.0, POS[:1]))
         assert np.array_equal(zw.wind_enu(2.5, POS[:1]),
@@ -333,7 +326,7 @@ def test_fallback_before_the_first_model_applies(pair):
 
 @contextlib.contextmanager
 def wind_service_process(run: str, ep: str) -> Iterator[subprocess.Popen]:
-    proc = subprocess.Popen([sys.executable, "-m", "gcs_formation.wind_service", "--scenario", "paper",
+    proc = subprocess.Popen([sys.executable, "-m", "gcs_formation.bus.wind_service", "--scenario", "paper",
                              "--run-id", run, "--zenoh-listen", ep, "--rate-hz", "5"],
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
@@ -417,25 +410,26 @@ def test_command_reply_round_trip_with_refusal_reasons(pair):
     run = run_id()
     reports: list[str] = []
     with StationBus(a, run, report=reports.append) as sb, FakeStation(sb) as st:
-        assert bus.send_command(run, "hold", session=b).ok
-        r = bus.send_command(run, "land", session=b)
+        assert operator.send_command(run, "hold", session=b).ok
+        r = operator.send_command(run, "land", session=b)
         assert not r.ok and r.reason == "already landing" and r.command == "land"
         to_leader = OffsetsUpdate({1: WaypointTrajectory.constant([1, 0, 0])})
-        r = bus.send_command(run, "offsets", to_leader, session=b)
+        r = operator.send_command(run, "offsets", to_leader, session=b)
         assert not r.ok and "leader" in r.reason
         both = OffsetsUpdate({2: WaypointTrajectory.constant([0.0, 2.0, 0.0]),
                               9: WaypointTrajectory.constant([0.0, 3.0, 0.0])})
-        r = bus.send_command(run, "offsets", both, session=b)
+        r = operator.send_command(run, "offsets", both, session=b)
         assert not r.ok and "system id 9" in r.reason
         assert st.ctrl.offsets[1].points.tolist() == [[1.0, 0.5, 0.2]]  # refused whole: nothing applied
         ok = OffsetsUpdate({2: WaypointTrajectory([0.0, 4.0], [[1, 0.5, 0.2], [1, -0.5, 0.2]])}, time_base="applied")
-        assert bus.send_command(run, "offsets", ok, session=b).ok
+        assert operator.send_command(run, "offsets", ok, session=b).ok
         assert st.ctrl.offsets[1].times_s == [10.0, 14.0]  # applied at the station's sim time 10 s
         # A repeated command id is answered again, not executed again.
-        got: list[bus.Reply] = []
-        sub = b.declare_subscriber(bus.Keys(run).reply, lambda s: got.append(bus.parse_reply(s.payload.to_bytes())))
+        got: list[payloads.Reply] = []
+        sub = b.declare_subscriber(bus_keys.StationKeys(run).reply,
+                                   lambda s: got.append(payloads.parse_reply(s.payload.to_bytes())))
         n = len(st.executed)
-        pub = b.declare_publisher(bus.Keys(run).command)
+        pub = b.declare_publisher(bus_keys.StationKeys(run).command)
         data = encode("command", {"id": "dup-1", "command": "resume"})
         publish_until(pub, data, lambda: len(got) >= 3)
         assert all(r.id == "dup-1" and r.ok for r in got) and len(st.executed) == n + 1
@@ -448,7 +442,7 @@ def test_command_reply_round_trip_with_refusal_reasons(pair):
         pub.undeclare()
         sub.undeclare()
     with pytest.raises(BusTimeoutError, match="no ground station"):
-        bus.send_command(run_id(), "hold", timeout_s=0.3, session=b)
+        operator.send_command(run_id(), "hold", timeout_s=0.3, session=b)
 
 
 def test_trajectory_and_offsets_broadcasts_and_status(pair, tmp_path):
@@ -458,18 +452,18 @@ def test_trajectory_and_offsets_broadcasts_and_status(pair, tmp_path):
     with StationBus(a, run, report=reports.append) as sb, FakeStation(sb) as st:
         f = tmp_path / "path.toml"
         f.write_text("[trajectory]\nyaw_rad = 0.3\nwaypoints = [{t = 12, p = [0, 0, 1]}, {t = 15, p = [2, 0, 1]}]\n")
-        sent = bus.publish_trajectory(f, run, session=b)
+        sent = operator.publish_trajectory(f, run, session=b)
         assert wait_until(lambda: len(st.broadcasts) == 1, 5.0)
         assert st.ctrl.trajectory.times_s == [12.0, 15.0] and st.ctrl.yaw_ref_rad == 0.3
         assert st.broadcasts[0] == sent
         # Bad trajectories are refused and reported; the controller keeps the last good one.
-        pub = b.declare_publisher(bus.Keys(run).trajectory)
+        pub = b.declare_publisher(bus_keys.StationKeys(run).trajectory)
         pub.put(b'{"schema": "skein.trajectory", "version": 1, "waypoints": [{"t": 0, "p": [NaN, 0, 0]}]}')
         pub.put(encode("trajectory", {"waypoints": [{"t": 0, "p": [0, 0, 0]}]}).replace(b'"version":1', b'"version":3'))
         assert wait_until(lambda: len(reports) == 2, 5.0), reports
         assert st.ctrl.trajectory.times_s == [12.0, 15.0] and len(st.broadcasts) == 1
         pub.undeclare()
-        bus.publish_offsets(OffsetsUpdate({3: WaypointTrajectory.constant([2.0, -1.0, 0.0])}), run, session=b)
+        operator.publish_offsets(OffsetsUpdate({3: WaypointTrajectory.constant([2.0, -1.0, 0.0])}), run, session=b)
         assert wait_until(lambda: len(st.broadcasts) == 2, 5.0)
         assert st.ctrl.offsets[2].points.tolist() == [[2.0, -1.0, 0.0]]
         # Status: checked before it leaves, watched on the other side.
@@ -491,16 +485,16 @@ def test_trajectory_and_offsets_broadcasts_and_status(pair, tmp_path):
         t = threading.Thread(target=publisher, daemon=True)
         t.start()
         try:
-            seen = list(bus.watch_status(run, session=b, count=2, idle_timeout_s=5.0))
+            seen = list(operator.watch_status(run, session=b, count=2, idle_timeout_s=5.0))
         finally:
             stop.set()
             t.join(5.0)
         assert len(seen) == 2 and seen[0]["vehicles"][1]["formation_error_m"] == 0.03
         assert seen[0]["schema"] == "skein.status" and seen[0]["vehicles"][0]["formation_error_m"] is None
     with pytest.raises(BusTimeoutError, match="no status"):
-        list(bus.watch_status(run, session=b, idle_timeout_s=0.2))
+        list(operator.watch_status(run, session=b, idle_timeout_s=0.2))
     with pytest.raises(BusTimeoutError, match="nobody listens"):
-        bus.publish_trajectory(PAPER, run, timeout_s=0.2, session=b)
+        operator.publish_trajectory(PAPER, run, timeout_s=0.2, session=b)
 
 
 def math_nan() -> float:

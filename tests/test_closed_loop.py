@@ -6,8 +6,8 @@ import sys
 
 import pytest
 
-from gcs_formation.metrics import summarize
-from gcs_formation.scenario import load_scenario
+from gcs_formation.log.metrics import summarize
+from gcs_formation.scenario.parse import load_scenario
 from gcs_formation.simulate import simulate
 
 

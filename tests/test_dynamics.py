@@ -13,7 +13,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from sitl_plant.dynamics import (
+from sitl_plant.physics.dynamics import (
     EUL,
     N_STATE,
     OMG,
@@ -27,10 +27,10 @@ from sitl_plant.dynamics import (
     step_fleet,
     true_outputs,
 )
-from sitl_plant.params import InitialState, VehicleParams, pack_params
-from sitl_plant.plant import T_ACCEL, T_EULER_ACCEL, T_FORCE_AERO, T_THRUST, T_TORQUE_AERO, Plant
-from sitl_plant.rotors import mix
-from sitl_plant.wind import NoWind, PaperWind, WindParams
+from sitl_plant.physics.params import InitialState, VehicleParams, pack_params
+from sitl_plant.physics.plant import T_ACCEL, T_EULER_ACCEL, T_FORCE_AERO, T_THRUST, T_TORQUE_AERO, Plant
+from sitl_plant.physics.rotors import mix
+from sitl_plant.physics.wind import NoWind, PaperWind, WindParams
 
 G = 9.81
 TRUE = VehicleParams().varied(1.05, 1.05)

@@ -270,7 +270,7 @@ def _frame(msgid: int, payload: bytes, crc_extra: int, flags: int = 0, seq: int 
 
 
 def judge(data: bytes, max_failures: int = fc.MAX_FAILURES) -> list[tuple[int, int, int]]:
-    """The reference: (start, length, status) rows as `sitl_plant.link.Link.decode` walks a datagram,
+    """The reference: (start, length, status) rows as `sitl_plant.wire.link.Link.decode` walks a datagram,
     every frame start judged by pymavlink's own decoder."""
     mav = mavlink.MAVLink(None)
     rows, i, n, failures = [], 0, len(data), 0

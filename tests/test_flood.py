@@ -29,7 +29,7 @@ from mavlink_dialect import mavlink
 from mavlink_dialect.signing import LinkSigning, write_key_file
 from sitl_plant.cli import _parser, build_config
 from sitl_plant.config import PlantConfig, VehicleConfig
-from sitl_plant.link import LossInjector
+from sitl_plant.wire.reports import LossInjector
 from tests.test_fuzz import plant_subprocess
 from tests.test_plant_wire import ROOT, Gcs, P, W, _payload, plant_command, running
 

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from gcs_formation.formation import (
+from gcs_formation.control.formation import (
     desired_follower_position,
     follower_desired_velocity,
     formation_distance,
@@ -52,7 +52,7 @@ def test_exact_law_gives_the_commanded_error_dynamics():
     v_f = follower_desired_velocity(v_l, R, w, L, K * e, dL_d)
     # Numerically: advance everything by dt and difference e.
     dt = 1e-6
-    from gcs_formation.formation import euler_rates
+    from gcs_formation.control.formation import euler_rates
 
     eta2 = eta + dt * euler_rates(eta, omega)
     R2 = rotation_zyx(*eta2)

@@ -36,9 +36,9 @@ import numpy as np
 import pytest
 
 from mavlink_dialect import mavlink
-from sitl_plant.autopilot import PARAMS
+from sitl_plant.autopilot.params import PARAMS
 from sitl_plant.config import PlantConfig, VehicleConfig
-from sitl_plant.server import Server, run_in_thread
+from sitl_plant.wire.server import Server, run_in_thread
 from tests.test_plant_wire import ROOT, Gcs, W, _stop, plant_command
 
 FLT_MAX = float(np.finfo(np.float32).max)
@@ -350,8 +350,8 @@ def plant_thread(cfg: PlantConfig) -> Iterator[tuple[Server, Any]]:
 def test_state_beyond_float32_neither_kills_the_telemetry_nor_flies_on() -> None:
     """Found by the fuzzer: absurd but in-range parameters made the state diverge; a value past
     float32's range made packing the frame raise, and the plant's loop died."""
-    from sitl_plant.dynamics import OMG, POS
-    from sitl_plant.link import fleet_frames
+    from sitl_plant.physics.dynamics import OMG, POS
+    from sitl_plant.wire.telemetry import fleet_frames
 
     srv = Server(PlantConfig(vehicles=(VehicleConfig(sysid=1, port=0),)))
     try:

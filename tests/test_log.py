@@ -12,7 +12,7 @@ import pytest
 from mcap.reader import make_reader
 from mcap.writer import Writer
 
-from gcs_formation.log import (
+from gcs_formation.log.mcap_log import (
     META_END,
     META_RUN,
     SCHEMA_STEP,
@@ -26,8 +26,8 @@ from gcs_formation.log import (
     read_log,
     run_metadata,
 )
-from gcs_formation.record import ARRAYS, WARNING, FlightRecord, Recorder
-from gcs_formation.scenario import load_scenario
+from gcs_formation.log.record import ARRAYS, WARNING, FlightRecord, Recorder
+from gcs_formation.scenario.parse import load_scenario
 from gcs_formation.simulate import simulate
 from mavlink_dialect.frames import rotation_body_to_world
 
@@ -271,7 +271,7 @@ def test_missing_foreign_and_non_skein_files_raise_one_line_errors(tmp_path):
 def test_fly_streams_the_sitl_flight_and_its_events(tmp_path):
     """The station's path: the same Recorder hook, plus the events only the SITL has."""
     from gcs_formation.control.formation_controller import FormationController
-    from gcs_formation.station import Station
+    from gcs_formation.station.station import Station
     from tests.sitl_helpers import plant_process
 
     s = load_scenario("paper")
@@ -305,8 +305,8 @@ def test_a_killed_run_leaves_a_log_readable_up_to_its_last_chunk(run, tmp_path):
     path = tmp_path / "killed.mcap"
     code = f"""
 import os, signal
-from gcs_formation.log import open_log
-from gcs_formation.scenario import load_scenario
+from gcs_formation.log.mcap_log import open_log
+from gcs_formation.scenario.parse import load_scenario
 from gcs_formation.simulate import simulate
 
 class Kill:

@@ -23,15 +23,16 @@ from typing import Any
 import numpy as np
 import pytest
 
-from gcs_formation import bus
-from gcs_formation.log import LogContents, read_log
-from gcs_formation.metrics import tracking_errors
-from gcs_formation.scenario import load_scenario
-from gcs_formation.station import VehicleLink
-from gcs_formation.trajectory import WaypointTrajectory
-from gcs_formation.wind_service import run_wind_service
-from sitl_plant.wind import PaperWind, WindParams
-from sitl_plant.zenoh_common import WindModel
+from gcs_formation.bus import operator
+from gcs_formation.bus.wind_service import run_wind_service
+from gcs_formation.log.mcap_log import LogContents, read_log
+from gcs_formation.log.metrics import tracking_errors
+from gcs_formation.scenario.parse import load_scenario
+from gcs_formation.scenario.trajectory import WaypointTrajectory
+from gcs_formation.station.station import VehicleLink
+from sitl_plant.bus import envelope, session
+from sitl_plant.bus.wind import WindModel
+from sitl_plant.physics.wind import PaperWind, WindParams
 from tests.sitl_helpers import free_tcp_port, plant_process
 
 PAPER = load_scenario("paper")
@@ -80,10 +81,11 @@ def flight(tmp_path: Path, router: str | None = None) -> Iterator[Flight]:
     run_id = f"t{os.getpid()}-{next(_ids)}"
     if router is None:
         ep = f"tcp/127.0.0.1:{free_tcp_port()}"
-        station_bus, bus_args, config = ["--zenoh-listen", ep], ["--zenoh-connect", ep], bus.zenoh_config(connect=[ep])
+        station_bus, bus_args = ["--zenoh-listen", ep], ["--zenoh-connect", ep]
+        config = session.zenoh_config(connect=[ep])
     else:
         station_bus = bus_args = ["--zenoh-router", router]
-        config = bus.zenoh_config(router=router)
+        config = session.zenoh_config(router=router)
     log = tmp_path / f"{run_id}.mcap"
     with plant_process([1, 2, 3]) as addresses:
         args = [PY, "-m", "gcs_formation.cli", "fly", "--scenario", "paper", "--lockstep", "--json", "--log", str(log),
@@ -97,11 +99,11 @@ def flight(tmp_path: Path, router: str | None = None) -> Iterator[Flight]:
         def collect() -> None:  # every status the station publishes, until it has gone
             while not stop.is_set() and proc.poll() is None:
                 try:
-                    for s in bus.watch_status(run_id, config=config, idle_timeout_s=1.0):
+                    for s in operator.watch_status(run_id, config=config, idle_timeout_s=1.0):
                         f.statuses.append(s)
                         if stop.is_set():
                             return
-                except bus.BusTimeoutError:
+                except envelope.BusTimeoutError:
                     continue
 
         watcher = threading.Thread(target=collect, daemon=True)
@@ -241,7 +243,7 @@ def test_the_plant_flies_the_broadcast_wind_not_its_configured_one():
     broadcast = WindParams(speed_mps=8.0, direction_rad=1.0, noise_mps=0.0)
     model = WindModel(sysid=1, seed=42, from_t_s=0.0, params=broadcast)
     stop = threading.Event()
-    service = threading.Thread(target=run_wind_service, args=(None, run_id, bus.zenoh_config(listen=[ep]), stop),
+    service = threading.Thread(target=run_wind_service, args=(None, run_id, session.zenoh_config(listen=[ep]), stop),
                                kwargs={"models": [model]}, daemon=True)
     service.start()
     try:

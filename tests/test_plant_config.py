@@ -9,7 +9,7 @@ import pytest
 
 from sitl_plant.cli import _parser, build_config
 from sitl_plant.config import CALM, ConfigError, PlantConfig, VehicleConfig, config_from_dict, parse_vehicle_spec
-from sitl_plant.params import PAPER_VARIATION, VehicleParams
+from sitl_plant.physics.params import PAPER_VARIATION, VehicleParams
 
 
 def cli(*args: str) -> PlantConfig:

@@ -27,16 +27,19 @@ import pytest
 
 from mavlink_dialect import mavlink
 from mavlink_dialect.frames import frd_to_flu
-from sitl_plant import server as server_mod
-from sitl_plant.autopilot import Fleet
+from sitl_plant.autopilot.fleet import Fleet
 from sitl_plant.config import PlantConfig, VehicleConfig, config_from_dict
-from sitl_plant.dynamics import resting, resting_fleet
-from sitl_plant.link import Link, LinkStats, decode_commands, fleet_frames
-from sitl_plant.params import InitialState, VehicleParams
-from sitl_plant.plant import Plant
-from sitl_plant.rotors import mix, mix_checked, rotor_thrusts, saturated_bits, wrench, wrench_fleet
-from sitl_plant.server import Server, _Rota, run_in_thread
-from sitl_plant.wind import PaperWind, WindParams
+from sitl_plant.physics.dynamics import resting, resting_fleet
+from sitl_plant.physics.params import InitialState, VehicleParams
+from sitl_plant.physics.plant import Plant
+from sitl_plant.physics.rotors import mix, mix_checked, rotor_thrusts, saturated_bits, wrench, wrench_fleet
+from sitl_plant.physics.wind import PaperWind, WindParams
+from sitl_plant.wire import server as server_mod
+from sitl_plant.wire.commands import decode_commands
+from sitl_plant.wire.link import Link
+from sitl_plant.wire.reports import LinkStats
+from sitl_plant.wire.server import Server, _Rota, run_in_thread
+from sitl_plant.wire.telemetry import fleet_frames
 from tests.frame_reference import frame_payloads
 
 P = VehicleParams()
@@ -141,7 +144,7 @@ def test_fleet_periods_equal_per_vehicle_periods_bit_for_bit() -> None:
                 for f in (fa, fb):
                     f.autopilots[i].command_wrench(3.5 * W, np.array([0.5, -0.4, 0.2]), now)
             elif kind == 3 and period < 250:
-                from sitl_plant.autopilot import AttitudeSetpoint
+                from sitl_plant.autopilot.attitude import AttitudeSetpoint
 
                 sp = AttitudeSetpoint((0.05, -0.03, 0.2), (0.0, 0.0, 0.1), 0.6 * 4 * P.rotor_thrust_max_n)
                 for f in (fa, fb):

@@ -26,11 +26,11 @@ import numpy as np
 import pytest
 
 from mavlink_dialect import mavlink
-from sitl_plant.autopilot import PARAMS
+from sitl_plant.autopilot.params import PARAMS
 from sitl_plant.config import PlantConfig, VehicleConfig
-from sitl_plant.params import VehicleParams
-from sitl_plant.server import Server, run_in_thread
-from sitl_plant.wind import WindParams
+from sitl_plant.physics.params import VehicleParams
+from sitl_plant.physics.wind import WindParams
+from sitl_plant.wire.server import Server, run_in_thread
 
 ROOT = Path(__file__).resolve().parents[1]
 P = VehicleParams()

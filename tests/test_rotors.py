@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 from scipy.optimize import linprog
 
-from sitl_plant.params import VehicleParams, pack_params
-from sitl_plant.rotors import SPIN_SIGN, allocate, mix, rotor_thrusts, wrench
+from sitl_plant.physics.params import VehicleParams, pack_params
+from sitl_plant.physics.rotors import SPIN_SIGN, allocate, mix, rotor_thrusts, wrench
 
 VP = VehicleParams().varied(1.05, 1.05)
 P = pack_params([VP])[0]

@@ -18,11 +18,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from gcs_formation import bus
-from gcs_formation.log import read_log
-from gcs_formation.metrics import summarize, tracking_errors
-from gcs_formation.scenario import load_scenario
+from gcs_formation.bus import operator
+from gcs_formation.log.mcap_log import read_log
+from gcs_formation.log.metrics import summarize, tracking_errors
+from gcs_formation.scenario.parse import load_scenario
 from gcs_formation.simulate import simulate
+from sitl_plant.bus import session
 from tests.sitl_helpers import alive, child_pids, cmdline, free_tcp_port
 
 PAPER = load_scenario("paper")
@@ -73,7 +74,7 @@ def long_run(tmp_path: Path, *extra: str) -> Iterator[tuple[subprocess.Popen, li
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         # Flying: the station's status says so (then every child is up).
-        seen = bus.watch_status(run_id, config=bus.zenoh_config(connect=[ep]), idle_timeout_s=40.0)
+        seen = operator.watch_status(run_id, config=session.zenoh_config(connect=[ep]), idle_timeout_s=40.0)
         for status in seen:
             if status["state"] == "flying" and status["t_s"] > 0.2:
                 break
@@ -130,7 +131,7 @@ def test_even_a_killed_run_leaves_no_process_behind(tmp_path):
 
 
 def test_the_plan_spins_the_plants_only_when_every_process_has_a_core():
-    from gcs_formation.launcher import plan_run
+    from gcs_formation.run.launcher import plan_run
 
     many = plan_run("paper", PAPER, cores=2, log=None)
     assert len(many.plants) == 3 and many.plant_config == "lockstep_spin_s = 0.0\n"
@@ -200,7 +201,7 @@ def test_a_signed_run_flies_as_simulate_does_and_never_shows_a_key(tmp_path):
 def test_the_plan_passes_key_files_never_keys():
     import tempfile
 
-    from gcs_formation.launcher import plan_run
+    from gcs_formation.run.launcher import plan_run
     from mavlink_dialect.signing import write_key_file
 
     with tempfile.TemporaryDirectory() as d:
@@ -222,7 +223,7 @@ def test_fresh_keys_are_private_and_deleted(tmp_path, monkeypatch):
     import stat
     import tempfile
 
-    from gcs_formation.launcher import fresh_keys
+    from gcs_formation.run.launcher import fresh_keys
     from mavlink_dialect.signing import load_key
 
     monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))

@@ -4,7 +4,8 @@ import math
 
 import pytest
 
-from gcs_formation.scenario import ScenarioError, load_scenario, parse_scenario
+from gcs_formation.scenario.model import ScenarioError
+from gcs_formation.scenario.parse import load_scenario, parse_scenario
 
 BASE = """
 duration_s = 5.0

@@ -8,10 +8,11 @@ import math
 import numpy as np
 import pytest
 
-from gcs_formation.cli import main
-from gcs_formation.metrics import summarize
-from gcs_formation.scenario import ScenarioError, load_scenario
-from gcs_formation.shapes import SHAPES, ShapeError, formation_offsets, min_separation_m
+from gcs_formation.cli.main import main
+from gcs_formation.log.metrics import summarize
+from gcs_formation.scenario.model import ScenarioError
+from gcs_formation.scenario.parse import load_scenario
+from gcs_formation.scenario.shapes import SHAPES, ShapeError, formation_offsets, min_separation_m
 from gcs_formation.simulate import simulate
 
 

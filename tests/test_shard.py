@@ -14,8 +14,9 @@ import numpy as np
 import pytest
 import zenoh
 
-from gcs_formation.scenario import ScenarioError, load_scenario
-from gcs_formation.shard import (
+from gcs_formation.scenario.model import ScenarioError
+from gcs_formation.scenario.parse import load_scenario
+from gcs_formation.station.shard import (
     LeaderFeed,
     LeaderPublisher,
     LeaderState,
@@ -24,7 +25,8 @@ from gcs_formation.shard import (
     parse_leader_state,
     shard_scenario,
 )
-from sitl_plant.zenoh_common import BusError, PayloadError, zenoh_config
+from sitl_plant.bus.envelope import BusError, PayloadError
+from sitl_plant.bus.session import zenoh_config
 from tests.sitl_helpers import free_tcp_port
 
 

@@ -8,9 +8,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from gcs_formation.cli import main
-from gcs_formation.scenario import load_scenario
-from gcs_formation.study import (
+from gcs_formation.cli.main import main
+from gcs_formation.scenario.parse import load_scenario
+from gcs_formation.study.study import (
     StudyConfig,
     StudyError,
     apply_condition,

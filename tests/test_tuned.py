@@ -6,10 +6,10 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from gcs_formation.metrics import summarize
-from gcs_formation.scenario import load_scenario
+from gcs_formation.log.metrics import summarize
+from gcs_formation.scenario.parse import load_scenario
+from gcs_formation.scenario.trajectory import WaypointTrajectory
 from gcs_formation.simulate import simulate
-from gcs_formation.trajectory import WaypointTrajectory
 
 PAPER_PATH = ([0.0, 4.0, 8.0, 14.0, 17.0], [[0, 0, 0], [1, 0, 1], [1, 1, 1], [0, 1, 1], [0, 0, 1]])
 
@@ -96,8 +96,8 @@ def test_assembly_reference_is_exact_and_anchored_in_the_world():
     """The assembly's commanded offset D = R_L L_cmd moves as dL_cmd says (the V_F,d law stays exact),
     its fed-forward velocity and acceleration are derivatives of its blend, and it ends on L_d at
     t = assembly_s; the leader turning (here, yawing at 0.5 rad/s) does not swing the start point."""
+    from gcs_formation.control.formation import rotation_zyx
     from gcs_formation.control.formation_controller import FormationController
-    from gcs_formation.formation import rotation_zyx
 
     s = load_scenario("paper-tuned").with_frame("yaw")
     ctrl = FormationController(s)

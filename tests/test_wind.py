@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from sitl_plant.wind import NoWind, PaperWind, WindParams
+from sitl_plant.physics.wind import NoWind, PaperWind, WindParams
 
 BETA0 = 7.0 * math.pi / 4.0
 LEADER = WindParams(speed_mps=10.0, direction_rad=BETA0, omega_radps=0.1)

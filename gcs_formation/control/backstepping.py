@@ -25,6 +25,14 @@ from numba import njit
 
 from gcs_formation.control.eso import eso_step
 from gcs_formation.control.filters import filter2_reset, filter2_step
+from gcs_formation.control.formation import (
+    euler_rates,
+    follower_desired_velocity,
+    formation_distance,
+    leader_frame,
+    lift_above_ground,
+    rotation_zyx,
+)
 from gcs_formation.control.gains import (
     G_AMAX,
     G_ATT_K,
@@ -54,16 +62,8 @@ from gcs_formation.control.gains import (
 )
 from gcs_formation.control.hosm import hosm_step
 from gcs_formation.control.registry import C_ESO_W, EST_HOSM, EST_NONE
-from gcs_formation.formation import (
-    euler_rates,
-    follower_desired_velocity,
-    formation_distance,
-    leader_frame,
-    lift_above_ground,
-    rotation_zyx,
-)
-from sitl_plant.params import P_CT, P_G, P_IR, P_IXX, P_IYY, P_IZZ, P_MASS, P_WMAX
-from sitl_plant.rotors import SPIN_SIGN, allocate, mix
+from sitl_plant.physics.params import P_CT, P_G, P_IR, P_IXX, P_IYY, P_IZZ, P_MASS, P_WMAX
+from sitl_plant.physics.rotors import SPIN_SIGN, allocate, mix
 
 # Memory layout (per vehicle). Filters take two slots (y, y') per scalar signal.
 M_IPOS, M_IVEL, M_IATT, M_IRATE = 0, 3, 6, 9

@@ -14,13 +14,13 @@ import numpy as np
 
 from gcs_formation.control import backstepping, pid
 from gcs_formation.control.backstepping import N_OUT, O_REST
+from gcs_formation.control.formation import leader_frame
 from gcs_formation.control.gains import G_CLEAR, G_HOLD, pack_gains
 from gcs_formation.control.registry import LAW_PID, pack_controller_gains, resolve_controller
-from gcs_formation.formation import leader_frame
 from gcs_formation.interrupts import whole
-from gcs_formation.scenario import Scenario
-from gcs_formation.trajectory import WaypointTrajectory
-from sitl_plant.params import pack_params
+from gcs_formation.scenario.model import Scenario
+from gcs_formation.scenario.trajectory import WaypointTrajectory
+from sitl_plant.physics.params import pack_params
 
 
 class FormationController:

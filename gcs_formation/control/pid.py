@@ -56,6 +56,7 @@ from gcs_formation.control.backstepping import (
 )
 from gcs_formation.control.backstepping import N_MEM as N_MEM_BACKSTEPPING
 from gcs_formation.control.filters import filter2_reset, filter2_step
+from gcs_formation.control.formation import euler_rates
 from gcs_formation.control.gains import G_AMAX, G_FZMIN, G_RAMP, G_TILT, G_TMAX, G_TMIN, G_VD_W
 from gcs_formation.control.registry import (
     C_ATT_P,
@@ -71,8 +72,7 @@ from gcs_formation.control.registry import (
     C_VEL_P,
     C_YAW_W,
 )
-from gcs_formation.formation import euler_rates
-from sitl_plant.params import P_CT, P_G, P_IXX, P_IYY, P_IZZ, P_MASS, P_WMAX
+from sitl_plant.physics.params import P_CT, P_G, P_IXX, P_IYY, P_IZZ, P_MASS, P_WMAX
 
 # Memory beyond the backstepping's layout (whose integrator, dV_d-filter and held-input slots it shares).
 M_FVEL = N_MEM_BACKSTEPPING          # derivative filters of the measured velocity (3 x 2)

@@ -1,0 +1,435 @@
+"""The ground station's hot path for a whole fleet: every vehicle's telemetry frames read and decoded,
+and every wrench command packed, in one batch per control period (`mavlink_dialect.fastcodec`).
+
+At a hundred vehicles and 100 Hz the station receives 30,000 messages a second; decoding them one
+by one with pymavlink, and converting each frame with numpy calls, takes more than the period
+(profiled: pymavlink decode and per-frame conversion were 90 % of the station's time). Here:
+
+- one UDP socket serves every unsigned link (each vehicle keeps its own port and system id on the
+  plant), so a plant process can batch its vehicles' frames into one datagram and take their
+  commands in one; one `epoll` call finds what has data; each datagram is read once;
+- all of a poll's datagrams are scanned together (numba); ATTITUDE, LOCAL_POSITION_NED and
+  SKEIN_GROUND_TRUTH, sent in one datagram per frame by the plant (the lockstep handshake), are
+  decoded as fleet arrays and converted to ENU/FLU in one numpy call per quantity;
+- everything else (HEARTBEAT, PARAM_VALUE, COMMAND_ACK, STATUSTEXT, ...; MAVLink 1; unknown ids)
+  goes, frame by frame, to the link's pymavlink decoder and `VehicleLink._handle`, as before;
+- THRUST_TORQUE_TARGET for every vehicle is packed in one call.
+
+Signed links keep the per-link pymavlink path (`VehicleLink.poll`, `VehicleLink.wrench`): every
+frame's signature must be verified anyway. Frames whose system id is not the link's are dropped,
+as on the slow path.
+"""
+
+from __future__ import annotations
+
+import selectors
+import socket
+import struct
+import sys
+import time
+from typing import TYPE_CHECKING
+
+import numpy as np
+from numba import njit
+
+from gcs_formation.interrupts import whole
+from mavlink_dialect import fastcodec as fc
+from mavlink_dialect import frames, mavlink
+
+if TYPE_CHECKING:
+    from gcs_formation.station.station import VehicleLink
+
+ATT = fc.MessageLayout.of(mavlink.MAVLink_attitude_message)
+LPN = fc.MessageLayout.of(mavlink.MAVLink_local_position_ned_message)
+GT = fc.MessageLayout.of(mavlink.MAVLink_skein_ground_truth_message)
+TT = fc.MessageLayout.of(mavlink.MAVLink_thrust_torque_target_message)
+
+_TT_OFF = np.array([TT.dtype.fields[f][1] for f in ("time_usec", "thrust", "torque", "target_system",
+                                                     "target_component")], np.int64)
+_TT_META = np.array([[TT.dtype.itemsize, TT.msgid, TT.crc_extra]], np.int64)
+_FRD = np.array(frames.column_map(frames.BODY_FLU_FRD, 1), np.float64)
+"""Wrench columns 1..3 (torque FLU) -> THRUST_TORQUE_TARGET's torque (FRD)."""
+if (TT.dtype.fields["time_usec"][0] != np.dtype("<u8") or TT.dtype.fields["thrust"][0] != np.dtype("<f4")
+        or TT.dtype.fields["torque"][0] != np.dtype(("<f4", (3,)))):
+    raise TypeError("THRUST_TORQUE_TARGET: expected uint64 time_usec, float thrust, float[3] torque")
+
+
+@njit(cache=True)
+def _wrench_kernel(time_usec, wrench, target, seq, src_sys, src_comp, meta, off, frd):  # type: ignore[no-untyped-def]
+    """THRUST_TORQUE_TARGET frames (one per row: time_usec, thrust N, torque FLU -> FRD, target system,
+    component 1), packed by `fastcodec.pack_payloads`; seq advanced in place."""
+    n = seq.size
+    size = meta[0, 0]
+    payloads = np.zeros(n * size, np.uint8)
+    f = np.empty(4, np.float32)
+    fb = f.view(np.uint8)
+    for i in range(n):
+        base = i * size
+        t = np.uint64(time_usec[i])
+        for b in range(8):
+            payloads[base + off[0] + b] = (t >> np.uint64(8 * b)) & np.uint64(0xFF)
+        f[0] = wrench[i, 0]
+        for k in range(3):
+            f[1 + k] = frames.convert_component(wrench[i, int(frd[k, 0])], frd[k, 1], frd[k, 2] != 0.0)
+        for b in range(4):
+            payloads[base + off[1] + b] = fb[b]
+        for b in range(12):
+            payloads[base + off[2] + b] = fb[4 + b]
+        payloads[base + off[3]] = target[i]
+        payloads[base + off[4]] = 1
+    sysid = np.empty(n, np.uint8)
+    sysid.fill(src_sys)
+    compid = np.empty(n, np.uint8)
+    compid.fill(src_comp)
+    return fc.pack_payloads(payloads, meta, seq, sysid, compid)
+
+
+def _float_offsets(layout: fc.MessageLayout, names: tuple[str, ...]) -> np.ndarray:
+    """Payload offsets (bytes) of float32 fields (arrays expanded), for the kernel below."""
+    out = []
+    for name in names:
+        dt, off = layout.dtype.fields[name][:2]
+        count = int(np.prod(dt.shape)) if dt.shape else 1
+        if dt.base != np.dtype("<f4") or off % 4:
+            raise TypeError(f"{layout.name}.{name}: expected aligned float32 on the wire")
+        out += [off + 4 * j for j in range(count)]
+    return np.array(out, dtype=np.int64)
+
+
+# The raw NED/FRD values of a frame, in this order: LOCAL_POSITION_NED x..vz, ATTITUDE roll..yawspeed,
+# SKEIN_GROUND_TRUTH wind_ned, accel_ned, euler_accel (all read from the generated layouts).
+_RAW = (_float_offsets(LPN, ("x", "y", "z", "vx", "vy", "vz")),
+        _float_offsets(ATT, ("roll", "pitch", "yaw", "rollspeed", "pitchspeed", "yawspeed")),
+        _float_offsets(GT, ("wind_ned", "accel_ned", "euler_accel")))
+_IDS = np.array([ATT.msgid, LPN.msgid, GT.msgid], dtype=np.int64)
+_ENU = np.array([*frames.column_map(frames.WORLD_ENU_NED, 0), *frames.column_map(frames.WORLD_ENU_NED, 3),
+                 *frames.column_map(frames.EULER_ENU_NED, 6, euler=True), *frames.column_map(frames.BODY_FLU_FRD, 9),
+                 *frames.column_map(frames.WORLD_ENU_NED, 12), *frames.column_map(frames.WORLD_ENU_NED, 15),
+                 *frames.column_map(frames.EULER_ENU_NED, 18)], np.float64)
+"""Raw column j (the `_RAW` order) -> ENU/FLU column j: (source column, sign, wrapped), from
+`mavlink_dialect.frames`: pos, vel, Euler, omega, wind, accel, Euler accel."""
+_GT_TIME = GT.dtype.fields["time_usec"][1]
+_GT_GROUND = GT.dtype.fields["on_ground"][1]
+if GT.dtype.fields["time_usec"][0] != np.dtype("<u8") or GT.dtype.fields["on_ground"][0] != np.dtype("u1"):
+    raise TypeError("SKEIN_GROUND_TRUTH: time_usec must be uint64 and on_ground uint8")
+
+
+@njit(cache=True)
+def _telemetry_kernel(buf, bounds, known_ids, known_crc, max_failures, owner, src_ok, link_of_sysid, link_sysid,
+                      ids, lpn_off, att_off, gt_off, gt_time, gt_ground, ok_max, enu):
+    """The scan (`fastcodec.scan_table`, whole dialect) of the datagrams buf[bounds[d]:bounds[d + 1]],
+    and of its rows: complete frames (SKEIN_GROUND_TRUTH preceded by LOCAL_POSITION_NED and ATTITUDE in the same
+    datagram, all good, unsigned and from a system the station flies: the one of the link's own
+    socket, or on the shared socket any of them, from a known vehicle address): their link, time,
+    values in ENU/FLU (`_convert`) and ground flag; and the other rows of those systems (with their
+    links) for pymavlink; and the scan's table."""
+    t = fc.scan_table(buf, bounds, known_ids, known_crc, max_failures)
+    n = t.size
+    mine = np.zeros(n, np.bool_)
+    row_link = np.full(n, -1, np.int64)
+    for r in range(n):
+        d = t[r].datagram
+        li = owner[d]
+        sy = np.int64(t[r].sysid)
+        if li < 0:
+            li = link_of_sysid[sy] if src_ok[d] else -1
+        if li >= 0 and sy == link_sysid[li]:
+            mine[r] = True
+            row_link[r] = li
+    hot = np.zeros(n, np.bool_)
+    m = 0
+    rows = np.empty(n, np.int64)
+    for r in range(2, n):
+        a, b, c = t[r - 2], t[r - 1], t[r]
+        if (c.msgid == ids[2] and c.status == 0 and not c.signed and mine[r]
+                and b.msgid == ids[1] and b.status == 0 and mine[r - 1] and b.datagram == c.datagram
+                and a.msgid == ids[0] and a.status == 0 and mine[r - 2] and a.datagram == c.datagram):
+            rows[m] = r
+            m += 1
+            hot[r] = hot[r - 1] = hot[r - 2] = True
+    nl, na, ng = lpn_off.size, att_off.size, gt_off.size
+    raw = np.empty((m, nl + na + ng))
+    link = np.empty(m, np.int64)
+    t_us = np.empty(m, np.int64)
+    ground = np.empty(m, np.bool_)
+    for j in range(m):
+        r = rows[j]
+        link[j] = row_link[r]
+        s_att, s_lpn, s_gt = t[r - 2].start, t[r - 1].start, t[r].start
+        for c in range(nl):
+            raw[j, c] = fc.payload_f32(buf, s_lpn, lpn_off[c])
+        for c in range(na):
+            raw[j, nl + c] = fc.payload_f32(buf, s_att, att_off[c])
+        for c in range(ng):
+            raw[j, nl + na + c] = fc.payload_f32(buf, s_gt, gt_off[c])
+        t_us[j] = fc.payload_uint(buf, s_gt, gt_time, 8)
+        ground[j] = fc.payload_uint(buf, s_gt, gt_ground, 1) != 0
+    rest = np.empty(n, np.int64)
+    k = 0
+    for r in range(n):
+        if not hot[r] and mine[r] and t[r].status <= ok_max:
+            rest[k] = r
+            k += 1
+    return rows[:m], link, t_us, _convert(raw, enu), ground, rest[:k], row_link[rest[:k]], t
+
+
+@njit(cache=True)
+def _convert(raw, enu):  # type: ignore[no-untyped-def]
+    out = np.empty_like(raw)
+    for i in range(raw.shape[0]):
+        for j in range(enu.shape[0]):
+            out[i, j] = frames.convert_component(raw[i, int(enu[j, 0])], enu[j, 1], enu[j, 2] != 0.0)
+    return out
+
+
+_KNOWN = fc.KnownMessages.of()
+"""The whole dialect: telemetry is matched from it, the rest (heartbeats, acks, text) decoded by pymavlink."""
+
+
+def _match_frames(buf: bytes, offsets: np.ndarray, owner: np.ndarray, src_ok: np.ndarray,
+                  link_of_sysid: np.ndarray, link_sysid: np.ndarray) -> tuple[np.ndarray, ...]:
+    """`_telemetry_kernel` on joined datagrams (the layouts' offsets filled in)."""
+    a = np.frombuffer(buf, np.uint8)
+    return _telemetry_kernel(a, offsets, _KNOWN.ids, _KNOWN.crc_extra, fc.MAX_FAILURES, owner, src_ok, link_of_sysid,
+                             link_sysid, _IDS, *_RAW, _GT_TIME, _GT_GROUND, int(fc.FrameStatus.UNKNOWN_ID), _ENU)
+
+
+def telemetry_enu(raw: np.ndarray) -> np.ndarray:
+    """Rows of raw NED/FRD frame values (the `_RAW` order) -> the same rows in ENU/FLU (the kernel's
+    conversion, for a frame pymavlink decoded): `split_enu` names the parts."""
+    return _convert(np.ascontiguousarray(raw, dtype=np.float64), _ENU)  # type: ignore[no-any-return]
+
+
+def split_enu(enu: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Converted rows -> meas (pos_enu, vel_enu, euler ENU, omega_flu), true accelerations (ENU,
+    Euler) and wind ENU: views, each (n, k)."""
+    return enu[:, 0:12], enu[:, 15:21], enu[:, 12:15]
+
+
+def warm_up() -> None:
+    """Load (the first time: compile) every kernel of the batch path, so no flight pays for it."""
+    fc.warm_up()
+    parts = [(ATT, ATT.records(1)), (LPN, LPN.records(1)), (GT, GT.records(1))]
+    buf, off = fc.pack_frames(parts, np.zeros(1, np.uint8), 1, 1)
+    _match_frames(buf, off, np.zeros(1, np.int64), np.ones(1, np.bool_), np.full(256, -1, np.int64),
+                  np.ones(1, np.int64))
+    _wrench_kernel(np.zeros(1, np.int64), np.zeros((1, 4)), np.ones(1, np.uint8), np.zeros(1, np.uint8), 255, 190,
+                   _TT_META, _TT_OFF, _FRD)
+
+
+MAX_DATAGRAMS_PER_LINK = 16
+"""Per poll: a link flooding the station cannot starve the others or the control loop."""
+_SO_TIMESTAMPNS = 35 if sys.platform == "linux" else None
+"""Linux: the kernel stamps each datagram's arrival (CLOCK_REALTIME, ns); Python has no name for it."""
+_TIMESPEC = struct.Struct("qq")
+
+
+class FleetIO:
+    """Batch receive and send for the unsigned links of a station (see the module docstring)."""
+
+    def __init__(self, links: list[VehicleLink], src_sysid: int, src_compid: int, share: bool = True) -> None:
+        from gcs_formation.station.station import Frame
+
+        warm_up()
+        self._frame_cls = Frame
+        self._src = (src_sysid, src_compid)
+        self.links = links
+        self.fast = [lk for lk in links if lk.signing is None and lk.sock is not None]
+        self.shared: socket.socket | None = None
+        """One UDP socket for every unsigned IPv4 link (`share`): a plant process may then put the
+        frames of all its vehicles in one datagram, and takes their commands in one."""
+        self._known: set[tuple[str, int]] = set()
+        if share and len(self.fast) > 1 and all(":" not in lk.address[0] for lk in self.fast):
+            addrs = [(socket.gethostbyname(lk.address[0]), lk.address[1]) for lk in self.fast]
+            loopback = all(a.startswith("127.") for a, _ in addrs)
+            sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 23)
+            # Loopback unless the user named vehicles elsewhere (then the kernel's route decides).
+            sock.bind(("127.0.0.1" if loopback else "", 0))
+            sock.setblocking(False)
+            for lk in self.fast:
+                lk.share(sock)
+            self.shared, self._known = sock, set(addrs)
+        self.route: dict[int, tuple[str, int]] = {}
+        """Shared socket: per link, the address its frames came from (its plant process's batching
+        port); its commands go there, batched with the other vehicles that use it."""
+        self._sel = selectors.DefaultSelector()
+        if self.shared is not None:
+            self._sel.register(self.shared, selectors.EVENT_READ, -1)
+        for i, lk in enumerate(links):
+            if lk.sock is None:  # shard.RemoteLeaderLink: its feed wakes the selector
+                self._sel.register(lk.feed.wake, selectors.EVENT_READ, i)
+            elif not (self.shared is not None and lk.sock is self.shared):
+                self._sel.register(lk.sock, selectors.EVENT_READ, i)
+        self._link_of_sysid = np.full(256, -1, dtype=np.int64)
+        for i, lk in enumerate(links):
+            if self.shared is not None and lk.sock is self.shared:
+                self._link_of_sysid[lk.sysid] = i
+        self.stamped = False
+        """Receive times are the kernel's (SO_TIMESTAMPNS), not the time of our read."""
+        if _SO_TIMESTAMPNS is not None:
+            try:
+                for sk in {id(lk.sock): lk.sock for lk in self.fast}.values():
+                    sk.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
+                self.stamped = True
+            except OSError:
+                pass
+        self.frame_rx = np.zeros(len(links))
+        """Per link: when the datagram of its newest fast-path frame arrived (time.time() clock)."""
+        self.sent_at = 0.0
+        """When the last `send_wrenches` batch was out (time.time() clock)."""
+        self._sysid = np.array([lk.sysid for lk in links], dtype=np.int64)
+        self._sysid_u8 = self._sysid.astype(np.uint8)
+        self._is_fast = [lk.signing is None and lk.sock is not None for lk in links]
+        """Per link: its commands are packed here (unsigned MAVLink link), else by the link itself."""
+        self.keep_frames = True
+        """Keep each link's frames by time (`VehicleLink.frames`: the lockstep handshake and the
+        first frames after a reset); a real-time flight needs only the newest (`frame`)."""
+        self.frames_decoded = 0
+        """Telemetry frames taken by the fast path (for benchmarks and tests)."""
+
+    def close(self) -> None:
+        self._sel.close()
+        if self.shared is not None:
+            self.shared.close()
+
+    # --- receive ----------------------------------------------------------------------------------
+
+    @whole  # a KeyboardInterrupt raised inside a compiled call would come out as a SystemError
+    def poll(self, timeout_s: float = 0.0) -> int:
+        """Wait up to timeout_s for data on any link, then read and handle what has arrived. Returns
+        the number of datagrams read."""
+        ready = self._sel.select(max(timeout_s, 0.0))
+        if not ready:
+            return 0
+        now = time.monotonic()
+        wall = time.time()
+        chunks: list[bytes] = []
+        owner: list[int] = []
+        rx: list[float] = []
+        src: list[tuple[str, int] | None] = []
+        stamped = self.stamped
+        links = self.links
+        shared_budget = MAX_DATAGRAMS_PER_LINK * max(len(self.fast), 1)
+        # One datagram per ready socket and round (the shared one: as many as it has, within its
+        # budget), then ask epoll again: one syscall instead of a failing recv per link, and a
+        # flooding link gets at most its share.
+        for _ in range(MAX_DATAGRAMS_PER_LINK):
+            for key, _ in ready:
+                i = key.data
+                if i >= 0:
+                    lk = links[i]
+                    if lk.signing is not None or lk.sock is None:
+                        lk.poll()
+                        continue
+                    sock = lk.sock
+                else:
+                    sock = self.shared
+                for _ in range(shared_budget if i < 0 else 1):
+                    try:
+                        if stamped:
+                            data, anc, _, addr = sock.recvmsg(65536, 64)
+                            t = wall
+                            for _level, _kind, stamp in anc:
+                                sec, ns = _TIMESPEC.unpack_from(stamp)
+                                t = sec + ns * 1e-9
+                        else:
+                            data, addr = sock.recvfrom(65536)
+                            t = wall
+                    except (BlockingIOError, InterruptedError):
+                        break
+                    except OSError:  # ICMP port unreachable from an earlier send: UDP semantics
+                        continue
+                    chunks.append(data)
+                    owner.append(i)
+                    rx.append(t)
+                    src.append(addr if i < 0 else None)
+                    if i < 0:
+                        shared_budget -= 1
+            ready = self._sel.select(0)
+            if not ready:
+                break
+        if chunks:
+            self._decode(chunks, np.array(owner, dtype=np.int64), now, np.array(rx), src)
+        return len(chunks)
+
+    def _decode(self, chunks: list[bytes], owner: np.ndarray, now: float, rx: np.ndarray,
+                src: list[tuple[str, int] | None]) -> None:
+        buf, offsets = fc.join_datagrams(chunks)
+        # One compiled pass: the scan, which rows make complete frames, their values, and the rest.
+        known = self._known
+        src_ok = np.array([a is not None and a in known for a in src], dtype=np.bool_)
+        g, link_idx, t_us, enu, ground, rest, rest_link, table = _match_frames(
+            buf, offsets, owner, src_ok, self._link_of_sysid, self._sysid)
+        if g.size:
+            self._frames(enu, t_us, ground, link_idx, now)
+            dg = table["datagram"][g]
+            self.frame_rx[link_idx] = rx[dg]
+            if self.shared is not None:
+                for li, d in zip(link_idx.tolist(), dg.tolist(), strict=True):
+                    if src[d] is not None:
+                        self.route[li] = src[d]
+        # The rest, one frame at a time, through pymavlink (rare: heartbeats, parameters, acks, text).
+        links = self.links
+        for r, li in zip(rest.tolist(), rest_link.tolist(), strict=True):
+            lk = links[li]
+            a = int(table["start"][r])
+            try:
+                msg = lk.mav.decode(bytearray(buf[a:a + int(table["length"][r])]))
+            except Exception:  # pymavlink's verdict on a frame the scan let through: dropped, as before
+                continue
+            lk._handle(msg)
+
+    def _frames(self, enu: np.ndarray, t_us_a: np.ndarray, ground: np.ndarray, link_idx: np.ndarray,
+                now: float) -> None:
+        meas, acc, wind = split_enu(enu)
+        t_us = t_us_a.tolist()
+        on_ground = ground.tolist()
+        links = self.links
+        frame_cls = self._frame_cls
+        keep = self.keep_frames
+        for j, li in enumerate(link_idx.tolist()):
+            links[li].take(frame_cls(t_us[j], meas[j], acc[j], wind[j], on_ground[j]), now, keep)
+        self.frames_decoded += enu.shape[0]
+
+    # --- send -------------------------------------------------------------------------------------
+
+    @whole
+    def send_wrenches(self, idx: list[int], time_usec: list[int], wrench: np.ndarray) -> None:
+        """THRUST_TORQUE_TARGET to links[idx[j]]: time_usec[j], wrench[j] = (thrust N, torque FLU N.m).
+        Each link keeps its packed command for `VehicleLink.resend_last` (the lockstep duplicate)."""
+        links = self.links
+        is_fast = self._is_fast
+        if all(is_fast[i] for i in idx):
+            sel, times, w = idx, time_usec, wrench
+        else:
+            for j, i in enumerate(idx):
+                if not is_fast[i]:
+                    links[i].wrench(time_usec[j], float(wrench[j, 0]), wrench[j, 1:4])
+            fast = [j for j, i in enumerate(idx) if is_fast[i]]
+            if not fast:
+                return
+            sel, times, w = [idx[j] for j in fast], [time_usec[j] for j in fast], wrench[fast]
+        seq = np.array([links[i].mav.seq for i in sel], dtype=np.uint8)
+        out, off = _wrench_kernel(np.array(times, np.int64), np.ascontiguousarray(w, np.float64), self._sysid_u8[sel],
+                                  seq, *self._src, _TT_META, _TT_OFF, _FRD)
+        buf = out.tobytes()
+        off_l = off.tolist()
+        seq_l = seq.tolist()
+        batches: dict[tuple[str, int], list[bytes]] = {}
+        route = self.route
+        for j, i in enumerate(sel):
+            lk = links[i]
+            lk.mav.seq = seq_l[j]
+            data = buf[off_l[j]:off_l[j + 1]]
+            lk._last_cmd = data
+            if lk._shared and i in route:
+                batches.setdefault(route[i], []).append(data)  # one datagram per plant process
+            else:
+                lk._send_bytes(data)
+        for addr, parts in batches.items():
+            try:  # noqa: SIM105 (the hot path)
+                self.shared.sendto(b"".join(parts), addr)  # type: ignore[union-attr]
+            except (ConnectionRefusedError, BlockingIOError):
+                pass
+        self.sent_at = time.time()

@@ -1,0 +1,97 @@
+"""The autopilots of a whole plant stepped together: compiled checks over every vehicle's row."""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from sitl_plant.autopilot.attitude import AttitudeGains
+from sitl_plant.autopilot.status import STATE_LIMIT, Environment
+from sitl_plant.autopilot.vehicle import Autopilot, Board
+from sitl_plant.config import VehicleConfig
+from sitl_plant.physics.dynamics import POS, resting
+from sitl_plant.physics.plant import Plant
+from sitl_plant.physics.rotors import mix_checked
+
+
+@njit(cache=True)
+def _control_attention(armed: np.ndarray, failsafe: np.ndarray, attitude: np.ndarray, last_command_wall: np.ndarray,
+                       timeout_s: np.ndarray, now: float, realtime: bool) -> np.ndarray:
+    """Vehicles whose `Autopilot.control` does something: armed, and in failsafe, flying an attitude
+    setpoint, or (real time) timed out. For the others it returns at once."""
+    out = np.empty(armed.shape[0], dtype=np.int64)
+    k = 0
+    for i in range(armed.shape[0]):
+        if armed[i] and (failsafe[i] or attitude[i] or (realtime and now - last_command_wall[i] > timeout_s[i])):
+            out[k] = i
+            k += 1
+    return out[:k]
+
+
+@njit(cache=True)
+def _after_step_attention(X: np.ndarray, W_cmd: np.ndarray, wind_enu: np.ndarray, P: np.ndarray,
+                          last_good: np.ndarray, airborne: np.ndarray, failsafe: np.ndarray,
+                          airborne_m: np.ndarray, limit: float) -> np.ndarray:
+    """`Autopilot.after_step`'s checks for every vehicle: the ones with something to do (state not
+    sane, touching down, taking off, in failsafe) are returned; the others only keep their state as
+    the last good one, done here."""
+    out = np.empty(X.shape[0], dtype=np.int64)
+    k = 0
+    for i in range(X.shape[0]):
+        x = X[i]
+        sane = True
+        for j in range(x.shape[0]):
+            if not abs(x[j]) <= limit:  # NaN fails the comparison too
+                sane = False
+        attention = not sane or failsafe[i]
+        if not attention:
+            z = x[POS + 2]
+            grounded = z <= 1e-9 and resting(x, W_cmd[i], wind_enu[i], P[i])
+            attention = (airborne[i] and grounded) or (not airborne[i] and z > airborne_m[i])
+        if attention:
+            out[k] = i
+            k += 1
+        else:
+            last_good[i, :] = x
+    return out[:k]
+
+
+class Fleet:
+    """The autopilots of every vehicle of a plant, sharing one `Board`: the per-control-period work
+    (`control`, `after_step`) is one compiled check over the fleet, then Python only for the
+    vehicles that need it (same results as calling each autopilot's method)."""
+
+    def __init__(self, plant: Plant, cfgs: list[VehicleConfig] | tuple[VehicleConfig, ...], env: Environment,
+                 control_period_s: float, gains: AttitudeGains | None = None) -> None:
+        self.plant = plant
+        self.board = Board(plant.n)
+        self.autopilots = [Autopilot(plant, i, c, env, control_period_s, gains, self.board)
+                           for i, c in enumerate(cfgs)]
+
+    def control(self, now: float, realtime: bool) -> None:
+        """`Autopilot.control` of every vehicle."""
+        b = self.board
+        aps = self.autopilots
+        for i in _control_attention(b.armed, b.failsafe, b.attitude, b.last_command_wall, b.command_timeout_s,
+                                    float(now), realtime).tolist():
+            aps[i].control(now, realtime)
+
+    def premix(self, vehicles: np.ndarray, thrust: np.ndarray, torque_flu: np.ndarray
+               ) -> list[tuple[bool, np.ndarray, int]]:
+        """For a batch of wrench commands (command j for vehicle vehicles[j]), what `command_wrench`
+        computes for each, in one compiled call: its `premixed` argument."""
+        sat, w = mix_checked(np.ascontiguousarray(thrust, dtype=np.float64),
+                             np.ascontiguousarray(torque_flu, dtype=np.float64), vehicles, self.plant.packed_params,
+                             self.board.f_max)
+        aps = self.autopilots
+        return [(s, w[j], aps[v].params_gen) for j, (s, v) in enumerate(zip(sat.tolist(), vehicles.tolist(),
+                                                                             strict=True))]
+
+    def after_step(self) -> None:
+        """`Autopilot.after_step` of every vehicle."""
+        p, b = self.plant, self.board
+        aps = self.autopilots
+        wind = np.ascontiguousarray(p.wind_now, dtype=np.float64)
+        for i in _after_step_attention(p.state, p.rotor_cmd, wind, p.packed_params, b.last_good, b.airborne,
+                                       b.failsafe, b.airborne_m, STATE_LIMIT).tolist():
+            aps[i].after_step()

@@ -1,0 +1,62 @@
+"""The vehicle's settable parameters: names, ranges, and what a refused set says."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class ParamRefusal:
+    """Why a PARAM_SET was refused; `bad_value` for NaN/out-of-range (else: not allowed now)."""
+
+    reason: str
+    bad_value: bool
+
+
+@dataclass(frozen=True)
+class ParamDef:
+    name: str
+    kind: str
+    """'phys' (VehicleParams field), 'init' (NED initial state), 'wind' (WindParams field), 'seed', 'fs'."""
+    key: str
+    lo: float
+    hi: float
+    doc: str
+
+
+PARAMS: tuple[ParamDef, ...] = (
+    ParamDef("SIM_MASS", "phys", "mass_kg", 0.05, 100.0, "true mass, kg"),
+    ParamDef("SIM_IXX", "phys", "ixx_kgm2", 1e-5, 10.0, "inertia about body x, kg m^2"),
+    ParamDef("SIM_IYY", "phys", "iyy_kgm2", 1e-5, 10.0, "inertia about body y, kg m^2"),
+    ParamDef("SIM_IZZ", "phys", "izz_kgm2", 1e-5, 10.0, "inertia about body z, kg m^2"),
+    ParamDef("SIM_CT", "phys", "c_thrust", 1e-7, 1.0, "rotor thrust coefficient, N/unit^2"),
+    ParamDef("SIM_CD", "phys", "c_rotor_drag", 1e-9, 0.1, "rotor drag coefficient, N m/unit^2"),
+    ParamDef("SIM_ARM", "phys", "arm_m", 0.01, 5.0, "arm length, m"),
+    ParamDef("SIM_IR", "phys", "rotor_inertia_kgm2", 0.0, 0.1, "rotor inertia, kg m^2"),
+    ParamDef("SIM_WMAX", "phys", "rotor_speed_max", 1.0, 1e5, "rotor speed limit"),
+    ParamDef("SIM_RHO", "phys", "air_density_kgm3", 0.0, 5.0, "air density, kg/m^3"),
+    ParamDef("SIM_CDRAG", "phys", "drag_coeff", 0.0, 5.0, "body drag coefficient"),
+    ParamDef("SIM_AX", "phys", "area_x_m2", 0.0, 10.0, "frontal area, m^2"),
+    ParamDef("SIM_AY", "phys", "area_y_m2", 0.0, 10.0, "lateral area, m^2"),
+    ParamDef("SIM_AZ", "phys", "area_z_m2", 0.0, 10.0, "vertical area, m^2"),
+    ParamDef("SIM_RCX", "phys", "aero_centre_flu_m[0]", -1.0, 1.0, "aero centre x (FLU), m"),
+    ParamDef("SIM_RCY", "phys", "aero_centre_flu_m[1]", -1.0, 1.0, "aero centre y (FLU), m"),
+    ParamDef("SIM_RCZ", "phys", "aero_centre_flu_m[2]", -1.0, 1.0, "aero centre z (FLU), m"),
+    ParamDef("SIM_TAU_M", "phys", "motor_time_constant_s", 0.0, 1.0, "motor lag, s (0 = none)"),
+    ParamDef("SIM_INIT_N", "init", "n", -1e4, 1e4, "initial north, m"),
+    ParamDef("SIM_INIT_E", "init", "e", -1e4, 1e4, "initial east, m"),
+    ParamDef("SIM_INIT_D", "init", "d", -1e4, 0.0, "initial down, m (<= 0: on or above ground)"),
+    ParamDef("SIM_INIT_YAW", "init", "yaw", -math.pi, math.pi, "initial yaw NED, rad"),
+    ParamDef("SIM_WIND_SPD", "wind", "speed_mps", 0.0, 50.0, "mean wind speed V_w0, m/s"),
+    ParamDef("SIM_WIND_DIR", "wind", "direction_rad", -2 * math.pi, 2 * math.pi,
+             "beta0, ENU direction of the wind velocity, rad (not wrapped: dbeta = 0.2 beta0)"),
+    ParamDef("SIM_WIND_OMG", "wind", "omega_radps", 0.0, 10.0, "gust frequency, rad/s"),
+    ParamDef("SIM_WIND_NOISE", "wind", "noise_mps", 0.0, 10.0, "uniform noise amplitude, m/s"),
+    ParamDef("SIM_WIND_VZ", "wind", "vertical_mps", -10.0, 10.0, "vertical wind (ENU up), m/s"),
+    ParamDef("SIM_WIND_SEED", "seed", "seed", 0.0, float(2**24), "noise seed (whole process)"),
+    ParamDef("FS_TIMEOUT", "fs", "command_timeout_s", 0.05, 60.0, "command timeout before failsafe, s"),
+)
+
+
+PARAM_INDEX = {d.name: i for i, d in enumerate(PARAMS)}

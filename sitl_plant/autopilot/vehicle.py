@@ -1,0 +1,377 @@
+"""One vehicle's autopilot: arming, command checks, failsafe, the held command, parameters.
+
+States (`VehicleStatus`, reported as HEARTBEAT system_status):
+  STANDBY   disarmed, rotors stopped, wrench commands refused.
+  ACTIVE    armed, flying the held wrench (THRUST_TORQUE_TARGET) or attitude setpoint (SET_ATTITUDE_TARGET).
+  CRITICAL  failsafe (real time only): no valid command for command_timeout_s; the attitude controller
+            levels the vehicle and descends at ~0.5 m/s, then it lands and disarms. Commands stay
+            refused until the ground re-arms or sends MAV_CMD_SKEIN_FAILSAFE_CLEAR.
+  EMERGENCY non-finite state or a crash (touchdown faster than crash_speed_mps): rotors stopped,
+            disarmed, arming refused until MAV_CMD_SKEIN_SIM_RESET.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+
+from mavlink_dialect.frames import enu_to_ned, euler_enu_to_ned, euler_ned_to_enu, ned_to_enu, rotation_body_to_world
+from sitl_plant.autopilot.attitude import AttitudeGains, AttitudeSetpoint, attitude_torque
+from sitl_plant.autopilot.params import PARAM_INDEX, PARAMS, ParamRefusal
+from sitl_plant.autopilot.status import (
+    SEV_CRITICAL,
+    SEV_EMERGENCY,
+    SEV_INFO,
+    SEV_NOTICE,
+    STATE_LIMIT,
+    CommandResult,
+    ControlSource,
+    Environment,
+    VehicleStatus,
+)
+from sitl_plant.config import VehicleConfig
+from sitl_plant.physics.dynamics import EUL, N_STATE, OMG, POS, VEL, resting
+from sitl_plant.physics.params import InitialState, VehicleParams, pack_params
+from sitl_plant.physics.plant import Plant
+from sitl_plant.physics.rotors import allocate, rotor_thrusts
+from sitl_plant.physics.wind import WindParams
+
+
+class Board:
+    """What the per-period checks read of every vehicle of a plant, as fleet arrays (row = vehicle):
+    `Fleet` checks them all in one compiled call, and only the vehicles it flags run Python. Written
+    only through the `Autopilot` properties of the same names."""
+
+    def __init__(self, n: int) -> None:
+        self.armed = np.zeros(n, dtype=np.bool_)
+        self.failsafe = np.zeros(n, dtype=np.bool_)
+        self.attitude = np.zeros(n, dtype=np.bool_)
+        """Source is ATTITUDE: the onboard attitude controller runs every control period."""
+        self.airborne = np.zeros(n, dtype=np.bool_)
+        self.last_command_wall = np.full(n, -math.inf)
+        self.command_timeout_s = np.zeros(n)
+        self.airborne_m = np.zeros(n)
+        self.last_good = np.zeros((n, N_STATE))
+        """The state after the last sane control period (restored when the state goes non-finite)."""
+        self.f_max = np.zeros(n)
+        """Rotor thrust limit, N (`VehicleParams.rotor_thrust_max_n`)."""
+
+
+def _mirrored(name: str) -> property:
+    """An `Autopilot` attribute mirrored into its `Board` row: read from the object (cheap, per
+    message), written to both."""
+    attr = "_" + name
+
+    def get(self: Autopilot) -> bool:
+        return getattr(self, attr)  # type: ignore[no-any-return]
+
+    def set_(self: Autopilot, value: bool) -> None:
+        setattr(self, attr, value)
+        getattr(self.board, name)[self.i] = value
+
+    return property(get, set_)
+
+
+class Autopilot:
+    """Onboard logic of vehicle `index` of `plant`. Call `control` before and `after_step` after every
+    control period's physics (or `Fleet.control` / `Fleet.after_step` for all vehicles at once);
+    everything else is driven by messages. `board` is the fleet's (default: one of its own)."""
+
+    armed = _mirrored("armed")
+    failsafe = _mirrored("failsafe")
+    airborne = _mirrored("airborne")
+    last_command_wall = _mirrored("last_command_wall")
+    command_timeout_s = _mirrored("command_timeout_s")
+
+    def __init__(self, plant: Plant, index: int, cfg: VehicleConfig, env: Environment,
+                 control_period_s: float, gains: AttitudeGains | None = None, board: Board | None = None) -> None:
+        self.plant, self.i, self.env = plant, index, env
+        self.board = board if board is not None else Board(plant.n)
+        self.gains = gains or AttitudeGains()
+        self.board.airborne_m[index] = self.gains.airborne_m
+        self.control_period_s = control_period_s
+        self.wind: WindParams = cfg.wind
+        self.command_timeout_s = cfg.command_timeout_s
+        self.events: list[tuple[int, str]] = []
+        """(severity, text) worth a human's eye, drained by the link as STATUSTEXT."""
+        self._sync_params()
+        self.reset()
+
+    @property
+    def params(self) -> VehicleParams:
+        return self.plant.params[self.i]
+
+    def _sync_params(self) -> None:
+        self.p_row = pack_params([self.params])[0]
+        self._f_max = self.params.rotor_thrust_max_n
+        self.board.f_max[self.i] = self._f_max
+        self.params_gen = getattr(self, "params_gen", 0) + 1
+        """Counts parameter changes: a `Fleet.premix` result is only used with the parameters it saw."""
+
+    def reset(self) -> None:
+        """Disarmed, no failsafe or emergency; the plant row itself is reset by the caller."""
+        self.armed = self.failsafe = self.emergency = False
+        self.source = ControlSource.WRENCH
+        self.setpoint: AttitudeSetpoint | None = None
+        self.last_command_wall = -math.inf
+        self._hold_yaw = 0.0
+        self._ground_s = 0.0
+        self.plant.stop_rotors(self.i)
+        self._last_good = self.plant.state[self.i]
+        self.airborne = self._last_good[POS + 2] > self.gains.airborne_m
+
+    @property
+    def source(self) -> ControlSource:
+        return self._source
+
+    @source.setter
+    def source(self, value: ControlSource) -> None:
+        self._source = value
+        self.board.attitude[self.i] = value is ControlSource.ATTITUDE
+
+    @property
+    def _last_good(self) -> np.ndarray:
+        """This vehicle's row of the board (a view); assigning copies into it."""
+        return self.board.last_good[self.i]
+
+    @_last_good.setter
+    def _last_good(self, value: np.ndarray) -> None:
+        self.board.last_good[self.i] = value
+
+    @property
+    def status(self) -> VehicleStatus:
+        if self.emergency:
+            return VehicleStatus.EMERGENCY
+        if self.failsafe:
+            return VehicleStatus.CRITICAL
+        return VehicleStatus.ACTIVE if self.armed else VehicleStatus.STANDBY
+
+    def on_ground(self) -> bool:
+        p = self.plant
+        return bool(resting(p.state[self.i], p.rotor_cmd[self.i], p.wind_now[self.i], self.p_row))
+
+    # --- commands -------------------------------------------------------------------------------
+
+    def arm(self, now: float) -> str | None:
+        """Arm (or, armed, leave failsafe). Returns the reason when refused."""
+        if self.emergency:
+            return "EMERGENCY: send SKEIN_SIM_RESET first"
+        if self.failsafe:
+            self.failsafe = False
+            self.events.append((SEV_NOTICE, "failsafe cleared by arming"))
+        if not self.armed:
+            self.armed = True
+            self.source = ControlSource.WRENCH
+            self.plant.stop_rotors(self.i)
+            self.events.append((SEV_INFO, "armed"))
+        self.last_command_wall = now  # the command timeout starts at arming
+        return None
+
+    def disarm(self, why: str = "") -> None:
+        was = self.armed
+        self.armed = self.failsafe = False
+        self.setpoint = None
+        self.plant.stop_rotors(self.i)
+        if was:
+            self.events.append((SEV_INFO, f"disarmed{': ' + why if why else ''}"))
+
+    def clear_failsafe(self, now: float) -> str | None:
+        if self.emergency:
+            return "EMERGENCY: send SKEIN_SIM_RESET first"
+        if self.failsafe:
+            self.failsafe = False
+            self.last_command_wall = now
+            self.events.append((SEV_NOTICE, "failsafe cleared"))
+        return None
+
+    def _refusal(self) -> str | None:
+        if self.emergency:
+            return "EMERGENCY"
+        if not self.armed:
+            return "disarmed"
+        if self.failsafe:
+            return "failsafe: re-arm or FAILSAFE_CLEAR"
+        return None
+
+    def command_wrench(self, thrust_n: float, torque_flu: np.ndarray, now: float,
+                       premixed: tuple[bool, np.ndarray, int] | None = None) -> tuple[CommandResult, str]:
+        """THRUST_TORQUE_TARGET: hold this wrench; the mixer clamps what the rotors cannot do.
+        `premixed`: (saturated, rotor speeds, params_gen) from `Fleet.premix` for this wrench, used
+        when the parameters have not changed since (the same numbers, computed for a batch)."""
+        # Scalar Python checks: this runs once per lockstep step, where numpy's per-call cost shows.
+        if not all(map(math.isfinite, (thrust_n, *torque_flu.tolist()))):
+            return CommandResult.BAD_VALUE, "non-finite thrust or torque"
+        if thrust_n < 0.0:
+            return CommandResult.BAD_VALUE, f"negative thrust {thrust_n:.3g} N"
+        why = self._refusal()
+        if why:
+            return CommandResult.REFUSED, why
+        if premixed is not None and premixed[2] == self.params_gen:
+            saturated = premixed[0]
+            self.plant.rotor_cmd[self.i] = premixed[1]
+        else:
+            f = rotor_thrusts(thrust_n, torque_flu, self.p_row).tolist()
+            tol = 1e-9 * self._f_max
+            saturated = min(f) < -tol or max(f) > self._f_max + tol
+            self.plant.set_command(self.i, thrust_n, torque_flu)
+        if self._source is not ControlSource.WRENCH:
+            self.source = ControlSource.WRENCH
+        self.last_command_wall = now
+        return (CommandResult.SATURATED, "wrench beyond rotor limits") if saturated else (CommandResult.ACCEPTED, "")
+
+    def command_attitude(self, sp: AttitudeSetpoint, now: float) -> tuple[CommandResult, str]:
+        """SET_ATTITUDE_TARGET: fly it with the onboard controller, from the next control period."""
+        vals = [*(sp.euler_enu or ()), *sp.rates_flu, sp.thrust_n]
+        if not all(math.isfinite(v) for v in vals):
+            return CommandResult.BAD_VALUE, "non-finite attitude target"
+        if not 0.0 <= sp.thrust_n <= self.params.thrust_max_n * (1 + 1e-6):
+            return CommandResult.BAD_VALUE, "thrust outside 0..1"
+        why = self._refusal()
+        if why:
+            return CommandResult.REFUSED, why
+        self.setpoint = sp
+        self.source = ControlSource.ATTITUDE
+        self.last_command_wall = now
+        return CommandResult.ACCEPTED, ""
+
+    # --- the control period ---------------------------------------------------------------------
+
+    def control(self, now: float, realtime: bool) -> None:
+        """Before the physics of one control period: timeout check, onboard controllers."""
+        if not self.armed:
+            return
+        x = self.plant.state[self.i]
+        if realtime and not self.failsafe and now - self.last_command_wall > self.command_timeout_s:
+            self.failsafe = True
+            self._hold_yaw = float(x[EUL + 2])
+            self._ground_s = 0.0
+            self.events.append((SEV_CRITICAL, f"failsafe: no command for {self.command_timeout_s:g} s, "
+                                              "landing"))
+        if self.failsafe:
+            p, g = self.params, self.gains
+            tilt = max(math.cos(x[EUL]) * math.cos(x[EUL + 1]), 0.5)
+            thrust = p.mass_kg * (p.gravity_mps2 + g.k_vz * (-g.descent_mps - x[VEL + 2])) / tilt
+            thrust = min(max(thrust, 0.05 * p.thrust_max_n), 0.9 * p.thrust_max_n)
+            r_des = rotation_body_to_world(0.0, 0.0, self._hold_yaw)
+            self._fly(thrust, attitude_torque(x, r_des, np.zeros(3), p, g))
+        elif self.source is ControlSource.ATTITUDE and self.setpoint is not None:
+            sp = self.setpoint
+            r_des = None if sp.euler_enu is None else rotation_body_to_world(*sp.euler_enu)
+            self._fly(sp.thrust_n, attitude_torque(x, r_des, np.asarray(sp.rates_flu), self.params, self.gains))
+
+    def _fly(self, thrust_n: float, torque_flu: np.ndarray) -> None:
+        # Prioritised allocation (SPEC 5a): keep thrust, then roll/pitch, then yaw, inside rotor limits.
+        t, tau, _ = allocate(float(thrust_n), np.ascontiguousarray(torque_flu), self.p_row)
+        self.plant.set_command(self.i, t, tau)
+
+    def after_step(self) -> None:
+        """After the physics of one control period: state sanity, touchdown, failsafe landing."""
+        x = self.plant.state[self.i]
+        biggest = np.abs(x).max()
+        if not biggest <= STATE_LIMIT:  # NaN fails the comparison too
+            # Should not happen; never let NaN reach the wire or the next step. A numerically diverging
+            # state (e.g. absurd parameters) goes the same way before it leaves float32's range. Back to
+            # the last good state, at rest, rotors stopped.
+            x[:] = self._last_good
+            x[VEL:VEL + 3] = 0.0
+            x[OMG:OMG + 3] = 0.0
+            self._emergency("non-finite plant state" if not np.isfinite(biggest) else "plant state diverged")
+            return
+        g = self.gains
+        grounded = x[POS + 2] <= 1e-9 and self.on_ground()
+        if self.airborne and grounded:
+            self.airborne = False
+            impact = -float(self._last_good[VEL + 2])
+            if impact > g.crash_speed_mps:
+                self._emergency(f"crashed at {impact:.1f} m/s")
+                return
+            self.events.append((SEV_INFO, f"landed at {impact:.1f} m/s"))
+        elif not self.airborne and x[POS + 2] > g.airborne_m:
+            self.airborne = True
+        if self.failsafe:
+            self._ground_s = self._ground_s + self.control_period_s if grounded else 0.0
+            if self._ground_s >= g.landed_s - 1e-9:
+                self.events.append((SEV_NOTICE, "failsafe landing complete"))
+                self.disarm("failsafe")
+        self._last_good = x
+
+    def _emergency(self, why: str) -> None:
+        self.emergency = True
+        self.armed = self.failsafe = False
+        self.plant.stop_rotors(self.i)
+        self.events.append((SEV_EMERGENCY, f"EMERGENCY: {why}; rotors stopped"))
+
+    # --- parameters -------------------------------------------------------------------------------
+
+    def get_param(self, name: str) -> float:
+        d = PARAMS[PARAM_INDEX[name]]
+        if d.kind == "phys":
+            if d.key.startswith("aero_centre_flu_m"):
+                return float(self.params.aero_centre_flu_m[int(d.key[-2])])
+            return float(getattr(self.params, d.key))
+        if d.kind == "init":
+            init = self.plant.initial[self.i]
+            if d.key == "yaw":
+                return float(euler_enu_to_ned([0.0, 0.0, init.yaw_rad])[2])
+            return float(enu_to_ned(init.pos_enu_m)["ned".index(d.key)])
+        if d.kind == "wind":
+            return float(getattr(self.wind, d.key))
+        if d.kind == "seed":
+            return float(self.env.seed)
+        return float(self.command_timeout_s)
+
+    def set_param(self, name: str, value: float) -> ParamRefusal | None:
+        """Set a parameter; returns why when refused (the value then stays unchanged)."""
+        d = PARAMS[PARAM_INDEX[name]]
+        if not math.isfinite(value):
+            return ParamRefusal(f"{name}: not a finite number", True)
+        if not d.lo <= value <= d.hi:
+            return ParamRefusal(f"{name}: {value:g} outside [{d.lo:g}, {d.hi:g}]", True)
+        # The wire carries float32: a value equal to ours in float32 is ours, kept exact.
+        if np.float32(value) == np.float32(self.get_param(name)):
+            return None
+        if d.kind == "phys":
+            if self.armed:
+                return ParamRefusal(f"{name}: refused while armed", False)
+            if d.key.startswith("aero_centre_flu_m"):
+                rc = list(self.params.aero_centre_flu_m)
+                rc[int(d.key[-2])] = value
+                kw: dict[str, object] = {"aero_centre_flu_m": tuple(rc)}
+            else:
+                kw = {d.key: value}
+            try:
+                new = replace(self.params, **kw)
+            except ValueError as exc:
+                return ParamRefusal(f"{name}: {exc}", True)
+            self.plant.set_params(self.i, new)
+            self._sync_params()
+        elif d.kind == "init":
+            init = self.plant.initial[self.i]
+            ned = enu_to_ned(init.pos_enu_m)
+            yaw = init.yaw_rad
+            if d.key == "yaw":
+                yaw = float(euler_ned_to_enu([0.0, 0.0, value])[2])
+            else:
+                ned["ned".index(d.key)] = value
+            new_init = InitialState(tuple(float(v) for v in ned_to_enu(ned)), yaw, init.vel_enu_mps)
+            if self.armed:
+                self.plant.initial[self.i] = new_init  # used at the next reset
+            else:
+                self.plant.place(self.i, new_init)
+                self._last_good = self.plant.state[self.i]
+                self.airborne = new_init.pos_enu_m[2] > self.gains.airborne_m
+        elif d.kind == "wind":
+            try:
+                self.wind = replace(self.wind, **{d.key: value})
+            except ValueError as exc:
+                return ParamRefusal(f"{name}: {exc}", True)
+            self.env.wind_changed()
+        elif d.kind == "seed":
+            if value != int(value):
+                return ParamRefusal(f"{name}: must be a whole number", True)
+            self.env.set_seed(int(value))
+        else:
+            self.command_timeout_s = float(value)
+        return None

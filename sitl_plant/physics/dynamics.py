@@ -1,0 +1,229 @@
+"""Full nonlinear 6-DOF Newton-Euler model (SPEC section 2, Eq. 3): pure, compiled functions.
+
+State row per vehicle (float64[N_STATE]), world ENU, body FLU, ZYX Euler angles:
+
+    0:3   pos_enu_m        3:6   vel_enu_mps
+    6:9   euler_rad (roll, pitch, yaw)
+    9:12  omega_flu_radps  body rates (p, q, r)
+    12:16 rotor_speed      actual rotor speeds (equal to the command without motor lag)
+
+The wind (world ENU, m/s) and the rotor-speed command are held over a step. The ground is the
+plane z = 0: a vehicle resting on it neither sinks nor slides, and leaves it only when its vertical
+acceleration would be positive; a vehicle that reaches it stops there, level (inelastic landing).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from sitl_plant.physics.params import (
+    P_AX,
+    P_AY,
+    P_AZ,
+    P_CDRAG,
+    P_G,
+    P_IR,
+    P_IXX,
+    P_IYY,
+    P_IZZ,
+    P_MASS,
+    P_RCX,
+    P_RCY,
+    P_RCZ,
+    P_RHO,
+    P_TAU_M,
+)
+from sitl_plant.physics.rotors import SPIN_SIGN, saturated_bits, wrench
+
+N_STATE = 16
+POS, VEL, EUL, OMG, ROT = 0, 3, 6, 9, 12
+
+
+@njit(cache=True)
+def aero_force_torque(x: np.ndarray, wind_enu: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Drag on the apparent wind (SPEC 3): force in world ENU (N), torque r_c x F in body FLU (N.m).
+
+    The horizontal drag is computed in the yaw-only frame, as the paper does; the vertical one only
+    when the vehicle has a vertical drag area (off in the paper)."""
+    psi = x[EUL + 2]
+    c, s = math.cos(psi), math.sin(psi)
+    # Apparent wind v_aw = v - v_w, in the yaw frame.
+    ax = c * (x[VEL] - wind_enu[0]) + s * (x[VEL + 1] - wind_enu[1])
+    ay = -s * (x[VEL] - wind_enu[0]) + c * (x[VEL + 1] - wind_enu[1])
+    az = x[VEL + 2] - wind_enu[2]
+    q = 0.5 * p[P_RHO] * p[P_CDRAG]
+    fx = -q * p[P_AX] * ax * abs(ax)
+    fy = -q * p[P_AY] * ay * abs(ay)
+    fz = -q * p[P_AZ] * az * abs(az)
+    force_enu = np.array([c * fx - s * fy, s * fx + c * fy, fz])
+    rx, ry, rz = p[P_RCX], p[P_RCY], p[P_RCZ]
+    torque_flu = np.array([ry * fz - rz * fy, rz * fx - rx * fz, rx * fy - ry * fx])
+    return force_enu, torque_flu
+
+
+@njit(cache=True)
+def derivatives(x: np.ndarray, w_cmd: np.ndarray, wind_enu: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """dx/dt of the full model (Eq. 3) for rotor-speed command w_cmd."""
+    dx = np.empty(N_STATE)
+    phi, th, psi = x[EUL], x[EUL + 1], x[EUL + 2]
+    pr, qr, rr = x[OMG], x[OMG + 1], x[OMG + 2]
+    w = x[ROT:ROT + 4]
+    thrust, tau = wrench(w, p)
+    f_aero, t_aero = aero_force_torque(x, wind_enu, p)
+    cph, sph = math.cos(phi), math.sin(phi)
+    cth, sth = math.cos(th), math.sin(th)
+    cps, sps = math.cos(psi), math.sin(psi)
+    m = p[P_MASS]
+    # Third column of R(eta): the body's up axis in the world.
+    dx[POS:POS + 3] = x[VEL:VEL + 3]
+    dx[VEL] = (cps * sth * cph + sps * sph) * thrust / m + f_aero[0] / m
+    dx[VEL + 1] = (sps * sth * cph - cps * sph) * thrust / m + f_aero[1] / m
+    dx[VEL + 2] = cth * cph * thrust / m - p[P_G] + f_aero[2] / m
+    # Euler rates, W(eta) omega (Eq. 2).
+    tth = sth / cth
+    dx[EUL] = pr + sph * tth * qr + cph * tth * rr
+    dx[EUL + 1] = cph * qr - sph * rr
+    dx[EUL + 2] = (sph * qr + cph * rr) / cth
+    # I domega = -omega x I omega + tau_prop + tau_gyro + tau_aero.
+    ixx, iyy, izz = p[P_IXX], p[P_IYY], p[P_IZZ]
+    omega_r = 0.0
+    for i in range(4):
+        omega_r += SPIN_SIGN[i] * w[i]
+    ir = p[P_IR]
+    dx[OMG] = ((iyy - izz) * qr * rr + tau[0] - ir * qr * omega_r + t_aero[0]) / ixx
+    dx[OMG + 1] = ((izz - ixx) * pr * rr + tau[1] + ir * pr * omega_r + t_aero[1]) / iyy
+    dx[OMG + 2] = ((ixx - iyy) * pr * qr + tau[2] + t_aero[2]) / izz
+    tau_m = p[P_TAU_M]
+    for i in range(4):
+        dx[ROT + i] = (w_cmd[i] - w[i]) / tau_m if tau_m > 0.0 else 0.0
+    return dx
+
+
+@njit(cache=True)
+def resting(x: np.ndarray, w_cmd: np.ndarray, wind_enu: np.ndarray, p: np.ndarray) -> bool:
+    """On the ground and not pushed up: the ground's reaction holds the vehicle still."""
+    if x[POS + 2] > 1e-9 or x[VEL + 2] > 1e-9:
+        return False
+    return derivatives(x, w_cmd, wind_enu, p)[VEL + 2] <= 0.0
+
+
+@njit(cache=True)
+def resting_fleet(X: np.ndarray, W_cmd: np.ndarray, wind_enu: np.ndarray, P: np.ndarray) -> np.ndarray:
+    """`resting` for every vehicle."""
+    out = np.empty(X.shape[0], dtype=np.bool_)
+    for i in range(X.shape[0]):
+        out[i] = resting(X[i], W_cmd[i], wind_enu[i], P[i])
+    return out
+
+
+@njit(cache=True)
+def _settle_on_ground(x: np.ndarray) -> None:
+    x[POS + 2] = 0.0
+    x[VEL:VEL + 3] = 0.0
+    x[EUL] = 0.0
+    x[EUL + 1] = 0.0
+    x[OMG:OMG + 3] = 0.0
+
+
+@njit(cache=True)
+def rk4_step(x: np.ndarray, w_cmd: np.ndarray, wind_enu: np.ndarray, p: np.ndarray, h: float) -> np.ndarray:
+    """One fixed RK4 step of length h (s), ground contact included. Returns the new state."""
+    if p[P_TAU_M] <= 0.0:
+        x = x.copy()
+        x[ROT:ROT + 4] = w_cmd  # no motor lag: the rotors are at their command
+    if resting(x, w_cmd, wind_enu, p):
+        out = x.copy()
+        _settle_on_ground(out)
+        if p[P_TAU_M] > 0.0:
+            k = h / p[P_TAU_M]
+            out[ROT:ROT + 4] += (w_cmd - x[ROT:ROT + 4]) * (1.0 - math.exp(-k))
+        return out
+    k1 = derivatives(x, w_cmd, wind_enu, p)
+    k2 = derivatives(x + 0.5 * h * k1, w_cmd, wind_enu, p)
+    k3 = derivatives(x + 0.5 * h * k2, w_cmd, wind_enu, p)
+    k4 = derivatives(x + h * k3, w_cmd, wind_enu, p)
+    out = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    if out[POS + 2] < 0.0:
+        _settle_on_ground(out)
+    return out
+
+
+@njit(cache=True)
+def step_fleet(X: np.ndarray, W_cmd: np.ndarray, wind_enu: np.ndarray, P: np.ndarray, h: float,
+               n_steps: int) -> None:
+    """Advance every vehicle (rows of X, in place) by n_steps RK4 steps of h seconds."""
+    for i in range(X.shape[0]):
+        xi = X[i]
+        for _ in range(n_steps):
+            xi = rk4_step(xi, W_cmd[i], wind_enu[i], P[i], h)
+        X[i] = xi
+
+
+@njit(cache=True)
+def _true_row(x: np.ndarray, w_cmd: np.ndarray, wind_enu: np.ndarray, p: np.ndarray, out: np.ndarray) -> bool:
+    """One row of `true_outputs` into out (zeroed); returns whether the vehicle is resting."""
+    f, t = aero_force_torque(x, wind_enu, p)
+    thrust, _ = wrench(x[ROT:ROT + 4], p)
+    rest = resting(x, w_cmd, wind_enu, p)
+    if not rest:
+        dx = derivatives(x, w_cmd, wind_enu, p)
+        out[0:3] = dx[VEL:VEL + 3]
+        out[3:6] = euler_accel(x, dx)
+    out[6:9] = f
+    out[9:12] = t
+    out[12] = thrust
+    return rest
+
+
+@njit(cache=True)
+def true_outputs(X: np.ndarray, W_cmd: np.ndarray, wind_enu: np.ndarray, P: np.ndarray) -> np.ndarray:
+    """What only the simulator knows, per vehicle (N, 16): accel_enu (3), euler_accel (3),
+    aero force ENU (3), aero torque FLU (3), thrust (1), then 3 unused. Zero accelerations on the
+    ground when resting."""
+    out = np.zeros((X.shape[0], 16))
+    for i in range(X.shape[0]):
+        _true_row(X[i], W_cmd[i], wind_enu[i], P[i], out[i])
+    return out
+
+
+@njit(cache=True)
+def frame_outputs(X: np.ndarray, W_cmd: np.ndarray, wind_enu: np.ndarray, P: np.ndarray
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Everything a telemetry frame needs beyond the state, for every vehicle in one call:
+    `true_outputs`; the wrench the held rotor command produces, rows of (thrust, torque FLU);
+    the saturated-rotor bitmask of the command (`rotors.saturated_bits`); resting on the ground."""
+    n = X.shape[0]
+    truth = np.zeros((n, 16))
+    applied = np.empty((n, 4))
+    saturated = np.empty(n, dtype=np.int64)
+    rest = np.empty(n, dtype=np.bool_)
+    for i in range(n):
+        rest[i] = _true_row(X[i], W_cmd[i], wind_enu[i], P[i], truth[i])
+        thrust, tau = wrench(W_cmd[i], P[i])
+        applied[i, 0] = thrust
+        applied[i, 1:4] = tau
+        saturated[i] = saturated_bits(W_cmd[i], P[i])
+    return truth, applied, saturated, rest
+
+
+@njit(cache=True)
+def euler_accel(x: np.ndarray, dx: np.ndarray) -> np.ndarray:
+    """Second derivative of the Euler angles, d/dt (W(eta) omega), from the state and its rate."""
+    phi, th = x[EUL], x[EUL + 1]
+    dphi, dth = dx[EUL], dx[EUL + 1]
+    q, r = x[OMG + 1], x[OMG + 2]
+    dp, dq, dr = dx[OMG], dx[OMG + 1], dx[OMG + 2]
+    sph, cph = math.sin(phi), math.cos(phi)
+    sth, cth = math.sin(th), math.cos(th)
+    tth = sth / cth
+    sec2 = 1.0 / (cth * cth)
+    out = np.empty(3)
+    out[0] = (dp + (cph * dphi * tth + sph * sec2 * dth) * q + sph * tth * dq
+              + (-sph * dphi * tth + cph * sec2 * dth) * r + cph * tth * dr)
+    out[1] = -sph * dphi * q + cph * dq - cph * dphi * r - sph * dr
+    out[2] = ((cph * dphi * q + sph * dq - sph * dphi * r + cph * dr) * cth
+              + (sph * q + cph * r) * sth * dth) / (cth * cth)
+    return out

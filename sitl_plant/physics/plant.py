@@ -1,0 +1,141 @@
+"""The plant as a system: N vehicles, their held commands, the wind, and simulated time.
+
+Input: per vehicle a wrench command (thrust N, torque N.m body FLU), turned into rotor speeds by
+the mixer and held until the next one. Output: the state rows of `dynamics` and the ground truth.
+The very same object runs in-process (`gcs_formation.simulate`) and behind MAVLink (`sitl_plant.server`).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from sitl_plant.physics.dynamics import (
+    EUL,
+    N_STATE,
+    POS,
+    ROT,
+    VEL,
+    frame_outputs,
+    resting_fleet,
+    step_fleet,
+    true_outputs,
+)
+from sitl_plant.physics.params import InitialState, VehicleParams, pack_params
+from sitl_plant.physics.rotors import mix, mix_fleet, saturated_bits, wrench, wrench_fleet
+from sitl_plant.physics.wind import NoWind, WindSource
+
+# Columns of `Plant.truth()`.
+T_ACCEL, T_EULER_ACCEL, T_FORCE_AERO, T_TORQUE_AERO, T_THRUST = 0, 3, 6, 9, 12
+
+
+class Plant:
+    """N quadrotors integrated together with fixed-step RK4 (default 1 kHz)."""
+
+    def __init__(self, params: list[VehicleParams], initial: list[InitialState] | None = None,
+                 wind: WindSource | None = None, physics_dt_s: float = 0.001) -> None:
+        if not params:
+            raise ValueError("a plant needs at least one vehicle")
+        if not physics_dt_s > 0.0:
+            raise ValueError(f"physics_dt_s must be > 0, got {physics_dt_s}")
+        self.params = list(params)
+        self.initial = list(initial) if initial is not None else [InitialState() for _ in params]
+        if len(self.initial) != len(self.params):
+            raise ValueError("one initial state per vehicle")
+        self.wind: WindSource = wind if wind is not None else NoWind()
+        self.physics_dt_s = physics_dt_s
+        self._P = pack_params(self.params)
+        self.reset()
+
+    @property
+    def n(self) -> int:
+        return len(self.params)
+
+    @property
+    def packed_params(self) -> np.ndarray:
+        """(N, P) parameter rows the compiled kernels read (`params.pack_params`); do not write."""
+        return self._P
+
+    @property
+    def t_s(self) -> float:
+        """Simulated time, an exact multiple of the physics step."""
+        return self.steps * self.physics_dt_s
+
+    def reset(self) -> None:
+        """Back to the initial states, rotors stopped, time zero."""
+        self.steps = 0
+        self.state = np.zeros((self.n, N_STATE))
+        for i, init in enumerate(self.initial):
+            self.state[i, POS:POS + 3] = init.pos_enu_m
+            self.state[i, VEL:VEL + 3] = init.vel_enu_mps
+            self.state[i, EUL + 2] = init.yaw_rad
+        self.rotor_cmd = np.zeros((self.n, 4))
+        self.wind_now = self.wind.wind_enu(0.0, self.state[:, POS:POS + 3])
+
+    def set_params(self, i: int, params: VehicleParams) -> None:
+        self.params[i] = params
+        self._P[i] = pack_params([params])[0]
+
+    def place(self, i: int, init: InitialState) -> None:
+        """Set vehicle i's initial state and put it there, at rest."""
+        self.initial[i] = init
+        self.state[i] = 0.0
+        self.state[i, POS:POS + 3] = init.pos_enu_m
+        self.state[i, VEL:VEL + 3] = init.vel_enu_mps
+        self.state[i, EUL + 2] = init.yaw_rad
+        self.rotor_cmd[i] = 0.0
+
+    def set_command(self, i: int, thrust_n: float, torque_flu: np.ndarray) -> None:
+        """Hold a wrench command for vehicle i; rotors saturate at [0, w_max] (see `applied`)."""
+        self.rotor_cmd[i] = mix(float(thrust_n), np.asarray(torque_flu, dtype=np.float64), self._P[i])
+
+    def set_commands(self, wrenches: np.ndarray) -> None:
+        """Hold a wrench per vehicle at once: rows of (thrust N, torque N.m FLU)."""
+        mix_fleet(np.ascontiguousarray(wrenches, dtype=np.float64), self._P, self.rotor_cmd)
+
+    def stop_rotors(self, i: int) -> None:
+        self.rotor_cmd[i] = 0.0
+
+    def applied(self, i: int) -> tuple[float, np.ndarray]:
+        """The wrench the held rotor command really produces (after saturation)."""
+        return wrench(self.rotor_cmd[i], self._P[i])
+
+    def applied_fleet(self) -> np.ndarray:
+        """`applied` for every vehicle: rows of (thrust, torque FLU)."""
+        return wrench_fleet(self.rotor_cmd, self._P)
+
+    def saturated_rotors(self, i: int) -> int:
+        """Bitmask of rotors at 0 or w_max in the held command, bit k = rotor k+1."""
+        return int(saturated_bits(self.rotor_cmd[i], self._P[i]))
+
+    def resting(self) -> np.ndarray:
+        """Per vehicle: resting on the ground under the held command and the last step's wind."""
+        return resting_fleet(self.state, self.rotor_cmd, self._wind_c(), self._P)
+
+    def frame_outputs(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """`truth()`, `applied_fleet()`, the saturated-rotor masks and `resting()`, in one compiled call."""
+        return frame_outputs(self.state, self.rotor_cmd, self._wind_c(), self._P)
+
+    def _wind_c(self) -> np.ndarray:
+        return np.ascontiguousarray(self.wind_now, dtype=np.float64)
+
+    def step(self, n_steps: int = 1) -> None:
+        """Advance n_steps physics steps; the wind is sampled at the start of each."""
+        if isinstance(self.wind, NoWind) and n_steps > 1:
+            # Still air is the same at every step: one call (the steps inside are the same RK4 steps).
+            self.wind_now = np.zeros((self.n, 3))
+            step_fleet(self.state, self.rotor_cmd, self.wind_now, self._P, self.physics_dt_s, n_steps)
+            self.steps += n_steps
+            return
+        for _ in range(n_steps):
+            self.wind_now = np.ascontiguousarray(self.wind.wind_enu(self.t_s, self.state[:, POS:POS + 3]),
+                                                 dtype=np.float64)
+            step_fleet(self.state, self.rotor_cmd, self.wind_now, self._P, self.physics_dt_s, 1)
+            self.steps += 1
+
+    def truth(self) -> np.ndarray:
+        """(N, 16): true accel ENU, Euler accel, aero force ENU, aero torque FLU, thrust (T_* columns),
+        for the current state under the held command and the wind of the last step."""
+        return true_outputs(self.state, self.rotor_cmd, self.wind_now, self._P)
+
+    def rotor_speeds(self, i: int) -> np.ndarray:
+        return self.state[i, ROT:ROT + 4].copy()

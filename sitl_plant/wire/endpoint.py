@@ -1,0 +1,419 @@
+"""The MAVLink face of one vehicle: dispatch of what arrives, the lockstep gate, commands, parameters,
+and the telemetry and status it sends."""
+
+from __future__ import annotations
+
+import math
+import sys
+import traceback
+from collections.abc import Callable
+from typing import Any
+
+from mavlink_dialect import mavlink
+from mavlink_dialect.frames import (
+    body_rates_frd_to_flu,
+    euler_ned_to_enu,
+    frd_to_flu,
+)
+from mavlink_dialect.signing import LinkSigning
+from sitl_plant.autopilot.attitude import AttitudeSetpoint
+from sitl_plant.autopilot.params import PARAM_INDEX, PARAMS
+from sitl_plant.autopilot.status import SEV_CRITICAL, SEV_NOTICE, SEV_WARNING, CommandResult
+from sitl_plant.autopilot.vehicle import Autopilot
+from sitl_plant.config import VehicleConfig
+from sitl_plant.wire import status
+from sitl_plant.wire.commands import TTT_ID, FastCommand
+from sitl_plant.wire.link import Address, Link, Message
+from sitl_plant.wire.reports import LinkStats, LossInjector, RefusalReport, ReportLimiter
+from sitl_plant.wire.telemetry import FleetFrames, Payload, quaternion_to_euler
+
+RESET_DUPLICATE_S = 5.0
+"""A retransmitted SIM_RESET this soon after one was executed is acknowledged, not executed again."""
+
+
+class VehicleEndpoint:
+    """The MAVLink face of one vehicle: dispatches what arrives, sends telemetry and status.
+
+    Lockstep state (set by the server): `frame_us` is the time of the frame awaiting this vehicle's
+    command, `prev_frame_us` the one before, `has_command` whether the command has arrived."""
+
+    def __init__(self, cfg: VehicleConfig, autopilot: Autopilot, lockstep: bool,
+                 on_reset: Callable[[int | None], None], loss_rate: float = 0.0, loss_seed: int = 0) -> None:
+        self.cfg = cfg
+        self.ap = autopilot
+        self.sysid, self.compid = cfg.sysid, cfg.compid
+        self.stats = LinkStats()
+        self.signing = LinkSigning(cfg.signing_key) if cfg.signing_key is not None else None
+        loss = LossInjector(loss_rate, loss_seed, cfg.sysid) if loss_rate > 0 else None
+        self.link = Link(cfg.host, cfg.port, cfg.out, cfg.sysid, cfg.compid, self.stats, self.signing, loss)
+        self.lockstep = lockstep
+        self.on_reset = on_reset
+        self.limiter = ReportLimiter()
+        self.refusals = RefusalReport()
+        self._traced: set[str] = set()
+        self._frames: FleetFrames | None = None
+        self._row = 0
+        self._last_reset_wall = -math.inf
+        self.frame_us: int | None = None
+        self.prev_frame_us: int | None = None
+        self.has_command = False
+        self.last_frame_wall = -math.inf
+        self._last_dup_resend = -math.inf
+        self.router: dict[int, VehicleEndpoint] | None = None
+        """Unsigned vehicles of the process by system id (`Server`, when this link is unsigned): a
+        message received here and targeted at one of them is handled by it (`routed`)."""
+        self._routed: list[VehicleEndpoint] = []
+        """Vehicles that handled messages received here since the last `finish_poll`."""
+        self._routed_in = False
+        self._routed_peer = False
+        self._handlers: dict[int, Callable[[Message, float], None]] = {
+            mavlink.MAVLINK_MSG_ID_HEARTBEAT: lambda m, now: None,
+            mavlink.MAVLINK_MSG_ID_THRUST_TORQUE_TARGET: self._on_wrench,
+            mavlink.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET: self._on_attitude,
+            mavlink.MAVLINK_MSG_ID_COMMAND_LONG: self._on_command,
+            mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_LIST: self._on_param_list,
+            mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_READ: self._on_param_read,
+            mavlink.MAVLINK_MSG_ID_PARAM_SET: self._on_param_set,
+            mavlink.MAVLINK_MSG_ID_MISSION_REQUEST_LIST: self._on_mission_list,
+        }
+
+    @property
+    def address(self) -> Address:
+        return self.link.address
+
+    @property
+    def frame(self) -> list[Payload]:
+        """The last telemetry frame sent (what a re-send sends again), empty before the first."""
+        return self._frames.payloads(self._row) if self._frames is not None else []
+
+    def fileno(self) -> int:
+        return self.link.sock.fileno()
+
+    def close(self) -> None:
+        self.link.close()
+
+    # --- receiving -------------------------------------------------------------------------------
+
+    def poll(self, now: float, max_datagrams: int = 64) -> None:
+        new_peer = False
+        for addr, data in self.link.receive(max_datagrams):
+            new_peer |= self.datagram(addr, data, now)
+        self.finish_poll(now, new_peer)
+
+    def datagram(self, addr: Address, data: bytes, now: float, fast: list[FastCommand] | None = None) -> bool:
+        """Handle one received datagram; True if its sender is the new reply address. `fast`: its
+        messages already decoded by `decode_commands` (unsigned link, nothing but good commands)."""
+        link = self.link
+        if fast is not None:
+            new_peer = addr != link.peer
+            if new_peer:
+                link.peer = addr
+            self._deliver(addr, fast, now, VehicleEndpoint.handle_fast)
+            return new_peer
+        msgs, refused = link.decode(data)
+        for verdict, m in refused:
+            self.refusals.add(verdict, m)
+        if not msgs:
+            return False
+        # Unknown ids carry no checkable CRC: garbage could look like one. Not a sender to answer.
+        new_peer = addr != link.peer and any(not isinstance(m, mavlink.MAVLink_unknown) for m in msgs)
+        if new_peer:
+            link.peer = addr
+        self._deliver(addr, msgs, now, VehicleEndpoint.handle)
+        return new_peer
+
+    def _deliver(self, addr: Address, msgs: list[Any], now: float,
+                 handle: Callable[[VehicleEndpoint, Any, float], None]) -> None:
+        """Each message to the vehicle of the process it targets (routing), else to this one."""
+        router = self.router
+        for m in msgs:
+            target = getattr(m, "target_system", 0)
+            ep = self if router is None or target == self.sysid else router.get(target, self).routed(self, addr)
+            handle(ep, m, now)
+
+    def routed(self, via: VehicleEndpoint, addr: Address) -> VehicleEndpoint:
+        """This vehicle is about to handle a message that arrived on `via`'s port from `addr`: it learns
+        `addr` as its reply address, as a datagram on its own port would teach it, and `via`'s
+        `finish_poll` finishes this vehicle's too. Returns self."""
+        if via is self:
+            return self
+        if self.link.peer != addr:
+            self.link.peer = addr
+            self._routed_peer = True
+        if not self._routed_in:
+            self._routed_in = True
+            via._routed.append(self)
+        return self
+
+    def finish_poll(self, now: float, new_peer: bool) -> None:
+        """After a poll's datagrams: refusal report, a frame for a new ground station, events."""
+        if self.refusals.pending:
+            text = self.refusals.text(now)
+            if text:
+                self.statustext(SEV_WARNING, text)
+        if new_peer and self.lockstep and self._frames is not None and not self.has_command:
+            self.resend_frame(now)  # a new ground station should not wait for the keep-alive
+        self.flush_events(now)
+        if self._routed:
+            routed, self._routed = self._routed, []
+            for ep in routed:
+                learnt, ep._routed_peer, ep._routed_in = ep._routed_peer, False, False
+                ep.finish_poll(now, learnt)
+
+    def handle(self, msg: Message, now: float) -> None:
+        if isinstance(msg, mavlink.MAVLink_bad_data):  # not produced by Link, but cheap to be sure
+            self.stats.bad_frames += 1
+            return
+        self.stats.rx_frames += 1
+        handler = self._handlers.get(msg.get_msgId())
+        if handler is None:
+            self.stats.unknown_messages += 1
+            return
+        self._checked(msg, now, handler)
+
+    def handle_fast(self, c: FastCommand, now: float) -> None:
+        """`handle` for a command decoded by `decode_commands`: the same counting, target check, lockstep
+        gate and validation, without a pymavlink message."""
+        self.stats.rx_frames += 1
+        self._checked(c, now, self._on_fast_wrench if c.msgid == TTT_ID else self._on_attitude)
+
+    def _checked(self, m: Any, now: float, handler: Callable[[Any, float], None]) -> None:
+        """`handler(m, now)` for a message targeted at this vehicle (or at all); a message for another
+        system is counted and reported, and a handler's exception counted, shown once, survived."""
+        target = getattr(m, "target_system", 0)
+        if target not in (0, self.sysid):
+            self.stats.wrong_target += 1
+            self._report("target", SEV_WARNING, f"ignored {m.get_type()} for system {target}", now)
+            return
+        try:
+            handler(m, now)
+        except Exception as exc:  # a bug must not let one frame stop the vehicle: counted, shown, survived
+            self.stats.internal_errors += 1
+            kind = m.get_type()
+            if kind not in self._traced:
+                self._traced.add(kind)
+                traceback.print_exc(file=sys.stderr)
+            self._report(f"internal:{kind}", SEV_CRITICAL, f"internal error on {kind}: {type(exc).__name__}", now)
+
+    def _report(self, kind: str, severity: int, text: str, now: float) -> None:
+        r = self.limiter.report(kind, severity, text, now)
+        if r is not None:
+            self.statustext(*r)
+
+    def _count(self, result: CommandResult, why: str, what: str, now: float) -> None:
+        if result is CommandResult.BAD_VALUE:
+            self.stats.bad_values += 1
+            self._report(f"bad_value:{what}", SEV_WARNING, f"{what} rejected: {why}", now)
+        elif result is CommandResult.REFUSED:
+            self.stats.refused_commands += 1
+            self._report(f"refused:{what}", SEV_WARNING, f"{what} refused: {why}", now)
+        elif result is CommandResult.SATURATED:
+            self.stats.saturated_commands += 1
+            self._report(f"saturated:{what}", SEV_NOTICE, f"{what} saturated: {why}", now)
+
+    def _lockstep_gate(self, stamp: int, scale: int, now: float) -> bool:
+        """Lockstep: is a command stamped `stamp` (in units of `scale` us) this frame's? A stamp of the
+        previous frame means the ground missed the frame: send it again."""
+        if self.frame_us is not None and stamp == self.frame_us // scale:
+            self.has_command = True
+            return True
+        if self.prev_frame_us is not None and stamp == self.prev_frame_us // scale:
+            if now - self._last_dup_resend >= 0.002:  # a flood of duplicates is not a flood of frames
+                self._last_dup_resend = now
+                self.resend_frame(now)
+            return False
+        self.stats.stale_commands += 1
+        self.stats.refused_commands += 1
+        self._report("stale", SEV_WARNING, f"stale command t={stamp * scale}us, frame {self.frame_us}us", now)
+        return False
+
+    def _on_wrench(self, m: Message, now: float) -> None:
+        if self.lockstep and not self._lockstep_gate(m.time_usec, 1, now):
+            return
+        torque = m.torque
+        result, why = self.ap.command_wrench(float(m.thrust), frd_to_flu(torque), now)
+        self._count(result, why, "wrench", now)
+
+    def _on_fast_wrench(self, c: FastCommand, now: float) -> None:
+        """`_on_wrench` with the torque already in FLU (`decode_commands` converts the batch at once)."""
+        if self.lockstep and not self._lockstep_gate(c.time_usec, 1, now):
+            return
+        result, why = self.ap.command_wrench(c.thrust, c.torque_flu, now, c.premixed)
+        self._count(result, why, "wrench", now)
+
+    def _on_attitude(self, m: Message, now: float) -> None:
+        if self.lockstep and not self._lockstep_gate(m.time_boot_ms, 1000, now):
+            return
+        mask = m.type_mask
+        euler = None
+        if not mask & mavlink.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE:
+            q = [float(v) for v in m.q]
+            norm = math.sqrt(sum(v * v for v in q))
+            if not math.isfinite(norm) or norm < 0.5:
+                self._count(CommandResult.BAD_VALUE, "bad quaternion", "attitude", now)
+                return
+            e_ned = quaternion_to_euler([v / norm for v in q])
+            euler = tuple(float(v) for v in euler_ned_to_enu(e_ned))
+        rates = [0.0 if mask & bit else float(v) for bit, v in
+                 ((1, m.body_roll_rate), (2, m.body_pitch_rate), (4, m.body_yaw_rate))]
+        rates_flu = tuple(float(v) for v in body_rates_frd_to_flu(rates))
+        if mask & mavlink.ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE:
+            thrust_n = self.ap.setpoint.thrust_n if self.ap.setpoint else 0.0
+        else:
+            thrust_n = float(m.thrust) * self.ap.params.thrust_max_n
+        result, why = self.ap.command_attitude(AttitudeSetpoint(euler, rates_flu, thrust_n), now)
+        self._count(result, why, "attitude", now)
+
+    def _ack(self, m: Message, result: int, heartbeat: bool = False) -> None:
+        """COMMAND_ACK to the sender; with `heartbeat`, the new state at once in the same datagram (the
+        ground need not wait up to a second for the periodic one to learn it is armed and active)."""
+        ack = mavlink.MAVLink_command_ack_message(m.command, result, 0, 0, m.get_srcSystem(), m.get_srcComponent())
+        self.link.send([ack, status.heartbeat(self.ap)] if heartbeat else [ack])
+
+    def _on_command(self, m: Message, now: float) -> None:
+        cmd = m.command
+        p1 = float(m.param1)
+        if cmd == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
+            if p1 == 1.0:
+                why = self.ap.arm(now)
+                if why:
+                    self.stats.refused_commands += 1
+                    self.statustext(SEV_WARNING, f"arming refused: {why}")
+                self._ack(m, mavlink.MAV_RESULT_DENIED if why else mavlink.MAV_RESULT_ACCEPTED, heartbeat=not why)
+            elif p1 == 0.0:
+                airborne = self.ap.armed and not self.ap.on_ground()
+                self.ap.disarm("in flight" if airborne else "")
+                self._ack(m, mavlink.MAV_RESULT_ACCEPTED, heartbeat=True)
+            else:
+                self._bad_command(m, now)
+        elif cmd == mavlink.MAV_CMD_SKEIN_SIM_RESET:
+            if p1 == -1.0 or (math.isfinite(p1) and p1 == int(p1) and 0 <= p1 <= 2**24):
+                self._ack(m, mavlink.MAV_RESULT_ACCEPTED)
+                # A retransmission (confirmation > 0, MAVLink's command protocol) of a reset done moments
+                # ago only lost its ACK: resetting again would undo what the ground did since (arming).
+                if not (m.confirmation > 0 and now - self._last_reset_wall < RESET_DUPLICATE_S):
+                    self._last_reset_wall = now
+                    self.on_reset(None if p1 == -1.0 else int(p1))
+            else:
+                self._bad_command(m, now)
+        elif cmd == mavlink.MAV_CMD_SKEIN_FAILSAFE_CLEAR:
+            why = self.ap.clear_failsafe(now)
+            if why:
+                self.statustext(SEV_WARNING, f"failsafe clear refused: {why}")
+            self._ack(m, mavlink.MAV_RESULT_DENIED if why else mavlink.MAV_RESULT_ACCEPTED)
+        elif cmd == mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES or (
+                cmd == mavlink.MAV_CMD_REQUEST_MESSAGE and p1 == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION):
+            self._ack(m, mavlink.MAV_RESULT_ACCEPTED)
+            self.link.send([status.autopilot_version(self.sysid)])
+        elif cmd == mavlink.MAV_CMD_REQUEST_MESSAGE and p1 in (mavlink.MAVLINK_MSG_ID_HEARTBEAT,
+                                                                mavlink.MAVLINK_MSG_ID_SYS_STATUS,
+                                                                mavlink.MAVLINK_MSG_ID_SKEIN_LINK_STATS):
+            self._ack(m, mavlink.MAV_RESULT_ACCEPTED)
+            self.link.send([status.heartbeat(self.ap) if p1 == 0
+                            else status.sys_status(self.ap, self.stats, 0) if p1 == 1
+                            else status.link_stats(self.ap, self.stats)])
+        else:
+            self._ack(m, mavlink.MAV_RESULT_UNSUPPORTED)
+
+    def _bad_command(self, m: Message, now: float) -> None:
+        self.stats.bad_values += 1
+        self._report("bad_value:command", SEV_WARNING, f"command {m.command}: bad param1 {m.param1}", now)
+        self._ack(m, mavlink.MAV_RESULT_DENIED)
+
+    def _param_value(self, index: int) -> Message:
+        d = PARAMS[index]
+        return mavlink.MAVLink_param_value_message(d.name.encode(), self.ap.get_param(d.name),
+                                                   mavlink.MAV_PARAM_TYPE_REAL32, len(PARAMS), index)
+
+    def _on_param_list(self, m: Message, now: float) -> None:
+        # One datagram per few params keeps each well under any MTU; a burst is what GCSs expect.
+        for k in range(0, len(PARAMS), 8):
+            self.link.send([self._param_value(i) for i in range(k, min(k + 8, len(PARAMS)))])
+
+    def _param_name(self, raw: Any) -> str:
+        return (raw.decode(errors="replace") if isinstance(raw, bytes) else str(raw)).rstrip("\x00")
+
+    def _on_param_read(self, m: Message, now: float) -> None:
+        if m.param_index >= 0:
+            if m.param_index < len(PARAMS):
+                self.link.send([self._param_value(m.param_index)])
+            else:
+                self._report("param", SEV_WARNING, f"no parameter #{m.param_index}", now)
+            return
+        name = self._param_name(m.param_id)
+        if name in PARAM_INDEX:
+            self.link.send([self._param_value(PARAM_INDEX[name])])
+        else:
+            self._report("param", SEV_WARNING, f"unknown parameter {name[:16]}", now)
+
+    def _on_param_set(self, m: Message, now: float) -> None:
+        name = self._param_name(m.param_id)
+        if name not in PARAM_INDEX:
+            self._report("param", SEV_WARNING, f"unknown parameter {name[:16]}", now)
+            return
+        value = float(m.param_value)
+        refusal = self.ap.set_param(name, value)
+        if refusal:
+            if refusal.bad_value:
+                self.stats.bad_values += 1
+            else:
+                self.stats.refused_commands += 1
+            self.statustext(SEV_WARNING, refusal.reason)
+        self.link.send([self._param_value(PARAM_INDEX[name])])
+        self.flush_events(now)
+
+    def _on_mission_list(self, m: Message, now: float) -> None:
+        # No missions here; answering keeps GCSs from retrying their mission download.
+        self.link.send([mavlink.MAVLink_mission_count_message(m.get_srcSystem(), m.get_srcComponent(), 0,
+                                                              getattr(m, "mission_type", 0))])
+
+    # --- sending ---------------------------------------------------------------------------------
+
+    def statustext(self, severity: int, text: str) -> None:
+        data = text.encode("ascii", errors="replace")[:50]
+        self.link.send([mavlink.MAVLink_statustext_message(severity, data, 0, 0)])
+
+    def flush_events(self, now: float) -> None:
+        while self.ap.events:
+            self.statustext(*self.ap.events.pop(0))
+
+    def new_frame(self, frames: FleetFrames, row: int, now: float) -> None:
+        """A new telemetry frame, row `row` of `frames` (lockstep: the one that now awaits this vehicle's
+        command). The caller sends it: `send_frame`, or packed with the fleet's (`Server`)."""
+        if self.lockstep:
+            self.prev_frame_us = self.frame_us
+            self.frame_us = frames.t_us
+            self.has_command = False
+        self._frames, self._row = frames, row
+        self.last_frame_wall = now
+
+    def send_frame(self, frames: FleetFrames, row: int, now: float) -> None:
+        """`new_frame`, sent on its own (pymavlink-compatible packing, signed when signing is on)."""
+        self.new_frame(frames, row, now)
+        self.link.send_payloads(self.frame)
+
+    def resend_frame(self, now: float) -> None:
+        self.last_frame_wall = now
+        self.link.send_payloads(self.frame)
+
+    def keepalive(self, now: float, period_s: float) -> None:
+        if self._frames is not None and not self.has_command and now - self.last_frame_wall >= period_s:
+            self.resend_frame(now)
+
+    def send_heartbeat(self) -> None:
+        self.link.send([status.heartbeat(self.ap)])
+
+    def send_status(self, now: float, load_permille: int) -> None:
+        for r in self.limiter.flush(now):
+            self.statustext(*r)
+        text = self.refusals.text(now)
+        if text:
+            self.statustext(SEV_WARNING, text)
+        self.link.send([status.sys_status(self.ap, self.stats, load_permille), status.link_stats(self.ap, self.stats)])
+
+    def send_hud(self) -> None:
+        self.link.send([status.vfr_hud(self.ap)])
+
+    def notify(self, severity: int, text: str) -> None:
+        """A process-level event (reset, overload) for this vehicle's ground station."""
+        self.statustext(severity, text)
