@@ -11,7 +11,7 @@ import time
 
 import numpy as np
 
-from gcs_formation.control.formation_controller import FormationController
+from gcs_formation.formation_controller import FormationController
 from gcs_formation.scenario.parse import load_scenario
 from gcs_formation.simulate import build_plant, simulate
 

@@ -18,8 +18,9 @@ from pathlib import Path
 from mcap.reader import make_reader
 from mcap.writer import CompressionType
 
-from gcs_formation.log.mcap_log import open_log, read_log
 from gcs_formation.log.metrics import summarize
+from gcs_formation.log.reader import read_log
+from gcs_formation.log.writer import open_log
 from gcs_formation.scenario.parse import load_scenario
 from gcs_formation.simulate import simulate
 

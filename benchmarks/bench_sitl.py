@@ -16,10 +16,10 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from gcs_formation.control.formation_controller import FormationController
+from gcs_formation.formation_controller import FormationController
 from gcs_formation.log.metrics import summarize
 from gcs_formation.scenario.parse import load_scenario
-from gcs_formation.station.station import Station
+from gcs_formation.station.flight import Station
 from tests.sitl_helpers import plant_process
 
 

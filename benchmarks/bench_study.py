@@ -17,7 +17,8 @@ import time
 
 from gcs_formation.control.registry import CONTROLLERS
 from gcs_formation.scenario.parse import load_scenario
-from gcs_formation.study.study import StudyConfig, parse_dist, run_study
+from gcs_formation.study.config import StudyConfig, parse_dist
+from gcs_formation.study.runner import run_study
 
 TARGET_S = 120.0
 

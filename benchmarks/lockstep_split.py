@@ -36,7 +36,7 @@ sys.path.insert(0, str(ROOT))
 from benchmarks.scale import fly_sitl  # noqa: E402
 from gcs_formation.scenario.parse import load_scenario  # noqa: E402
 from gcs_formation.station.fleet_io import FleetIO  # noqa: E402
-from gcs_formation.station.station import Station  # noqa: E402
+from gcs_formation.station.flight import Station  # noqa: E402
 
 
 class Marks:

@@ -36,12 +36,12 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from gcs_formation.control.formation_controller import FormationController  # noqa: E402
+from gcs_formation.formation_controller import FormationController  # noqa: E402
 from gcs_formation.log.metrics import summarize  # noqa: E402
 from gcs_formation.scenario.model import Scenario  # noqa: E402
 from gcs_formation.scenario.parse import load_scenario  # noqa: E402
 from gcs_formation.simulate import simulate  # noqa: E402
-from gcs_formation.station.station import Station  # noqa: E402
+from gcs_formation.station.flight import Station  # noqa: E402
 from tests.sitl_helpers import child_pids, plant_process  # noqa: E402
 
 ANCHORS = [

@@ -10,8 +10,9 @@ import time
 
 import numpy as np
 
-from gcs_formation.control.backstepping import O_THRUST
-from gcs_formation.control.formation_controller import FormationController
+from gcs_formation.control.outputs import O_THRUST
+from gcs_formation.formation_controller import FormationController
+from gcs_formation.interrupts import whole
 from gcs_formation.log.record import FlightRecord, Recorder, StepSink
 from gcs_formation.scenario.model import Scenario
 from sitl_plant.physics.plant import T_ACCEL, T_EULER_ACCEL, Plant
@@ -41,6 +42,7 @@ def simulate(scenario: Scenario, estimation: bool = True, duration_s: float | No
                    f"estimation {'on' if ctrl.estimation else 'off'}"
                    + ("" if ctrl.controller in ("backstepping-hosm", "backstepping") else f", {ctrl.controller}"))
     true_accel = np.empty((plant.n, 6))
+    update = whole(ctrl.update)  # compiled calls: an interrupt comes after them, never as a SystemError out of one
     wall0 = time.perf_counter()
     for k in range(n_ctrl + 1):
         t = k * scenario.control_period_s
@@ -48,7 +50,7 @@ def simulate(scenario: Scenario, estimation: bool = True, duration_s: float | No
         truth = plant.truth()
         true_accel[:, 0:3] = truth[:, T_ACCEL:T_ACCEL + 3]
         true_accel[:, 3:6] = truth[:, T_EULER_ACCEL:T_EULER_ACCEL + 3]
-        out = ctrl.update(t, meas)
+        out = update(t, meas)
         rec.append(t, meas, out, true_accel, plant.wind_now, ctrl.p_ref, ctrl.L_d)
         if k == n_ctrl:
             break

@@ -25,7 +25,7 @@ from gcs_formation.bus import operator, payloads
 from gcs_formation.bus.payloads import Command, OffsetsUpdate, TrajectoryUpdate, apply_update
 from gcs_formation.bus.station import StationBus
 from gcs_formation.bus.wind_service import run_wind_service, scenario_wind_models
-from gcs_formation.control.formation_controller import FormationController
+from gcs_formation.formation_controller import FormationController
 from gcs_formation.scenario import model as scenario_model
 from gcs_formation.scenario.parse import load_scenario
 from gcs_formation.scenario.trajectory import WaypointTrajectory

@@ -10,15 +10,15 @@ import pytest
 
 from gcs_formation.control.eso import LinearESO
 from gcs_formation.control.formation import rotation_zyx
-from gcs_formation.control.formation_controller import FormationController
 from gcs_formation.control.pid import attitude_rates, quat_from_dcm, quat_from_euler
 from gcs_formation.control.registry import CONTROLLERS, PidGains, resolve_controller
+from gcs_formation.formation_controller import FormationController
 from gcs_formation.log.metrics import summarize
 from gcs_formation.log.record import ARRAYS
 from gcs_formation.scenario.model import ScenarioError
 from gcs_formation.scenario.parse import load_scenario, parse_scenario
 from gcs_formation.simulate import simulate
-from gcs_formation.station.station import Station
+from gcs_formation.station.flight import Station
 from tests.sitl_helpers import plant_process
 
 

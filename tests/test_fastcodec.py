@@ -458,8 +458,9 @@ def test_import_compiles_nothing_and_warm_up_loads_everything() -> None:
     code = """
 import numpy as np
 import mavlink_dialect.fastcodec as f
+import mavlink_dialect.kernels as k
 from mavlink_dialect import mavlink
-ks = (f._pack_kernel, f.scan_table, f._rows_kernel, f._extract_kernel)
+ks = (k.pack_kernel, k.scan_table, k.rows_kernel, k.extract_kernel)
 assert not any(k.signatures for k in ks)
 f.warm_up()
 att = f.MessageLayout.of(mavlink.MAVLink_attitude_message)

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from gcs_formation.station.fleet_io import FleetIO
-from gcs_formation.station.station import GCS_COMPID, GCS_SYSID, VehicleLink
+from gcs_formation.station.links import GCS_COMPID, GCS_SYSID, VehicleLink
 from mavlink_dialect import mavlink
 
 rng = np.random.default_rng(7)

@@ -132,4 +132,4 @@ def test_every_package_says_what_it_is_and_may_import():
     for m, p in MODULES.items():
         if p.name == "__init__.py":
             doc = ast.get_docstring(ast.parse(p.read_text(encoding="utf-8")))
-            assert doc and "import" in doc, f"{m}: its docstring must say what it is and what it may import"
+            assert doc and "import" in doc.lower(), f"{m}: its docstring must say what it is and what it may import"

@@ -12,7 +12,9 @@ import pytest
 from mcap.reader import make_reader
 from mcap.writer import Writer
 
-from gcs_formation.log.mcap_log import (
+from gcs_formation.log.reader import read_log
+from gcs_formation.log.record import ARRAYS, WARNING, FlightRecord, Recorder
+from gcs_formation.log.schemas import (
     META_END,
     META_RUN,
     SCHEMA_STEP,
@@ -20,13 +22,9 @@ from gcs_formation.log.mcap_log import (
     TOPIC_STEP,
     TOPIC_TF,
     LogError,
-    McapLogger,
-    open_log,
     quaternions,
-    read_log,
-    run_metadata,
 )
-from gcs_formation.log.record import ARRAYS, WARNING, FlightRecord, Recorder
+from gcs_formation.log.writer import McapLogger, open_log, run_metadata
 from gcs_formation.scenario.parse import load_scenario
 from gcs_formation.simulate import simulate
 from mavlink_dialect.frames import rotation_body_to_world
@@ -217,7 +215,7 @@ def test_a_cut_file_reads_up_to_its_last_complete_chunk(run, tmp_path):
 
 def test_non_finite_and_extreme_floats_round_trip(tmp_path):
     """Synthetic rows: subnormals, huge values, negative zero exactly; unknown truth (None) as NaN."""
-    from gcs_formation.control.backstepping import N_OUT
+    from gcs_formation.control.outputs import N_OUT
 
     s = load_scenario("paper")
     rng = np.random.default_rng(7)
@@ -270,8 +268,8 @@ def test_missing_foreign_and_non_skein_files_raise_one_line_errors(tmp_path):
 
 def test_fly_streams_the_sitl_flight_and_its_events(tmp_path):
     """The station's path: the same Recorder hook, plus the events only the SITL has."""
-    from gcs_formation.control.formation_controller import FormationController
-    from gcs_formation.station.station import Station
+    from gcs_formation.formation_controller import FormationController
+    from gcs_formation.station.flight import Station
     from tests.sitl_helpers import plant_process
 
     s = load_scenario("paper")
@@ -305,7 +303,7 @@ def test_a_killed_run_leaves_a_log_readable_up_to_its_last_chunk(run, tmp_path):
     path = tmp_path / "killed.mcap"
     code = f"""
 import os, signal
-from gcs_formation.log.mcap_log import open_log
+from gcs_formation.log.writer import open_log
 from gcs_formation.scenario.parse import load_scenario
 from gcs_formation.simulate import simulate
 
@@ -338,7 +336,7 @@ def test_a_chunk_closes_after_half_a_second_of_wall_time_even_when_nothing_more_
     """A run slower than real time (or one that waits): `tick` closes the chunk on wall time."""
     import time
 
-    from gcs_formation.control.backstepping import N_OUT
+    from gcs_formation.control.outputs import N_OUT
 
     s = load_scenario("paper")
     path = tmp_path / "slow.mcap"

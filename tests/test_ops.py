@@ -25,11 +25,11 @@ import pytest
 
 from gcs_formation.bus import operator
 from gcs_formation.bus.wind_service import run_wind_service
-from gcs_formation.log.mcap_log import LogContents, read_log
 from gcs_formation.log.metrics import tracking_errors
+from gcs_formation.log.reader import LogContents, read_log
 from gcs_formation.scenario.parse import load_scenario
 from gcs_formation.scenario.trajectory import WaypointTrajectory
-from gcs_formation.station.station import VehicleLink
+from gcs_formation.station.links import VehicleLink
 from sitl_plant.bus import envelope, session
 from sitl_plant.bus.wind import WindModel
 from sitl_plant.physics.wind import PaperWind, WindParams

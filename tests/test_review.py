@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from gcs_formation.log.mcap_log import read_log
+from gcs_formation.log.reader import read_log
 from gcs_formation.log.review import csv_columns
 
 DURATION = "4"
@@ -135,7 +135,7 @@ def test_log_option_with_an_unwritable_path_exits_2(tmp_path):
 
 def test_a_run_that_fails_still_closes_its_log(tmp_path):
     """An exception inside the logged block: the file is complete, with the error as status and event."""
-    from gcs_formation.log.mcap_log import McapLogger, run_metadata
+    from gcs_formation.log.writer import McapLogger, run_metadata
     from gcs_formation.scenario.parse import load_scenario
     from gcs_formation.simulate import simulate
 

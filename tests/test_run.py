@@ -19,8 +19,8 @@ import numpy as np
 import pytest
 
 from gcs_formation.bus import operator
-from gcs_formation.log.mcap_log import read_log
 from gcs_formation.log.metrics import summarize, tracking_errors
+from gcs_formation.log.reader import read_log
 from gcs_formation.scenario.parse import load_scenario
 from gcs_formation.simulate import simulate
 from sitl_plant.bus import session

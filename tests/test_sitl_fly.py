@@ -6,11 +6,11 @@ import sys
 
 import numpy as np
 
-from gcs_formation.control.formation_controller import FormationController
+from gcs_formation.formation_controller import FormationController
 from gcs_formation.log.metrics import summarize, tracking_errors
 from gcs_formation.scenario.parse import load_scenario
 from gcs_formation.simulate import simulate
-from gcs_formation.station.station import Station
+from gcs_formation.station.flight import Station
 from tests.sitl_helpers import free_udp_ports, plant_process
 
 

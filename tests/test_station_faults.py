@@ -18,12 +18,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from gcs_formation.control.formation_controller import FormationController
-from gcs_formation.log.mcap_log import open_log, read_log
+from gcs_formation.formation_controller import FormationController
 from gcs_formation.log.metrics import formation_errors, tracking_errors
+from gcs_formation.log.reader import read_log
 from gcs_formation.log.record import ERROR, FlightRecord
+from gcs_formation.log.writer import open_log
 from gcs_formation.scenario.parse import load_scenario
-from gcs_formation.station.station import LEADER_HOLD_S, LOST_LINK_S, Frame, Station, StationError, param_table
+from gcs_formation.station.flight import Station
+from gcs_formation.station.links import LEADER_HOLD_S, LOST_LINK_S, Frame, StationError, param_table
 from mavlink_dialect.signing import write_key_file
 from tests.sitl_helpers import free_udp_ports, plant_process
 

@@ -10,15 +10,8 @@ import pytest
 
 from gcs_formation.cli.main import main
 from gcs_formation.scenario.parse import load_scenario
-from gcs_formation.study.study import (
-    StudyConfig,
-    StudyError,
-    apply_condition,
-    failure_speeds,
-    parse_dist,
-    plan,
-    read_results,
-)
+from gcs_formation.study.config import StudyConfig, StudyError, apply_condition, parse_dist, plan
+from gcs_formation.study.report import failure_speeds, read_results
 
 # Short flights (take-off and the first leg; metrics over [3, 4] s) keep the file inside its time budget.
 SMALL = ["study", "--scenario", "paper", "--controllers", "backstepping-hosm,pid", "--runs", "2", "--seed", "7",

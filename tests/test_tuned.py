@@ -97,7 +97,7 @@ def test_assembly_reference_is_exact_and_anchored_in_the_world():
     its fed-forward velocity and acceleration are derivatives of its blend, and it ends on L_d at
     t = assembly_s; the leader turning (here, yawing at 0.5 rad/s) does not swing the start point."""
     from gcs_formation.control.formation import rotation_zyx
-    from gcs_formation.control.formation_controller import FormationController
+    from gcs_formation.formation_controller import FormationController
 
     s = load_scenario("paper-tuned").with_frame("yaw")
     ctrl = FormationController(s)

@@ -33,14 +33,12 @@ from sitl_plant.bus.wind import WindModel
 TIME_BASES = ("sim", "applied")
 
 if TYPE_CHECKING:  # the controller pulls in the compiled cascade; operator commands do not need it
-    from gcs_formation.control.formation_controller import FormationController
+    from gcs_formation.formation_controller import FormationController
 
 
 COMMANDS = ("hold", "resume", "land", "offsets", "trajectory")
 
-
 MAX_WAYPOINTS = 10_000
-
 
 _ENV = {"schema", "version"}
 

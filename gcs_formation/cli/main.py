@@ -23,41 +23,19 @@ import time
 from typing import Any
 
 from gcs_formation import interrupts
+from gcs_formation.cli.common import print_summary, scenario_from_args
 from gcs_formation.control.registry import DEFAULT_CONTROLLER, resolve_controller
 from gcs_formation.scenario.model import CHECK as SCENARIO_CHECK
 from gcs_formation.scenario.model import Scenario, ScenarioError
-from gcs_formation.scenario.parse import add_formation_arguments, load_with_formation
+from gcs_formation.scenario.parse import add_formation_arguments
 from sitl_plant.bus.session import add_zenoh_arguments
-
-
-def _load(args: argparse.Namespace) -> Scenario:
-    scenario = load_with_formation(args)
-    if args.frame:
-        scenario = scenario.with_frame(args.frame)
-    if getattr(args, "controller", None):  # the hook of cli_study: every path flies scenario.controller
-        scenario = scenario.with_controller(args.controller)
-    if scenario.controller != DEFAULT_CONTROLLER:
-        return scenario  # the HOSM gain check concerns the HOSM only
-    for v in scenario.vehicles:
-        for warning in v.gains.hosm_violations():
-            print(f"gcs-formation: warning: system id {v.sysid}: {warning}", file=sys.stderr)
-    return scenario
-
-
-def _print_summary(summary: dict, as_json: bool) -> None:
-    from gcs_formation.log.metrics import format_summary
-
-    if as_json:
-        print(json.dumps(summary))
-    else:
-        print(format_summary(summary))
 
 
 def _open_log(args: argparse.Namespace, scenario: Scenario, command: str) -> contextlib.AbstractContextManager[Any]:
     """The run's MCAP log (`--log`), or nothing; leaving it on an error still closes the file properly."""
     if not args.log:
         return contextlib.nullcontext()
-    from gcs_formation.log.mcap_log import open_log
+    from gcs_formation.log.writer import open_log
 
     spec = resolve_controller(scenario.controller, not args.no_estimation)
     if scenario.controller != DEFAULT_CONTROLLER:
@@ -69,14 +47,14 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     from gcs_formation.log.metrics import summarize
     from gcs_formation.simulate import simulate
 
-    scenario = _load(args)
+    scenario = scenario_from_args(args)
     # Ctrl-C does not cut a log write short (which would lose its chunk).
     with interrupts.installed(signal.SIGINT), _open_log(args, scenario, "simulate") as sink:
         rec, wall = simulate(scenario, estimation=not args.no_estimation, duration_s=args.duration, sink=sink)
         summary = summarize(rec, scenario.name, wall, scenario.metrics_from_s)
         if sink is not None:
             sink.finish(wall, summary)
-    _print_summary(summary, args.json)
+    print_summary(summary, args.json)
     return 0
 
 
@@ -85,12 +63,12 @@ PARENT_GRACE_S = 3.0
 
 
 def cmd_fly(args: argparse.Namespace) -> int:
-    from gcs_formation.control.formation_controller import FormationController
+    from gcs_formation.formation_controller import FormationController
     from gcs_formation.log.metrics import summarize
-    from gcs_formation.station.station import Station
+    from gcs_formation.station.flight import Station
     from sitl_plant.common.lifecycle import watch_parent
 
-    scenario = _load(args)
+    scenario = scenario_from_args(args)
     if args.shards != 1 or args.shard != 0:
         from gcs_formation.station.shard import shard_scenario
 
@@ -151,7 +129,7 @@ def cmd_fly(args: argparse.Namespace) -> int:
         station.configure()
         station.wait_for_leader()
         if "leader_pub" in shard:  # shard 0 of several: a state put before a shard listens never reaches it
-            from gcs_formation.station.station import REMOTE_START_S
+            from gcs_formation.station.links import REMOTE_START_S
 
             station.state = "waiting for the shards"
             shard["leader_pub"].wait_for_shards(args.shards - 1, REMOTE_START_S)
@@ -165,7 +143,7 @@ def cmd_fly(args: argparse.Namespace) -> int:
         summary = summarize(rec, scenario.name, wall, scenario.metrics_from_s)
         if sink is not None:
             sink.finish(wall, summary)
-    _print_summary(summary, args.json)
+    print_summary(summary, args.json)
     return 0
 
 
@@ -290,8 +268,8 @@ def main(argv: list[str] | None = None) -> int:
         sys.stdout = open(os.devnull, "w")  # noqa: SIM115 (the interpreter's final flush must not fail)
         return 0
     except Exception as exc:
-        from gcs_formation.log.mcap_log import LogError
-        from gcs_formation.station.station import StationError
+        from gcs_formation.log.schemas import LogError
+        from gcs_formation.station.links import StationError
         from mavlink_dialect.signing import KeyFileError
         from sitl_plant.bus.envelope import BusConfigError, BusError
 

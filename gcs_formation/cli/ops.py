@@ -29,6 +29,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from gcs_formation.cli.common import print_summary, scenario_from_args
 from sitl_plant.bus.session import add_zenoh_arguments
 
 NO_ANSWER = 3
@@ -60,11 +61,10 @@ def _err(cmd: str, msg: str) -> None:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from gcs_formation.cli.main import _load
     from sitl_plant.bus.keys import check_run_id
     from sitl_plant.bus.session import zenoh_config
 
-    scenario = _load(args)  # validated here, once: the children load the same file
+    scenario = scenario_from_args(args)  # validated here, once: the children load the same file
     check_run_id(args.run_id)
     if args.zenoh_router is not None:
         zenoh_config(router=args.zenoh_router)  # bad endpoints are bad input, before anything starts
@@ -113,7 +113,6 @@ def _run_signing_keys(args: argparse.Namespace, scenario: Any) -> dict[int, Path
 
 def _run(args: argparse.Namespace, scenario: Any, signing: dict[int, Path], fresh: bool) -> int:
     """The rest of `run`, once its input is valid (and the keys, if any, are on disk)."""
-    from gcs_formation.cli.main import _print_summary
     from gcs_formation.run.launcher import LaunchError, ProgressBar, default_log_path, plan_run, run
     from gcs_formation.scenario.parse import formation_arguments
     from mavlink_dialect.signing import key_id, load_key
@@ -159,7 +158,7 @@ def _run(args: argparse.Namespace, scenario: Any, signing: dict[int, Path], fres
         return 130
     if bar is not None:
         bar.close()
-    _print_summary(summary, args.json)
+    print_summary(summary, args.json)
     if log is not None and not args.json:
         print(f"log: {log}  (gcs-formation review {log})", file=sys.stderr)
     return 0

@@ -43,7 +43,7 @@ class ProgressBar:
 
 
 def _int(text: str, option: str, lo: int = 0) -> int:
-    from gcs_formation.study.study import StudyError
+    from gcs_formation.study.config import StudyError
 
     try:
         v = int(text)
@@ -55,7 +55,7 @@ def _int(text: str, option: str, lo: int = 0) -> int:
 
 
 def _float(text: str, option: str) -> float:
-    from gcs_formation.study.study import StudyError
+    from gcs_formation.study.config import StudyError
 
     try:
         return float(text)
@@ -65,7 +65,8 @@ def _float(text: str, option: str) -> float:
 
 def cmd_study(args: argparse.Namespace) -> int:
     from gcs_formation.scenario.parse import load_scenario
-    from gcs_formation.study.study import StudyConfig, controller_names, parse_dist, run_study
+    from gcs_formation.study.config import StudyConfig, controller_names, parse_dist
+    from gcs_formation.study.runner import run_study
 
     def dist(text: str | None, option: str, **bounds: float | bool) -> object:
         return None if text is None else parse_dist(text, option, **bounds)  # type: ignore[arg-type]
@@ -105,7 +106,7 @@ def cmd_study(args: argparse.Namespace) -> int:
 
 def add_commands(sub: argparse._SubParsersAction, common: Callable[[argparse.ArgumentParser], None]) -> None:
     """Register this module's subcommands on the `gcs-formation` parser, and the `--controller` hook of
-    the flight commands (their scenario's controller is overridden in `cli._load`)."""
+    the flight commands (their scenario's controller is overridden in `cli.common.scenario_from_args`)."""
     names = ", ".join(CONTROLLERS)
     for name in ("simulate", "fly"):
         if name in sub.choices:

@@ -61,53 +61,42 @@ from gcs_formation.control.gains import (
     G_WINDUP,
 )
 from gcs_formation.control.hosm import hosm_step
+from gcs_formation.control.kernels import clamp, integrate, limit_norm, saturated_before
+from gcs_formation.control.outputs import (
+    M_CUT,
+    M_FRATE,
+    M_FSIN,
+    M_FVD,
+    M_IATT,
+    M_INIT,
+    M_IPOS,
+    M_IRATE,
+    M_IVEL,
+    M_OMR,
+    M_RATESAT,
+    M_TAU,
+    M_THRSAT,
+    M_THRUST,
+    M_TILTSAT,
+    M_VCSAT,
+    M_XI,
+    O_E,
+    O_FBAR,
+    O_REST,
+    O_SAT,
+    O_SIN_D,
+    O_TAU,
+    O_THRUST,
+    O_VD,
+    O_XI1,
+    O_XI2,
+)
 from gcs_formation.control.registry import C_ESO_W, EST_HOSM, EST_NONE
 from sitl_plant.physics.params import P_CT, P_G, P_IR, P_IXX, P_IYY, P_IZZ, P_MASS, P_WMAX
 from sitl_plant.physics.rotors import SPIN_SIGN, allocate, mix
 
-# Memory layout (per vehicle). Filters take two slots (y, y') per scalar signal.
-M_IPOS, M_IVEL, M_IATT, M_IRATE = 0, 3, 6, 9
-M_FVD, M_FSIN, M_FRATE = 12, 18, 22
-M_XI = 28  # xi1 (6) then xi2 (6); channels x, y, z, roll, pitch, yaw
-M_THRUST, M_TAU, M_OMR = 40, 41, 44
-M_INIT, M_CUT, M_TILTSAT, M_THRSAT, M_RATESAT, M_VCSAT = 45, 46, 47, 48, 49, 50
-N_MEM = 56
-
-# Output layout (per vehicle).
-O_THRUST, O_TAU, O_XI1, O_XI2, O_FBAR, O_VD, O_SIN_D, O_SAT, O_REST, O_E = 0, 1, 4, 10, 16, 22, 25, 27, 28, 29
-N_OUT = 32
-
 RESTING_ALT_M = 0.01
 """Below this altitude, and not climbing, a vehicle is taken to rest on the ground."""
-
-
-@njit(cache=True)
-def _integrate(mem: np.ndarray, i: int, e: float, h: float, hold: bool) -> float:
-    if not hold:
-        mem[i] += e * h
-    return mem[i]
-
-
-@njit(cache=True)
-def _limit_norm(v: np.ndarray, vmax: float) -> tuple[np.ndarray, bool]:
-    n = math.sqrt(v[0] ** 2 + v[1] ** 2 + v[2] ** 2)
-    if n > vmax:
-        return v * (vmax / n), True
-    return v, False
-
-
-@njit(cache=True)
-def _clamp(x: float, lo: float, hi: float) -> tuple[float, bool]:
-    if x < lo:
-        return lo, True
-    if x > hi:
-        return hi, True
-    return x, False
-
-
-@njit(cache=True)
-def _saturated_before(mem: np.ndarray) -> bool:
-    return mem[M_CUT] > 0.5 or mem[M_TILTSAT] > 0.5 or mem[M_THRSAT] > 0.5
 
 
 @njit(cache=True)
@@ -120,13 +109,13 @@ def leader_position_loop(meas: np.ndarray, p_ref: np.ndarray, v_ref: np.ndarray,
                          g: np.ndarray, h: float, out: np.ndarray) -> np.ndarray:
     """V_d = dP_ref/dt - K e - K0 I_e, e = P - P_ref (world), correction limited."""
     e = meas[0:3] - p_ref
-    hold = (is_resting(meas) or _saturated_before(mem) or mem[M_VCSAT] > 0.5
+    hold = (is_resting(meas) or saturated_before(mem) or mem[M_VCSAT] > 0.5
             or math.sqrt(e[0] ** 2 + e[1] ** 2 + e[2] ** 2) > g[G_WINDUP])
     corr = np.empty(3)
     for a in range(3):
-        ie = _integrate(mem, M_IPOS + a, e[a], h, hold)
+        ie = integrate(mem, M_IPOS + a, e[a], h, hold)
         corr[a] = -g[G_POS_K + a] * e[a] - g[G_POS_K0 + a] * ie
-    corr, sat = _limit_norm(corr, g[G_VCORR])
+    corr, sat = limit_norm(corr, g[G_VCORR])
     mem[M_VCSAT] = 1.0 if sat else 0.0
     out[O_E:O_E + 3] = e
     return v_ref + corr
@@ -141,13 +130,13 @@ def follower_position_loop(meas: np.ndarray, leader: np.ndarray, L_d: np.ndarray
     L_d2, dL_d2, _ = lift_above_ground(leader[0:3], leader[3:6], R_L, w_L, L_d, dL_d, max(g[G_CLEAR], g[G_FLOOR]))
     L = formation_distance(leader[0:3], R_L, meas[0:3])
     e = L - L_d2
-    hold = (is_resting(meas) or _saturated_before(mem) or mem[M_VCSAT] > 0.5 or g[G_HOLD] > 0.5
+    hold = (is_resting(meas) or saturated_before(mem) or mem[M_VCSAT] > 0.5 or g[G_HOLD] > 0.5
             or math.sqrt(e[0] ** 2 + e[1] ** 2 + e[2] ** 2) > g[G_WINDUP])
     corr = np.empty(3)
     for a in range(3):
-        ie = _integrate(mem, M_IPOS + a, e[a], h, hold)
+        ie = integrate(mem, M_IPOS + a, e[a], h, hold)
         corr[a] = g[G_POS_K + a] * e[a] + g[G_POS_K0 + a] * ie
-    corr, sat = _limit_norm(corr, g[G_VCORR])
+    corr, sat = limit_norm(corr, g[G_VCORR])
     mem[M_VCSAT] = 1.0 if sat else 0.0
     out[O_E:O_E + 3] = e
     return follower_desired_velocity(leader[3:6], R_L, w_L, L, corr, dL_d2)
@@ -247,7 +236,7 @@ def inner_loops(meas: np.ndarray, V_d: np.ndarray, v_base: np.ndarray, a_base: n
     dhat = xi[6:12]
     # During the tuned mode's assembly (G_HOLD) the velocity integrators hold too: the lag behind a
     # known, fast reference is a transient, not a disturbance to remember (the estimator has that).
-    hold_vel = _saturated_before(mem) or g[G_HOLD] > 0.5
+    hold_vel = saturated_before(mem) or g[G_HOLD] > 0.5
 
     # Velocity loop.
     grav = p[P_G]
@@ -257,7 +246,7 @@ def inner_loops(meas: np.ndarray, V_d: np.ndarray, v_base: np.ndarray, a_base: n
         ev = vel[a] - V_d[a]
         # On the ground every integrator holds (SPEC 5a), but for the thrust ramp without an estimator.
         iramp = ramp and a == 2 and estimator == EST_NONE
-        iev = _integrate(mem, M_IVEL + a, -g[G_RAMP] / g[G_VEL_K0 + a] if iramp else ev, h,
+        iev = integrate(mem, M_IVEL + a, -g[G_RAMP] / g[G_VEL_K0 + a] if iramp else ev, h,
                          (resting and not iramp) or hold_vel)
         a_d[a] = dvd - g[G_VEL_K + a] * ev - g[G_VEL_K0 + a] * iev
 
@@ -270,11 +259,11 @@ def inner_loops(meas: np.ndarray, V_d: np.ndarray, v_base: np.ndarray, a_base: n
     fx, fy = a_d[0], a_d[1]
     fz = max(a_d[2] + grav, g[G_FZMIN] * grav)
     phi, th, psi = eta[0], eta[1], eta[2]
-    u1, thr_sat = _clamp(m * fz / (math.cos(th) * math.cos(phi)), g[G_TMIN] * full, g[G_TMAX] * full)
+    u1, thr_sat = clamp(m * fz / (math.cos(th) * math.cos(phi)), g[G_TMIN] * full, g[G_TMAX] * full)
     smax = math.sin(g[G_TILT])
     cps, sps = math.cos(psi), math.sin(psi)
-    sphi_d, sat_a = _clamp(m * (fx * sps - fy * cps) / u1, -smax, smax)
-    sth_d, sat_b = _clamp(m * (fx * cps + fy * sps) / (u1 * math.sqrt(1.0 - sphi_d ** 2)), -smax, smax)
+    sphi_d, sat_a = clamp(m * (fx * sps - fy * cps) / u1, -smax, smax)
+    sth_d, sat_b = clamp(m * (fx * cps + fy * sps) / (u1 * math.sqrt(1.0 - sphi_d ** 2)), -smax, smax)
     if resting:
         sphi_d, sth_d = 0.0, 0.0
     mem[M_TILTSAT] = 1.0 if (sat_a or sat_b or acc_sat) and not resting else 0.0
@@ -287,13 +276,13 @@ def inner_loops(meas: np.ndarray, V_d: np.ndarray, v_base: np.ndarray, a_base: n
     for a, sd in ((0, sphi_d), (1, sth_d)):
         dsd = filter2_step(mem, M_FSIN + 2 * a, sd, g[G_SIN_W], h)
         ea = math.sin(eta[a]) - sd
-        iea = _integrate(mem, M_IATT + a, ea, h, hold_att)
-        rates_d[a], sat = _clamp((dsd - g[G_ATT_K + a] * ea - g[G_ATT_K0 + a] * iea) / math.cos(eta[a]),
+        iea = integrate(mem, M_IATT + a, ea, h, hold_att)
+        rates_d[a], sat = clamp((dsd - g[G_ATT_K + a] * ea - g[G_ATT_K0 + a] * iea) / math.cos(eta[a]),
                                  -g[G_RATE_MAX], g[G_RATE_MAX])
         rate_sat = rate_sat or sat
     epsi = math.atan2(math.sin(psi - psi_d), math.cos(psi - psi_d))
-    iepsi = _integrate(mem, M_IATT + 2, epsi, h, hold_att)
-    rates_d[2], sat = _clamp(dpsi_d - g[G_ATT_K + 2] * epsi - g[G_ATT_K0 + 2] * iepsi,
+    iepsi = integrate(mem, M_IATT + 2, epsi, h, hold_att)
+    rates_d[2], sat = clamp(dpsi_d - g[G_ATT_K + 2] * epsi - g[G_ATT_K0 + 2] * iepsi,
                              -g[G_RATE_MAX], g[G_RATE_MAX])
     mem[M_RATESAT] = 1.0 if (rate_sat or sat) and not resting else 0.0
 
@@ -304,7 +293,7 @@ def inner_loops(meas: np.ndarray, V_d: np.ndarray, v_base: np.ndarray, a_base: n
     for a in range(3):
         dd_d = filter2_step(mem, M_FRATE + 2 * a, rates_d[a], g[G_RATE_W], h)
         er = deta[a] - rates_d[a]
-        ier = _integrate(mem, M_IRATE + a, er, h, resting or mem[M_CUT] > 0.5)
+        ier = integrate(mem, M_IRATE + a, er, h, resting or mem[M_CUT] > 0.5)
         dd[a] = dd_d - g[G_RATE_K + a] * er - g[G_RATE_K0 + a] * ier - dhat[3 + a]
     tau = np.empty(3)
     tau[0] = ixx * dd[0] - deta[1] * deta[2] * (iyy - izz) + ir * deta[1] * om_r

@@ -15,7 +15,7 @@ The reference enters by feed-forward: the reference (or leader) velocity inside 
 dV_d/dt as acceleration set-point, as PX4 feeds its trajectory set-points forward. It knows only the
 nominal mass and inertia, and it has no model inversion and no disturbance estimator: xi1 is the
 measured state and xi2 zero, as for the backstepping without estimation. The output has the
-`backstepping.O_*` layout; f_bar is still the nominal model's acceleration (so that the true delta
+`outputs.O_*` layout; f_bar is still the nominal model's acceleration (so that the true delta
 can be recorded and judged).
 """
 
@@ -27,6 +27,19 @@ import numpy as np
 from numba import njit
 
 from gcs_formation.control.backstepping import (
+    apply_wrench,
+    is_resting,
+    limit_horizontal,
+    nominal_accel,
+    position_setpoint,
+)
+from gcs_formation.control.filters import filter2_reset, filter2_step
+from gcs_formation.control.formation import euler_rates
+from gcs_formation.control.gains import G_AMAX, G_FZMIN, G_RAMP, G_TILT, G_TMAX, G_TMIN, G_VD_W
+from gcs_formation.control.kernels import clamp as _clamp
+from gcs_formation.control.kernels import integrate as _integrate
+from gcs_formation.control.kernels import saturated_before as _saturated_before
+from gcs_formation.control.outputs import (
     M_CUT,
     M_FVD,
     M_INIT,
@@ -45,19 +58,8 @@ from gcs_formation.control.backstepping import (
     O_VD,
     O_XI1,
     O_XI2,
-    _clamp,
-    _integrate,
-    _saturated_before,
-    apply_wrench,
-    is_resting,
-    limit_horizontal,
-    nominal_accel,
-    position_setpoint,
 )
-from gcs_formation.control.backstepping import N_MEM as N_MEM_BACKSTEPPING
-from gcs_formation.control.filters import filter2_reset, filter2_step
-from gcs_formation.control.formation import euler_rates
-from gcs_formation.control.gains import G_AMAX, G_FZMIN, G_RAMP, G_TILT, G_TMAX, G_TMIN, G_VD_W
+from gcs_formation.control.outputs import N_MEM as N_MEM_BACKSTEPPING
 from gcs_formation.control.registry import (
     C_ATT_P,
     C_RATE_D,

@@ -1,7 +1,7 @@
 """The controllers a formation can fly, behind one small interface (issue 6).
 
 Every controller is a compiled fleet step with the same signature and the same per-vehicle output
-layout (`backstepping.O_*`), wrapped by `FormationController`:
+layout (`outputs.O_*`), wrapped by `FormationController`:
 
     FormationController(scenario, controller=NAME).update(t_s, meas (N, 12)) -> out (N, N_OUT)
 

@@ -13,6 +13,8 @@ from typing import Protocol
 
 import numpy as np
 
+from gcs_formation.control import outputs as layout
+
 # Event levels: the numbers of foxglove.Log, so that a log viewer shows them as such.
 DEBUG, INFO, WARNING, ERROR, FATAL = 1, 2, 3, 4, 5
 
@@ -114,29 +116,27 @@ class Recorder:
 
     def append(self, t_s: float, meas: np.ndarray, out: np.ndarray, true_accel: np.ndarray | None,
                wind_enu: np.ndarray | None, p_ref: np.ndarray, offsets: np.ndarray) -> None:
-        from gcs_formation.control import backstepping as bs  # lazy: reading a log needs no numba
-
         r, k = self._rec, self.k
         if k >= len(r.t_s):
             self._grow()
             r = self._rec
         r.t_s[k] = t_s
         r.meas[k] = meas
-        r.cmd[k] = out[:, bs.O_THRUST:bs.O_THRUST + 4]
-        r.xi1[k] = out[:, bs.O_XI1:bs.O_XI1 + 6]
-        r.xi2[k] = out[:, bs.O_XI2:bs.O_XI2 + 6]
-        r.f_bar[k] = out[:, bs.O_FBAR:bs.O_FBAR + 6]
+        r.cmd[k] = out[:, layout.O_THRUST:layout.O_THRUST + 4]
+        r.xi1[k] = out[:, layout.O_XI1:layout.O_XI1 + 6]
+        r.xi2[k] = out[:, layout.O_XI2:layout.O_XI2 + 6]
+        r.f_bar[k] = out[:, layout.O_FBAR:layout.O_FBAR + 6]
         if true_accel is not None:
             r.true_accel[k] = true_accel
         if wind_enu is not None:
             r.wind_enu[k] = wind_enu
         r.p_ref[k] = p_ref
         r.offsets[k] = offsets
-        r.sin_d[k] = out[:, bs.O_SIN_D:bs.O_SIN_D + 2]
-        r.v_d[k] = out[:, bs.O_VD:bs.O_VD + 3]
-        r.error[k] = out[:, bs.O_E:bs.O_E + 3]
-        r.saturated[k] = out[:, bs.O_SAT] > 0.5
-        r.resting[k] = out[:, bs.O_REST] > 0.5
+        r.sin_d[k] = out[:, layout.O_SIN_D:layout.O_SIN_D + 2]
+        r.v_d[k] = out[:, layout.O_VD:layout.O_VD + 3]
+        r.error[k] = out[:, layout.O_E:layout.O_E + 3]
+        r.saturated[k] = out[:, layout.O_SAT] > 0.5
+        r.resting[k] = out[:, layout.O_REST] > 0.5
         self.k += 1
         if self.sink is not None:
             self.sink.step(r, k)

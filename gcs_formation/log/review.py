@@ -15,9 +15,10 @@ from typing import Any
 
 import numpy as np
 
-from gcs_formation.log.mcap_log import LogContents, LogError, read_log
 from gcs_formation.log.metrics import format_summary, summarize, tracking_errors
+from gcs_formation.log.reader import LogContents, read_log
 from gcs_formation.log.record import FlightRecord
+from gcs_formation.log.schemas import LogError
 from mavlink_dialect.frames import rotation_body_to_world
 
 AXES = ("x", "y", "z")

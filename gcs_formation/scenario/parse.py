@@ -59,7 +59,6 @@ def parse_waypoints(items: Any, key: str, path: str, blend_s: float = 0.0) -> Wa
 _VEHICLE_KEYS = {"sysid", "role", "initial", "params", "nominal", "mass_variation", "inertia_variation", "wind",
                  "gains", "offset_m", "offsets", "address"}
 
-
 _TOP_KEYS = {"name", "duration_s", "seed", "frame", "metrics_from_s", "rates", "trajectory", "defaults",
              "gains", "vehicles", "feedforward", "assembly_s", "controller", "pid", "eso"}
 

@@ -41,7 +41,7 @@ from sitl_plant.bus.envelope import PayloadError
 from sitl_plant.bus.wind import WindModel, wind_body
 
 if TYPE_CHECKING:
-    from gcs_formation.control.formation_controller import FormationController
+    from gcs_formation.formation_controller import FormationController
 
 STATUS_PERIOD_S = 0.2
 """Wall time between two status payloads (about 5 Hz)."""

@@ -204,7 +204,7 @@ class RemoteLeaderLink:
     sock = None
 
     def __init__(self, sysid: int, feed: LeaderFeed) -> None:
-        from gcs_formation.station.station import Frame
+        from gcs_formation.station.links import Frame
 
         self._frame_cls = Frame
         self.sysid = sysid

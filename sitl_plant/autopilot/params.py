@@ -58,5 +58,4 @@ PARAMS: tuple[ParamDef, ...] = (
     ParamDef("FS_TIMEOUT", "fs", "command_timeout_s", 0.05, 60.0, "command timeout before failsafe, s"),
 )
 
-
 PARAM_INDEX = {d.name: i for i, d in enumerate(PARAMS)}

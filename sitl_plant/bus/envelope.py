@@ -20,7 +20,6 @@ from sitl_plant.common.validate import Checks
 VERSION = 1
 """The payload version this code reads and writes. Another version is refused, never guessed at."""
 
-
 MAX_PAYLOAD_BYTES = 1 << 20
 """Larger payloads are refused before parsing: nothing legitimate on the bus comes near this."""
 

@@ -9,7 +9,6 @@ from sitl_plant.bus.envelope import BusConfigError
 
 DEFAULT_RUN_ID = "default"
 
-
 _RUN_ID = re.compile(r"^[A-Za-z0-9_.-]{1,64}$")
 
 

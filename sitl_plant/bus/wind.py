@@ -11,9 +11,7 @@ from sitl_plant.physics.wind import WindParams
 WIND_ENDPOINT = "tcp/127.0.0.1:7447"
 """Where the wind service listens by default, and where plants connect by default."""
 
-
 _WIND_FIELDS = tuple(f.name for f in fields(WindParams))
-
 
 SEED_MAX = 2**63 - 1
 

@@ -1,4 +1,4 @@
-"""Process lifecycle helpers for the command-line programs that a supervisor (`gcs-formation run`)
+"""Process lifecycle helpers for command-line programs that a supervisor (such as a launcher)
 starts: exit when the supervisor dies, and bounded closes of what can hang."""
 
 from __future__ import annotations

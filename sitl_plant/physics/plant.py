@@ -2,7 +2,7 @@
 
 Input: per vehicle a wrench command (thrust N, torque N.m body FLU), turned into rotor speeds by
 the mixer and held until the next one. Output: the state rows of `dynamics` and the ground truth.
-The very same object runs in-process (`gcs_formation.simulate`) and behind MAVLink (`sitl_plant.server`).
+The very same object runs in-process (a ground side's simulation) and behind MAVLink (`sitl_plant.wire.server`).
 """
 
 from __future__ import annotations

@@ -9,7 +9,7 @@ import numpy as np
 from numba import njit
 
 from mavlink_dialect import fastcodec as fc
-from mavlink_dialect import mavlink
+from mavlink_dialect import kernels, mavlink
 from mavlink_dialect.frames import (
     BODY_FLU_FRD,
     column_map,
@@ -18,21 +18,15 @@ from mavlink_dialect.frames import (
 
 _TTT = mavlink.MAVLink_thrust_torque_target_message
 
-
 _SAT = mavlink.MAVLink_set_attitude_target_message
-
 
 TTT_ID, SAT_ID = _TTT.id, _SAT.id
 
-
 _TTT_LAYOUT = fc.MessageLayout.of(_TTT)
-
 
 _SAT_LAYOUT = fc.MessageLayout.of(_SAT)
 
-
 _COMMANDS = fc.KnownMessages.of([_TTT, _SAT])
-
 
 _COMMAND_NAMES = {TTT_ID: _TTT.msgname, SAT_ID: _SAT.msgname}
 
@@ -71,7 +65,6 @@ class CommandBatch:
 _TTT_OFF = np.array([_TTT_LAYOUT.dtype.fields[f][1] for f in ("time_usec", "thrust", "torque", "target_system")],
                     np.int64)
 
-
 _FLU = np.array(column_map(BODY_FLU_FRD, 0), np.float64)
 """THRUST_TORQUE_TARGET's torque (FRD) -> FLU."""
 
@@ -83,7 +76,7 @@ def _command_kernel(buf, bounds, ids, crc_extra, max_failures, ttt_id, sat_id, o
     attitude targets and of all their commands in order; their wrenches (row, time_usec, target
     system, thrust N, torque FLU, datagram, and the vehicle each is for: its target's index when
     index_of has one, else its datagram's owner); and the scan's table."""
-    t = fc.scan_table(buf, bounds, ids, crc_extra, max_failures)
+    t = kernels.scan_table(buf, bounds, ids, crc_extra, max_failures)
     n, nd = t.size, bounds.size - 1
     slow = np.zeros(nd, np.bool_)
     seen = np.zeros(nd, np.bool_)
@@ -118,13 +111,13 @@ def _command_kernel(buf, bounds, ids, crc_extra, max_failures, ttt_id, sat_id, o
     for j in range(nw):
         r = rows_w[j]
         s = t[r].start
-        time_usec[j] = fc.payload_uint(buf, s, off[0], 8)
-        thrust[j] = fc.payload_f32(buf, s, off[1])
+        time_usec[j] = kernels.payload_uint(buf, s, off[0], 8)
+        thrust[j] = kernels.payload_f32(buf, s, off[1])
         for q in range(3):
-            frd[q] = fc.payload_f32(buf, s, off[2] + 4 * q)
+            frd[q] = kernels.payload_f32(buf, s, off[2] + 4 * q)
         for q in range(3):
             torque[j, q] = convert_component(frd[int(flu[q, 0])], flu[q, 1], flu[q, 2] != 0.0)
-        target[j] = fc.payload_uint(buf, s, off[3], 1)
+        target[j] = kernels.payload_uint(buf, s, off[3], 1)
         datagram[j] = t[r].datagram
         routed = index_of[target[j]]
         vehicle[j] = routed if routed >= 0 else owner[datagram[j]]
@@ -145,7 +138,7 @@ def decode_commands(datagrams: list[bytes], owner: np.ndarray | None = None,
     a = np.frombuffer(buf, np.uint8)
     own = owner if owner is not None else np.zeros(len(datagrams), np.int64)
     slow, rows_w, rows_s, rows, time_usec, target, thrust_w, torque, datagram_w, vehicle, t = _command_kernel(
-        a, offsets, _COMMANDS.ids, _COMMANDS.crc_extra, fc.MAX_FAILURES, TTT_ID, SAT_ID, _TTT_OFF, _FLU, own,
+        a, offsets, _COMMANDS.ids, _COMMANDS.crc_extra, kernels.MAX_FAILURES, TTT_ID, SAT_ID, _TTT_OFF, _FLU, own,
         index_of if index_of is not None else _NO_ROUTES)
     out: list[list[FastCommand] | None] = [None if x else [] for x in slow.tolist()]
     by_row: dict[int, FastCommand] = {}

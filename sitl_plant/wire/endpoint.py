@@ -23,9 +23,10 @@ from sitl_plant.autopilot.vehicle import Autopilot
 from sitl_plant.config import VehicleConfig
 from sitl_plant.wire import status
 from sitl_plant.wire.commands import TTT_ID, FastCommand
-from sitl_plant.wire.link import Address, Link, Message
+from sitl_plant.wire.link import Link
 from sitl_plant.wire.reports import LinkStats, LossInjector, RefusalReport, ReportLimiter
-from sitl_plant.wire.telemetry import FleetFrames, Payload, quaternion_to_euler
+from sitl_plant.wire.telemetry import FleetFrames, quaternion_to_euler
+from sitl_plant.wire.values import Address, Message, Payload
 
 RESET_DUPLICATE_S = 5.0
 """A retransmitted SIM_RESET this soon after one was executed is acknowledged, not executed again."""

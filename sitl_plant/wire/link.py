@@ -24,45 +24,22 @@ import socket
 import struct
 import time
 from collections.abc import Iterator
-from typing import Any
-
-import numpy as np
 
 from mavlink_dialect import mavlink
 from mavlink_dialect.signing import IFLAG_SIGNED, LinkSigning, Verdict
 from sitl_plant.wire.reports import REFUSAL_COUNTER, LinkStats, LossInjector
-from sitl_plant.wire.telemetry import Payload
-
-Address = tuple[str, int]
-
-
-Message = Any  # a pymavlink MAVLink_message; the generated module is not typed usefully
-
+from sitl_plant.wire.values import Address, Message, Payload
 
 _MAX_DATAGRAM = 65535
 
-
 _MAX_RESYNC = 32
 """Failed frame starts tried per datagram before the rest of it is dropped."""
-
 
 _RECEIVE_BUDGET_S = 0.002
 """Wall time one receive call may spend before it yields to the loop (floods)."""
 
 
-U16_MAX, U32_MAX = 0xFFFF, 0xFFFFFFFF
-
-
-FLT_MAX = float(np.finfo(np.float32).max)
-
-
-def clamp_f32(v: float) -> float:
-    """A finite value as the wire's float32 can carry it (beyond its range: the largest float32)."""
-    return min(max(float(v), -FLT_MAX), FLT_MAX)
-
-
 V2_HEADER = struct.Struct("<BBBBBBBHB")
-
 
 CRC_FORMAT = struct.Struct("<H")
 

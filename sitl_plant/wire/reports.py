@@ -8,7 +8,7 @@ from dataclasses import dataclass
 
 from mavlink_dialect import mavlink
 from mavlink_dialect.signing import Verdict
-from sitl_plant.wire.link import Message
+from sitl_plant.wire.values import Message
 
 
 @dataclass
@@ -35,7 +35,6 @@ class LinkStats:
 
 
 STATS_FIELDS = mavlink.MAVLink_skein_link_stats_message.fieldnames[1:]
-
 
 REFUSAL_COUNTER = {Verdict.UNSIGNED: "unsigned_frames", Verdict.BAD_SIGNATURE: "bad_signatures",
                     Verdict.REPLAYED: "replayed_frames"}

@@ -70,8 +70,8 @@ from sitl_plant.physics.plant import Plant
 from sitl_plant.physics.wind import NoWind, PaperWind, WindParams
 from sitl_plant.wire.commands import FastCommand, decode_commands
 from sitl_plant.wire.endpoint import VehicleEndpoint
-from sitl_plant.wire.link import Address
 from sitl_plant.wire.telemetry import fleet_frames
+from sitl_plant.wire.values import Address
 
 if TYPE_CHECKING:
     from sitl_plant.bus.wind_source import ZenohWind

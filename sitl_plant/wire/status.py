@@ -12,8 +12,8 @@ from mavlink_dialect.frames import euler_enu_to_ned
 from sitl_plant.autopilot.status import VehicleStatus
 from sitl_plant.autopilot.vehicle import Autopilot
 from sitl_plant.physics.dynamics import EUL, POS, VEL
-from sitl_plant.wire.link import U16_MAX, U32_MAX, Message, clamp_f32
 from sitl_plant.wire.reports import STATS_FIELDS, LinkStats
+from sitl_plant.wire.values import U16_MAX, U32_MAX, Message, clamp_f32
 
 STATUS_OF = {VehicleStatus.STANDBY: mavlink.MAV_STATE_STANDBY, VehicleStatus.ACTIVE: mavlink.MAV_STATE_ACTIVE,
              VehicleStatus.CRITICAL: mavlink.MAV_STATE_CRITICAL,

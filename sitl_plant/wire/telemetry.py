@@ -9,7 +9,7 @@ import numpy as np
 from numba import njit
 
 from mavlink_dialect import fastcodec as fc
-from mavlink_dialect import mavlink
+from mavlink_dialect import kernels, mavlink
 from mavlink_dialect.frames import (
     BODY_FLU_FRD,
     EULER_ENU_NED,
@@ -20,7 +20,7 @@ from mavlink_dialect.frames import (
 )
 from sitl_plant.physics.dynamics import EUL, OMG, POS, ROT, VEL, frame_outputs
 from sitl_plant.physics.plant import T_ACCEL, T_EULER_ACCEL, T_FORCE_AERO, T_TORQUE_AERO, Plant
-from sitl_plant.wire.link import FLT_MAX, U32_MAX
+from sitl_plant.wire.values import FLT_MAX, U32_MAX, Payload
 
 
 def quaternion_to_euler(q: list[float]) -> tuple[float, float, float]:
@@ -32,27 +32,18 @@ def quaternion_to_euler(q: list[float]) -> tuple[float, float, float]:
     return roll, pitch, yaw
 
 
-Payload = tuple[int, int, bytes]
-"""A message ready for the header: (msgid, crc_extra, payload in wire order)."""
-
 
 _ATT = mavlink.MAVLink_attitude_message
 
-
 _LPN = mavlink.MAVLink_local_position_ned_message
-
 
 _GT = mavlink.MAVLink_skein_ground_truth_message
 
-
 ATT_LAYOUT = fc.MessageLayout.of(_ATT)
-
 
 LPN_LAYOUT = fc.MessageLayout.of(_LPN)
 
-
 GT_LAYOUT = fc.MessageLayout.of(_GT)
-
 
 _N_FLOATS = 35
 """Float fields of one frame, in wire order: ATTITUDE 6, LOCAL_POSITION_NED 6, SKEIN_GROUND_TRUTH 23."""
@@ -74,7 +65,7 @@ _check_layouts()
 
 class FleetFrames:
     """The telemetry frame of every vehicle at one sim time, as MAVLink payload records (row = vehicle)
-    over one block (`fastcodec.pack_payloads`' layout: all ATTITUDEs, then all LOCAL_POSITION_NEDs,
+    over one block (`kernels.pack_payloads`' layout: all ATTITUDEs, then all LOCAL_POSITION_NEDs,
     then all SKEIN_GROUND_TRUTHs): packed for all unsigned links at once (`pack`), or as payloads for
     one (`payloads`: signed links, re-sends)."""
 
@@ -92,12 +83,11 @@ class FleetFrames:
     def pack(self, seq: np.ndarray, sysid: np.ndarray, compid: np.ndarray) -> tuple[bytes, np.ndarray]:
         """Every vehicle's frame as one datagram (buffer, offsets), from seq (uint8, advanced in place),
         sysid and compid (uint8, one per vehicle)."""
-        out, offsets = fc.pack_payloads(self.block, _FRAME_META, seq, sysid, compid)
+        out, offsets = kernels.pack_payloads(self.block, _FRAME_META, seq, sysid, compid)
         return out.tobytes(), offsets
 
 
 ATT_SIZE, LPN_SIZE, GT_SIZE = (lay.dtype.itemsize for lay in (ATT_LAYOUT, LPN_LAYOUT, GT_LAYOUT))
-
 
 _FRAME_META = np.array([(lay.dtype.itemsize, lay.msgid, lay.crc_extra) for lay in (ATT_LAYOUT, LPN_LAYOUT,
                                                                                    GT_LAYOUT)], np.int64)
@@ -121,18 +111,13 @@ def _frame_columns() -> np.ndarray:
 
 _COLUMNS = _frame_columns()
 
-
 _ATT_F0 = ATT_LAYOUT.dtype.fields["roll"][1]
-
 
 _LPN_F0 = LPN_LAYOUT.dtype.fields["x"][1]
 
-
 _GT_F0 = GT_LAYOUT.dtype.fields["wind_ned"][1]
 
-
 _GT_SAT = GT_LAYOUT.dtype.fields["saturated_rotors"][1]
-
 
 _GT_GROUND = GT_LAYOUT.dtype.fields["on_ground"][1]
 

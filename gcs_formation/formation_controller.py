@@ -13,11 +13,10 @@ from __future__ import annotations
 import numpy as np
 
 from gcs_formation.control import backstepping, pid
-from gcs_formation.control.backstepping import N_OUT, O_REST
 from gcs_formation.control.formation import leader_frame
 from gcs_formation.control.gains import G_CLEAR, G_HOLD, pack_gains
+from gcs_formation.control.outputs import N_OUT, O_REST
 from gcs_formation.control.registry import LAW_PID, pack_controller_gains, resolve_controller
-from gcs_formation.interrupts import whole
 from gcs_formation.scenario.model import Scenario
 from gcs_formation.scenario.trajectory import WaypointTrajectory
 from sitl_plant.physics.params import pack_params
@@ -137,7 +136,6 @@ class FormationController:
                 self._off_ff[i, 0:3] = ds * (RLd - D0)
                 self._off_ff[i, 3:6] = dds * (RLd - D0) + ds * (R @ (np.cross(w, self.L_d[i]) + self.dL_d[i]))
 
-    @whole  # compiled calls: an interrupt comes after them, never as a SystemError out of one
     def update(self, t_s: float, meas: np.ndarray) -> np.ndarray:
         """One control period: meas rows are pos_enu, vel_enu, euler, omega_flu per vehicle."""
         meas = np.ascontiguousarray(meas, dtype=np.float64)

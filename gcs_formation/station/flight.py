@@ -1,0 +1,411 @@
+"""The ground station: MAVLink/UDP links to N `sitl-plant` vehicles and the `fly` procedure.
+
+    connect (heartbeats) -> configure (parameters, initial state, reset) -> arm
+    -> fly the scenario (lockstep or real time) -> land -> disarm
+
+The controller is the same `FormationController` as the in-process path; what differs is the wire:
+telemetry arrives as NED/FRD float32 and is converted once, here, by `mavlink_dialect.frames`.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from gcs_formation.control.outputs import O_THRUST
+from gcs_formation.formation_controller import FormationController
+from gcs_formation.interrupts import whole
+from gcs_formation.log.metrics import formation_errors
+from gcs_formation.log.record import DEBUG, ERROR, INFO, WARNING, FlightRecord, Recorder, StepSink
+from gcs_formation.scenario.model import Scenario
+from gcs_formation.scenario.trajectory import WaypointTrajectory
+from gcs_formation.station.fleet_io import FleetIO
+from gcs_formation.station.links import (
+    ARM_RETRY_S,
+    GCS_COMPID,
+    GCS_SYSID,
+    JUMP_M,
+    LEADER_HOLD_S,
+    LINK_TIMEOUT_S,
+    MODES,
+    PROGRESS_EVERY,
+    REMOTE_START_S,
+    SPIN_S,
+    LostVehicle,
+    StationError,
+    VehicleLink,
+    param_table,
+)
+from gcs_formation.station.lost import LostLinks, first_jump
+from gcs_formation.station.pacing import FramePacing
+from gcs_formation.station.shard import LeaderFeed, LeaderPublisher, RemoteLeaderLink
+from gcs_formation.station.timing import DeadlineStats
+from mavlink_dialect import mavlink
+
+if TYPE_CHECKING:
+    from gcs_formation.station.ops import Operations
+
+
+class Station(FramePacing, LostLinks):
+    """Links to every vehicle of a scenario; `fly` runs the whole procedure."""
+
+    def __init__(self, scenario: Scenario, addresses: dict[int, tuple[str, int]],
+                 log: Callable[[str], None] = lambda s: None, sink: StepSink | None = None,
+                 ops: Operations | None = None, spin_s: float = SPIN_S,
+                 signing_keys: dict[int, bytes] | None = None, leader_feed: LeaderFeed | None = None,
+                 leader_pub: LeaderPublisher | None = None) -> None:
+        self.scenario = scenario
+        self.spin_s = spin_s
+        """Lockstep: how long to poll without blocking before sleeping (SPIN_S; 0 when the processes
+        outnumber the cores, where spinning takes the CPU from the work)."""
+        self.log = log
+        self.sink = sink
+        """Gets every recorded period and every event (the run's log), if given."""
+        self.ops = ops
+        """The operator bus (status, commands, trajectory and offsets updates), if given."""
+        self._rec: Recorder | None = None
+        if ops is not None:
+            ops.note = lambda text, level: self.note(text, level, self._rec, echo=False)
+        self.t_s = 0.0
+        """Simulation time of the latest frame flown (0 before the flight): the time stamp of events."""
+        self.state = "connecting"
+        """What the station is doing, as its status says: connecting, configuring, arming, flying,
+        holding, landing, disarming, landed."""
+        keys = signing_keys or {}
+        self.links: list[VehicleLink] = [
+            RemoteLeaderLink(v.sysid, leader_feed) if leader_feed is not None and v.role == "leader"  # type: ignore[misc]
+            else VehicleLink(v.sysid, addresses[v.sysid], keys.get(v.sysid)) for v in scenario.vehicles]
+        """One per vehicle, in the scenario's order. A shard that does not fly the leader has a
+        `shard.RemoteLeaderLink` in its place, fed by shard 0 over Zenoh."""
+        self.mav_links = [lk for lk in self.links if not lk.remote]
+        """The links this station talks MAVLink to (connects, configures, arms, commands)."""
+        self.leader_pub = leader_pub
+        """Shard 0 of several: publishes the leader's state, as flown, every control period."""
+        self._leader_optional = False
+        """Lockstep, landing: a remote leader's frame may be the last one (shard 0 may be done)."""
+        self._io = FleetIO(self.links, GCS_SYSID, GCS_COMPID)
+        """Every link's telemetry and commands, batched (signed links go through their own path)."""
+        first_jump(np.zeros((1, 3)), np.zeros((1, 12)), JUMP_M)  # loaded now, not in the first period
+        self.rt_fresh = False
+        self.lost: set[int] = set()
+        """Real-time flight: the system ids whose link was lost (no frame for LOST_LINK_S, or a clock
+        that went back); out of the formation for the rest of the flight, even when they come back."""
+        self.restarted: set[int] = set()
+        """Real-time flight: the lost vehicles that came back from a restarted plant (reported, their
+        parameters re-sent, left disarmed)."""
+        self._lost_info: dict[int, LostVehicle] = {}
+        self._back: list[int] = []
+        """Lost vehicles whose telemetry came back, for `fly` to report."""
+        self._next_heartbeat = 0.0
+        self._tick: Callable[[], None] = lambda: None
+        """The log's `tick` (closes its chunk on wall time), called every period and while waiting."""
+
+    def note(self, text: str, level: int = INFO, rec: Recorder | None = None, echo: bool = True) -> None:
+        """An event: to the record (which passes it on to the sink) or else the sink, and, if `echo`,
+        to the operator's log too."""
+        if echo:
+            self.log(text)
+        if rec is not None:
+            rec.event(self.t_s, text, level)
+        elif self.sink is not None:
+            self.sink.event(self.t_s, text, level)
+
+    def close(self) -> None:
+        self._io.close()
+        for link in self.links:
+            link.close()
+
+    def _poll(self, timeout_s: float) -> None:
+        self._io.poll(timeout_s)
+
+    def _wait(self, done: Callable[[VehicleLink], bool], timeout_s: float, what: str,
+              retry: Callable[[VehicleLink], None] | None = None, retry_s: float = 0.25,
+              links: list[VehicleLink] | None = None) -> None:
+        links = self.mav_links if links is None else links
+        deadline = time.monotonic() + timeout_s
+        next_retry = 0.0
+        while True:
+            if self.ops is not None:
+                self.ops.idle(self.state)
+                if self.ops.status_due():
+                    self.ops.publish(self.status())
+            pending = [lk for lk in links if not done(lk)]
+            if not pending:
+                return
+            now = time.monotonic()
+            if now > deadline:
+                ids = ", ".join(str(lk.sysid) for lk in pending)
+                raise StationError(f"{what}: no answer from system id {ids} within {timeout_s:g} s")
+            if retry is not None and now >= next_retry:
+                for lk in pending:
+                    retry(lk)
+                next_retry = now + retry_s
+            self._poll(0.02)
+
+    def connect(self, timeout_s: float = 5.0) -> None:
+        self.state = "connecting"
+        def hello(lk: VehicleLink) -> None:
+            lk.heartbeat()
+            # Ask for its heartbeat now rather than wait up to a second for its 1 Hz one.
+            lk.command_long(mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_HEARTBEAT)
+
+        self._wait(lambda lk: lk.heartbeat_wall > 0.0, timeout_s, "waiting for heartbeats", retry=hello, retry_s=0.5)
+        self.note(f"connected to system ids {', '.join(str(lk.sysid) for lk in self.links)}")
+
+    def configure(self, timeout_s: float = 5.0) -> None:
+        self.state = "configuring"
+        tables = {v.sysid: param_table(v, self.scenario.seed) for v in self.scenario.vehicles}
+        for link in self.mav_links:
+            for name, value in tables[link.sysid].items():
+                link.param_set(name, value)
+
+        def confirmed(lk: VehicleLink) -> bool:
+            return all(name in lk.params and math.isclose(lk.params[name], value, rel_tol=1e-6, abs_tol=1e-6)
+                       for name, value in tables[lk.sysid].items())
+
+        def resend(lk: VehicleLink) -> None:
+            for name, value in tables[lk.sysid].items():
+                if name not in lk.params:
+                    lk.param_set(name, value)
+
+        self._wait(confirmed, timeout_s, "setting parameters", retry=resend, retry_s=0.5)
+        self._command_all(mavlink.MAV_CMD_SKEIN_SIM_RESET, timeout_s, "resetting the simulation",
+                          float(self.scenario.seed))
+        # A plant acknowledges a reset before it executes it, and a process hosting several vehicles
+        # resets all of them on each one's request: an ARM sent on the last ACK could be read before
+        # that last reset and be undone by it. A plant sends no frame between an ACK and its reset,
+        # and the ACK cleared the older frames: once every vehicle has sent one, every reset is done.
+        self._wait(lambda lk: bool(lk.frames), timeout_s, "waiting for the first frames after the reset")
+        self.note(f"parameters set and confirmed; simulation reset (seed {self.scenario.seed})", echo=False)
+
+    def _command_all(self, command: int, timeout_s: float, what: str, *params: float,
+                     links: list[VehicleLink] | None = None, retry_s: float = 0.5) -> None:
+        links = self.mav_links if links is None else links
+        for link in links:
+            link.command_long(command, *params)
+        attempts = dict.fromkeys((lk.sysid for lk in links), 0)
+
+        def retry(lk: VehicleLink) -> None:
+            if attempts[lk.sysid] > 0:  # the first call of _wait's retry comes at once: not a retransmission
+                lk.command_long(command, *params, confirmation=attempts[lk.sysid])
+            attempts[lk.sysid] += 1
+
+        self._wait(lambda lk: command in lk.acks, timeout_s, what, retry=retry, retry_s=retry_s, links=links)
+        refused = [lk.sysid for lk in links if lk.acks[command] != mavlink.MAV_RESULT_ACCEPTED]
+        if refused:
+            raise StationError(f"{what}: refused by system id {', '.join(map(str, refused))}")
+
+    def wait_for_leader(self, timeout_s: float = REMOTE_START_S) -> None:
+        """A shard that does not fly the leader: wait for its first state from shard 0 (arm only then:
+        an armed vehicle left without commands would go into its failsafe)."""
+        self.state = "waiting for the leader"
+        self._wait(lambda lk: lk.frame is not None, timeout_s, "waiting for the leader's state from shard 0",
+                   links=[lk for lk in self.links if lk.remote])
+
+    def arm(self, arm: bool = True, timeout_s: float = 5.0) -> None:
+        """Arm or disarm every vehicle whose link is not lost."""
+        self.state = "arming" if arm else "disarming"
+        live = [lk for lk in self.mav_links if lk.sysid not in self.lost]
+        self._command_all(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, timeout_s, "arming" if arm else "disarming",
+                          1.0 if arm else 0.0, links=live, retry_s=ARM_RETRY_S if arm else 0.5)
+        for lk in live:  # accepted by every vehicle: known now, before their next heartbeat says so
+            lk.armed = arm
+        self.note("armed" if arm else "disarmed", echo=False)
+
+    # Status.
+    def status(self, meas: np.ndarray | None = None, controller: FormationController | None = None
+               ) -> dict[str, Any]:
+        """The `skein.status` body: the station's state and each vehicle's link, arming, mode, position
+        and formation error (followers, in flight)."""
+        now = time.monotonic()
+        err = None
+        if meas is not None and controller is not None:
+            err = formation_errors(meas, controller.leader, controller.L_d, controller.yaw_only)
+        vehicles = []
+        for i, (lk, v) in enumerate(zip(self.links, self.scenario.vehicles, strict=True)):
+            if meas is not None:
+                pos = meas[i, 0:3]
+            elif lk.frame is not None:
+                pos = lk.frame.meas[0:3]
+            else:
+                pos = np.asarray(v.initial.pos_enu_m, dtype=np.float64)
+            e = None if err is None or v.role == "leader" or not math.isfinite(err[i]) else float(err[i])
+            vehicles.append({"sysid": lk.sysid, "role": v.role,
+                             "link_ok": lk.heartbeat_wall > 0.0 and now - lk.heartbeat_wall < LINK_TIMEOUT_S,
+                             "armed": lk.armed, "mode": MODES.get(lk.system_status, f"state {lk.system_status}"),
+                             "pos_enu_m": [float(x) for x in pos], "formation_error_m": e})
+        return {"t_s": float(self.t_s), "state": self.state, "vehicles": vehicles}
+
+    # Flight.
+    def fly(self, controller: FormationController, lockstep: bool, duration_s: float,
+            progress: Callable[[dict[str, Any]], None] | None = None, frame_timeout_s: float = 3.0) -> FlightRecord:
+        """Fly the scenario, then land every vehicle and disarm. Returns the record of the scenario part
+        (up to the operator's `land` when it comes first). `progress` gets {t_s, state, worst_error_m}
+        every PROGRESS_EVERY periods.
+
+        In real time a vehicle silent for LOST_LINK_S is lost: reported once ("lost link: system id N"),
+        sent nothing more, kept in the controller with its last measurement, left out of the landing and
+        the disarm. If it is the leader, its last position (at rest, level) becomes the formation's
+        reference: the followers hold formation on it for LEADER_HOLD_S, then land under it. Only when
+        every vehicle is lost does the flight fail. A lost vehicle gets a heartbeat a second; if its
+        telemetry comes back it is reported ("link back: system id N (restarted)" when its clock jumped)
+        and stays out of the formation: a restarted plant gets its parameters again and stays disarmed
+        on the ground; one that kept running is in its own failsafe.
+
+        In lockstep a silent vehicle still ends the flight, and so does one whose state jumped (a frame
+        older than the flight, or a position jump no flight makes in one period): StationError
+        "system id N: state jumped (plant restarted?)"."""
+        sc = self.scenario
+        n_ctrl = round(duration_s / sc.control_period_s)
+        end_k = n_ctrl
+        """The last recorded period: the scenario's end, or the period of the operator's land."""
+        rec = Recorder([lk.sysid for lk in self.links], [v.role for v in sc.vehicles], controller.leader,
+                       sc.frame, n_ctrl + 1, controller.estimation, self.sink)
+        status = {lk.sysid: lk.system_status for lk in self.links}
+        stopped: set[int] = set()
+        step = self._lockstep_frames if lockstep else self._realtime_frames
+        t0 = time.monotonic()
+        landing: WaypointTrajectory | None = None
+        rec_wall: float | None = None
+        land_s = round(30.0 / sc.control_period_s)
+        self.state = "flying"
+        self.lost = set()
+        self._leader_optional = False
+        self._io.keep_frames = lockstep
+        for lk in self.links:
+            if lk.remote:
+                lk.keep = 1 << 20 if lockstep else 64
+        self.restarted = set()
+        self._lost_info, self._back = {}, []
+        self._tick = getattr(self.sink, "tick", None) or (lambda: None)
+        reported: set[int] = set()
+        lead_sysid = self.links[controller.leader].sysid
+        remote_lead = next((lk for lk in self.links if lk.remote), None)
+        """Shards 1..N-1: the leader's stand-in, whose states also say when shard 0 lands."""
+        frozen_lead: np.ndarray | None = None
+        """The leader lost: its last measured state, at rest, is the followers' formation reference."""
+        self._rec = rec
+        ops = self.ops
+        deadlines = DeadlineStats()
+        frames_it = step(frame_timeout_s, t0)
+        update = whole(controller.update)  # compiled calls: an interrupt comes after them, never inside
+        while True:
+            try:
+                k, t_s, frames_k, meas = next(frames_it)
+            except StopIteration:
+                break
+            except StationError as exc:  # a lost link: in the log before it ends the flight
+                self.note(str(exc), ERROR, rec, echo=False)  # the command line prints it
+                raise
+            self.t_s = t_s
+            self._vehicle_events(rec, status)
+            for sysid in sorted(self.lost - reported):
+                reported.add(sysid)
+                self.note(f"lost link: system id {sysid}", ERROR, rec)
+                if sysid == lead_sysid:
+                    frozen_lead = meas[controller.leader].copy()
+                    frozen_lead[3:6] = 0.0  # at rest, level, on its last position and yaw
+                    frozen_lead[6:8] = 0.0
+                    frozen_lead[9:12] = 0.0
+                    hold_k = k + round(LEADER_HOLD_S / sc.control_period_s)
+                    if hold_k < end_k:
+                        end_k = hold_k
+                    self.note(f"leader lost: followers hold formation for {LEADER_HOLD_S:g} s, then land",
+                              WARNING, rec)
+            if self._lost_info:
+                self._service_lost(rec)
+            if frozen_lead is not None:
+                meas[controller.leader] = frozen_lead
+                if landing is not None:  # a virtual leader on the landing path leads the followers down
+                    p, v, _ = landing.sample_acc(t_s)
+                    meas[controller.leader, 0:3], meas[controller.leader, 3:6] = p, v
+            if ops is not None:
+                ops.service(controller, t_s, landing is not None)
+                if ops.land_requested and landing is None and end_k > k:
+                    end_k = k  # this period is the last one recorded; the landing starts with the next
+                if landing is None:
+                    self.state = ops.state
+            if remote_lead is not None and landing is None and 0 <= remote_lead.end_k < end_k:
+                end_k = max(remote_lead.end_k, k - 1)  # shard 0 lands (an operator's land): so does this one
+            if self.leader_pub is not None:  # the other shards fly on the leader as flown here, and land with it
+                self.leader_pub.put(k, t_s, meas[controller.leader], end_k)
+            if k == end_k + 1 and landing is None:
+                landing = self._landing_path(controller, meas, t_s, rec)
+                self._leader_optional = True
+                self.state = "landing"
+            out = update(t_s, meas)
+            if k > end_k + 1 and (all(f.on_ground for lk, f in zip(self.links, frames_k, strict=True)
+                                      if lk.sysid not in self.lost) or k > end_k + land_s):
+                break
+            if k == end_k + 1:
+                rec_wall = time.monotonic() - t0
+            wrench = out[:, O_THRUST:O_THRUST + 4].copy()
+            to, stamps = [], []
+            for i, (link, f) in enumerate(zip(self.links, frames_k, strict=True)):
+                if link.sysid in self.lost or link.remote:
+                    continue  # nothing to a lost vehicle (its own failsafe has it), nor to another shard's
+                if landing is not None and f.meas[2] < 0.05:
+                    wrench[i] = 0.0  # touch-down: stop the rotors
+                    if link.sysid not in stopped:
+                        stopped.add(link.sysid)
+                        self.note(f"system id {link.sysid}: landed, rotors stopped", INFO, rec, echo=False)
+                to.append(i)
+                stamps.append(f.time_usec)
+            self._io.send_wrenches(to, stamps, wrench[to])
+            if not lockstep:
+                deadlines.add(self._io.sent_at, self._io.frame_rx[to], self.rt_fresh, sc.control_period_s)
+            # The rest comes after the commands are out: in lockstep the plants step meanwhile (the
+            # record and its log are a fifth of the station's work per period).
+            if k <= end_k:
+                rec.append(t_s, meas, out, np.stack([f.true_accel for f in frames_k]),
+                           np.stack([f.wind_enu for f in frames_k]), controller.p_ref, controller.L_d)
+            if progress is not None and k % PROGRESS_EVERY == 0:
+                err = formation_errors(meas, controller.leader, controller.L_d, controller.yaw_only)
+                worst = float(np.nanmax(err)) if np.isfinite(err).any() else math.nan
+                progress({"t_s": t_s, "state": self.state, "worst_error_m": worst if math.isfinite(worst) else None})
+            if ops is not None and ops.status_due():
+                ops.publish(self.status(meas, controller))
+            self._tick()
+        self._rec = None  # the events after the flight go to the log alone
+        self._io.keep_frames = True
+        self.arm(False)
+        self.state = "landed"
+        if ops is not None:
+            ops.publish(self.status())
+        out_rec = rec.finish()
+        out_rec.meta["flight_wall_s"] = rec_wall if rec_wall is not None else time.monotonic() - t0
+        if not lockstep:
+            out_rec.meta["realtime"] = deadlines.summary()
+        out_rec.meta["lost"] = sorted(self.lost)
+        return out_rec
+
+    def _vehicle_events(self, rec: Recorder, status: dict[int, int]) -> None:
+        """What the vehicles said since the last frame: STATUSTEXT (failsafes, refusals) and state changes."""
+        for lk in self.links:
+            while lk.statustext:
+                severity, text = lk.statustext.pop(0)
+                # MAV_SEVERITY: 0-3 emergency..error, 4 warning, 5-6 notice/info, 7 debug.
+                level = ERROR if severity <= 3 else WARNING if severity == 4 else INFO if severity <= 6 else DEBUG
+                self.note(f"system id {lk.sysid}: {text}", level, rec, echo=False)
+            if lk.system_status != status[lk.sysid]:
+                status[lk.sysid] = lk.system_status
+                entry = mavlink.enums["MAV_STATE"].get(lk.system_status)
+                name = entry.name.removeprefix("MAV_STATE_") if entry is not None else str(lk.system_status)
+                level = WARNING if lk.system_status >= mavlink.MAV_STATE_CRITICAL else INFO
+                self.note(f"system id {lk.sysid}: state {name}", level, rec, echo=False)
+
+    def _landing_path(self, controller: FormationController, meas: np.ndarray, t_s: float,
+                      rec: Recorder | None = None) -> WaypointTrajectory:
+        """After the scenario: the leader descends at 0.5 m/s where it is; followers keep formation,
+        their targets lifted to the ground as they come down."""
+        p = meas[controller.leader, 0:3].copy()
+        ground = p.copy()
+        ground[2] = -0.3  # aim below the ground so that touch-down is firm
+        path = WaypointTrajectory([t_s, t_s + max(p[2] + 0.3, 0.1) / 0.5], [p, ground])
+        controller.set_trajectory(path)
+        self.note("scenario done: landing", INFO, rec)
+        return path

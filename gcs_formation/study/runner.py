@@ -1,0 +1,183 @@
+"""Flying a study: each task in-process (`simulate`), on local cores or on a Dask cluster, into rows."""
+
+from __future__ import annotations
+
+import math
+import multiprocessing
+import os
+import time
+from collections.abc import Callable, Iterable
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from gcs_formation.scenario.model import Scenario
+from gcs_formation.study.config import (
+    FINAL_WINDOW_S,
+    Condition,
+    Row,
+    StudyConfig,
+    StudyError,
+    Task,
+    apply_condition,
+    plan,
+)
+from gcs_formation.study.report import summary_text, write_plots, write_results
+
+
+def fly_task(task: Task) -> Row:
+    """Fly one run in-process and turn it into a results row (no wall time: rows are reproducible)."""
+    from gcs_formation.log.metrics import summarize, tracking_errors
+    from gcs_formation.simulate import simulate
+
+    s = apply_condition(task.scenario, task.condition, task.controller)
+    rec, _ = simulate(s, duration_s=task.duration_s)
+    summary = summarize(rec, s.name, 0.0, s.metrics_from_s)
+    win = rec.t_s >= s.metrics_from_s - 1e-9
+    lead = s.leader_index
+    c = task.condition
+    row: Row = {"run": task.run, "condition": c.index, "controller": task.controller, "noise_seed": s.seed,
+                "wind_speed_mps": s.vehicles[lead].wind.speed_mps,
+                "wind_dir_deg": math.degrees(s.vehicles[lead].wind.direction_rad),
+                "wind_vertical_mps": s.vehicles[lead].wind.vertical_mps}
+    for v in s.vehicles:
+        row[f"mass_factor_{v.sysid}"] = v.true_params.mass_kg / v.nominal_params.mass_kg
+        row[f"inertia_factor_{v.sysid}"] = v.true_params.ixx_kgm2 / v.nominal_params.ixx_kgm2
+    vehicles = summary["vehicles"]
+    finite = bool(np.all(np.isfinite(rec.meas)))
+    worst = max((max(v["max_error_m"]) for v in vehicles), default=math.nan)
+    end = rec.t_s >= rec.t_s[-1] - FINAL_WINDOW_S - 1e-9
+    final = float(np.abs(tracking_errors(rec)[end]).max()) if finite else math.nan
+    sat_frac = [float(np.mean(rec.saturated[win, i])) if win.any() else 0.0 for i in range(rec.n_vehicles)]
+    # Disturbance rate: RMS of |d delta_xyz / dt| (the true delta the estimators chase), worst vehicle.
+    d = rec.true_delta[win][:, :, 0:3]
+    rate = np.linalg.norm(np.diff(d, axis=0), axis=2) / s.control_period_s if len(d) > 1 else np.zeros((0, 1))
+    rate = rate[np.all(np.isfinite(rate), axis=1)]
+    est = [max(v["estimator_rms_error"]) for v in vehicles if v["estimator_rms_error"] is not None]
+    followers = [v for v in vehicles if v["role"] == "follower"]
+    if not finite or not math.isfinite(final) or final > task.fail_error_m:
+        status = "diverged"
+    elif not math.isfinite(worst) or worst > task.fail_error_m:
+        status = "lost"
+    elif max(sat_frac) > task.fail_saturation:
+        status = "saturated"
+    else:
+        status = "ok"
+    row.update({
+        "status": status,
+        "formation_rms_m": max((max(v["rms_error_m"]) for v in followers), default=math.nan),
+        "formation_max_m": max((max(v["max_error_m"]) for v in followers), default=math.nan),
+        "leader_rms_m": max(vehicles[lead]["rms_error_m"]),
+        "final_error_m": final,
+        "estimator_rms": max(est) if est else None,
+        "disturbance_rate": float(np.sqrt(np.mean(rate**2, axis=0)).max()) if len(rate) else math.nan,
+        "saturated_frac": max(sat_frac),
+    })
+    for v, frac in zip(vehicles, sat_frac, strict=True):
+        p = f"v{v['sysid']}_"
+        for key, vals in (("rms", v["rms_error_m"]), ("max", v["max_error_m"]), ("final", v["final_error_m"])):
+            for ax, x in zip("xyz", vals, strict=True):
+                row[f"{p}{key}_{ax}_m"] = x
+        for ax, j in zip("xyz", range(3), strict=True):
+            row[f"{p}est_rms_{ax}"] = None if v["estimator_rms_error"] is None else v["estimator_rms_error"][j]
+        row[f"{p}peak_tilt_deg"] = v["peak_tilt_deg"]
+        row[f"{p}saturated"] = int(v["saturated"])
+        row[f"{p}saturated_frac"] = frac
+    return row
+
+
+Progress = Callable[[int, int], None]
+
+
+def _warm(scenario: Scenario, controllers: Iterable[str]) -> None:
+    """Load (or compile) every compiled kernel once here, so that forked workers inherit them."""
+    from gcs_formation.simulate import simulate
+
+    for c in controllers:
+        simulate(replace(scenario, controller=c), duration_s=0.01)
+
+
+def _run_local(tasks: list[Task], workers: int, progress: Progress) -> list[Row]:
+    if workers <= 1:
+        rows = []
+        for k, t in enumerate(tasks):
+            rows.append(fly_task(t))
+            progress(k + 1, len(tasks))
+        return rows
+    # fork: the workers inherit the loaded kernels (no second numba start-up per worker).
+    ctx = multiprocessing.get_context("fork") if "fork" in multiprocessing.get_all_start_methods() else None
+    rows = []
+    with ProcessPoolExecutor(min(workers, len(tasks)), mp_context=ctx) as pool:
+        for fut in as_completed([pool.submit(fly_task, t) for t in tasks]):
+            rows.append(fut.result())
+            progress(len(rows), len(tasks))
+    return rows
+
+
+def _run_dask(tasks: list[Task], address: str, progress: Progress) -> list[Row]:
+    try:
+        from distributed import Client
+        from distributed import as_completed as dask_completed
+    except ImportError:
+        raise StudyError("--scheduler needs dask.distributed: pip install 'skein[cluster]'") from None
+    try:
+        client = Client(address, timeout=10, set_as_default=False)
+    except (OSError, TimeoutError, ValueError) as exc:
+        raise StudyError(f"--scheduler {address}: cannot connect: {exc}") from None
+    rows = []
+    with client, client.as_current():  # as_completed finds the client in this context, not a global default
+        futures = client.map(fly_task, tasks, pure=False)
+        for fut in dask_completed(futures):
+            rows.append(fut.result())
+            progress(len(rows), len(tasks))
+    return rows
+
+
+@dataclass
+class StudyResult:
+    rows: list[Row]
+    results: Path
+    plots: list[Path]
+    summary: str
+    wall_time_s: float
+    conditions: list[Condition] = field(default_factory=list)
+
+
+def run_study(config: StudyConfig, scenario: Scenario, out_dir: str | Path, workers: int | None = None,
+              scheduler: str | None = None, fmt: str = "csv", plots: bool = True,
+              progress: Progress | None = None) -> StudyResult:
+    """Plan, fly (serially, on a process pool or on a Dask scheduler), write the results and the plots."""
+    if fmt not in ("csv", "parquet"):
+        raise StudyError(f"--format: must be csv or parquet, got {fmt!r}")
+    if fmt == "parquet":
+        try:
+            import pyarrow  # noqa: F401
+        except ImportError:
+            raise StudyError("--format parquet needs pyarrow (pip install pyarrow); csv needs nothing") from None
+    out = Path(out_dir)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise StudyError(f"--out {out}: cannot create: {exc}") from None
+    conditions = plan(config, scenario)
+    tasks = [Task(k * len(config.controllers) + j, c, cond, scenario, config.duration_s, config.fail_error_m,
+                  config.fail_saturation)
+             for k, cond in enumerate(conditions) for j, c in enumerate(config.controllers)]
+    report = progress or (lambda done, total: None)
+    wall0 = time.perf_counter()
+    if scheduler:
+        rows = _run_dask(tasks, scheduler, report)
+    else:
+        n = workers if workers is not None else len(os.sched_getaffinity(0))
+        if n > 1:
+            _warm(scenario, config.controllers)
+        rows = _run_local(tasks, n, report)
+    rows.sort(key=lambda r: r["run"])
+    wall = time.perf_counter() - wall0
+    results = write_results(rows, out / f"results.{fmt}")
+    text = summary_text(rows, config)
+    (out / "summary.txt").write_text(text + "\n", encoding="utf-8")
+    figs = write_plots(rows, out, sweep=config.sweep == "wind") if plots else []
+    return StudyResult(rows, results, figs, text, wall, conditions)
