@@ -129,7 +129,8 @@ def match_frames(buf: bytes, offsets: np.ndarray, owner: np.ndarray, src_ok: np.
     """`_telemetry_kernel` on joined datagrams (the layouts' offsets filled in)."""
     a = np.frombuffer(buf, np.uint8)
     return _telemetry_kernel(a, offsets, _KNOWN.ids, _KNOWN.crc_extra, kernels.MAX_FAILURES, owner, src_ok,
-                             link_of_sysid, link_sysid, _IDS, *_RAW, _GT_TIME, _GT_GROUND, int(kernels.FrameStatus.UNKNOWN_ID), _ENU)
+                             link_of_sysid, link_sysid, _IDS, *_RAW, _GT_TIME, _GT_GROUND,
+                             int(kernels.FrameStatus.UNKNOWN_ID), _ENU)
 
 
 def telemetry_enu(raw: np.ndarray) -> np.ndarray:
