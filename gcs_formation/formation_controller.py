@@ -15,7 +15,7 @@ import numpy as np
 from gcs_formation.control import backstepping, pid
 from gcs_formation.control.formation import leader_frame
 from gcs_formation.control.gains import G_CLEAR, G_HOLD, pack_gains
-from gcs_formation.control.outputs import N_OUT, O_REST
+from gcs_formation.control.outputs import N_MEM, N_OUT, O_REST
 from gcs_formation.control.registry import LAW_PID, pack_controller_gains, resolve_controller
 from gcs_formation.scenario.model import Scenario
 from gcs_formation.scenario.trajectory import WaypointTrajectory
@@ -33,7 +33,7 @@ class FormationController:
         self.estimation = self.spec.estimates
         law = pid if self.spec.law == LAW_PID else backstepping
         self._step = law.formation_step
-        self._n_mem = law.N_MEM
+        self._n_mem = pid.N_MEM if self.spec.law == LAW_PID else N_MEM  # pid's memory extends the shared layout
         self.feedforward = scenario.feedforward if feedforward is None else feedforward
         self.assembly_s = scenario.assembly_s
         self.leader = scenario.leader_index

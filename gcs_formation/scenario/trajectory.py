@@ -15,6 +15,7 @@ import bisect
 import itertools
 import math
 from collections.abc import Sequence
+from typing import Protocol, runtime_checkable
 
 import numpy as np
 
@@ -30,6 +31,21 @@ def _blend(u: float) -> tuple[float, float, float]:
     s = u3 * (10.0 - 15.0 * u + 6.0 * u2)
     ds = 30.0 * u2 * (1.0 - 2.0 * u + u2)
     return big_s, s, ds
+
+
+@runtime_checkable
+class Trajectory(Protocol):
+    """A reference in time (world ENU, m, m/s, m/s^2): what the leader tracks, what an offset follows.
+
+    Implementation: `WaypointTrajectory`; `tests/test_interfaces.py` holds implementations to it."""
+
+    def sample(self, t_s: float) -> tuple[np.ndarray, np.ndarray]:
+        """(position, velocity) at t_s."""
+        ...
+
+    def sample_acc(self, t_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(position, velocity, acceleration) at t_s."""
+        ...
 
 
 class WaypointTrajectory:

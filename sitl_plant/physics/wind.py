@@ -9,13 +9,17 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Protocol, runtime_checkable
 
 import numpy as np
 from numba import njit
 
 
+@runtime_checkable
 class WindSource(Protocol):
+    """What the plant reads the wind from. Implementations: `NoWind`, `PaperWind`, and the bus's
+    `sitl_plant.bus.wind_source.ZenohWind`; `tests/test_interfaces.py` holds each to it."""
+
     def wind_enu(self, t_s: float, pos_enu: np.ndarray) -> np.ndarray:
         """Wind velocity (m/s, world ENU) per vehicle, shape (N, 3)."""
         ...
