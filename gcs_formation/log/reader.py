@@ -129,9 +129,13 @@ def read_log(path: str | Path) -> LogContents:
     except (KeyError, TypeError, ValueError, orjson.JSONDecodeError) as exc:
         raise _bad(path, f"malformed step message ({type(exc).__name__}: {exc})") from None
     events = []
+    try:
+        epoch_ns = int(run.get("start_time_ns", "0"))  # logs before it: simulated time from 0
+    except ValueError:
+        raise _bad(path, f"malformed start_time_ns {run.get('start_time_ns')!r:.40}") from None
     for ns, data in events_raw:
         e = orjson.loads(data)
-        events.append(Event(ns / 1e9, str(e.get("message", "")), int(e.get("level", INFO))))
+        events.append(Event((ns - epoch_ns) / 1e9, str(e.get("message", "")), int(e.get("level", INFO))))
     summary = json.loads(end["summary"]) if end and "summary" in end else None
     wall = float(end["wall_time_s"]) if end and "wall_time_s" in end else None
     rec.events = list(events)

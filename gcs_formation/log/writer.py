@@ -37,8 +37,10 @@ from gcs_formation.log.schemas import (
 from gcs_formation.scenario.model import Scenario
 
 
-def _ns(t_s: float) -> int:
-    return max(round(t_s * 1e9), 0)
+def _ns(t_s: float, epoch_ns: int = 0) -> int:
+    """MCAP time of simulated time t_s: the run's real start (epoch_ns) plus t_s, so that viewers show
+    when the run flew, not 1970."""
+    return epoch_ns + max(round(t_s * 1e9), 0)
 
 
 def _stamp(ns: int) -> dict:
@@ -69,6 +71,7 @@ def run_metadata(scenario: Scenario, estimation: bool, command: str, duration_s:
                  extra: dict[str, str] | None = None) -> dict[str, str]:
     """The `skein.run` record: the scenario (its TOML text) and what the run was, as MCAP's strings."""
     vs = scenario.vehicles
+    start_ns = time.time_ns()
     return {
         "format": FORMAT, "format_version": FORMAT_VERSION, "command": command, "scenario": scenario.name,
         "scenario_toml": scenario.source, "estimation": json.dumps(bool(estimation)), "frame": scenario.frame,
@@ -78,7 +81,9 @@ def run_metadata(scenario: Scenario, estimation: bool, command: str, duration_s:
         "control_period_s": repr(float(scenario.control_period_s)),
         "physics_dt_s": repr(float(scenario.physics_dt_s)), "seed": str(scenario.seed),
         "duration_s": repr(float(scenario.duration_s if duration_s is None else duration_s)),
-        "world_frame": "ENU", "started_utc": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
+        "world_frame": "ENU", "started_utc": _dt.datetime.fromtimestamp(start_ns / 1e9, _dt.UTC).isoformat(
+            timespec="seconds"),
+        "start_time_ns": str(start_ns),
         **(extra or {}),
     }
 
@@ -113,6 +118,8 @@ class McapLogger:
         self._open_since: float | None = None
         """Wall time (monotonic) of the oldest message not yet in a closed chunk; None when all are."""
         self._steps = 0
+        self._epoch_ns = int(meta.get("start_time_ns", 0))
+        """MCAP log and publish times are this (the run's real start, ns since 1970) plus simulated time."""
         self.last_t_s = 0.0
         self.closed = False
         w = self._writer = Writer(self._file, chunk_size=CHUNK_SIZE, compression=compression)
@@ -133,7 +140,7 @@ class McapLogger:
     @whole
     def step(self, rec: FlightRecord, k: int) -> None:
         t = float(rec.t_s[k])
-        ns = _ns(t)
+        ns = _ns(t, self._epoch_ns)
         meas, cmd = rec.meas[k].tolist(), rec.cmd[k].tolist()
         xi1, xi2, f_bar = rec.xi1[k].tolist(), rec.xi2[k].tolist(), rec.f_bar[k].tolist()
         acc, wind = rec.true_accel[k].tolist(), rec.wind_enu[k].tolist()
@@ -209,7 +216,7 @@ class McapLogger:
     def event(self, t_s: float, text: str, level: int = INFO) -> None:
         if self.closed:
             return
-        ns = _ns(float(t_s))
+        ns = _ns(float(t_s), self._epoch_ns)
         self._writer.add_message(self._ch_events, ns, orjson.dumps({
             "timestamp": _stamp(ns), "level": int(level), "message": text, "name": "skein", "file": "", "line": 0}),
             ns)
