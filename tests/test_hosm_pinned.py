@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from gcs_formation.control.hosm import SuperTwistingEstimator, gain_condition_holds, hosm_step
+from gcs_formation.control.hosm import SuperTwistingEstimator, hosm_step
 
 
 def _closed_form(xi1: float, xi2: float, s: float, f_bar: float, l1: float, l2: float, h: float):
