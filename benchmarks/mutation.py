@@ -86,7 +86,6 @@ def run_module(name: str, spec: dict, run_cfg: dict, equivalents: list[dict], wo
     ops = [re.compile(p) for p in run_cfg["operators"]]
     eq = [e for e in equivalents if e["module"] == name]
     in_scope: list[tuple[str, int, str]] = []
-    equivalent: dict[str, str] = {}
     with use_db(str(session), WorkDB.Mode.open) as db:
         skip = []
         for item in db.pending_work_items:
@@ -96,13 +95,7 @@ def run_module(name: str, spec: dict, run_cfg: dict, equivalents: list[dict], wo
             if (scope is not None and line not in scope) or not any(p.search(op) for p in ops):
                 skip.append(item.job_id)
                 continue
-            text = src_lines[line - 1]
-            reason = next((e["reason"] for e in eq if e["contains"] in text and re.search(e["operator"], op)), None)
-            if reason is not None:
-                equivalent[item.job_id] = reason
-                skip.append(item.job_id)
-            else:
-                in_scope.append((item.job_id, line, op))
+            in_scope.append((item.job_id, line, op))
         db.set_multiple_results(skip, WorkResult(worker_outcome=WorkerOutcome.SKIPPED))
     r = _cr("baseline", str(cfg), cwd=work, env=env)
     if r.returncode:
@@ -112,6 +105,7 @@ def run_module(name: str, spec: dict, run_cfg: dict, equivalents: list[dict], wo
     if r.returncode:
         raise SystemExit(f"{name}: cosmic-ray exec failed:\n{r.stdout[-3000:]}{r.stderr[-3000:]}")
     killed, survived, incompetent = 0, [], 0
+    equivalent: list[dict] = []
     with use_db(str(session), WorkDB.Mode.open) as db:
         results = dict(db.results)
         for job_id, line, op in in_scope:
@@ -123,11 +117,18 @@ def run_module(name: str, spec: dict, run_cfg: dict, equivalents: list[dict], wo
             elif res.is_killed:
                 killed += 1
             else:
-                survived.append({"line": line, "operator": op, "source": src_lines[line - 1].strip(),
-                                 "diff": res.diff})
+                text = src_lines[line - 1]
+                added = [d[1:] for d in (res.diff or "").splitlines() if d.startswith("+") and not d.startswith("+++")]
+                reason = next((e["reason"] for e in eq if e["contains"] in text and re.search(e["operator"], op)
+                               and all(e.get("mutated", "") in a for a in added[:1])), None)
+                entry = {"line": line, "operator": op, "source": text.strip(), "diff": res.diff}
+                if reason is None:
+                    survived.append(entry)
+                else:
+                    equivalent.append({**entry, "reason": reason})
     n = killed + len(survived)
     return {"module": name, "path": path, "mutants": n, "killed": killed, "survived": len(survived),
-            "equivalent": len(equivalent), "not_run": incompetent,
+            "equivalent": len(equivalent), "equivalents": equivalent, "not_run": incompetent,
             "score": killed / n if n else 1.0, "seconds": round(time.monotonic() - t0, 1),
             "survivors": survived, "command": f"python benchmarks/mutation.py {name}"}
 

@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from gcs_formation.control.hosm import SuperTwistingEstimator, hosm_step
+from gcs_formation.control.hosm import SuperTwistingEstimator, gain_condition_holds, hosm_step
 
 
 def _closed_form(xi1: float, xi2: float, s: float, f_bar: float, l1: float, l2: float, h: float):
@@ -128,3 +128,21 @@ def test_convergence_rate_depends_on_the_gains():
     # l1 matters at a fixed l2 (too small oscillates, larger damps), and l2 at a fixed l1.
     assert times[(1.0, 60.0)] > times[(8.0, 60.0)] > times[(16.0, 60.0)]
     assert times[(8.0, 30.0)] > times[(8.0, 60.0)]
+
+
+@pytest.mark.parametrize("l1,l2,d,holds", [
+    (8.0, 33.125, 10.0, False),  # exactly 3 D + 2 (D / l1)^2 = 30 + 3.125: strict
+    (8.0, 33.126, 10.0, True),
+    (8.0, 10.0, 10.0, False),
+    (1.0, 14.0, 2.0, False),  # 6 + 2 * 4
+    (1.0, 14.001, 2.0, True),
+    (0.5, 8.001, 1.0, False),  # 3 + 2 * 4 = 11
+    (0.5, 11.001, 1.0, True),
+    (4.0, 3.2, 1.0, True),  # 3 + 2/16 = 3.125
+    (4.0, 3.12, 1.0, False),
+    (-1.0, 100.0, 1.0, False),  # l1 must be > 0
+    (0.0, 100.0, 0.0, False),
+    (1e-3, 1.0, 0.0, True),  # D = 0: any l1 > 0 and l2 > 0
+])
+def test_gain_condition_eq51_at_its_boundary(l1, l2, d, holds):
+    assert gain_condition_holds(l1, l2, d) is holds

@@ -1,0 +1,65 @@
+"""A warning (or worse) event closes the log's open chunk at once (gcs_formation/log.py
+McapLogger.event): it is readable from the file before the next timed chunk. Lesser events wait for
+the timed flush. Both timed flushes are set far away here (100 s), so only the event can close it."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from gcs_formation.control.backstepping import N_OUT
+from gcs_formation.log import McapLogger, read_log, run_metadata
+from gcs_formation.record import DEBUG, ERROR, FATAL, INFO, WARNING, Recorder
+from gcs_formation.scenario import load_scenario
+
+SCEN = load_scenario("paper")
+
+
+def _logger(path):
+    logger = McapLogger(path, run_metadata(SCEN, True, "test"), flush_every_s=100.0, flush_wall_s=100.0)
+    rec = Recorder([1, 2, 3], ["leader", "follower", "follower"], 0, "full", 8, True, logger)
+    for k in range(3):
+        rec.append(k * 0.002, np.zeros((3, 12)), np.zeros((3, N_OUT)), None, None, np.zeros(3), np.zeros((3, 3)))
+    return logger
+
+
+@pytest.mark.parametrize("level", [WARNING, ERROR, FATAL])
+def test_a_warning_event_is_readable_before_the_next_timed_chunk(tmp_path, level):
+    path = tmp_path / "ev.mcap"
+    logger = _logger(path)
+    assert len(read_log(path).record.t_s) == 0  # the steps are in the open chunk
+    logger.event(0.004, "lost link to 2", level)
+    seen = read_log(path)
+    assert seen.truncated
+    assert [(e.t_s, e.text, e.level) for e in seen.events] == [(0.004, "lost link to 2", level)]
+    assert len(seen.record.t_s) == 3  # and the steps before it went out with it
+    logger.finish()
+
+
+@pytest.mark.parametrize("level", [DEBUG, INFO])
+def test_lesser_events_wait_for_the_timed_chunk(tmp_path, level):
+    path = tmp_path / "ev.mcap"
+    logger = _logger(path)
+    logger.event(0.004, "armed", level)
+    seen = read_log(path)
+    assert seen.events == [] and len(seen.record.t_s) == 0
+    logger.finish()
+    done = read_log(path)
+    assert not done.truncated and [(e.text, e.level) for e in done.events] == [("armed", level)]
+
+
+def test_an_info_event_starts_the_wall_clock_of_the_open_chunk(tmp_path):
+    path = tmp_path / "ev.mcap"
+    logger = McapLogger(path, run_metadata(SCEN, True, "test"), flush_every_s=100.0, flush_wall_s=0.0)
+    logger.event(0.0, "first", INFO)  # the chunk is 0 s old at once: tick closes it
+    seen = read_log(path)
+    assert [e.text for e in seen.events] == ["first"]
+    logger.finish()
+
+
+def test_events_after_finish_are_ignored(tmp_path):
+    path = tmp_path / "ev.mcap"
+    logger = _logger(path)
+    logger.finish()
+    logger.event(1.0, "late", ERROR)
+    assert [e.text for e in read_log(path).events] == []
