@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import ast
+import contextlib
 import json
 import os
 import re
@@ -145,10 +146,8 @@ def main(argv: list[str] | None = None) -> int:
     unknown = set(names) - set(cfg["modules"])
     if unknown:
         ap.error(f"unknown module(s) {sorted(unknown)}; the config has {sorted(cfg['modules'])}")
-    try:
+    with contextlib.suppress(OSError):
         os.nice(10)
-    except OSError:
-        pass
     scratch = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="skein-mutation-"))
     work = scratch / "tree"
     if work.exists():

@@ -57,7 +57,7 @@ def _armed(z: float = 5.0, t0: float = 1.0):
 
 @pytest.mark.parametrize("path", ["autopilot", "fleet"])
 def test_failsafe_fires_just_after_the_timeout_and_not_before(path):
-    plant, fleet, ap = _armed()
+    _, fleet, ap = _armed()
     control = ap.control if path == "autopilot" else fleet.control
     for now in (1.0, 1.1, 1.0 + TIMEOUT - 1e-9, 1.0 + TIMEOUT):  # at exactly the timeout: not yet (strict >)
         control(now, True)
@@ -155,7 +155,7 @@ def test_clearing_restarts_the_timer_and_arming_clears():
 def test_failsafe_descent_thrust(vz, roll):
     """Level, hold the yaw, descend at 0.5 m/s: thrust m (g + k_vz (-0.5 - vz)) / max(cos roll cos pitch,
     0.5), within 5 %..90 % of full thrust."""
-    plant, fleet, ap = _armed()
+    plant, _, ap = _armed()
     plant.state[0, 5] = vz
     plant.state[0, 6] = roll
     plant.state[0, 8] = 0.7
@@ -169,7 +169,7 @@ def test_failsafe_descent_thrust(vz, roll):
 
 
 def test_failsafe_landing_disarms_after_landed_s_on_the_ground():
-    plant, fleet, ap = _armed(z=0.0)
+    _, fleet, ap = _armed(z=0.0)
     fleet.control(2.0, True)
     assert ap.failsafe and ap.on_ground()
     n = round(ap.gains.landed_s / PERIOD)

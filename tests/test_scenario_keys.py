@@ -155,13 +155,18 @@ RANGE = [
     (["vehicles", 0, "sysid"], True, "vehicles[0].sysid", "from 1 to 254"),
     (["vehicles", 1, "role"], "wingman", "vehicles[1].role", "'leader' or 'follower'"),
     (["vehicles", 0, "initial", "pos_enu_m"], [0.0, 0.0, -1.0], "vehicles[0].initial", "altitude must be >= 0"),
-    (["vehicles", 0, "initial", "pos_enu_m"], [0.0, 0.0], "vehicles[0].initial", "vehicles[0].initial.pos_enu_m: must be a list of 3"),
-    (["vehicles", 1, "initial", "yaw_rad"], "north", "vehicles[1].initial", "vehicles[1].initial.yaw_rad: must be a finite"),
-    (["vehicles", 1, "initial", "vel_enu_mps"], [0.0, 1.0], "vehicles[1].initial", "vehicles[1].initial.vel_enu_mps: must be a list"),
+    # (a problem inside `initial` is named twice: the table, then the key)
+    (["vehicles", 0, "initial", "pos_enu_m"], [0.0, 0.0], "vehicles[0].initial",
+     "vehicles[0].initial.pos_enu_m: must be a list of 3"),
+    (["vehicles", 1, "initial", "yaw_rad"], "north", "vehicles[1].initial",
+     "vehicles[1].initial.yaw_rad: must be a finite"),
+    (["vehicles", 1, "initial", "vel_enu_mps"], [0.0, 1.0], "vehicles[1].initial",
+     "vehicles[1].initial.vel_enu_mps: must be a list"),
     (["vehicles", 0, "initial"], 1.0, "vehicles[0].initial", "must be a table"),
     (["vehicles", 1, "params", "mass_kg"], -1.0, "vehicles[1].params", "mass_kg must be > 0"),
     (["vehicles", 1, "params", "mass_kg"], "heavy", "vehicles[1].params.mass_kg", "finite number"),
-    (["vehicles", 1, "params", "aero_centre_flu_m"], [0.0], "vehicles[1].params.aero_centre_flu_m", "list of 3"),
+    (["vehicles", 1, "params", "aero_centre_flu_m"], [0.0], "vehicles[1].params.aero_centre_flu_m",
+     "list of 3"),
     (["vehicles", 1, "nominal", "arm_m"], 0.0, "vehicles[1].nominal", "arm_m must be > 0"),
     (["vehicles", 0, "wind", "speed_mps"], -3.0, "vehicles[0].wind", ">= 0"),
     (["vehicles", 0, "wind", "direction_deg"], "NE", "vehicles[0].wind.direction_deg", "finite number"),
@@ -182,7 +187,8 @@ RANGE = [
 @pytest.mark.parametrize("path,value,key,what", RANGE, ids=[f"{k}={v!r}" for _, v, k, _ in RANGE])
 def test_out_of_range_values_are_named_at_every_level(path, value, key, what):
     if isinstance(value, list) and any(isinstance(x, float) and math.isinf(x) for x in value):
-        text = _toml(_changed(_set(path, [1.0, 0.0, 1.0]))).replace("pos_k = [1.0, 0.0, 1.0]", "pos_k = [1.0, inf, 1.0]")
+        text = _toml(_changed(_set(path, [1.0, 0.0, 1.0])))
+        text = text.replace("pos_k = [1.0, 0.0, 1.0]", "pos_k = [1.0, inf, 1.0]")
         with pytest.raises(ScenarioError, match=r"^gains\.pos_k\[1\]: must be a finite number"):
             parse_scenario(text)
         return
@@ -212,7 +218,8 @@ def test_edge_values_inside_the_ranges_are_accepted():
 
 def test_structure_errors():
     _fails(lambda d: d["vehicles"][1].pop("offset_m"), "vehicles[1].offset_m", "needs its desired distance")
-    _fails(lambda d: (d["vehicles"][1].update(role="leader"), d["vehicles"][1].pop("offset_m")), "vehicles", "exactly one vehicle with role = 'leader'")
+    _fails(lambda d: (d["vehicles"][1].update(role="leader"), d["vehicles"][1].pop("offset_m")), "vehicles",
+           "exactly one vehicle with role = 'leader'")
     _fails(lambda d: d["vehicles"][1].update(sysid=1), "vehicles", "system id 1 is used twice")
     _fails(lambda d: d.pop("trajectory"), "trajectory", "missing")
     _fails(lambda d: d["vehicles"][0]["wind"].update(direction_rad=1.0, direction_deg=10.0),
@@ -221,7 +228,7 @@ def test_structure_errors():
            "not both")
     _fails(lambda d: d["trajectory"]["waypoints"][0].pop("p"), "trajectory.waypoints[0]", "needs both t and p")
     _fails(lambda d: d.update(rates=3), "rates", "must be a table")
-    with pytest.raises(ScenarioError, match="^not valid TOML"):
+    with pytest.raises(ScenarioError, match=r"^not valid TOML"):
         parse_scenario("x = = 1")
 
 
