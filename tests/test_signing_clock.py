@@ -146,3 +146,31 @@ def test_smallest_signed_frame_is_verified():
     f = _signed(LinkSigning(KEY, clock=lambda: T0), payload=b"")
     assert len(f) == 25
     assert rx.verify(f) is Verdict.ACCEPTED
+
+
+def test_an_older_frame_of_a_known_stream_is_a_replay():
+    rx = LinkSigning(KEY, clock=lambda: T0)
+    tx = LinkSigning(KEY, clock=lambda: T0)
+    f1, f2 = _signed(tx), _signed(tx)
+    assert rx.verify(f2) is Verdict.ACCEPTED
+    assert rx.verify(f1) is Verdict.REPLAYED  # older than the stream's last, though inside the new-stream window
+    assert rx.streams[(0, 1, 1)] == _ts(f2)
+
+
+def test_the_full_48_bit_timestamp_is_read():
+    """Today's timestamps need all six bytes (2^40 ticks is only 127 days after 2015)."""
+    t = MAVLINK_EPOCH_UNIX_S + 11 * 365.25 * 86400.0
+    rx = LinkSigning(KEY, clock=lambda: t)
+    f = _signed(LinkSigning(KEY, clock=lambda: t + 5.0))
+    assert _ts(f) >= 2**40
+    assert rx.verify(f) is Verdict.ACCEPTED
+    assert rx.streams[(0, 1, 1)] == _ts(f) == rx.timestamp
+
+
+def test_a_frame_that_is_not_mavlink2_is_unsigned_even_when_its_signature_matches():
+    tx = LinkSigning(KEY, clock=lambda: T0)
+    for magic in (0x00, 0xFC, 0xFE):
+        body = bytes([magic]) + _unsigned()[1:]
+        frame = body + tx.signature(body)  # a valid signature over these bytes
+        rx = LinkSigning(KEY, clock=lambda: T0)
+        assert rx.verify(frame) is Verdict.UNSIGNED, hex(magic)
