@@ -151,7 +151,7 @@ def test_clearing_restarts_the_timer_and_arming_clears():
     assert not ap.failsafe
 
 
-@pytest.mark.parametrize("vz,roll", [(0.0, 0.0), (-1.0, 0.0), (0.5, 0.3), (-10.0, 0.0), (10.0, 0.0)])
+@pytest.mark.parametrize("vz,roll", [(0.0, 0.0), (-1.0, 0.0), (0.5, 0.3), (0.0, 1.2), (-10.0, 0.0), (10.0, 0.0)])
 def test_failsafe_descent_thrust(vz, roll):
     """Level, hold the yaw, descend at 0.5 m/s: thrust m (g + k_vz (-0.5 - vz)) / max(cos roll cos pitch,
     0.5), within 5 %..90 % of full thrust."""
