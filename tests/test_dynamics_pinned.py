@@ -18,7 +18,7 @@ PROW = pack_params([PAR])[0]
 D = PAR.arm_m / math.sqrt(2.0)
 
 
-def _R(phi: float, th: float, psi: float) -> np.ndarray:
+def _rot(phi: float, th: float, psi: float) -> np.ndarray:
     c, s = math.cos, math.sin
     rz = np.array([[c(psi), -s(psi), 0], [s(psi), c(psi), 0], [0, 0, 1]])
     ry = np.array([[c(th), 0, s(th)], [0, 1, 0], [-s(th), 0, c(th)]])
@@ -45,26 +45,26 @@ def _reference(x: np.ndarray, w_cmd: np.ndarray, wind: np.ndarray) -> np.ndarray
                      -q * p.area_z_m2 * va[2] * abs(va[2])])
     f_aero = np.array([cy * fyaw[0] - sy * fyaw[1], sy * fyaw[0] + cy * fyaw[1], fyaw[2]])
     t_aero = np.cross(np.array(p.aero_centre_flu_m), fyaw)
-    I = np.array([p.ixx_kgm2, p.iyy_kgm2, p.izz_kgm2])
+    inertia = np.array([p.ixx_kgm2, p.iyy_kgm2, p.izz_kgm2])
     om_r = w[0] - w[1] + w[2] - w[3]
     tau_gyro = -p.rotor_inertia_kgm2 * np.cross(om, [0.0, 0.0, om_r])
     dx = np.zeros(N_STATE)
     dx[POS:POS + 3] = x[VEL:VEL + 3]
-    dx[VEL:VEL + 3] = _R(phi, th, psi) @ [0.0, 0.0, T] / p.mass_kg - [0.0, 0.0, p.gravity_mps2] + f_aero / p.mass_kg
+    dx[VEL:VEL + 3] = _rot(phi, th, psi) @ [0.0, 0.0, T] / p.mass_kg - [0.0, 0.0, p.gravity_mps2] + f_aero / p.mass_kg
     W = np.array([[1, math.sin(phi) * math.tan(th), math.cos(phi) * math.tan(th)],
                   [0, math.cos(phi), -math.sin(phi)],
                   [0, math.sin(phi) / math.cos(th), math.cos(phi) / math.cos(th)]])
     dx[EUL:EUL + 3] = W @ om
-    dx[OMG:OMG + 3] = (-np.cross(om, I * om) + tau + tau_gyro + t_aero) / I
+    dx[OMG:OMG + 3] = (-np.cross(om, I * om) + tau + tau_gyro + t_aero) / inertia
     dx[ROT:ROT + 4] = (w_cmd - w) / p.motor_time_constant_s
     return dx
 
 
 def _random_state(rng: np.random.Generator) -> np.ndarray:
     x = np.zeros(N_STATE)
-    x[POS:POS + 3] = rng.uniform(-5, 5, 3) + [0, 0, 10]
+    x[POS:POS + 3] = rng.uniform(-5, 5, 3) + np.array([0.0, 0.0, 10.0])
     x[VEL:VEL + 3] = rng.uniform(-4, 4, 3)
-    x[EUL:EUL + 3] = rng.uniform(-0.7, 0.7, 3) * [1, 1, 4]
+    x[EUL:EUL + 3] = rng.uniform(-0.7, 0.7, 3) * np.array([1.0, 1.0, 4.0])
     x[OMG:OMG + 3] = rng.uniform(-2, 2, 3)
     x[ROT:ROT + 4] = rng.uniform(5, 36, 4)
     return x
@@ -90,8 +90,8 @@ def test_aero_force_and_torque():
         want = _reference(x, np.zeros(4), wind)
         base = _reference(x, np.zeros(4), x[VEL:VEL + 3])  # no apparent wind: no drag
         assert np.allclose(f / PAR.mass_kg, want[VEL:VEL + 3] - base[VEL:VEL + 3], rtol=1e-10, atol=1e-12)
-        I = np.array([PAR.ixx_kgm2, PAR.iyy_kgm2, PAR.izz_kgm2])
-        assert np.allclose(t / I, want[OMG:OMG + 3] - base[OMG:OMG + 3], rtol=1e-10, atol=1e-12)
+        inertia = np.array([PAR.ixx_kgm2, PAR.iyy_kgm2, PAR.izz_kgm2])
+        assert np.allclose(t / inertia, want[OMG:OMG + 3] - base[OMG:OMG + 3], rtol=1e-10, atol=1e-12)
 
 
 def test_rk4_step_airborne_is_the_classical_combination():
