@@ -55,7 +55,7 @@ def _reference(x: np.ndarray, w_cmd: np.ndarray, wind: np.ndarray) -> np.ndarray
                   [0, math.cos(phi), -math.sin(phi)],
                   [0, math.sin(phi) / math.cos(th), math.cos(phi) / math.cos(th)]])
     dx[EUL:EUL + 3] = W @ om
-    dx[OMG:OMG + 3] = (-np.cross(om, I * om) + tau + tau_gyro + t_aero) / inertia
+    dx[OMG:OMG + 3] = (-np.cross(om, inertia * om) + tau + tau_gyro + t_aero) / inertia
     dx[ROT:ROT + 4] = (w_cmd - w) / p.motor_time_constant_s
     return dx
 
