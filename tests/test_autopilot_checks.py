@@ -181,3 +181,57 @@ def test_failsafe_levels_and_holds_the_yaw():
     ap.control(1.01, True)
     _, tau = wrench(ap.plant.rotor_cmd[0], ap.p_row)
     assert tau[0] < -1e-3 and P.mass_kg > 0
+
+
+def test_touchdown_is_decided_by_the_altitude_and_resting_alone():
+    """Other state components (x, vx, rotor speeds) do not matter; thrust above the weight on the
+    ground is not a touchdown (the vehicle is lifting off)."""
+    from sitl_plant.dynamics import ROT
+
+    _, fleet = _fleet(z=0.0)
+    ap = fleet.autopilots[0]
+    ap.arm(0.0)
+    ap.airborne = True
+    ap.plant.set_command(0, 1.5 * P.hover_thrust_n, np.zeros(3))
+    ap.plant.state[0, ROT:ROT + 4] = ap.plant.rotor_cmd[0]  # as after a physics step without lag
+    ap.after_step()
+    assert ap.airborne and ap.events[-1] == (SEV_INFO, "armed")  # pushed up: not down
+    ap.plant.stop_rotors(0)
+    x = ap.plant.state[0]
+    x[ROT:ROT + 4] = 0.0
+    x[POS] = 5.0
+    x[VEL] = 0.5
+    x[ROT + 2] = 5.0
+    ap.after_step()
+    assert not ap.airborne and ap.events[-1][1].startswith("landed")
+
+
+def test_a_wrench_after_an_attitude_setpoint_is_flown_as_sent():
+    from sitl_plant.autopilot import AttitudeSetpoint, ControlSource
+    from sitl_plant.rotors import mix
+
+    _, fleet = _fleet(z=5.0)
+    ap = fleet.autopilots[0]
+    ap.arm(0.0)
+    ap.command_attitude(AttitudeSetpoint((0.3, 0.0, 0.0), (0.0, 0.0, 0.0), P.hover_thrust_n), 0.0)
+    tau = np.array([0.05, -0.02, 0.01])
+    ap.command_wrench(P.hover_thrust_n, tau, 0.01)
+    assert ap.source is ControlSource.WRENCH and ap.setpoint is not None
+    ap.control(0.02, True)
+    assert np.array_equal(ap.plant.rotor_cmd[0], mix(P.hover_thrust_n, tau, ap.p_row))
+
+
+@pytest.mark.parametrize("euler,rates,sign", [((0.3, 0.0, 0.0), (0.0, 0.0, 0.0), 1.0),
+                                              ((-0.3, 0.0, 0.0), (0.0, 0.0, 0.0), -1.0),
+                                              (None, (0.5, 0.0, 0.0), 1.0), (None, (-0.5, 0.0, 0.0), -1.0)])
+def test_attitude_setpoint_steers_to_the_angles_or_the_rates(euler, rates, sign):
+    from sitl_plant.autopilot import AttitudeSetpoint
+    from sitl_plant.rotors import wrench
+
+    _, fleet = _fleet(z=5.0)
+    ap = fleet.autopilots[0]
+    ap.arm(0.0)
+    ap.command_attitude(AttitudeSetpoint(euler, rates, P.hover_thrust_n), 0.0)
+    fleet.control(0.01, True)
+    _, tau = wrench(ap.plant.rotor_cmd[0], ap.p_row)
+    assert sign * tau[0] > 1e-3 and abs(tau[1]) < 1e-9
