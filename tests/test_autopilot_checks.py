@@ -110,6 +110,8 @@ def test_liftoff_is_flagged_above_the_airborne_height_only():
     plant = ap.plant
     plant.state[0, POS] = 1.0  # x and y beyond the height must not count
     plant.state[0, POS + 1] = 1.0
+    ap.after_step()
+    assert not ap.airborne  # on the ground
     plant.state[0, POS + 2] = ap.gains.airborne_m
     ap.after_step()
     assert not ap.airborne
@@ -144,13 +146,24 @@ def test_an_insane_state_goes_back_to_the_last_good_one_at_rest(bad):
     good[VEL:VEL + 3] = (1.0, 2.0, 3.0)
     good[OMG:OMG + 3] = (0.1, 0.2, 0.3)
     good[EUL] = 0.2
+    good[12:16] = (10.0, 11.0, 12.0, 13.0)  # rotor speeds: kept as they were
     ap._last_good = good
     ap.plant.state[0, VEL] = bad
     ap.after_step()
     x = ap.plant.state[0]
     assert x[POS + 2] == 3.0 and x[EUL] == 0.2
     assert np.array_equal(x[VEL:VEL + 3], np.zeros(3)) and np.array_equal(x[OMG:OMG + 3], np.zeros(3))
+    assert np.array_equal(x[12:16], good[12:16])
     assert ap.emergency and not ap.armed
+
+
+def test_a_state_at_the_limit_is_still_sane():
+    _, fleet = _fleet(z=3.0)
+    ap = fleet.autopilots[0]
+    ap.arm(0.0)
+    ap.plant.state[0, VEL] = STATE_LIMIT
+    ap.after_step()
+    assert not ap.emergency and ap.armed
 
 
 def test_emergency_reason_names_what_went_wrong(monkeypatch):

@@ -151,18 +151,20 @@ def test_clearing_restarts_the_timer_and_arming_clears():
     assert not ap.failsafe
 
 
-@pytest.mark.parametrize("vz,roll", [(0.0, 0.0), (-1.0, 0.0), (0.5, 0.3), (0.0, 1.2), (-10.0, 0.0), (10.0, 0.0)])
-def test_failsafe_descent_thrust(vz, roll):
+@pytest.mark.parametrize("vz,roll,pitch", [(0.0, 0.0, 0.0), (-1.0, 0.0, 0.0), (0.5, 0.3, 0.0), (0.0, 1.2, 0.0),
+                                           (0.2, 0.3, 0.5), (-10.0, 0.0, 0.0), (10.0, 0.0, 0.0)])
+def test_failsafe_descent_thrust(vz, roll, pitch):
     """Level, hold the yaw, descend at 0.5 m/s: thrust m (g + k_vz (-0.5 - vz)) / max(cos roll cos pitch,
     0.5), within 5 %..90 % of full thrust."""
     plant, _, ap = _armed()
     plant.state[0, 5] = vz
     plant.state[0, 6] = roll
+    plant.state[0, 7] = pitch
     plant.state[0, 8] = 0.7
     ap.control(2.0, True)
     assert ap.failsafe and ap._hold_yaw == 0.7
     g = ap.gains
-    want = P.mass_kg * (P.gravity_mps2 + g.k_vz * (-g.descent_mps - vz)) / max(math.cos(roll), 0.5)
+    want = P.mass_kg * (P.gravity_mps2 + g.k_vz * (-g.descent_mps - vz)) / max(math.cos(roll) * math.cos(pitch), 0.5)
     want = min(max(want, 0.05 * P.thrust_max_n), 0.9 * P.thrust_max_n)
     thrust, _ = wrench(plant.rotor_cmd[0], ap.p_row)
     assert thrust == pytest.approx(want, rel=1e-9)

@@ -141,3 +141,41 @@ def test_apply_wrench_stores_the_net_rotor_speed_for_the_next_period():
     assert mem[M_OMR] != 0.0  # a yaw torque makes the pairs spin differently
     assert mem[M_THRUST] == pytest.approx(NOM.hover_thrust_n) and np.allclose(mem[M_TAU:M_TAU + 3], tau)
     assert out[0] == mem[M_THRUST] and np.array_equal(out[O_TAU:O_TAU + 3], mem[M_TAU:M_TAU + 3])
+
+
+def test_yaw_attitude_loop_feeds_the_yaw_rate_loop():
+    """With the yaw-angle gains on: psi'_d = psi'_L - k_psi e_psi - k0_psi I_e_psi (e_psi wrapped), and
+    U4 = Izz (-(k + k0 h) (psi' - psi'_d)) - phi' theta' (Ixx - Iyy) (rate filter bandwidth 0)."""
+    from gcs_formation.control.backstepping import M_IATT
+    from gcs_formation.control.gains import G_RATE_W
+
+    eta = (0.0, 0.0, 0.31)
+    meas = np.zeros(12)
+    meas[2] = 5.0
+    meas[6:9] = eta
+    meas[9:12] = (0.01, -0.02, 0.02)
+    g = pack_gains(Gains(), leader=True)
+    g[G_ATT_K:G_ATT_K + 2] = 0.0
+    g[G_ATT_K0:G_ATT_K0 + 2] = 0.0
+    g[G_SIN_W] = 0.0
+    g[G_RATE_W] = 0.0
+    k_psi, k0_psi = 3.0, 0.5
+    g[G_ATT_K + 2], g[G_ATT_K0 + 2] = k_psi, k0_psi
+    mem = np.zeros(N_MEM)
+    mem[M_OMR] = 20.0
+    mem[M_THRUST] = NOM.hover_thrust_n
+    mem[M_IATT + 2] = 0.02  # an integral already built up
+    out = np.zeros(N_OUT)
+    psi_d, dpsi_d = 0.3 + 2 * np.pi, 0.01  # wrapped: the error is 0.01, not 0.01 - 2 pi
+    inner_loops(meas, np.zeros(3), np.zeros(3), np.zeros(3), psi_d, dpsi_d, EST_NONE, mem, g, np.zeros(8), PROW, H,
+                out)
+    assert out[O_SAT] == 0.0
+    e_psi = 0.01
+    i_psi = 0.02 + e_psi * H
+    rd = dpsi_d - k_psi * e_psi - k0_psi * i_psi
+    deta = euler_rates(meas[6:9], meas[9:12])
+    er = deta[2] - rd
+    ixx, iyy, izz = NOM.ixx_kgm2, NOM.iyy_kgm2, NOM.izz_kgm2
+    want = izz * (-K[2] * 0 - g[G_RATE_K + 2] * er - g[G_RATE_K0 + 2] * er * H) - deta[0] * deta[1] * (ixx - iyy)
+    assert out[O_TAU + 2] == pytest.approx(want, rel=1e-10, abs=1e-14)
+    assert mem[M_IATT + 2] == pytest.approx(i_psi, rel=1e-12)
