@@ -247,3 +247,32 @@ def test_vehicle_tables_merge_over_the_defaults_key_by_key():
     assert s.vehicles[1].gains.rate_k == (30.0, 30.0, 10.0)
     s = _parse(lambda d: d["gains"].update(rate_k=[5.0, 5.0, 5.0]))
     assert s.vehicles[0].gains.rate_k == (5.0, 5.0, 5.0) and s.vehicles[1].gains.rate_k == (30.0, 30.0, 10.0)
+
+
+MINIMAL = """
+[trajectory]
+waypoints = [{ t = 0.0, p = [0.0, 0.0, 0.0] }, { t = 2.0, p = [1.0, 0.0, 1.0] }]
+[[vehicles]]
+sysid = 1
+role = "leader"
+"""
+
+
+def test_defaults_of_every_optional_key():
+    from gcs_formation.control.registry import DEFAULT_CONTROLLER
+    from sitl_plant.params import VehicleParams
+    from sitl_plant.wind import WindParams
+
+    s = parse_scenario(MINIMAL, "given-name")
+    assert s.name == "given-name" and s.seed == 0 and s.frame == "full" and s.duration_s == 20.0
+    assert s.metrics_from_s == 3.0 and s.feedforward is False and s.assembly_s == 0.0
+    assert s.physics_dt_s == 0.001 and s.control_period_s == 0.002 and s.yaw_ref_rad == 0.0
+    assert s.controller == DEFAULT_CONTROLLER
+    assert s.trajectory.blend_s == 0.0 and list(s.trajectory.times_s) == [0.0, 2.0]
+    (v,) = s.vehicles
+    assert v.initial.pos_enu_m == (0.0, 0.0, 0.0) and v.initial.vel_enu_mps == (0.0, 0.0, 0.0)
+    assert v.initial.yaw_rad == 0.0
+    assert v.true_params == VehicleParams() and v.nominal_params == VehicleParams() and v.wind == WindParams()
+    assert v.address is None and v.offsets is None
+    assert parse_scenario(MINIMAL + "", "x").seed == 0
+    assert parse_scenario("seed = 0\n" + MINIMAL).seed == 0  # the lowest seed is allowed
