@@ -276,3 +276,11 @@ def test_defaults_of_every_optional_key():
     assert v.address is None and v.offsets is None
     assert parse_scenario(MINIMAL + "", "x").seed == 0
     assert parse_scenario("seed = 0\n" + MINIMAL).seed == 0  # the lowest seed is allowed
+
+
+def test_timed_offsets_are_not_blended():
+    s = _parse(lambda d: (d["vehicles"][1].pop("offset_m"),
+                          d["vehicles"][1].update(offsets=[{"t": 0.0, "L": [1.0, 0.0, 0.0]},
+                                                           {"t": 4.0, "L": [2.0, 0.0, 0.0]}]),
+                          d["trajectory"].update(blend_s=2.0)))
+    assert s.trajectory.blend_s == 2.0 and s.vehicles[1].offsets.blend_s == 0.0
