@@ -179,3 +179,44 @@ def test_yaw_attitude_loop_feeds_the_yaw_rate_loop():
     want = izz * (-K[2] * 0 - g[G_RATE_K + 2] * er - g[G_RATE_K0 + 2] * er * H) - deta[0] * deta[1] * (ixx - iyy)
     assert out[O_TAU + 2] == pytest.approx(want, rel=1e-10, abs=1e-14)
     assert mem[M_IATT + 2] == pytest.approx(i_psi, rel=1e-12)
+
+
+def test_the_estimate_of_the_angular_disturbances_is_subtracted():
+    """With the HOSM on, dd = -k e - k0 I_e - xi2 (the roll, pitch and yaw channels' estimates)."""
+    from gcs_formation.control.backstepping import M_XI
+    from gcs_formation.control.gains import G_L1, G_L2
+    from gcs_formation.control.hosm import hosm_step
+    from gcs_formation.control.registry import EST_HOSM
+
+    omega, om_r, eta = (0.03, -0.02, 0.01), 15.0, (0.0, 0.0, 0.4)
+    meas = np.zeros(12)
+    meas[2] = 5.0
+    meas[6:9] = eta
+    meas[9:12] = omega
+    g = pack_gains(Gains(), leader=True)
+    g[G_ATT_K:G_ATT_K + 3] = 0.0
+    g[G_ATT_K0:G_ATT_K0 + 3] = 0.0
+    g[G_SIN_W] = 0.0
+    g[G_RATE_K:G_RATE_K + 3] = K
+    g[G_RATE_K0:G_RATE_K0 + 3] = K0
+    mem = np.zeros(N_MEM)
+    mem[M_OMR] = om_r
+    mem[M_THRUST] = NOM.hover_thrust_n
+    deta = euler_rates(meas[6:9], meas[9:12])
+    f_bar = nominal_accel(meas, deta, NOM.hover_thrust_n, np.zeros(3), om_r, PROW)
+    s = np.concatenate([meas[3:6], deta])
+    xi2 = np.array([0.0, 0.0, 0.0, 0.3, -0.2, 0.1])
+    xi1 = s - H * (xi2 + f_bar) + np.array([0.0, 0.0, 0.0, 1e-6, -2e-6, 1e-6])  # near the sliding set
+    mem[M_XI:M_XI + 12] = np.concatenate([xi1, xi2])
+    xi = mem[M_XI:M_XI + 12].copy()
+    for j in range(6):
+        hosm_step(xi, j, 6, s[j], f_bar[j], g[G_L1 + j], g[G_L2 + j], H)
+    out = np.zeros(N_OUT)
+    inner_loops(meas, np.zeros(3), np.zeros(3), np.zeros(3), eta[2], 0.0, EST_HOSM, mem, g, np.zeros(8), PROW, H, out)
+    assert np.array_equal(mem[M_XI:M_XI + 12], xi)
+    dhat = xi[9:12]
+    assert np.all(np.abs(dhat) > 0.05)
+    inertia = np.array([NOM.ixx_kgm2, NOM.iyy_kgm2, NOM.izz_kgm2])
+    want = _closed_form(deta, om_r) - inertia * dhat
+    assert out[O_SAT] == 0.0
+    assert np.allclose(out[O_TAU:O_TAU + 3], want, rtol=1e-12, atol=1e-15)

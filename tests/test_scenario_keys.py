@@ -284,3 +284,16 @@ def test_timed_offsets_are_not_blended():
                                                            {"t": 4.0, "L": [2.0, 0.0, 0.0]}]),
                           d["trajectory"].update(blend_s=2.0)))
     assert s.trajectory.blend_s == 2.0 and s.vehicles[1].offsets.blend_s == 0.0
+
+
+def test_boolean_parameters_take_booleans_only():
+    s = _parse(lambda d: d["vehicles"][0]["wind"].update(constant_direction=True))
+    assert s.vehicles[0].wind.constant_direction is True
+    _fails(lambda d: d["vehicles"][0]["wind"].update(constant_direction=1), "vehicles[0].wind.constant_direction",
+           "must be true or false")
+
+
+def test_vectors_need_exactly_their_length_and_ports_start_at_1():
+    _fails(_set(["vehicles", 1, "offset_m"], [1.0, 0.0, 0.0, 0.0]), "vehicles[1].offset_m", "list of 3")
+    _fails(_set(["vehicles", 1, "offset_m"], 1.0), "vehicles[1].offset_m", "list of 3")
+    assert _parse(_set(["vehicles", 0, "address"], "h:1")).vehicles[0].address == "h:1"
