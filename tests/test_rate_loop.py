@@ -220,3 +220,41 @@ def test_the_estimate_of_the_angular_disturbances_is_subtracted():
     want = _closed_form(deta, om_r) - inertia * dhat
     assert out[O_SAT] == 0.0
     assert np.allclose(out[O_TAU:O_TAU + 3], want, rtol=1e-12, atol=1e-15)
+
+
+def test_each_axis_reads_its_own_rate_filter_and_the_flags_clear():
+    """d(rate_d)/dt comes from each axis's own filter state (M_FRATE + 2a); unsaturated, the cut and
+    rate-saturation flags read 0 afterwards."""
+    from gcs_formation.control.backstepping import M_CUT, M_FRATE, M_RATESAT
+    from gcs_formation.control.gains import G_RATE_W
+
+    omega = (0.02, -0.03, 0.01)
+    meas = np.zeros(12)
+    meas[2] = 5.0
+    meas[6:9] = (0.0, 0.0, 0.4)
+    meas[9:12] = omega
+    g = pack_gains(Gains(), leader=True)
+    g[G_ATT_K:G_ATT_K + 3] = 0.0
+    g[G_ATT_K0:G_ATT_K0 + 3] = 0.0
+    g[G_SIN_W] = 0.0
+    g[G_RATE_K:G_RATE_K + 3] = K
+    g[G_RATE_K0:G_RATE_K0 + 3] = K0
+    w = g[G_RATE_W]
+    assert w > 0.0
+    mem = np.zeros(N_MEM)
+    mem[M_INIT] = 1.0  # filters already running: no reset
+    mem[M_OMR] = 10.0
+    mem[M_THRUST] = NOM.hover_thrust_n
+    dy = np.array([0.3, -0.2, 0.1])
+    for a in range(3):
+        mem[M_FRATE + 2 * a + 1] = dy[a]
+    mem[M_RATESAT] = 1.0
+    mem[M_CUT] = 0.0
+    out = np.zeros(N_OUT)
+    inner_loops(meas, np.zeros(3), np.zeros(3), np.zeros(3), 0.4, 0.0, EST_NONE, mem, g, np.zeros(8), PROW, H, out)
+    dd_d = dy * (1.0 - 2.0 * w * H)  # y = 0 and rates_d = 0: y'' = -2 w y'
+    inertia = np.array([NOM.ixx_kgm2, NOM.iyy_kgm2, NOM.izz_kgm2])
+    want = _closed_form(np.array(omega), 10.0) + inertia * dd_d
+    assert out[O_SAT] == 0.0
+    assert np.allclose(out[O_TAU:O_TAU + 3], want, rtol=1e-12, atol=1e-15)
+    assert mem[M_RATESAT] == 0.0 and mem[M_CUT] == 0.0
