@@ -213,6 +213,7 @@ def test_touchdown_is_decided_by_the_altitude_and_resting_alone():
     x = ap.plant.state[0]
     x[ROT:ROT + 4] = 0.0
     x[POS] = 5.0
+    x[POS + 1] = 5.0
     x[VEL] = 0.5
     x[ROT + 2] = 5.0
     ap.after_step()
