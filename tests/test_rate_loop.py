@@ -258,3 +258,40 @@ def test_each_axis_reads_its_own_rate_filter_and_the_flags_clear():
     assert out[O_SAT] == 0.0
     assert np.allclose(out[O_TAU:O_TAU + 3], want, rtol=1e-12, atol=1e-15)
     assert mem[M_RATESAT] == 0.0 and mem[M_CUT] == 0.0
+
+
+@pytest.mark.parametrize("resting", [False, True])
+def test_apply_wrench_sets_the_cut_flag_only_when_cut_in_flight(resting):
+    from gcs_formation.control.backstepping import M_CUT
+
+    mem = np.zeros(N_MEM)
+    out = np.zeros(N_OUT)
+    assert apply_wrench(NOM.hover_thrust_n, np.array([5.0, 0.0, 0.0]), resting, mem, PROW, out)  # beyond reach
+    assert mem[M_CUT] == (0.0 if resting else 1.0)
+    assert not apply_wrench(NOM.hover_thrust_n, np.zeros(3), resting, mem, PROW, out)
+    assert mem[M_CUT] == 0.0
+
+
+def test_rate_integrators_hold_after_a_cut():
+    from gcs_formation.control.backstepping import M_CUT
+
+    omega = (0.06, -0.05, 0.02)
+    _, _, free = _run(omega, 30.0)
+    assert free[O_SAT] == 0.0
+    meas = np.zeros(12)
+    meas[2] = 5.0
+    meas[6:9] = (0.0, 0.0, 0.4)
+    meas[9:12] = omega
+    g = pack_gains(Gains(), leader=True)
+    g[G_ATT_K:G_ATT_K + 3] = 0.0
+    g[G_ATT_K0:G_ATT_K0 + 3] = 0.0
+    g[G_SIN_W] = 0.0
+    g[G_RATE_K:G_RATE_K + 3] = K
+    g[G_RATE_K0:G_RATE_K0 + 3] = K0
+    mem = np.zeros(N_MEM)
+    mem[M_OMR] = 30.0
+    mem[M_THRUST] = NOM.hover_thrust_n
+    mem[M_CUT] = 1.0  # the last command was cut: the integrators hold (anti-windup)
+    out = np.zeros(N_OUT)
+    inner_loops(meas, np.zeros(3), np.zeros(3), np.zeros(3), 0.4, 0.0, EST_NONE, mem, g, np.zeros(8), PROW, H, out)
+    assert np.allclose(out[O_TAU:O_TAU + 3], _closed_form(np.array(omega), 30.0, K, K0 * 0), rtol=1e-12, atol=1e-15)

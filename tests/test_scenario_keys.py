@@ -297,3 +297,7 @@ def test_vectors_need_exactly_their_length_and_ports_start_at_1():
     _fails(_set(["vehicles", 1, "offset_m"], [1.0, 0.0, 0.0, 0.0]), "vehicles[1].offset_m", "list of 3")
     _fails(_set(["vehicles", 1, "offset_m"], 1.0), "vehicles[1].offset_m", "list of 3")
     assert _parse(_set(["vehicles", 0, "address"], "h:1")).vehicles[0].address == "h:1"
+
+
+def test_ports_above_65535_are_refused():
+    _fails(_set(["vehicles", 0, "address"], "h:70000"), "vehicles[0].address", "port must be 1..65535")
