@@ -8,14 +8,9 @@ import math
 import numpy as np
 import pytest
 
-from sitl_plant.autopilot import (
-    SEV_INFO,
-    STATE_LIMIT,
-    VehicleStatus,
-    _after_step_attention,
-    _control_attention,
-)
-from sitl_plant.dynamics import EUL, OMG, POS, VEL
+from sitl_plant.autopilot.fleet import _after_step_attention, _control_attention
+from sitl_plant.autopilot.status import SEV_INFO, STATE_LIMIT, VehicleStatus
+from sitl_plant.physics.dynamics import EUL, OMG, POS, VEL
 from tests.test_failsafe import P, _fleet
 
 
@@ -180,7 +175,7 @@ def test_emergency_reason_names_what_went_wrong(monkeypatch):
 
 def test_failsafe_levels_and_holds_the_yaw():
     """Level at the held yaw and at rest: the failsafe asks for no torque (it levels, keeps the heading)."""
-    from sitl_plant.rotors import wrench
+    from sitl_plant.physics.rotors import wrench
 
     _, fleet = _fleet(z=5.0)
     ap = fleet.autopilots[0]
@@ -199,7 +194,7 @@ def test_failsafe_levels_and_holds_the_yaw():
 def test_touchdown_is_decided_by_the_altitude_and_resting_alone():
     """Other state components (x, vx, rotor speeds) do not matter; thrust above the weight on the
     ground is not a touchdown (the vehicle is lifting off)."""
-    from sitl_plant.dynamics import ROT
+    from sitl_plant.physics.dynamics import ROT
 
     _, fleet = _fleet(z=0.0)
     ap = fleet.autopilots[0]
@@ -221,8 +216,9 @@ def test_touchdown_is_decided_by_the_altitude_and_resting_alone():
 
 
 def test_a_wrench_after_an_attitude_setpoint_is_flown_as_sent():
-    from sitl_plant.autopilot import AttitudeSetpoint, ControlSource
-    from sitl_plant.rotors import mix
+    from sitl_plant.autopilot.attitude import AttitudeSetpoint
+    from sitl_plant.autopilot.status import ControlSource
+    from sitl_plant.physics.rotors import mix
 
     _, fleet = _fleet(z=5.0)
     ap = fleet.autopilots[0]
@@ -239,8 +235,8 @@ def test_a_wrench_after_an_attitude_setpoint_is_flown_as_sent():
                                               ((-0.3, 0.0, 0.0), (0.0, 0.0, 0.0), -1.0),
                                               (None, (0.5, 0.0, 0.0), 1.0), (None, (-0.5, 0.0, 0.0), -1.0)])
 def test_attitude_setpoint_steers_to_the_angles_or_the_rates(euler, rates, sign):
-    from sitl_plant.autopilot import AttitudeSetpoint
-    from sitl_plant.rotors import wrench
+    from sitl_plant.autopilot.attitude import AttitudeSetpoint
+    from sitl_plant.physics.rotors import wrench
 
     _, fleet = _fleet(z=5.0)
     ap = fleet.autopilots[0]

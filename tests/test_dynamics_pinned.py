@@ -9,8 +9,8 @@ import math
 import numpy as np
 import pytest
 
-from sitl_plant.dynamics import EUL, N_STATE, OMG, POS, ROT, VEL, aero_force_torque, derivatives, rk4_step
-from sitl_plant.params import VehicleParams, pack_params
+from sitl_plant.physics.dynamics import EUL, N_STATE, OMG, POS, ROT, VEL, aero_force_torque, derivatives, rk4_step
+from sitl_plant.physics.params import VehicleParams, pack_params
 
 PAR = VehicleParams(ixx_kgm2=0.07, iyy_kgm2=0.09, izz_kgm2=0.15, rotor_inertia_kgm2=2e-3, area_z_m2=0.03,
                     aero_centre_flu_m=(0.02, -0.015, -0.03), motor_time_constant_s=0.03, mass_kg=1.4)

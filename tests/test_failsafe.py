@@ -10,19 +10,13 @@ import math
 import numpy as np
 import pytest
 
-from sitl_plant.autopilot import (
-    SEV_CRITICAL,
-    SEV_INFO,
-    SEV_NOTICE,
-    AttitudeSetpoint,
-    CommandResult,
-    Fleet,
-    VehicleStatus,
-)
+from sitl_plant.autopilot.attitude import AttitudeSetpoint
+from sitl_plant.autopilot.fleet import Fleet
+from sitl_plant.autopilot.status import SEV_CRITICAL, SEV_INFO, SEV_NOTICE, CommandResult, VehicleStatus
 from sitl_plant.config import VehicleConfig
-from sitl_plant.params import InitialState, VehicleParams
-from sitl_plant.plant import Plant
-from sitl_plant.rotors import wrench
+from sitl_plant.physics.params import InitialState, VehicleParams
+from sitl_plant.physics.plant import Plant
+from sitl_plant.physics.rotors import wrench
 
 P = VehicleParams()
 TIMEOUT = 0.25  # exact in binary: now - last is exact for the times below

@@ -7,10 +7,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from gcs_formation.control.backstepping import N_OUT
-from gcs_formation.log import McapLogger, read_log, run_metadata
-from gcs_formation.record import DEBUG, ERROR, FATAL, INFO, WARNING, Recorder
-from gcs_formation.scenario import load_scenario
+from gcs_formation.control.outputs import N_OUT
+from gcs_formation.log.reader import read_log
+from gcs_formation.log.record import DEBUG, ERROR, FATAL, INFO, WARNING, Recorder
+from gcs_formation.log.writer import McapLogger, run_metadata
+from gcs_formation.scenario.parse import load_scenario
 
 SCEN = load_scenario("paper")
 

@@ -9,8 +9,8 @@ import math
 import numpy as np
 import pytest
 
-from gcs_formation.metrics import summarize, tracking_errors
-from gcs_formation.record import FlightRecord
+from gcs_formation.log.metrics import summarize, tracking_errors
+from gcs_formation.log.record import FlightRecord
 
 K, N = 11, 2  # t = 0, 0.5, ..., 5 s
 T = np.arange(K) * 0.5

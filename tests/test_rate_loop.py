@@ -14,25 +14,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from gcs_formation.control.backstepping import (
-    M_INIT,
-    M_OMR,
-    M_TAU,
-    M_THRUST,
-    N_MEM,
-    N_OUT,
-    O_FBAR,
-    O_SAT,
-    O_TAU,
-    apply_wrench,
-    inner_loops,
-    nominal_accel,
-)
+from gcs_formation.control.backstepping import apply_wrench, inner_loops, nominal_accel
+from gcs_formation.control.formation import euler_rates
 from gcs_formation.control.gains import G_ATT_K, G_ATT_K0, G_RATE_K, G_RATE_K0, G_SIN_W, Gains, pack_gains
+from gcs_formation.control.outputs import M_INIT, M_OMR, M_TAU, M_THRUST, N_MEM, N_OUT, O_FBAR, O_SAT, O_TAU
 from gcs_formation.control.registry import EST_NONE
-from gcs_formation.formation import euler_rates
-from sitl_plant.params import VehicleParams, pack_params
-from sitl_plant.rotors import SPIN_SIGN, mix
+from sitl_plant.physics.params import VehicleParams, pack_params
+from sitl_plant.physics.rotors import SPIN_SIGN, mix
 
 H = 0.002
 # Unequal inertias (every coupling term counts) and a heavy rotor (the gyroscopic term shows).
@@ -146,8 +134,8 @@ def test_apply_wrench_stores_the_net_rotor_speed_for_the_next_period():
 def test_yaw_attitude_loop_feeds_the_yaw_rate_loop():
     """With the yaw-angle gains on: psi'_d = psi'_L - k_psi e_psi - k0_psi I_e_psi (e_psi wrapped), and
     U4 = Izz (-(k + k0 h) (psi' - psi'_d)) - phi' theta' (Ixx - Iyy) (rate filter bandwidth 0)."""
-    from gcs_formation.control.backstepping import M_IATT
     from gcs_formation.control.gains import G_RATE_W
+    from gcs_formation.control.outputs import M_IATT
 
     eta = (0.0, 0.0, 0.31)
     meas = np.zeros(12)
@@ -183,9 +171,9 @@ def test_yaw_attitude_loop_feeds_the_yaw_rate_loop():
 
 def test_the_estimate_of_the_angular_disturbances_is_subtracted():
     """With the HOSM on, dd = -k e - k0 I_e - xi2 (the roll, pitch and yaw channels' estimates)."""
-    from gcs_formation.control.backstepping import M_XI
     from gcs_formation.control.gains import G_L1, G_L2
     from gcs_formation.control.hosm import hosm_step
+    from gcs_formation.control.outputs import M_XI
     from gcs_formation.control.registry import EST_HOSM
 
     omega, om_r, eta = (0.03, -0.02, 0.01), 15.0, (0.0, 0.0, 0.4)
@@ -225,8 +213,8 @@ def test_the_estimate_of_the_angular_disturbances_is_subtracted():
 def test_each_axis_reads_its_own_rate_filter_and_the_flags_clear():
     """d(rate_d)/dt comes from each axis's own filter state (M_FRATE + 2a); unsaturated, the cut and
     rate-saturation flags read 0 afterwards."""
-    from gcs_formation.control.backstepping import M_CUT, M_FRATE, M_RATESAT
     from gcs_formation.control.gains import G_RATE_W
+    from gcs_formation.control.outputs import M_CUT, M_FRATE, M_RATESAT
 
     omega = (0.02, -0.03, 0.01)
     meas = np.zeros(12)
@@ -262,7 +250,7 @@ def test_each_axis_reads_its_own_rate_filter_and_the_flags_clear():
 
 @pytest.mark.parametrize("resting", [False, True])
 def test_apply_wrench_sets_the_cut_flag_only_when_cut_in_flight(resting):
-    from gcs_formation.control.backstepping import M_CUT
+    from gcs_formation.control.outputs import M_CUT
 
     mem = np.zeros(N_MEM)
     out = np.zeros(N_OUT)
@@ -273,7 +261,7 @@ def test_apply_wrench_sets_the_cut_flag_only_when_cut_in_flight(resting):
 
 
 def test_rate_integrators_hold_after_a_cut():
-    from gcs_formation.control.backstepping import M_CUT
+    from gcs_formation.control.outputs import M_CUT
 
     omega = (0.06, -0.05, 0.02)
     _, _, free = _run(omega, 30.0)

@@ -12,10 +12,10 @@ import math
 import numpy as np
 import pytest
 
-from sitl_plant.dynamics import N_STATE, OMG, POS, ROT, VEL, derivatives, rk4_step
-from sitl_plant.params import P_TAU_M, InitialState, VehicleParams, pack_params
-from sitl_plant.plant import Plant
-from sitl_plant.rotors import wrench
+from sitl_plant.physics.dynamics import N_STATE, OMG, POS, ROT, VEL, derivatives, rk4_step
+from sitl_plant.physics.params import P_TAU_M, InitialState, VehicleParams, pack_params
+from sitl_plant.physics.plant import Plant
+from sitl_plant.physics.rotors import wrench
 
 TAU = 0.04
 H = 0.001

@@ -10,7 +10,8 @@ import math
 
 import pytest
 
-from gcs_formation.scenario import ScenarioError, parse_scenario
+from gcs_formation.scenario.model import ScenarioError
+from gcs_formation.scenario.parse import parse_scenario
 
 
 def _value(v) -> str:
@@ -114,14 +115,14 @@ UNKNOWN = [
 
 @pytest.mark.parametrize("path,key", UNKNOWN, ids=[k for _, k in UNKNOWN])
 def test_unknown_keys_are_named_at_every_level(path, key):
-    _fails(_set(path, 1.0), key, "unknown key (expected one of: ")
+    _fails(_set(path, 1.0), key, "unknown key (known: ")
 
 
 def test_unknown_key_lists_the_allowed_ones():
     msg = _fails(_set(["vehicles", 0, "initial", "bogus"], 1.0), "vehicles[0].initial.bogus")
-    assert msg.endswith("(expected one of: pos_enu_m, vel_enu_mps, yaw_rad)")
+    assert msg.endswith("(known: pos_enu_m, vel_enu_mps, yaw_rad)")
     msg = _fails(_set(["defaults", "bogus"], 1.0), "defaults.bogus")
-    assert msg.endswith("(expected one of: inertia_variation, mass_variation, nominal, params, wind)")
+    assert msg.endswith("(known: inertia_variation, mass_variation, nominal, params, wind)")
 
 
 RANGE = [
@@ -172,10 +173,10 @@ RANGE = [
     (["vehicles", 0, "wind", "direction_deg"], "NE", "vehicles[0].wind.direction_deg", "finite number"),
     (["vehicles", 1, "gains", "rate_k"], [30.0, -1.0, 10.0], "vehicles[1].gains", "rate_k"),
     (["vehicles", 1, "gains", "rate_k"], [30.0, 10.0], "vehicles[1].gains.rate_k", "list of 3"),
-    (["vehicles", 0, "address"], "localhost", "vehicles[0].address", "must be 'host:port'"),
-    (["vehicles", 0, "address"], "h:0", "vehicles[0].address", "port must be 1..65535"),
-    (["vehicles", 0, "address"], "h:65536", "vehicles[0].address", "port must be 1..65535"),
-    (["vehicles", 0, "address"], "h:x1", "vehicles[0].address", "port must be 1..65535"),
+    (["vehicles", 0, "address"], "localhost", "vehicles[0].address", "must be HOST:PORT"),
+    (["vehicles", 0, "address"], "h:0", "vehicles[0].address", "port in 1..65535"),
+    (["vehicles", 0, "address"], "h:65536", "vehicles[0].address", "port in 1..65535"),
+    (["vehicles", 0, "address"], "h:x1", "vehicles[0].address", "port in 1..65535"),
     (["vehicles", 0, "offset_m"], [1.0, 0.0, 0.0], "vehicles[0].offset_m", "the leader has no formation offset"),
     (["vehicles", 1, "offset_m"], [1.0, 0.0], "vehicles[1].offset_m", "list of 3"),
     (["gains", "pos_k"], [1.0, float("inf"), 1.0], "gains.pos_k[1]", "finite number"),
@@ -260,8 +261,8 @@ role = "leader"
 
 def test_defaults_of_every_optional_key():
     from gcs_formation.control.registry import DEFAULT_CONTROLLER
-    from sitl_plant.params import VehicleParams
-    from sitl_plant.wind import WindParams
+    from sitl_plant.physics.params import VehicleParams
+    from sitl_plant.physics.wind import WindParams
 
     s = parse_scenario(MINIMAL, "given-name")
     assert s.name == "given-name" and s.seed == 0 and s.frame == "full" and s.duration_s == 20.0
@@ -300,4 +301,4 @@ def test_vectors_need_exactly_their_length_and_ports_start_at_1():
 
 
 def test_ports_above_65535_are_refused():
-    _fails(_set(["vehicles", 0, "address"], "h:70000"), "vehicles[0].address", "port must be 1..65535")
+    _fails(_set(["vehicles", 0, "address"], "h:70000"), "vehicles[0].address", "port in 1..65535")
