@@ -292,4 +292,5 @@ def param_table(v: VehicleSpec, seed: int) -> dict[str, float]:
         "SIM_INIT_YAW": float(frames.wrap_pi(math.pi / 2 - init.yaw_rad)),
         "SIM_WIND_SPD": w.speed_mps, "SIM_WIND_DIR": w.direction_rad, "SIM_WIND_OMG": w.omega_radps,
         "SIM_WIND_VZ": w.vertical_mps, "SIM_WIND_NOISE": w.noise_mps, "SIM_WIND_SEED": float(seed),
+        "SIM_AZW": p.area_z_wind_m2, "SIM_TURB_W20": w.turbulence_w20_mps, "SIM_TURB_ALT": w.turbulence_altitude_m,
     }

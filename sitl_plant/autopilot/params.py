@@ -56,6 +56,9 @@ PARAMS: tuple[ParamDef, ...] = (
     ParamDef("SIM_WIND_VZ", "wind", "vertical_mps", -10.0, 10.0, "vertical wind (ENU up), m/s"),
     ParamDef("SIM_WIND_SEED", "seed", "seed", 0.0, float(2**24), "noise seed (whole process)"),
     ParamDef("FS_TIMEOUT", "fs", "command_timeout_s", 0.05, 60.0, "command timeout before failsafe, s"),
+    ParamDef("SIM_AZW", "phys", "area_z_wind_m2", 0.0, 10.0, "vertical area under vertical air motion, m^2"),
+    ParamDef("SIM_TURB_W20", "wind", "turbulence_w20_mps", 0.0, 50.0, "Dryden turbulence: wind at 6 m, m/s"),
+    ParamDef("SIM_TURB_ALT", "wind", "turbulence_altitude_m", 0.1, 1000.0, "Dryden turbulence: altitude, m"),
 )
 
 PARAM_INDEX = {d.name: i for i, d in enumerate(PARAMS)}

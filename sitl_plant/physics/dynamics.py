@@ -23,6 +23,7 @@ from sitl_plant.physics.params import (
     P_AX,
     P_AY,
     P_AZ,
+    P_AZW,
     P_CDRAG,
     P_G,
     P_IR,
@@ -57,7 +58,9 @@ def aero_force_torque(x: np.ndarray, wind_enu: np.ndarray, p: np.ndarray) -> tup
     q = 0.5 * p[P_RHO] * p[P_CDRAG]
     fx = -q * p[P_AX] * ax * abs(ax)
     fy = -q * p[P_AY] * ay * abs(ay)
-    fz = -q * p[P_AZ] * az * abs(az)
+    # The paper has no vertical drag (area_z 0); air that moves vertically meets the vehicle's top view.
+    area_z = p[P_AZW] if p[P_AZ] <= 0.0 and wind_enu[2] != 0.0 else p[P_AZ]
+    fz = -q * area_z * az * abs(az)
     force_enu = np.array([c * fx - s * fy, s * fx + c * fy, fz])
     rx, ry, rz = p[P_RCX], p[P_RCY], p[P_RCZ]
     torque_flu = np.array([ry * fz - rz * fy, rz * fx - rx * fz, rx * fy - ry * fx])
@@ -129,26 +132,35 @@ def _settle_on_ground(x: np.ndarray) -> None:
 
 
 @njit(cache=True)
-def rk4_step(x: np.ndarray, w_cmd: np.ndarray, wind_enu: np.ndarray, p: np.ndarray, h: float) -> np.ndarray:
-    """One fixed RK4 step of length h (s), ground contact included. Returns the new state."""
+def rk4_stages(x: np.ndarray, w_cmd: np.ndarray, wind0: np.ndarray, wind_mid: np.ndarray, wind1: np.ndarray,
+               p: np.ndarray, h: float) -> np.ndarray:
+    """One fixed RK4 step of length h (s), ground contact included, with the wind of each stage: wind0 at
+    the step's start, wind_mid at its middle (stages 2 and 3), wind1 at its end, so that a wind that
+    varies in time is integrated to the method's order. Returns the new state."""
     if p[P_TAU_M] <= 0.0:
         x = x.copy()
         x[ROT:ROT + 4] = w_cmd  # no motor lag: the rotors are at their command
-    if resting(x, w_cmd, wind_enu, p):
+    if resting(x, w_cmd, wind0, p):
         out = x.copy()
         _settle_on_ground(out)
         if p[P_TAU_M] > 0.0:
             k = h / p[P_TAU_M]
             out[ROT:ROT + 4] += (w_cmd - x[ROT:ROT + 4]) * (1.0 - math.exp(-k))
         return out
-    k1 = derivatives(x, w_cmd, wind_enu, p)
-    k2 = derivatives(x + 0.5 * h * k1, w_cmd, wind_enu, p)
-    k3 = derivatives(x + 0.5 * h * k2, w_cmd, wind_enu, p)
-    k4 = derivatives(x + h * k3, w_cmd, wind_enu, p)
+    k1 = derivatives(x, w_cmd, wind0, p)
+    k2 = derivatives(x + 0.5 * h * k1, w_cmd, wind_mid, p)
+    k3 = derivatives(x + 0.5 * h * k2, w_cmd, wind_mid, p)
+    k4 = derivatives(x + h * k3, w_cmd, wind1, p)
     out = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
     if out[POS + 2] < 0.0:
         _settle_on_ground(out)
     return out
+
+
+@njit(cache=True)
+def rk4_step(x: np.ndarray, w_cmd: np.ndarray, wind_enu: np.ndarray, p: np.ndarray, h: float) -> np.ndarray:
+    """`rk4_stages` with the wind held over the step (still air, a constant wind)."""
+    return rk4_stages(x, w_cmd, wind_enu, wind_enu, wind_enu, p, h)
 
 
 @njit(cache=True)
@@ -160,6 +172,15 @@ def step_fleet(X: np.ndarray, W_cmd: np.ndarray, wind_enu: np.ndarray, P: np.nda
         for _ in range(n_steps):
             xi = rk4_step(xi, W_cmd[i], wind_enu[i], P[i], h)
         X[i] = xi
+
+
+@njit(cache=True)
+def step_fleet_stages(X: np.ndarray, W_cmd: np.ndarray, wind0: np.ndarray, wind_mid: np.ndarray,
+                      wind1: np.ndarray, P: np.ndarray, h: float) -> None:
+    """Advance every vehicle (rows of X, in place) by one RK4 step, the wind given at the step's start,
+    middle and end (rows per vehicle)."""
+    for i in range(X.shape[0]):
+        X[i] = rk4_stages(X[i], W_cmd[i], wind0[i], wind_mid[i], wind1[i], P[i], h)
 
 
 @njit(cache=True)

@@ -37,6 +37,9 @@ class VehicleParams:
     area_y_m2: float = 0.05
     area_z_m2: float = 0.0
     """Vertical drag area; 0 in the paper (it models horizontal drag only)."""
+    area_z_wind_m2: float = 0.1
+    """Vertical drag area when area_z_m2 is 0 and the air moves vertically (a vertical wind, turbulence):
+    the frame's top view. Still air keeps the paper's model, bit for bit."""
     aero_centre_flu_m: tuple[float, float, float] = (0.01, 0.01, -0.02)
     """Aerodynamic centre r_c relative to the centre of mass, body FLU."""
     motor_time_constant_s: float = 0.0
@@ -55,7 +58,7 @@ class VehicleParams:
             if getattr(self, name) <= 0.0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
         for name in ("rotor_inertia_kgm2", "air_density_kgm3", "drag_coeff", "area_x_m2", "area_y_m2",
-                     "area_z_m2", "motor_time_constant_s"):
+                     "area_z_m2", "area_z_wind_m2", "motor_time_constant_s"):
             if getattr(self, name) < 0.0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
         if len(self.aero_centre_flu_m) != 3:
@@ -90,8 +93,8 @@ PAPER_VARIATION = 1.05
 
 # Column indices of the packed parameter array read by the kernels.
 P_MASS, P_IXX, P_IYY, P_IZZ, P_CT, P_CD, P_ARM, P_IR, P_WMAX = range(9)
-P_RHO, P_CDRAG, P_AX, P_AY, P_AZ, P_RCX, P_RCY, P_RCZ, P_TAU_M, P_G = range(9, 19)
-N_PARAMS = 19
+P_RHO, P_CDRAG, P_AX, P_AY, P_AZ, P_RCX, P_RCY, P_RCZ, P_TAU_M, P_G, P_AZW = range(9, 20)
+N_PARAMS = 20
 
 
 def pack_params(params: list[VehicleParams]) -> np.ndarray:
@@ -101,7 +104,7 @@ def pack_params(params: list[VehicleParams]) -> np.ndarray:
         out[i] = (p.mass_kg, p.ixx_kgm2, p.iyy_kgm2, p.izz_kgm2, p.c_thrust, p.c_rotor_drag, p.arm_m,
                   p.rotor_inertia_kgm2, p.rotor_speed_max, p.air_density_kgm3, p.drag_coeff,
                   p.area_x_m2, p.area_y_m2, p.area_z_m2, *p.aero_centre_flu_m, p.motor_time_constant_s,
-                  p.gravity_mps2)
+                  p.gravity_mps2, p.area_z_wind_m2)
     return out
 
 

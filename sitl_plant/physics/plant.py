@@ -18,6 +18,7 @@ from sitl_plant.physics.dynamics import (
     frame_outputs,
     resting_fleet,
     step_fleet,
+    step_fleet_stages,
     true_outputs,
 )
 from sitl_plant.physics.params import InitialState, VehicleParams, pack_params
@@ -41,7 +42,7 @@ class Plant:
         self.initial = list(initial) if initial is not None else [InitialState() for _ in params]
         if len(self.initial) != len(self.params):
             raise ValueError("one initial state per vehicle")
-        self.wind: WindSource = wind if wind is not None else NoWind()
+        self._wind: WindSource = wind if wind is not None else NoWind()
         self.physics_dt_s = physics_dt_s
         self._P = pack_params(self.params)
         self.reset()
@@ -60,6 +61,15 @@ class Plant:
         """Simulated time, an exact multiple of the physics step."""
         return self.steps * self.physics_dt_s
 
+    @property
+    def wind(self) -> WindSource:
+        return self._wind
+
+    @wind.setter
+    def wind(self, source: WindSource) -> None:
+        self._wind = source
+        self._wind_end_step = -1  # the next step samples its start from the new source
+
     def reset(self) -> None:
         """Back to the initial states, rotors stopped, time zero."""
         self.steps = 0
@@ -70,6 +80,9 @@ class Plant:
             self.state[i, EUL + 2] = init.yaw_rad
         self.rotor_cmd = np.zeros((self.n, 4))
         self.wind_now = self.wind.wind_enu(0.0, self.state[:, POS:POS + 3])
+        self._wind_end_step = -1
+        """The step whose start `_wind_end` is the wind of (the last step's end), -1 for none."""
+        self._wind_end = self.wind_now
 
     def set_params(self, i: int, params: VehicleParams) -> None:
         self.params[i] = params
@@ -119,18 +132,30 @@ class Plant:
         return np.ascontiguousarray(self.wind_now, dtype=np.float64)
 
     def step(self, n_steps: int = 1) -> None:
-        """Advance n_steps physics steps; the wind is sampled at the start of each."""
+        """Advance n_steps physics steps. The wind is sampled at each RK4 stage's time (the step's start,
+        middle and end), so that a wind that varies in time is integrated to the method's order; at the
+        vehicles' positions at the step's start (no wind model here varies in space within a step)."""
         if isinstance(self.wind, NoWind) and n_steps > 1:
             # Still air is the same at every step: one call (the steps inside are the same RK4 steps).
             self.wind_now = np.zeros((self.n, 3))
             step_fleet(self.state, self.rotor_cmd, self.wind_now, self._P, self.physics_dt_s, n_steps)
             self.steps += n_steps
             return
+        h = self.physics_dt_s
         for _ in range(n_steps):
-            self.wind_now = np.ascontiguousarray(self.wind.wind_enu(self.t_s, self.state[:, POS:POS + 3]),
-                                                 dtype=np.float64)
-            step_fleet(self.state, self.rotor_cmd, self.wind_now, self._P, self.physics_dt_s, 1)
+            pos = self.state[:, POS:POS + 3]
+            t = self.t_s
+            # The wind at this step's start is the last step's end, already sampled at the same time.
+            w0 = self._wind_end if self._wind_end_step == self.steps else self._wind_at(t, pos)
+            w_mid = self._wind_at(t + 0.5 * h, pos)
+            w1 = self._wind_at((self.steps + 1) * h, pos)
+            step_fleet_stages(self.state, self.rotor_cmd, w0, w_mid, w1, self._P, h)
+            self.wind_now = w0
+            self._wind_end, self._wind_end_step = w1, self.steps + 1
             self.steps += 1
+
+    def _wind_at(self, t_s: float, pos_enu: np.ndarray) -> np.ndarray:
+        return np.ascontiguousarray(self.wind.wind_enu(t_s, pos_enu), dtype=np.float64)
 
     def truth(self) -> np.ndarray:
         """(N, 16): true accel ENU, Euler accel, aero force ENU, aero torque FLU, thrust (T_* columns),

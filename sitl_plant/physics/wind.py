@@ -14,6 +14,8 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 from numba import njit
 
+from sitl_plant.physics.turbulence import DrydenTurbulence
+
 
 @runtime_checkable
 class WindSource(Protocol):
@@ -45,15 +47,21 @@ class WindParams:
     """Constant vertical component (the paper's future work), off by default."""
     constant_direction: bool = False
     """Read the paper's cos(beta0 + dbeta0) literally: a constant offset instead of a sinusoid."""
+    turbulence_w20_mps: float = 0.0
+    """Dryden turbulence (`turbulence.py`) of a wind of this speed at 6 m (20 ft); 0: none (the paper)."""
+    turbulence_altitude_m: float = 10.0
+    """The altitude that sets the turbulence's scale lengths (MIL-F-8785C: 3 to 300 m)."""
 
     def __post_init__(self) -> None:
         for name in ("speed_mps", "direction_rad", "omega_radps", "speed_variation", "direction_variation",
-                     "noise_mps", "noise_period_s", "vertical_mps"):
+                     "noise_mps", "noise_period_s", "vertical_mps", "turbulence_w20_mps", "turbulence_altitude_m"):
             v = getattr(self, name)
             if not isinstance(v, int | float) or not math.isfinite(v):
                 raise ValueError(f"wind {name} must be a finite number, got {v!r}")
-        if self.speed_mps < 0.0 or self.noise_mps < 0.0:
-            raise ValueError("wind speed_mps and noise_mps must be >= 0")
+        if self.speed_mps < 0.0 or self.noise_mps < 0.0 or self.turbulence_w20_mps < 0.0:
+            raise ValueError("wind speed_mps, noise_mps and turbulence_w20_mps must be >= 0")
+        if self.turbulence_altitude_m <= 0.0:
+            raise ValueError("wind turbulence_altitude_m must be > 0")
         if self.noise_period_s <= 0.0:
             raise ValueError("wind noise_period_s must be > 0")
 
@@ -113,6 +121,11 @@ class PaperWind:
         """The shortest noise period: the latest bin (`_noise_bin` is monotonic in the period)."""
         self._rngs = [np.random.default_rng([self.seed, k]) for k in self.keys]
         self._noise = np.zeros((len(self.params), 0, 2))
+        self._turbulence = (DrydenTurbulence([w.turbulence_w20_mps for w in self.params],
+                                             [w.turbulence_altitude_m for w in self.params],
+                                             [w.direction_rad for w in self.params], self.seed, self.keys)
+                            if any(w.turbulence_w20_mps > 0.0 for w in self.params) else None)
+        """Dryden turbulence on top of the gusts, where a vehicle asks for it (none in the paper)."""
 
     def _extend(self, n_bins: int) -> None:
         n = self._noise.shape[1]
@@ -127,4 +140,5 @@ class PaperWind:
         last = _noise_bin(float(t_s), self._shortest)
         if last >= self._noise.shape[1]:
             self._extend(last + 1)
-        return _paper_wind(float(t_s), self._table, self._noise)
+        out = _paper_wind(float(t_s), self._table, self._noise)
+        return out if self._turbulence is None else self._turbulence.add_to(float(t_s), out)
