@@ -43,7 +43,7 @@ def fingerprint(record: object) -> dict[str, str]:
 def lockstep_fingerprint(scenario: str) -> dict[str, str]:
     """Fly `gcs-formation run --lockstep` on loopback and fingerprint the arrays its log holds."""
     from gcs_formation.log.reader import read_log
-    from gcs_formation.run.launcher import free_port
+    from gcs_formation.run.ports import free_port
 
     with tempfile.TemporaryDirectory() as tmp:
         log = Path(tmp) / "run.mcap"

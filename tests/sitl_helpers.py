@@ -10,7 +10,7 @@ import threading
 import time
 from collections.abc import Iterator
 
-from gcs_formation.run.launcher import free_port, free_ports
+from gcs_formation.run.ports import free_port, free_ports
 
 
 def free_udp_ports(n: int) -> list[int]:

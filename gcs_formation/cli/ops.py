@@ -113,7 +113,9 @@ def _run_signing_keys(args: argparse.Namespace, scenario: Any) -> dict[int, Path
 
 def _run(args: argparse.Namespace, scenario: Any, signing: dict[int, Path], fresh: bool) -> int:
     """The rest of `run`, once its input is valid (and the keys, if any, are on disk)."""
-    from gcs_formation.run.launcher import LaunchError, ProgressBar, default_log_path, plan_run, run
+    from gcs_formation.run.launcher import default_log_path, plan_run, run
+    from gcs_formation.run.progress import ProgressBar
+    from gcs_formation.run.supervisor import LaunchError
     from gcs_formation.scenario.parse import formation_arguments
     from mavlink_dialect.signing import key_id, load_key
 

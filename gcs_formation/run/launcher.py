@@ -29,62 +29,22 @@ import datetime as _dt
 import json
 import os
 import shutil
-import signal
 import socket
-import subprocess
 import sys
 import tempfile
-import threading
 import time
-from collections import deque
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO, Any
+from typing import Any
 
 from gcs_formation.bus.keys import STATION_ENDPOINT
+from gcs_formation.run.ports import free_port, free_ports, port_free
+from gcs_formation.run.supervisor import POLL_S, Child, LaunchError, Supervisor
 from gcs_formation.scenario.model import Scenario
 from gcs_formation.station.shard import shard_scenario
 from mavlink_dialect.signing import write_key_file
 from sitl_plant.bus.keys import DEFAULT_RUN_ID
-
-STOP_GRACE_S = 5.0
-"""After SIGTERM, how long a child may take to close its files before it is killed."""
-POLL_S = 0.05
-
-# Run in the child between fork and exec (as `python -c`): ask the kernel for SIGTERM when the
-# launcher dies, give up if it already has, then become the real child (same pid).
-_DIE_WITH_PARENT = ("import ctypes, os, sys; ctypes.CDLL(None).prctl(1, 15); "
-                    "os.getppid() == int(sys.argv[1]) or sys.exit(143); os.execv(sys.argv[2], sys.argv[2:])")
-
-
-class LaunchError(RuntimeError):
-    """The run cannot go on; the message names the child at fault and why."""
-
-
-def free_port(kind: int = socket.SOCK_DGRAM) -> int:
-    return free_ports(1, kind)[0]
-
-
-def free_ports(n: int, kind: int = socket.SOCK_DGRAM) -> list[int]:
-    """n distinct free ports of 127.0.0.1: all held open while they are picked, so that the kernel
-    cannot hand out the same one twice."""
-    with contextlib.ExitStack() as stack:
-        ports = []
-        for _ in range(n):
-            s = stack.enter_context(socket.socket(socket.AF_INET, kind))
-            s.bind(("127.0.0.1", 0))
-            ports.append(s.getsockname()[1])
-        return ports
-
-
-def port_free(port: int, kind: int = socket.SOCK_STREAM) -> bool:
-    with socket.socket(socket.AF_INET, kind) as s:
-        try:
-            s.bind(("127.0.0.1", port))
-        except OSError:
-            return False
-    return True
 
 
 def default_log_path(scenario: Scenario, directory: str | Path = "runs") -> Path:
@@ -97,40 +57,6 @@ def default_log_path(scenario: Scenario, directory: str | Path = "runs") -> Path
         n += 1
         path = d / f"{scenario.name}-{stamp}-{n}.mcap"
     return path
-
-
-@dataclass
-class Child:
-    """One process of the run: its command line and, once started, what it said."""
-
-    name: str
-    args: list[str]
-    on_line: Callable[[str], None] | None = None
-    """Called with each line the child writes on stderr (from a reader thread)."""
-    capture_stdout: bool = False
-    proc: subprocess.Popen[str] | None = None
-    stderr_tail: deque[str] = field(default_factory=lambda: deque(maxlen=20))
-    stdout_lines: list[str] = field(default_factory=list)
-    readers: list[threading.Thread] = field(default_factory=list)
-
-    @property
-    def pid(self) -> int | None:
-        return self.proc.pid if self.proc is not None else None
-
-    def exit_reason(self) -> str:
-        assert self.proc is not None and self.proc.returncode is not None
-        code = self.proc.returncode
-        if code < 0:
-            with contextlib.suppress(ValueError):
-                return f"killed by {signal.Signals(-code).name}"
-            return f"killed by signal {-code}"
-        return f"exited with code {code}"
-
-    def last_words(self) -> str:
-        for t in self.readers:  # the child has exited: its pipes end soon
-            t.join(1.0)
-        lines = [ln for ln in self.stderr_tail if ln and not ln.startswith("{")]
-        return lines[-1] if lines else "(no message)"
 
 
 @dataclass
@@ -291,87 +217,6 @@ def merge_summaries(summaries: list[dict[str, Any]]) -> dict[str, Any]:
     return out
 
 
-class Supervisor:
-    """Starts children, watches them, and always stops them (SIGTERM, then SIGKILL)."""
-
-    def __init__(self) -> None:
-        self.children: list[Child] = []
-
-    def start(self, child: Child, extra: Sequence[str] = ()) -> Child:
-        """Start `child` (its args, then `extra`) with its stderr (and stdout if captured) read by threads."""
-        args = [*child.args, *extra]
-        if sys.platform == "linux":
-            args = [sys.executable, "-c", _DIE_WITH_PARENT, str(os.getpid()), *args]
-        env = {**os.environ, "PYTHONUNBUFFERED": "1"}  # progress lines as they are written
-        # A session of its own: the terminal's Ctrl-C reaches the launcher only, which stops the
-        # children in order (the station closes its log) instead of all dying at once.
-        child.proc = subprocess.Popen(args, stdin=subprocess.DEVNULL,
-                                      stdout=subprocess.PIPE if child.capture_stdout else subprocess.DEVNULL,
-                                      stderr=subprocess.PIPE, text=True, env=env, start_new_session=True)
-        self.children.append(child)
-        assert child.proc.stderr is not None
-        streams: list[tuple[IO[str], Callable[[str], None]]] = [(child.proc.stderr, lambda ln: _on_stderr(child, ln))]
-        if child.capture_stdout:
-            assert child.proc.stdout is not None
-            streams.append((child.proc.stdout, child.stdout_lines.append))
-        for stream, sink in streams:
-            t = threading.Thread(target=_drain, args=(stream, sink), name=f"drain {child.name}", daemon=True)
-            t.start()
-            child.readers.append(t)
-        return child
-
-    def failed(self, ignore: Child | None = None) -> Child | None:
-        """The first child (other than `ignore`) that has exited, if any."""
-        for c in self.children:
-            if c is not ignore and c.proc is not None and c.proc.poll() is not None:
-                return c
-        return None
-
-    def stop_all(self) -> None:
-        """SIGTERM to every child still running, then SIGKILL to those still there after STOP_GRACE_S."""
-        with _ignoring_interrupts():  # a second Ctrl-C (or SIGTERM) must not cut the clean-up short
-            for c in self.children:
-                if c.proc is not None and c.proc.poll() is None:
-                    with contextlib.suppress(ProcessLookupError):
-                        c.proc.send_signal(signal.SIGTERM)
-            deadline = time.monotonic() + STOP_GRACE_S
-            for c in self.children:
-                if c.proc is None:
-                    continue
-                try:
-                    c.proc.wait(timeout=max(deadline - time.monotonic(), 0.1))
-                except subprocess.TimeoutExpired:
-                    with contextlib.suppress(ProcessLookupError):
-                        c.proc.kill()
-                    c.proc.wait(timeout=STOP_GRACE_S)
-
-
-def _drain(stream: IO[str], sink: Callable[[str], None]) -> None:
-    with contextlib.suppress(ValueError, OSError):  # the pipe closed under us at shutdown
-        for line in stream:
-            sink(line.rstrip("\n"))
-
-
-def _on_stderr(child: Child, line: str) -> None:
-    child.stderr_tail.append(line)
-    if child.on_line is not None:
-        child.on_line(line)
-
-
-@contextlib.contextmanager
-def _ignoring_interrupts() -> Iterator[None]:
-    """SIGINT and SIGTERM ignored for the duration (main thread only: elsewhere signals cannot be set)."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    old = {sig: signal.signal(sig, signal.SIG_IGN) for sig in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        yield
-    finally:
-        for sig, handler in old.items():
-            signal.signal(sig, handler)
-
-
 def run(plan: RunPlan, progress: Callable[[dict[str, Any]], None] | None = None, timeout_s: float | None = None,
         on_started: Callable[[list[Child]], None] | None = None) -> dict[str, Any]:
     """Start the plan, wait for the station's summary, stop everything. Returns the summary.
@@ -430,43 +275,3 @@ def run(plan: RunPlan, progress: Callable[[dict[str, Any]], None] | None = None,
     finally:
         sup.stop_all()
         tmp.cleanup()
-
-
-@dataclass
-class ProgressBar:
-    """One line on stderr: simulated time, the station's state and the worst formation error now and
-    over the scored window (t >= metrics_from_s, before the landing). On a terminal it redraws in
-    place; elsewhere a line every `every_s` of wall time."""
-
-    duration_s: float
-    metrics_from_s: float = 0.0
-    stream: IO[str] = field(default_factory=lambda: sys.stderr)
-    every_s: float = 2.0
-    width: int = 30
-    worst_m: float = 0.0
-    _last_wall: float = -1e9
-    _shown: bool = False
-
-    def __call__(self, p: dict[str, Any]) -> None:
-        t = float(p.get("t_s", 0.0))
-        err = p.get("worst_error_m")
-        if isinstance(err, int | float) and t >= self.metrics_from_s and p.get("state") != "landing":
-            self.worst_m = max(self.worst_m, float(err))
-        tty = self.stream.isatty()
-        now = time.monotonic()
-        if not tty and now - self._last_wall < self.every_s:
-            return
-        self._last_wall = now
-        frac = min(max(t / self.duration_s, 0.0), 1.0) if self.duration_s > 0 else 1.0
-        n = int(self.width * frac)
-        now_cm = f"{100 * err:6.2f}" if isinstance(err, int | float) else "     -"
-        text = (f"[{'#' * n}{'-' * (self.width - n)}] {t:6.2f}/{self.duration_s:g} s  {p.get('state', ''):<8} "
-                f"worst formation error {now_cm} cm (max {100 * self.worst_m:.2f} cm from {self.metrics_from_s:g} s)")
-        self.stream.write(("\r" + text) if tty else (text + "\n"))
-        self.stream.flush()
-        self._shown = True
-
-    def close(self) -> None:
-        if self._shown and self.stream.isatty():
-            self.stream.write("\n")
-            self.stream.flush()
