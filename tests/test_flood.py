@@ -30,8 +30,7 @@ from mavlink_dialect.signing import LinkSigning, write_key_file
 from sitl_plant.cli import _parser, build_config
 from sitl_plant.config import PlantConfig, VehicleConfig
 from sitl_plant.link import LossInjector
-from tests.test_fuzz import plant_subprocess
-from tests.test_plant_wire import ROOT, Gcs, P, W, _payload, plant_command, running
+from tests.plant_wire_helpers import ROOT, Gcs, P, W, payload, plant_command, plant_subprocess, running
 
 NORMAL_HZ = 500.0
 FLOOD_HZ = 10 * NORMAL_HZ
@@ -286,7 +285,7 @@ def _lockstep_frames(loss_rate: float, steps: int) -> list[tuple[bytes, ...]]:
                         continue
                     if m.time_usec == t_next:  # a new frame: the datagram holds all three messages
                         d = next(d for d in reversed(g.datagrams) if d and d[-1] is m)
-                        out.append(tuple(_payload(x) for x in d))
+                        out.append(tuple(payload(x) for x in d))
                         last_cmd = mavlink.MAVLink_thrust_torque_target_message(
                             t_next, 1, 1, 1.3 * W, [0.001, -0.002, 0.0])
                         g.send(last_cmd)

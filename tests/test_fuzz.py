@@ -22,10 +22,8 @@ import contextlib
 import math
 import random
 import re
-import signal
 import socket
 import struct
-import subprocess
 import time
 from collections import Counter
 from collections.abc import Callable, Iterator
@@ -39,7 +37,7 @@ from mavlink_dialect import mavlink
 from sitl_plant.autopilot import PARAMS
 from sitl_plant.config import PlantConfig, VehicleConfig
 from sitl_plant.server import Server, run_in_thread
-from tests.test_plant_wire import ROOT, Gcs, W, _stop, plant_command
+from tests.plant_wire_helpers import Gcs, W, plant_subprocess, stop_process
 
 FLT_MAX = float(np.finfo(np.float32).max)
 FLT_MIN = float(np.finfo(np.float32).tiny)
@@ -484,32 +482,6 @@ def test_fuzz_signed_plant_refuses_everything_unauthenticated() -> None:
             fuzz.close()
 
 
-@contextlib.contextmanager
-def plant_subprocess(args: list[str]) -> Iterator[tuple[subprocess.Popen[str], dict[int, tuple[str, int]], list[str]]]:
-    """A real `sitl-plant` with these arguments; yields it, {sysid: address} and its start-up lines;
-    always stopped."""
-    proc = subprocess.Popen([*plant_command(), *args], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True)
-    try:
-        assert proc.stdout is not None
-        addrs: dict[int, tuple[str, int]] = {}
-        lines: list[str] = []
-        deadline = time.monotonic() + 60
-        while time.monotonic() < deadline:
-            line = proc.stdout.readline()
-            assert line, proc.stderr.read() if proc.stderr else ""
-            lines.append(line)
-            m = re.search(r"sysid (\d+) on udp ([\d.]+):(\d+)", line)
-            if m:
-                addrs[int(m.group(1))] = (m.group(2), int(m.group(3)))
-            if line.startswith("sitl-plant: running"):
-                break
-        assert addrs
-        yield proc, addrs, lines
-    finally:
-        _stop(proc, signal.SIGKILL)
-
-
 def test_fuzz_subprocess_then_fly(capsys: pytest.CaptureFixture[str]) -> None:
     with plant_subprocess(["--listen", "127.0.0.1:0"]) as (proc, addrs, _):
         addr = addrs[1]
@@ -541,5 +513,5 @@ def test_fuzz_subprocess_then_fly(capsys: pytest.CaptureFixture[str]) -> None:
             g.close()
             probe.close()
             fuzz.close()
-        assert _stop(proc) == 0
+        assert stop_process(proc) == 0
         assert proc.stderr is not None and "Traceback" not in proc.stderr.read()

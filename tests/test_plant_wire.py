@@ -10,173 +10,33 @@ import math
 import os
 import random
 import re
-import shutil
 import signal
 import socket
 import subprocess
-import sys
 import time
-from collections.abc import Callable, Iterator
-from contextlib import contextmanager
 from dataclasses import replace
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import pytest
 
 from mavlink_dialect import mavlink
 from sitl_plant.autopilot import PARAMS
-from sitl_plant.config import PlantConfig, VehicleConfig
-from sitl_plant.params import VehicleParams
-from sitl_plant.server import Server, run_in_thread
+from sitl_plant.config import VehicleConfig
 from sitl_plant.wind import WindParams
-
-ROOT = Path(__file__).resolve().parents[1]
-P = VehicleParams()
-W = P.hover_thrust_n
-Msg = Any
-
-
-def config(n: int = 1, lockstep: bool = False, **kw: Any) -> PlantConfig:
-    vehicles = tuple(VehicleConfig(sysid=i + 1, port=0, **kw) for i in range(n))
-    return PlantConfig(vehicles=vehicles, lockstep=lockstep)
-
-
-@contextmanager
-def running(cfg: PlantConfig) -> Iterator[Server]:
-    srv = Server(cfg)
-    th, stop = run_in_thread(srv)
-    try:
-        yield srv
-    finally:
-        stop.set()
-        th.join(5.0)
-        srv.close()
-        assert not th.is_alive(), "server loop did not stop"
-
-
-class Gcs:
-    """A minimal ground station: one UDP socket, the generated parser, a log of what arrived."""
-
-    def __init__(self, addr: tuple[str, int], target: int = 1) -> None:
-        self.addr, self.target = addr, target
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.bind(("127.0.0.1", 0))
-        self.sock.settimeout(0.02)
-        self.mav = mavlink.MAVLink(None, 255, 190)
-        self.mav.robust_parsing = True
-        self.log: list[tuple[float, Msg]] = []
-        self.datagrams: list[list[Msg]] = []
-
-    def close(self) -> None:
-        self.sock.close()
-
-    def send(self, msg: Msg) -> None:
-        self.send_raw(self.pack(msg))
-
-    def pack(self, msg: Msg, v1: bool = False) -> bytes:
-        b = msg.pack(self.mav, force_mavlink1=v1)
-        self.mav.seq = (self.mav.seq + 1) & 0xFF
-        return b
-
-    def send_raw(self, data: bytes) -> None:
-        self.sock.sendto(data, self.addr)
-
-    def hello(self) -> None:
-        self.send(mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3))
-
-    def _datagram(self, timeout: float) -> list[Msg] | None:
-        self.sock.settimeout(max(timeout, 1e-4))
-        try:
-            data = self.sock.recv(65535)
-        except (TimeoutError, BlockingIOError):
-            return None
-        msgs = [m for m in self.mav.parse_buffer(data) or [] if m.get_type() != "BAD_DATA"]
-        now = time.monotonic()
-        self.datagrams.append(msgs)
-        self.log.extend((now, m) for m in msgs)
-        return msgs
-
-    def pump(self, seconds: float = 0.0) -> list[Msg]:
-        """Read for `seconds` (at least whatever is already waiting); returns what arrived."""
-        got: list[Msg] = []
-        end = time.monotonic() + seconds
-        while True:
-            msgs = self._datagram(end - time.monotonic())
-            if msgs is None:
-                return got
-            got.extend(msgs)
-
-    def wait(self, mtype: str, pred: Callable[[Msg], bool] = lambda m: True, timeout: float = 10.0) -> Msg:
-        """The next message of this type (arriving from now on) that satisfies pred."""
-        end = time.monotonic() + timeout
-        while time.monotonic() < end:
-            for m in self._datagram(end - time.monotonic()) or []:
-                if m.get_type() == mtype and pred(m):
-                    return m
-        raise AssertionError(f"no {mtype} matching within {timeout} s")
-
-    def command(self, cmd: int, *params: float, target: int | None = None) -> Msg:
-        """Send a COMMAND_LONG and return its ACK, sending it again every 2 s (as a ground station does):
-        right after a fuzz storm or a flood the plant's socket buffer may be full, and UDP drops."""
-        p = [*params, *[0.0] * (7 - len(params))]
-        for _ in range(5):
-            self.send(mavlink.MAVLink_command_long_message(self.target if target is None else target, 1, cmd, 0, *p))
-            try:
-                return self.wait("COMMAND_ACK", lambda m: m.command == cmd, timeout=2.0)
-            except AssertionError:
-                continue
-        raise AssertionError(f"no COMMAND_ACK for command {cmd} after 5 tries")
-
-    def arm(self, on: bool = True) -> int:
-        return self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0 if on else 0.0).result
-
-    def wrench(self, thrust: float, torque_frd: tuple[float, float, float] = (0.0, 0.0, 0.0), t_us: int = 0,
-               target: int | None = None) -> None:
-        self.send(mavlink.MAVLink_thrust_torque_target_message(t_us, self.target if target is None else target, 1,
-                                                               thrust, list(torque_frd)))
-
-    def param_set(self, name: str, value: float) -> float:
-        self.send(mavlink.MAVLink_param_set_message(self.target, 1, name.encode(), value,
-                                                    mavlink.MAV_PARAM_TYPE_REAL32))
-        return self.wait("PARAM_VALUE", lambda m: m.param_id == name).param_value
-
-    def fresh_stats(self, timeout: float = 2.5) -> Msg:
-        """A SKEIN_LINK_STATS sent after everything sent so far was handled (they come at 1 Hz)."""
-        time.sleep(0.01)
-        self.pump()  # whatever is queued may predate our last messages
-        return self.wait("SKEIN_LINK_STATS", timeout=timeout)
-
-    def wait_text(self, pred: Callable[[str], bool], timeout: float = 3.0) -> str:
-        """A STATUSTEXT already received or arriving within the timeout."""
-        for t in self.texts():
-            if pred(t):
-                return t
-        return self.wait("STATUSTEXT", lambda m: pred(m.text), timeout).text
-
-    def texts(self) -> list[str]:
-        return [m.text for _, m in self.log if m.get_type() == "STATUSTEXT"]
-
-    def of(self, mtype: str) -> list[Msg]:
-        return [m for _, m in self.log if m.get_type() == mtype]
-
-    def fly_for(self, seconds: float, thrust: float, rate_hz: float = 100.0) -> None:
-        end = time.monotonic() + seconds
-        while time.monotonic() < end:
-            self.wrench(thrust)
-            self.pump(1.0 / rate_hz)
-
-
-@contextmanager
-def gcs_for(srv: Server, index: int = 0) -> Iterator[Gcs]:
-    g = Gcs(srv.endpoints[index].address, srv.cfg.vehicles[index].sysid)
-    try:
-        g.hello()
-        yield g
-    finally:
-        g.close()
-
+from tests.plant_wire_helpers import (
+    ROOT,
+    Gcs,
+    Msg,
+    P,
+    W,
+    config,
+    gcs_for,
+    payload,
+    plant_command,
+    running,
+    stop_process,
+)
 
 # --- real time ------------------------------------------------------------------------------------
 
@@ -494,11 +354,6 @@ def _frames(g: Gcs, t_us: int | None = None, timeout: float = 2.0) -> Msg:
     return g.wait("SKEIN_GROUND_TRUTH", lambda m: t_us is None or m.time_usec == t_us, timeout=timeout)
 
 
-def _payload(m: Msg) -> bytes:
-    """The message's wire payload (header and CRC cut: the sequence number may differ)."""
-    return bytes(m.get_msgbuf()[10:-2])
-
-
 def _frame_of(g: Gcs, gt: Msg) -> list[Msg]:
     return next(d for d in reversed(g.datagrams) if d and d[-1] is gt)
 
@@ -517,7 +372,7 @@ def _lockstep_run(seed: int, steps: int) -> list[tuple[bytes, bytes, bytes]]:
             d = _frame_of(g, gt)
             assert [m.get_type() for m in d] == ["ATTITUDE", "LOCAL_POSITION_NED", "SKEIN_GROUND_TRUTH"]
             assert gt.time_usec == 2000 * len(out)
-            out.append(tuple(_payload(m) for m in d))  # type: ignore[arg-type]
+            out.append(tuple(payload(m) for m in d))  # type: ignore[arg-type]
             k = len(out)
             thrust = 1.3 * W if k < steps // 2 else 0.9 * W
             g.wrench(thrust, (0.002, -0.003, 0.001), gt.time_usec)
@@ -553,7 +408,7 @@ def test_lockstep_handshake_multi_vehicle() -> None:
         # A duplicate (previous frame's time): the current frame again, same bytes.
         g1.wrench(W, t_us=0)
         again = _frame_of(g1, _frames(g1, 2000))
-        assert again is not first and [_payload(m) for m in again] == [_payload(m) for m in first]
+        assert again is not first and [payload(m) for m in again] == [payload(m) for m in first]
         # Stale: counted, ignored.
         g1.wrench(W, t_us=123456)
         st = g1.fresh_stats()
@@ -617,26 +472,6 @@ def test_lockstep_attitude_target_counts_and_a_crash_is_an_emergency() -> None:
 # --- the real program -----------------------------------------------------------------------------
 
 
-def plant_command() -> list[str]:
-    exe = shutil.which("sitl-plant", path=str(Path(sys.executable).parent))
-    if exe:
-        return [exe]
-    # Not installed as a console script (no `pip install -e .` yet): the same entry point.
-    return [sys.executable, "-m", "sitl_plant.cli"]
-
-
-def _stop(proc: subprocess.Popen[str], sig: int = signal.SIGTERM) -> int:
-    if proc.poll() is None:
-        os.kill(proc.pid, sig)
-        try:
-            return proc.wait(10)
-        except subprocess.TimeoutExpired:
-            os.kill(proc.pid, signal.SIGKILL)
-            proc.wait(5)
-            return -9
-    return proc.returncode
-
-
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
 def test_sitl_plant_subprocess(sig: int) -> None:
     args = ["--listen", "127.0.0.1:0", "--vehicle", "sysid=2,port=0,x=1,y=0.5"]
@@ -666,14 +501,14 @@ def test_sitl_plant_subprocess(sig: int) -> None:
             assert (lpn.x, lpn.y) == pytest.approx((0.5, 1.0))  # ENU (1, 0.5) is NED (0.5, 1)
         finally:
             g.close()
-        assert _stop(proc, sig) == 0
+        assert stop_process(proc, sig) == 0
         assert "stopped" in proc.stdout.read()
         for _, addr in addrs:  # sockets closed: the ports are free again
             s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
             s.bind(addr)
             s.close()
     finally:
-        _stop(proc, signal.SIGKILL)
+        stop_process(proc, signal.SIGKILL)
 
 
 @pytest.mark.parametrize(("args", "key"), [

@@ -38,9 +38,8 @@ from mavlink_dialect.signing import (
     write_key_file,
 )
 from sitl_plant.config import PlantConfig, VehicleConfig
-from tests.test_plant_wire import ROOT, Gcs, W, _stop, plant_command, running
+from tests.plant_wire_helpers import ROOT, Gcs, Msg, W, plant_command, running, stop_process
 
-Msg = Any
 ARM = mavlink.MAV_CMD_COMPONENT_ARM_DISARM
 
 
@@ -475,10 +474,10 @@ def test_signed_plant_process_never_shows_its_key(tmp_path: Path) -> None:
         finally:
             g.close()
             u.close()
-        assert _stop(proc) == 0
+        assert stop_process(proc) == 0
         out, err = proc.stdout.read(), proc.stderr.read() if proc.stderr else ""
     finally:
-        _stop(proc, signal.SIGKILL)
+        stop_process(proc, signal.SIGKILL)
     everything = ("".join(lines) + out + err).lower()
     for k in (key, load_key(tmp_path / "k2.key")):
         assert k.hex() not in everything and k.hex()[:12] not in everything
