@@ -43,34 +43,11 @@ from sitl_plant.wind import PaperWind, WindParams
 from sitl_plant.zenoh_common import BusConfigError as CommonBusConfigError
 from sitl_plant.zenoh_common import WindModel, encode
 from sitl_plant.zenoh_wind import ZenohWind
-from tests.sitl_helpers import free_tcp_port
+from tests.zenoh_helpers import loopback_endpoint, wait_until
 
 PAPER = load_scenario("paper")
 SYSIDS = [v.sysid for v in PAPER.vehicles]
 POS = np.zeros((3, 3))
-
-
-def wait_until(cond: Callable[[], bool], timeout_s: float) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while not cond():
-        if time.monotonic() > deadline:
-            return False
-        time.sleep(0.01)
-    return True
-
-
-@pytest.fixture(scope="module")
-def pair() -> Iterator[tuple[zenoh.Session, zenoh.Session, str]]:
-    """Two sessions of this process: `a` listens on a loopback port, `b` connects to it."""
-    ep = f"tcp/127.0.0.1:{free_tcp_port()}"
-    a = zenoh.open(zenoh_config(listen=[ep]))
-    b = zenoh.open(zenoh_config(connect=[ep]))
-    try:
-        assert wait_until(lambda: len(list(a.info.peers_zid())) == 1, 5.0)
-        yield a, b, ep
-    finally:
-        b.close()
-        a.close()
 
 
 _run = iter(range(10_000))
@@ -208,8 +185,8 @@ def _socket_inodes() -> set[str]:
     return out
 
 
-def test_two_sessions_talk_over_explicit_loopback_endpoints_only(pair):
-    a, b, ep = pair
+def test_two_sessions_talk_over_explicit_loopback_endpoints_only(zenoh_pair):
+    a, b, ep = zenoh_pair
     got: list[bytes] = []
     sub = b.declare_subscriber("skein/probe/x", lambda s: got.append(s.payload.to_bytes()))
     lonely = zenoh.open(zenoh_config())  # no endpoints: with scouting off it must hear nothing
@@ -247,8 +224,8 @@ def test_two_sessions_talk_over_explicit_loopback_endpoints_only(pair):
 # --- the wind broadcast ----------------------------------------------------------------------------
 
 
-def test_wind_broadcast_refuses_bad_payloads_and_keeps_the_last_good(pair):
-    a, b, _ = pair
+def test_wind_broadcast_refuses_bad_payloads_and_keeps_the_last_good(zenoh_pair):
+    a, b, _ = zenoh_pair
     run = run_id()
     reports: list[str] = []
     with ZenohWind(b, run, [2], report=reports.append) as wind:
@@ -278,8 +255,8 @@ def test_wind_broadcast_refuses_bad_payloads_and_keeps_the_last_good(pair):
         pub.undeclare()
 
 
-def test_zenoh_wind_equals_paper_wind_and_switches_at_from_t(pair):
-    a, b, _ = pair
+def test_zenoh_wind_equals_paper_wind_and_switches_at_from_t(zenoh_pair):
+    a, b, _ = zenoh_pair
     run = run_id()
     stop = threading.Event()
     gust = WindModel(2, PAPER.seed, 5.0, replace(PAPER.vehicles[1].wind, speed_mps=9.0))
@@ -317,8 +294,8 @@ def test_zenoh_wind_equals_paper_wind_and_switches_at_from_t(pair):
         service.join(5.0)
 
 
-def test_fallback_before_the_first_model_applies(pair):
-    a, b, _ = pair
+def test_fallback_before_the_first_model_applies(zenoh_pair):
+    a, b, _ = zenoh_pair
     run = run_id()
     config_wind = PaperWind([WindParams(speed_mps=3.0)], 0, keys=[4])
     later = WindModel(4, 11, 2.0, WindParams(speed_mps=6.0, direction_rad=1.0))
@@ -346,7 +323,7 @@ def wind_service_process(run: str, ep: str) -> Iterator[subprocess.Popen]:
 
 def test_wind_service_killed_keeps_the_last_wind_reports_once_and_resumes():
     run = run_id()
-    ep = f"tcp/127.0.0.1:{free_tcp_port()}"
+    ep = loopback_endpoint()
     events: list[str] = []
     ref = PaperWind([v.wind for v in PAPER.vehicles], PAPER.seed, keys=SYSIDS)
     with ZenohWind.open(zenoh_config(connect=[ep]), run, SYSIDS, report=events.append) as zw:
@@ -412,8 +389,8 @@ class FakeStation:
         self.thread.join(5.0)
 
 
-def test_command_reply_round_trip_with_refusal_reasons(pair):
-    a, b, _ = pair
+def test_command_reply_round_trip_with_refusal_reasons(zenoh_pair):
+    a, b, _ = zenoh_pair
     run = run_id()
     reports: list[str] = []
     with StationBus(a, run, report=reports.append) as sb, FakeStation(sb) as st:
@@ -451,8 +428,8 @@ def test_command_reply_round_trip_with_refusal_reasons(pair):
         bus.send_command(run_id(), "hold", timeout_s=0.3, session=b)
 
 
-def test_trajectory_and_offsets_broadcasts_and_status(pair, tmp_path):
-    a, b, _ = pair
+def test_trajectory_and_offsets_broadcasts_and_status(zenoh_pair, tmp_path):
+    a, b, _ = zenoh_pair
     run = run_id()
     reports: list[str] = []
     with StationBus(a, run, report=reports.append) as sb, FakeStation(sb) as st:

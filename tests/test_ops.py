@@ -32,7 +32,8 @@ from gcs_formation.trajectory import WaypointTrajectory
 from gcs_formation.wind_service import run_wind_service
 from sitl_plant.wind import PaperWind, WindParams
 from sitl_plant.zenoh_common import WindModel
-from tests.sitl_helpers import free_tcp_port, plant_process
+from tests.sitl_helpers import plant_process
+from tests.zenoh_helpers import loopback_endpoint
 
 PAPER = load_scenario("paper")
 NEW_L3 = [2.0, -0.6, 0.2]
@@ -79,7 +80,7 @@ class Flight:
 def flight(tmp_path: Path, router: str | None = None) -> Iterator[Flight]:
     run_id = f"t{os.getpid()}-{next(_ids)}"
     if router is None:
-        ep = f"tcp/127.0.0.1:{free_tcp_port()}"
+        ep = loopback_endpoint()
         station_bus, bus_args, config = ["--zenoh-listen", ep], ["--zenoh-connect", ep], bus.zenoh_config(connect=[ep])
     else:
         station_bus = bus_args = ["--zenoh-router", router]
@@ -121,7 +122,7 @@ def k_at(logged: LogContents, t_s: float) -> int:
 
 
 def test_status_and_land_through_a_router(tmp_path):
-    ep = f"tcp/127.0.0.1:{free_tcp_port()}"
+    ep = loopback_endpoint()
     router = subprocess.Popen([PY, "-m", "gcs_formation.cli", "router", "--listen", ep], stderr=subprocess.PIPE,
                               text=True)
     try:
@@ -236,7 +237,7 @@ def test_trajectory_and_offsets_changed_in_flight_are_followed(tmp_path):
 
 
 def test_the_plant_flies_the_broadcast_wind_not_its_configured_one():
-    ep = f"tcp/127.0.0.1:{free_tcp_port()}"
+    ep = loopback_endpoint()
     run_id = f"t{os.getpid()}-{next(_ids)}"
     broadcast = WindParams(speed_mps=8.0, direction_rad=1.0, noise_mps=0.0)
     model = WindModel(sysid=1, seed=42, from_t_s=0.0, params=broadcast)

@@ -23,7 +23,8 @@ from gcs_formation.log import read_log
 from gcs_formation.metrics import summarize, tracking_errors
 from gcs_formation.scenario import load_scenario
 from gcs_formation.simulate import simulate
-from tests.sitl_helpers import alive, child_pids, cmdline, free_tcp_port
+from tests.sitl_helpers import alive, child_pids, cmdline
+from tests.zenoh_helpers import loopback_endpoint
 
 PAPER = load_scenario("paper")
 
@@ -35,7 +36,7 @@ def gcs(*args: str, timeout: float = 120) -> subprocess.CompletedProcess:
 
 def test_run_flies_logs_and_agrees_with_simulate(tmp_path):
     log = tmp_path / "run.mcap"
-    ep = f"tcp/127.0.0.1:{free_tcp_port()}"
+    ep = loopback_endpoint()
     r = gcs("run", "--scenario", "paper", "--duration", "3", "--json", "--log", str(log), "--zenoh-listen", ep,
             "--run-id", f"t{os.getpid()}a")
     assert r.returncode == 0, r.stderr
@@ -66,7 +67,7 @@ def test_run_flies_logs_and_agrees_with_simulate(tmp_path):
 @contextmanager
 def long_run(tmp_path: Path, *extra: str) -> Iterator[tuple[subprocess.Popen, list[int]]]:
     """A 20 s `run` in the background, flying; yields it and its children's pids. Always reaped."""
-    ep = f"tcp/127.0.0.1:{free_tcp_port()}"
+    ep = loopback_endpoint()
     run_id = f"t{os.getpid()}-{time.monotonic_ns()}"
     proc = subprocess.Popen([sys.executable, "-m", "gcs_formation.cli", "run", "--scenario", "paper", "--log",
                              str(tmp_path / "long.mcap"), "--zenoh-listen", ep, "--run-id", run_id, *extra],
@@ -172,7 +173,7 @@ def test_a_signed_run_flies_as_simulate_does_and_never_shows_a_key(tmp_path):
 
     keys = _keys(tmp_path)
     log = tmp_path / "signed.mcap"
-    ep = f"tcp/127.0.0.1:{free_tcp_port()}"
+    ep = loopback_endpoint()
     specs = [a for s, p in keys.items() for a in ("--signing-key-file", f"{s}={p}")]
     # Two plant processes: one vehicle's key is the process's, the other's comes with its --vehicle.
     r = gcs("run", "--scenario", "paper", "--duration", "3", "--json", "--log", str(log), "--zenoh-listen", ep,
@@ -240,7 +241,7 @@ def test_fresh_keys_are_private_and_deleted(tmp_path, monkeypatch):
 def test_run_sign_flies_with_fresh_keys_shows_their_ids_and_deletes_them(tmp_path):
     tmp = tmp_path / "tmp"
     tmp.mkdir()
-    ep = f"tcp/127.0.0.1:{free_tcp_port()}"
+    ep = loopback_endpoint()
     r = subprocess.run([sys.executable, "-m", "gcs_formation.cli", "run", "--scenario", "paper", "--duration", "1",
                         "--no-log", "--sign", "--vehicles-per-plant", "3", "--zenoh-listen", ep,
                         "--run-id", f"t{os.getpid()}f"], capture_output=True, text=True, timeout=120,

@@ -8,11 +8,9 @@ import re
 import subprocess
 import sys
 import time
-from collections.abc import Iterator
 
 import numpy as np
 import pytest
-import zenoh
 
 from gcs_formation.scenario import ScenarioError, load_scenario
 from gcs_formation.shard import (
@@ -24,8 +22,8 @@ from gcs_formation.shard import (
     parse_leader_state,
     shard_scenario,
 )
-from sitl_plant.zenoh_common import BusError, PayloadError, zenoh_config
-from tests.sitl_helpers import free_tcp_port
+from sitl_plant.zenoh_common import BusError, PayloadError
+from tests.zenoh_helpers import SessionPair, loopback_endpoint
 
 
 def test_shards_partition_the_followers_and_all_keep_the_leader() -> None:
@@ -61,24 +59,8 @@ def test_leader_state_round_trip_and_refusals() -> None:
             parse_leader_state(bad)
 
 
-@pytest.fixture()
-def sessions() -> Iterator[tuple[zenoh.Session, zenoh.Session]]:
-    ep = f"tcp/127.0.0.1:{free_tcp_port()}"
-    a = zenoh.open(zenoh_config(listen=[ep]))
-    b = zenoh.open(zenoh_config(connect=[ep]))
-    try:
-        deadline = time.monotonic() + 5
-        while not list(a.info.peers_zid()):
-            assert time.monotonic() < deadline
-            time.sleep(0.01)
-        yield a, b
-    finally:
-        b.close()
-        a.close()
-
-
-def test_the_feed_gets_every_period_and_refuses_garbage(sessions: tuple[zenoh.Session, zenoh.Session]) -> None:
-    a, b = sessions
+def test_the_feed_gets_every_period_and_refuses_garbage(fresh_zenoh_pair: SessionPair) -> None:
+    a, b, _ = fresh_zenoh_pair
     run = f"shard{os.getpid()}"
     reports: list[str] = []
     feed = LeaderFeed(b, run, report=reports.append)
@@ -105,10 +87,10 @@ def test_the_feed_gets_every_period_and_refuses_garbage(sessions: tuple[zenoh.Se
         feed.close()
 
 
-def test_shard_0_flies_only_once_every_shard_listens(sessions: tuple[zenoh.Session, zenoh.Session]) -> None:
+def test_shard_0_flies_only_once_every_shard_listens(fresh_zenoh_pair: SessionPair) -> None:
     """A leader state put before a shard subscribed never reaches it (no history), and a lockstep shard
     then waits for that period until it gives up: shard 0 waits for every shard's token first."""
-    a, b = sessions
+    a, b, _ = fresh_zenoh_pair
     run = f"shardwait{os.getpid()}"
     pub = LeaderPublisher(a, run)
     try:
@@ -156,7 +138,7 @@ def test_the_remote_leader_says_when_shard_0_lands() -> None:
 def _run(*args: str) -> dict:
     r = subprocess.run([sys.executable, "-m", "gcs_formation.cli", "run", "--scenario", "swarm21", "--followers", "4",
                         "--vehicles-per-plant", "5", "--duration", "2.5", "--json", "--no-log", "--zenoh-listen",
-                        f"tcp/127.0.0.1:{free_tcp_port()}", "--run-id", f"sh{os.getpid()}-{len(args)}", *args],
+                        loopback_endpoint(), "--run-id", f"sh{os.getpid()}-{len(args)}", *args],
                        capture_output=True, text=True, timeout=150)
     assert r.returncode == 0, r.stderr
     return json.loads(r.stdout)
@@ -177,7 +159,7 @@ def test_a_sharded_lockstep_run_flies_exactly_as_the_unsharded_one() -> None:
 def test_an_operator_land_lands_every_shard_after_the_same_period() -> None:
     """`land` reaches shard 0 (the operator bus); the other shards land after the very period it
     records last, as the leader's state tells them."""
-    ep = f"tcp/127.0.0.1:{free_tcp_port()}"
+    ep = loopback_endpoint()
     run_id = f"shland{os.getpid()}"
     proc = subprocess.Popen([sys.executable, "-m", "gcs_formation.cli", "run", "--scenario", "swarm21", "--followers",
                              "4", "--vehicles-per-plant", "5", "--duration", "20", "--json", "--no-log", "--gcs-shards",
