@@ -68,7 +68,9 @@ def test_bad_scenarios_name_the_key(edit, key):
     assert old in BASE
     with pytest.raises(ScenarioError) as info:
         parse_scenario(BASE.replace(old, new, 1))
-    assert str(info.value).startswith(key + ":") or f"{key}:" in str(info.value), str(info.value)
+    msg = str(info.value)
+    # One line: the key path first, then the problem.
+    assert msg.startswith(f"{key}: ") and msg[len(key) + 2:].strip() and "\n" not in msg, msg
 
 
 def test_files_missing_broken_or_not_toml(tmp_path):
