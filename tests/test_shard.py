@@ -99,8 +99,11 @@ def test_shard_0_flies_only_once_every_shard_listens(fresh_zenoh_pair: SessionPa
         feed = LeaderFeed(b, run, shard=1)
         try:
             pub.wait_for_shards(1, 10.0)
-            pub.put(0, 0.0, np.zeros(12))  # the very first state, put once: it arrives
-            assert feed.wait_for(0, 5.0) is not None
+            meas = np.arange(12.0) - 5.5
+            pub.put(0, 0.0, meas)  # the very first state, put once: it arrives, as put
+            st = feed.wait_for(0, 5.0)
+            assert st is not None and (st.k, st.t_s, st.end_k) == (0, 0.0, -1)
+            assert st.meas.shape == (12,) and np.array_equal(st.meas, meas) and feed.latest is st
             with pytest.raises(BusError, match="1 of 2 listening"):
                 pub.wait_for_shards(2, 0.3)
         finally:
