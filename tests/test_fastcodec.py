@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import contextlib
 import io
+import json
 import subprocess
 import sys
 from pathlib import Path
@@ -454,14 +455,20 @@ def test_fuzz_never_raises_and_never_passes_a_bad_frame() -> None:
 
 
 def test_import_compiles_nothing_and_warm_up_loads_everything() -> None:
-    """After warm_up, no call of any ordinary kind compiles again (a real-time loop never waits on numba)."""
+    """After warm_up, no call of any ordinary kind compiles again (a real-time loop never waits on numba).
+    A fresh interpreter (nothing compiled yet in it) reports each kernel's signatures, as JSON, after the
+    import, after warm_up and after the calls; the test judges them here."""
     code = """
+import json
 import numpy as np
 import mavlink_dialect.fastcodec as f
 from mavlink_dialect import mavlink
-ks = (f._pack_kernel, f.scan_table, f._rows_kernel, f._extract_kernel)
-assert not any(k.signatures for k in ks)
+ks = {k.__name__: k for k in (f._pack_kernel, f.scan_table, f._rows_kernel, f._extract_kernel)}
+def signatures():
+    return {name: [str(s) for s in k.signatures] for name, k in ks.items()}
+report = {"imported": signatures()}
 f.warm_up()
+report["warm"] = signatures()
 att = f.MessageLayout.of(mavlink.MAVLink_attitude_message)
 rec = att.records(4)
 ro = rec.copy()
@@ -470,11 +477,22 @@ seq = np.zeros(8, np.uint8)[::2]
 for sysid in (1, np.arange(4), np.arange(4, dtype=np.uint8), [1, 2, 3, 4]):
     buf, off = f.pack_frames([(att, rec), (att, ro[::-1])], seq, sysid, np.uint8(1))
 writable = np.frombuffer(bytearray(buf), np.uint8)
+calls = 0
 for data in (buf, bytearray(buf), memoryview(buf), np.frombuffer(buf, np.uint8), writable, writable[::-1][::-1]):
     for offsets in (None, off, list(off), off.astype(np.int32)):
         index = f.scan(data, None, offsets)
         f.extract(data, index, list(index.rows(att.msgid)), att)
         f.extract(data, index, index.rows(att.msgid).astype(np.int32), att)
-assert all(len(k.signatures) == 1 for k in ks), [k.signatures for k in ks]
+        calls += 1
+report["after_calls"] = signatures()
+report["calls"] = calls
+print(json.dumps(report))
 """
-    subprocess.run([sys.executable, "-c", code], cwd=ROOT, check=True, timeout=120)
+    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    report = json.loads(out.stdout.strip().splitlines()[-1])
+    names = {"_pack_kernel", "scan_table", "_rows_kernel", "_extract_kernel"}
+    assert set(report["imported"]) == names and report["calls"] == 24
+    assert report["imported"] == {name: [] for name in names}  # the import compiles nothing
+    assert all(len(sigs) == 1 for sigs in report["warm"].values()), report["warm"]  # warm_up: one each
+    assert report["after_calls"] == report["warm"]  # every call after warm_up found its compiled kernel
