@@ -105,9 +105,10 @@ def test_wind_sweep_reports_where_each_controller_fails(tmp_path, capsys):
     calm = [r for r in rows if r["wind_speed_mps"] == 0.0]
     assert all(r["status"] == "ok" for r in calm)
     # 20 m/s is beyond what the tilt limit can hold (about 17 m/s): every controller loses the formation.
-    fails = failure_speeds(rows)
-    assert fails == {"backstepping": fails["backstepping"], "pid": fails["pid"]} and fails["pid"] is not None
-    assert "| wind (m/s) | backstepping | pid |" in text and "| fails at |" in text
+    assert [r["status"] != "ok" for r in rows if r["wind_speed_mps"] == 20.0] == [True, True]
+    # Plain backstepping (no estimator) already loses it at 10 m/s; PID holds it there (seeded: exact).
+    assert failure_speeds(rows) == {"backstepping": 10.0, "pid": 20.0}
+    assert "| wind (m/s) | backstepping | pid |" in text and "| fails at | 10 m/s | 20 m/s |" in text
 
 
 @pytest.mark.parametrize(("extra", "message"), [
