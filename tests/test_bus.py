@@ -255,6 +255,7 @@ def test_wind_broadcast_refuses_bad_payloads_and_keeps_the_last_good(zenoh_pair)
         pub.undeclare()
 
 
+@pytest.mark.slow
 def test_zenoh_wind_equals_paper_wind_and_switches_at_from_t(zenoh_pair):
     a, b, _ = zenoh_pair
     run = run_id()
@@ -321,6 +322,7 @@ def wind_service_process(run: str, ep: str) -> Iterator[subprocess.Popen]:
         proc.wait(timeout=5)
 
 
+@pytest.mark.slow
 def test_wind_service_killed_keeps_the_last_wind_reports_once_and_resumes():
     run = run_id()
     ep = loopback_endpoint()

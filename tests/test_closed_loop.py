@@ -10,6 +10,8 @@ from gcs_formation.metrics import summarize
 from gcs_formation.scenario import load_scenario
 from gcs_formation.simulate import simulate
 
+pytestmark = pytest.mark.slow  # full 20 s flights (the paper's numbers) and simulate processes
+
 
 @pytest.fixture(scope="module")
 def paper():
@@ -46,6 +48,7 @@ def test_yaw_frame_holds_the_formation_within_5cm():
         assert max(f["rms_error_m"]) <= 0.05, f
 
 
+@pytest.mark.slow
 def test_twenty_followers_fly_stably_in_rows():
     s = load_scenario("swarm21")
     summary = summarize(simulate(s, True)[0], s.name, 0.0)
@@ -54,6 +57,7 @@ def test_twenty_followers_fly_stably_in_rows():
         assert max(f["rms_error_m"]) <= 0.05, f
 
 
+@pytest.mark.slow
 def test_simulate_cli_json_schema():
     out = subprocess.run([sys.executable, "-m", "gcs_formation.cli", "simulate", "--scenario", "paper",
                           "--duration", "4", "--json"], capture_output=True, text=True, timeout=120)
@@ -67,6 +71,7 @@ def test_simulate_cli_json_schema():
     assert v["role"] == "follower" and len(v["rms_error_m"]) == 3
 
 
+@pytest.mark.slow
 def test_cli_bad_scenario_is_one_clear_line(tmp_path):
     bad = tmp_path / "s.toml"
     bad.write_text('duration_s = "long"\n')

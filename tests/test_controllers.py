@@ -11,7 +11,7 @@ import pytest
 from gcs_formation.control.eso import LinearESO
 from gcs_formation.control.formation_controller import FormationController
 from gcs_formation.control.pid import attitude_rates, quat_from_dcm, quat_from_euler
-from gcs_formation.control.registry import CONTROLLERS, PidGains, resolve_controller
+from gcs_formation.control.registry import CONTROLLERS, DEFAULT_CONTROLLER, PidGains, resolve_controller
 from gcs_formation.formation import rotation_zyx
 from gcs_formation.metrics import summarize
 from gcs_formation.record import ARRAYS
@@ -26,7 +26,8 @@ def still_air(name: str = "paper"):
     return replace(s, vehicles=tuple(replace(v, wind=replace(v.wind, speed_mps=0.0)) for v in s.vehicles))
 
 
-@pytest.mark.parametrize("controller", list(CONTROLLERS))
+@pytest.mark.parametrize("controller", [c if c == DEFAULT_CONTROLLER else pytest.param(c, marks=pytest.mark.slow)
+                                        for c in CONTROLLERS])
 def test_each_controller_flies_the_paper_scenario_in_still_air(controller):
     s = still_air().with_controller(controller)
     rec, _ = simulate(s)
@@ -121,6 +122,7 @@ def test_scenario_selects_the_controller_and_its_gains():
         load_scenario("paper").with_controller("nope")
 
 
+@pytest.mark.slow
 def test_simulate_cli_controller_option():
     out = subprocess.run([sys.executable, "-m", "gcs_formation.cli", "simulate", "--controller", "backstepping-eso",
                           "--duration", "2", "--json"], capture_output=True, text=True, timeout=120)
@@ -132,6 +134,7 @@ def test_simulate_cli_controller_option():
     assert bad.stderr.count("\n") == 1 and "unknown controller 'lqr'" in bad.stderr and "Traceback" not in bad.stderr
 
 
+@pytest.mark.slow
 def test_sitl_lockstep_flies_the_scenarios_controller():
     s = load_scenario("paper").with_controller("pid")
     with plant_process([1, 2, 3]) as addresses:

@@ -362,6 +362,7 @@ def c_headers(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return out
 
 
+@pytest.mark.slow
 def test_c_generator_accepts_xml(c_headers: Path) -> None:
     for name in SPEC:
         assert (c_headers / "skein" / f"mavlink_msg_{name.lower()}.h").is_file(), name
@@ -372,6 +373,7 @@ def test_c_generator_accepts_xml(c_headers: Path) -> None:
         assert f"#define MAVLINK_MSG_ID_{name}_CRC {_msg_class(mavlink, name).crc_extra}\n" in header
 
 
+@pytest.mark.slow
 def test_c_to_python_round_trip(c_headers: Path, tmp_path: Path) -> None:
     gcc = shutil.which("gcc")
     if gcc is None:

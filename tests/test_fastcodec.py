@@ -236,7 +236,7 @@ def _pymavlink_datagrams(rng: np.random.Generator, n: int, classes: list[type]) 
     return grams, recs
 
 
-@pytest.mark.parametrize("classes", [HOT, ALL], ids=["hot", "all"])
+@pytest.mark.parametrize("classes", [HOT, pytest.param(ALL, marks=pytest.mark.slow)], ids=["hot", "all"])
 def test_scan_and_extract_give_pymavlink_values(classes: list[type]) -> None:
     rng = np.random.default_rng(len(classes))
     grams, _ = _pymavlink_datagrams(rng, 400, classes)
@@ -399,6 +399,7 @@ def test_datagrams_are_scanned_apart() -> None:
         fc.scan(buf, KNOWN, [0, len(buf) + 1])
 
 
+@pytest.mark.slow
 def test_fuzz_never_raises_and_never_passes_a_bad_frame() -> None:
     rng = np.random.default_rng(2024)
     grams, _ = _pymavlink_datagrams(rng, 60, HOT)
@@ -454,6 +455,7 @@ def test_fuzz_never_raises_and_never_passes_a_bad_frame() -> None:
         fc.extract(b"".join(fuzzed), index, index.rows(lay.msgid), lay)
 
 
+@pytest.mark.slow
 def test_import_compiles_nothing_and_warm_up_loads_everything() -> None:
     """After warm_up, no call of any ordinary kind compiles again (a real-time loop never waits on numba).
     A fresh interpreter (nothing compiled yet in it) reports each kernel's signatures, as JSON, after the

@@ -137,6 +137,7 @@ def _check_real_time(obs: Observed) -> None:
     assert max(lat) < PARAM_BOUND_S and statistics.median(lat) < 0.02, (max(lat), statistics.median(lat))
 
 
+@pytest.mark.slow
 def test_flood_from_the_station_at_ten_times_the_command_rate() -> None:
     with plant_subprocess(["--listen", "127.0.0.1:0", "--command-timeout", "5"]) as (proc, addrs, _):
         g = Gcs(addrs[1], 1)
@@ -162,6 +163,7 @@ def test_flood_from_the_station_at_ten_times_the_command_rate() -> None:
             g.close()
 
 
+@pytest.mark.slow
 def test_unsigned_flood_from_a_stranger_changes_nothing(tmp_path: Path) -> None:
     key_file = tmp_path / "v1.key"
     write_key_file(key_file)
@@ -218,6 +220,7 @@ def test_loss_injector_is_seeded_per_vehicle_and_direction() -> None:
     assert share == pytest.approx(0.1, abs=0.02)
 
 
+@pytest.mark.slow
 def test_loss_option_drops_about_p_each_way() -> None:
     rate = 0.2
     cfg = replace(PlantConfig(vehicles=(VehicleConfig(sysid=1, port=0),)), loss_rate=rate, loss_seed=3)
@@ -297,12 +300,14 @@ def _lockstep_frames(loss_rate: float, steps: int) -> list[tuple[bytes, ...]]:
     return out
 
 
+@pytest.mark.slow
 def test_lockstep_gets_through_loss_bit_identical() -> None:
     clean = _lockstep_frames(0.0, 40)
     lossy = _lockstep_frames(0.1, 40)
     assert lossy == clean
 
 
+@pytest.mark.slow
 def test_loss_options_on_the_command_line(tmp_path: Path) -> None:
     cfg = build_config(_parser().parse_args(["--listen", "127.0.0.1:0", "--loss-rate", "0.1", "--loss-seed", "4"]))
     assert (cfg.loss_rate, cfg.loss_seed) == (0.1, 4)

@@ -367,6 +367,7 @@ def test_state_beyond_float32_neither_kills_the_telemetry_nor_flies_on() -> None
         srv.close()
 
 
+@pytest.mark.slow
 def test_fuzz_in_process_then_fly(capsys: pytest.CaptureFixture[str]) -> None:
     cfg = PlantConfig(vehicles=(VehicleConfig(sysid=1, port=0),))
     with plant_thread(cfg) as (srv, th):
@@ -415,6 +416,7 @@ def test_fuzz_in_process_then_fly(capsys: pytest.CaptureFixture[str]) -> None:
             fuzz.close()
 
 
+@pytest.mark.slow
 def test_fuzz_signed_plant_refuses_everything_unauthenticated() -> None:
     """With signing on, the same storm (unsigned, plus frames signed with a wrong key and mutated
     signed frames) changes nothing at all and is counted; the keyholder then flies."""
@@ -482,6 +484,7 @@ def test_fuzz_signed_plant_refuses_everything_unauthenticated() -> None:
             fuzz.close()
 
 
+@pytest.mark.slow
 def test_fuzz_subprocess_then_fly(capsys: pytest.CaptureFixture[str]) -> None:
     with plant_subprocess(["--listen", "127.0.0.1:0"]) as (proc, addrs, _):
         addr = addrs[1]

@@ -268,6 +268,7 @@ def test_missing_foreign_and_non_skein_files_raise_one_line_errors(tmp_path):
         open_log(tmp_path / "no" / "such" / "dir.mcap", load_scenario("paper"), True, "simulate")
 
 
+@pytest.mark.slow
 def test_fly_streams_the_sitl_flight_and_its_events(tmp_path):
     """The station's path: the same Recorder hook, plus the events only the SITL has."""
     from gcs_formation.control.formation_controller import FormationController
@@ -296,6 +297,7 @@ def test_fly_streams_the_sitl_flight_and_its_events(tmp_path):
     assert any(t.startswith("system id 1: ") for t in texts)  # the vehicles' own STATUSTEXT
 
 
+@pytest.mark.slow
 def test_a_killed_run_leaves_a_log_readable_up_to_its_last_chunk(run, tmp_path):
     """SIGKILL in the middle of a logged run (no exception handler runs): at most 0.5 s is lost."""
     import signal
@@ -360,6 +362,7 @@ KILL_AT_S = 3.0
 """Simulated time at which the `fly` process is killed."""
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("lockstep", [True, False], ids=["lockstep", "realtime"])
 def test_a_fly_process_killed_mid_flight_loses_at_most_one_second(tmp_path, lockstep):
     """SIGKILL a real `gcs-formation fly` (the recorder) in flight: its log reads up to its last chunk,

@@ -35,6 +35,8 @@ from sitl_plant.zenoh_common import WindModel
 from tests.sitl_helpers import plant_process
 from tests.zenoh_helpers import loopback_endpoint
 
+pytestmark = pytest.mark.slow  # every test runs gcs-formation and sitl-plant processes
+
 PAPER = load_scenario("paper")
 NEW_L3 = [2.0, -0.6, 0.2]
 """Follower 3's new offset in flight (the paper's is [2.0, 0.1, 0.2])."""

@@ -116,6 +116,7 @@ def _twin(n: int, seed: int) -> tuple[Plant, Fleet]:
     return plant, Fleet(plant, cfgs, Env(), 0.01)
 
 
+@pytest.mark.slow
 def test_fleet_periods_equal_per_vehicle_periods_bit_for_bit() -> None:
     n = 24
     a, fa = _twin(n, 5)
@@ -405,6 +406,7 @@ def _session(n: int, steps: int) -> tuple[list[list[tuple[int, bytes]]], list[di
     return frames, stats
 
 
+@pytest.mark.slow
 def test_many_vehicle_lockstep_is_the_same_with_and_without_the_fleet_paths(
         monkeypatch: pytest.MonkeyPatch) -> None:
     fast = _session(10, 150)

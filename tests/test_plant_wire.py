@@ -41,6 +41,7 @@ from tests.plant_wire_helpers import (
 # --- real time ------------------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_heartbeat_and_telemetry_rates() -> None:
     with running(config()) as srv, gcs_for(srv) as g:
         g.wait("HEARTBEAT")
@@ -84,6 +85,7 @@ def test_heartbeat_and_telemetry_rates() -> None:
         assert 70 <= len(g.of("ATTITUDE")) <= 130  # 100 Hz
 
 
+@pytest.mark.slow
 def test_refused_while_disarmed_then_arm_climb_disarm() -> None:
     with running(config()) as srv, gcs_for(srv) as g:
         g.wait("HEARTBEAT")
@@ -110,6 +112,7 @@ def test_refused_while_disarmed_then_arm_climb_disarm() -> None:
         assert g.wait("SKEIN_GROUND_TRUTH").thrust_applied == 0.0
 
 
+@pytest.mark.slow
 def test_failsafe_on_silence_lands_and_disarms() -> None:
     with running(config()) as srv, gcs_for(srv) as g:
         assert g.param_set("FS_TIMEOUT", 0.2) == pytest.approx(0.2)
@@ -159,6 +162,7 @@ def _quat_ned(roll: float, pitch: float, yaw: float) -> list[float]:
             cr * cp * sy - sr * sp * cy]
 
 
+@pytest.mark.slow
 def test_set_attitude_target_flown_by_onboard_controller() -> None:
     with running(config()) as srv, gcs_for(srv) as g:
         assert g.arm() == mavlink.MAV_RESULT_ACCEPTED
@@ -243,6 +247,7 @@ def test_parameters_list_read_set_and_range_checks() -> None:
         assert srv.plant.params[0].mass_kg == 1.5
 
 
+@pytest.mark.slow
 def test_bad_input_never_breaks_the_plant() -> None:
     with running(config(command_timeout_s=30.0)) as srv, gcs_for(srv) as g:
         g.wait("HEARTBEAT")
@@ -454,6 +459,7 @@ def test_lockstep_nonfinite_state_is_an_emergency_not_a_crash() -> None:
         assert g.arm() == mavlink.MAV_RESULT_ACCEPTED
 
 
+@pytest.mark.slow
 def test_lockstep_attitude_target_counts_and_a_crash_is_an_emergency() -> None:
     with running(config(lockstep=True)) as srv, gcs_for(srv) as g:
         assert g.arm() == mavlink.MAV_RESULT_ACCEPTED
@@ -480,6 +486,7 @@ def test_lockstep_attitude_target_counts_and_a_crash_is_an_emergency() -> None:
 # --- the real program -----------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
 def test_sitl_plant_subprocess(sig: int) -> None:
     args = ["--listen", "127.0.0.1:0", "--vehicle", "sysid=2,port=0,x=1,y=0.5"]
@@ -519,6 +526,7 @@ def test_sitl_plant_subprocess(sig: int) -> None:
         stop_process(proc, signal.SIGKILL)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(("args", "key"), [
     (["--listen", "127.0.0.1:notaport"], "--listen"),
     (["--vehicle", "sysid=2"], "--vehicle #1.port"),

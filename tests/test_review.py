@@ -55,6 +55,7 @@ def assert_same_summary(a: dict, b: dict, tol: float = 1e-6) -> None:
             assert a[key] == b[key], key
 
 
+@pytest.mark.slow
 def test_review_json_prints_the_numbers_the_run_printed(logs):
     path, printed = logs["with"]
     r = cli("review", str(path), "--json")
@@ -66,6 +67,7 @@ def test_review_json_prints_the_numbers_the_run_printed(logs):
     assert max(v["rms_error_m"][0] for v in reviewed["vehicles"]) > 1e-3
 
 
+@pytest.mark.slow
 def test_review_writes_figures_and_csv_and_overlays_two_runs(logs, tmp_path):
     (a, pa), (b, pb) = logs["with"], logs["without"]
     plots, csv = tmp_path / "plots", tmp_path / "csv"
@@ -98,6 +100,7 @@ def test_review_writes_figures_and_csv_and_overlays_two_runs(logs, tmp_path):
     assert both[1]["estimation"] is False
 
 
+@pytest.mark.slow
 def test_truncated_log_is_reviewed_as_far_as_it_goes_with_a_warning(logs, tmp_path):
     path, _ = logs["with"]
     cut = tmp_path / "cut.mcap"
@@ -112,6 +115,7 @@ def test_truncated_log_is_reviewed_as_far_as_it_goes_with_a_warning(logs, tmp_pa
     assert [v["sysid"] for v in s["vehicles"]] == [1, 2, 3]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("kind", ["random", "missing", "text", "empty"])
 def test_foreign_or_missing_file_exits_2_with_one_line(tmp_path, kind):
     path = tmp_path / "x.mcap"
@@ -128,6 +132,7 @@ def test_foreign_or_missing_file_exits_2_with_one_line(tmp_path, kind):
     assert len(lines) == 1 and lines[0].startswith("gcs-formation: error:") and str(path) in lines[0]
 
 
+@pytest.mark.slow
 def test_log_option_with_an_unwritable_path_exits_2(tmp_path):
     r = cli("simulate", "--scenario", "paper", "--duration", "0.1", "--log", str(tmp_path / "no" / "x.mcap"))
     assert r.returncode == 2 and "cannot write" in r.stderr and "Traceback" not in r.stderr

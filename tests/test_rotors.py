@@ -109,6 +109,7 @@ def _check_allocation(thrust: float, tau: np.ndarray) -> tuple[float, float]:
     return s_rp, s_y
 
 
+@pytest.mark.slow
 def test_allocate_keeps_thrust_and_is_reachable_for_random_large_demands():
     rng = np.random.default_rng(3)
     n_cut_rp = n_cut_y = 0

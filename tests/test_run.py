@@ -34,6 +34,7 @@ def gcs(*args: str, timeout: float = 120) -> subprocess.CompletedProcess:
                           timeout=timeout)
 
 
+@pytest.mark.slow
 def test_run_flies_logs_and_agrees_with_simulate(tmp_path):
     log = tmp_path / "run.mcap"
     ep = loopback_endpoint()
@@ -96,6 +97,7 @@ def assert_all_gone(kids: list[int], lines: dict[int, str]) -> None:
     assert not left, [lines[k] for k in left]
 
 
+@pytest.mark.slow
 def test_ctrl_c_stops_every_process_and_closes_the_log(tmp_path):
     with long_run(tmp_path) as (proc, kids):
         lines = {k: cmdline(k) for k in kids}
@@ -109,6 +111,7 @@ def test_ctrl_c_stops_every_process_and_closes_the_log(tmp_path):
     assert not logged.truncated and logged.status == "error: interrupted" and len(logged.record.t_s) > 0
 
 
+@pytest.mark.slow
 def test_a_child_that_dies_stops_the_run_which_names_it(tmp_path):
     with long_run(tmp_path, "--vehicles-per-plant", "2") as (proc, kids):
         lines = {k: cmdline(k) for k in kids}
@@ -122,6 +125,7 @@ def test_a_child_that_dies_stops_the_run_which_names_it(tmp_path):
         assert_all_gone(kids, lines)
 
 
+@pytest.mark.slow
 def test_even_a_killed_run_leaves_no_process_behind(tmp_path):
     with long_run(tmp_path) as (proc, kids):
         lines = {k: cmdline(k) for k in kids}
@@ -168,6 +172,7 @@ def _all_log_bytes(path: Path) -> bytes:
     return b"\n".join(out)
 
 
+@pytest.mark.slow
 def test_a_signed_run_flies_as_simulate_does_and_never_shows_a_key(tmp_path):
     from mavlink_dialect.signing import key_id, load_key
 
@@ -238,6 +243,7 @@ def test_fresh_keys_are_private_and_deleted(tmp_path, monkeypatch):
     assert not keys[1].parent.exists()
 
 
+@pytest.mark.slow
 def test_run_sign_flies_with_fresh_keys_shows_their_ids_and_deletes_them(tmp_path):
     tmp = tmp_path / "tmp"
     tmp.mkdir()
@@ -252,6 +258,7 @@ def test_run_sign_flies_with_fresh_keys_shows_their_ids_and_deletes_them(tmp_pat
     assert not list(tmp.glob("skein-keys-*"))  # deleted at the end
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("which, expected", [
     ("one", "no key for system id 2, 3"),
     ("stranger", "system id 9 is not a vehicle of the scenario"),

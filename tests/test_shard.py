@@ -147,6 +147,7 @@ def _run(*args: str) -> dict:
     return json.loads(r.stdout)
 
 
+@pytest.mark.slow
 def test_a_sharded_lockstep_run_flies_exactly_as_the_unsharded_one() -> None:
     """Two ground-station processes, the followers split between them, the leader's state shared over
     Zenoh: in lockstep every vehicle's numbers are the one-station run's, to the bit."""
@@ -159,6 +160,7 @@ def test_a_sharded_lockstep_run_flies_exactly_as_the_unsharded_one() -> None:
         assert a["rms_error_m"] == b["rms_error_m"] and a["max_error_m"] == b["max_error_m"], (a, b)
 
 
+@pytest.mark.slow
 def test_an_operator_land_lands_every_shard_after_the_same_period() -> None:
     """`land` reaches shard 0 (the operator bus); the other shards land after the very period it
     records last, as the leader's state tells them."""
@@ -191,6 +193,7 @@ def test_an_operator_land_lands_every_shard_after_the_same_period() -> None:
     assert [s["sim_time_s"] for s in summary["shards"]] == [summary["sim_time_s"]] * 2
 
 
+@pytest.mark.slow
 def test_too_many_shards_is_a_clear_error() -> None:
     r = subprocess.run([sys.executable, "-m", "gcs_formation.cli", "run", "--scenario", "paper", "--gcs-shards", "3",
                         "--no-log"], capture_output=True, text=True, timeout=60)

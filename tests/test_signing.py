@@ -131,6 +131,7 @@ def test_key_file_formats(tmp_path: Path) -> None:
         assert str(exc.value).startswith("--signing-key-file: ")
 
 
+@pytest.mark.slow
 def test_keygen_writes_0600_and_never_overwrites(tmp_path: Path) -> None:
     path = tmp_path / "vehicle1.key"
     cmd = [sys.executable, "-m", "mavlink_dialect.signing"]
@@ -268,6 +269,7 @@ def test_interoperates_with_stock_pymavlink_signing() -> None:
 # --- the plant with signing on -----------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_signed_telemetry_and_signed_commands_fly() -> None:
     key = generate_key()
     with running(signed_config(key)) as srv:
@@ -314,6 +316,7 @@ def test_signed_telemetry_and_signed_commands_fly() -> None:
             g.close()
 
 
+@pytest.mark.slow
 def test_unsigned_wrong_key_and_replayed_commands_are_refused_counted_reported() -> None:
     key = generate_key()
     with running(signed_config(key, command_timeout_s=30.0)) as srv:
@@ -409,6 +412,7 @@ def test_lockstep_advances_only_on_signed_commands() -> None:
 # --- the console program -----------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(("content", "why"), [
     (None, "cannot read"),
     ("abc123\n", "found 6 characters"),
@@ -436,6 +440,7 @@ def test_bad_key_file_exits_2_with_one_line(content: str | None, why: str, tmp_p
     assert "vehicle[0].signing_key_file" in r.stderr and why in r.stderr
 
 
+@pytest.mark.slow
 def test_signed_plant_process_never_shows_its_key(tmp_path: Path) -> None:
     key_path = tmp_path / "k1.key"
     write_key_file(key_path)

@@ -5,6 +5,7 @@ import subprocess
 import sys
 
 import numpy as np
+import pytest
 
 from gcs_formation.control.formation_controller import FormationController
 from gcs_formation.metrics import summarize, tracking_errors
@@ -12,6 +13,8 @@ from gcs_formation.scenario import load_scenario
 from gcs_formation.simulate import simulate
 from gcs_formation.station import Station
 from tests.sitl_helpers import free_udp_ports, plant_process
+
+pytestmark = pytest.mark.slow  # every test runs sitl-plant (and gcs-formation) processes
 
 
 def test_lockstep_sitl_agrees_with_in_process_within_1mm():

@@ -41,6 +41,7 @@ def _vehicles(addresses: dict[int, tuple[str, int]]) -> list[str]:
 # --- signing on the station's side --------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_signed_lockstep_flight_agrees_with_simulate_and_needs_the_key(tmp_path: Path) -> None:
     key_file = tmp_path / "fleet.key"
     write_key_file(key_file)
@@ -63,6 +64,7 @@ def test_signed_lockstep_flight_agrees_with_simulate_and_needs_the_key(tmp_path:
         np.testing.assert_allclose(va["final_error_m"], vb["final_error_m"], atol=1e-3)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("content, spec", [("abc\n", "1={path}"), (None, "1={path}"), ("ok", "0={path}"),
                                            ("ok", "9={path}")])
 def test_bad_station_key_file_exits_2_with_one_line(tmp_path: Path, content: str | None, spec: str) -> None:
@@ -197,6 +199,7 @@ def _lost_report(events: list[tuple[float, str]], sysid: int, kill_t: float) -> 
     return lost[0][0]
 
 
+@pytest.mark.slow
 def test_a_follower_lost_in_flight_is_reported_and_the_rest_fly_on() -> None:
     station, rec, events, kill_t = _fly_and_kill(victim=3, duration_s=8.0)
     _lost_report(events, 3, kill_t)
@@ -211,6 +214,7 @@ def test_a_follower_lost_in_flight_is_reported_and_the_rest_fly_on() -> None:
     assert all(lk.frame is not None and lk.frame.on_ground for lk in station.links[:2])
 
 
+@pytest.mark.slow
 def test_the_leader_lost_in_flight_followers_hold_then_land() -> None:
     station, rec, events, kill_t = _fly_and_kill(victim=1, duration_s=10.0)
     lost_t = _lost_report(events, 1, kill_t)
@@ -235,6 +239,7 @@ def test_the_leader_lost_in_flight_followers_hold_then_land() -> None:
 # --- a plant restarted ----------------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_a_restarted_plant_is_reported_given_its_parameters_and_kept_out() -> None:
     """Real time: follower 3's plant SIGKILLed in flight and at once started again on the same port."""
     station, rec, events, kill_t = _fly_and_kill(victim=3, duration_s=10.0, restart=True)
@@ -259,6 +264,7 @@ def test_a_restarted_plant_is_reported_given_its_parameters_and_kept_out() -> No
     assert [x.armed for x in station.links[:2]] == [False, False]
 
 
+@pytest.mark.slow
 def test_lockstep_refuses_to_go_on_with_a_restarted_plant(tmp_path: Path) -> None:
     """Lockstep: a plant SIGKILLed and started again answers with a t = 0 frame; the flight stops, named."""
     s = load_scenario("paper")
@@ -342,6 +348,7 @@ LOSS_RMS_M = 0.15
 """Bound on every vehicle's worst-axis RMS tracking error over [3, 8] s at 10 % loss. Measured: 5 to 11 cm."""
 
 
+@pytest.mark.slow
 def test_the_formation_holds_with_10_percent_of_datagrams_lost_each_way() -> None:
     """Real time, one plant process per vehicle, each dropping 10 % of what it receives and of what it
     sends (`--loss-rate 0.1`): the station flies through (a lost frame: the newest one serves; a lost

@@ -60,6 +60,7 @@ def test_plan_draws_each_factor_from_its_own_stream():
     assert [v.true_params.mass_kg / v.nominal_params.mass_kg for v in flown.vehicles] == pytest.approx(b[0].mass)
 
 
+@pytest.mark.slow
 def test_study_is_reproducible_bit_for_bit_from_its_seed(tmp_path, capsys):
     first = _study(capsys, tmp_path / "a")
     second = _study(capsys, tmp_path / "b")
@@ -82,6 +83,7 @@ def test_study_is_reproducible_bit_for_bit_from_its_seed(tmp_path, capsys):
     assert (tmp_path / "d" / "results.csv").read_bytes() != data and other["runs"] == 4
 
 
+@pytest.mark.slow
 def test_study_on_a_dask_cluster_gives_the_same_results(tmp_path, capsys):
     distributed = pytest.importorskip("distributed")
     local = _study(capsys, tmp_path / "local")
@@ -94,6 +96,7 @@ def test_study_on_a_dask_cluster_gives_the_same_results(tmp_path, capsys):
     assert (tmp_path / "dask" / "results.csv").read_bytes() == (tmp_path / "local" / "results.csv").read_bytes()
 
 
+@pytest.mark.slow
 def test_wind_sweep_reports_where_each_controller_fails(tmp_path, capsys):
     args = ["study", "--controllers", "backstepping,pid", "--sweep", "wind", "--wind-speed", "0:20", "--runs", "3",
             "--duration", "4", "--fail-error", "0.5", "--out", str(tmp_path), "--no-plots"]
@@ -111,6 +114,7 @@ def test_wind_sweep_reports_where_each_controller_fails(tmp_path, capsys):
     assert "| wind (m/s) | backstepping | pid |" in text and "| fails at | 10 m/s | 20 m/s |" in text
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(("extra", "message"), [
     (["--wind-speed", "10:2"], "--wind-speed: bad range '10:2': need LO <= HI"),
     (["--mass", "0:1.2"], "--mass: bad range '0:1.2': every value must be > 0"),

@@ -51,6 +51,7 @@ def _worst(summary):
     return max(lead["rms_error_m"]), max(max(v["rms_error_m"]) for v in fol), max(max(v["max_error_m"]) for v in fol)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("frame", ["full", "yaw"])
 def test_paper_tuned_holds_the_formation_to_the_centimetre(frame):
     s = load_scenario("paper-tuned").with_frame(frame)
@@ -61,6 +62,7 @@ def test_paper_tuned_holds_the_formation_to_the_centimetre(frame):
     assert not any(v["saturated"] for v in summary["vehicles"][1:])
 
 
+@pytest.mark.slow
 def test_feedforward_on_and_off_both_fly():
     s = load_scenario("paper-tuned")
     worst = {}
@@ -71,6 +73,7 @@ def test_feedforward_on_and_off_both_fly():
     assert worst[True][0] < worst[False][0]  # the leader tracks better with its reference fed forward
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("frame", ["full", "yaw"])
 def test_robustness_spread(frame):
     """True mass and inertia +-10 %, wind +-20 % (every corner of the spread): the same result within
