@@ -171,10 +171,15 @@ def test_package_exports_the_committed_module() -> None:
     assert mavlink.DIALECT == "skein"
 
 
+@pytest.fixture(scope="module")
+def fresh(regenerated: Path) -> ModuleType:
+    """The freshly generated module, imported once for the module's tests."""
+    return _load(regenerated, "skein_regenerated")
+
+
 @pytest.mark.parametrize("name", sorted(SPEC))
-def test_message_definitions(regenerated: Path, name: str) -> None:
+def test_message_definitions(fresh: ModuleType, name: str) -> None:
     msg_id, fields = SPEC[name]
-    fresh = _load(regenerated, "skein_regenerated")
     for module in (mavlink, fresh):
         cls = _msg_class(module, name)
         assert cls.id == msg_id == getattr(module, f"MAVLINK_MSG_ID_{name}")
