@@ -8,7 +8,6 @@ import math
 
 import numpy as np
 import pytest
-from scipy.optimize import linprog
 
 from sitl_plant.params import VehicleParams, pack_params
 from sitl_plant.rotors import SPIN_SIGN, allocate, mix, rotor_thrusts, wrench
@@ -130,6 +129,8 @@ def test_allocate_keeps_thrust_and_is_reachable_for_random_large_demands():
 def _lexicographic_scales(t: float, tau: np.ndarray) -> tuple[float, float]:
     """Reference by linear programming: the largest roll/pitch scale s in [0, 1] for which some yaw
     scale u in [0, 1] keeps every rotor in [0, f_max], then the largest u at that s."""
+    from scipy.optimize import linprog  # here: scipy.optimize takes a second to import, and only this needs it
+
     base = np.full(4, 0.25 * t)
     a = rotor_f(0.0, np.array([tau[0], tau[1], 0.0]))  # per-rotor thrust of the roll/pitch demand
     b = rotor_f(0.0, np.array([0.0, 0.0, tau[2]]))
