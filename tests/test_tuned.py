@@ -14,7 +14,9 @@ from gcs_formation.trajectory import WaypointTrajectory
 PAPER_PATH = ([0.0, 4.0, 8.0, 14.0, 17.0], [[0, 0, 0], [1, 0, 1], [1, 1, 1], [0, 1, 1], [0, 0, 1]])
 
 
-@pytest.mark.parametrize("blend", [0.5, 1.0, 1.449])
+# paper-tuned's blend (the largest) in the quick subset; the others with the slow tests.
+@pytest.mark.parametrize("blend", [pytest.param(0.5, marks=pytest.mark.slow), pytest.param(1.0, marks=pytest.mark.slow),
+                                   1.449])
 def test_blended_reference_is_continuous_and_passes_near_every_waypoint(blend):
     w = WaypointTrajectory(*PAPER_PATH, blend_s=blend)
     ts = np.arange(-0.5, 20.0, 0.0005)
