@@ -11,7 +11,7 @@ import pytest
 from gcs_formation.control.eso import LinearESO
 from gcs_formation.control.formation_controller import FormationController
 from gcs_formation.control.pid import attitude_rates, quat_from_dcm, quat_from_euler
-from gcs_formation.control.registry import CONTROLLERS, DEFAULT_CONTROLLER, PidGains, resolve_controller
+from gcs_formation.control.registry import CONTROLLERS, PidGains, resolve_controller
 from gcs_formation.formation import rotation_zyx
 from gcs_formation.metrics import summarize
 from gcs_formation.record import ARRAYS
@@ -26,8 +26,8 @@ def still_air(name: str = "paper"):
     return replace(s, vehicles=tuple(replace(v, wind=replace(v.wind, speed_mps=0.0)) for v in s.vehicles))
 
 
-@pytest.mark.parametrize("controller", [c if c == DEFAULT_CONTROLLER else pytest.param(c, marks=pytest.mark.slow)
-                                        for c in CONTROLLERS])
+@pytest.mark.slow
+@pytest.mark.parametrize("controller", list(CONTROLLERS))
 def test_each_controller_flies_the_paper_scenario_in_still_air(controller):
     s = still_air().with_controller(controller)
     rec, _ = simulate(s)
@@ -50,6 +50,7 @@ def test_each_controller_flies_the_paper_scenario_in_still_air(controller):
         assert not np.any(rec.xi2)
 
 
+@pytest.mark.slow
 def test_default_and_named_paths_are_the_same_flight():
     s = load_scenario("paper")
     runs = {

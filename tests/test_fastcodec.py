@@ -236,7 +236,8 @@ def _pymavlink_datagrams(rng: np.random.Generator, n: int, classes: list[type]) 
     return grams, recs
 
 
-@pytest.mark.parametrize("classes", [HOT, pytest.param(ALL, marks=pytest.mark.slow)], ids=["hot", "all"])
+@pytest.mark.slow
+@pytest.mark.parametrize("classes", [HOT, ALL], ids=["hot", "all"])
 def test_scan_and_extract_give_pymavlink_values(classes: list[type]) -> None:
     rng = np.random.default_rng(len(classes))
     grams, _ = _pymavlink_datagrams(rng, 400, classes)

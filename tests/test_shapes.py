@@ -67,6 +67,7 @@ def test_with_followers_builds_a_scenario_that_starts_under_its_slots() -> None:
         base.with_followers(3, "blob", 1.0)
 
 
+@pytest.mark.slow
 def test_a_generated_formation_flies_in_process() -> None:
     sc = load_scenario("swarm21").with_followers(8, "vee", 1.0)
     rec, wall = simulate(sc, duration_s=8.0)
