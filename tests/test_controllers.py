@@ -27,6 +27,7 @@ def still_air(name: str = "paper"):
     return replace(s, vehicles=tuple(replace(v, wind=replace(v.wind, speed_mps=0.0)) for v in s.vehicles))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("controller", list(CONTROLLERS))
 def test_each_controller_flies_the_paper_scenario_in_still_air(controller):
     s = still_air().with_controller(controller)
@@ -50,6 +51,7 @@ def test_each_controller_flies_the_paper_scenario_in_still_air(controller):
         assert not np.any(rec.xi2)
 
 
+@pytest.mark.slow
 def test_default_and_named_paths_are_the_same_flight():
     s = load_scenario("paper")
     runs = {
@@ -122,6 +124,7 @@ def test_scenario_selects_the_controller_and_its_gains():
         load_scenario("paper").with_controller("nope")
 
 
+@pytest.mark.slow
 def test_simulate_cli_controller_option():
     out = subprocess.run([sys.executable, "-m", "gcs_formation.cli", "simulate", "--controller", "backstepping-eso",
                           "--duration", "2", "--json"], capture_output=True, text=True, timeout=120)
@@ -133,6 +136,7 @@ def test_simulate_cli_controller_option():
     assert bad.stderr.count("\n") == 1 and "unknown controller 'lqr'" in bad.stderr and "Traceback" not in bad.stderr
 
 
+@pytest.mark.slow
 def test_sitl_lockstep_flies_the_scenarios_controller():
     s = load_scenario("paper").with_controller("pid")
     with plant_process([1, 2, 3]) as addresses:

@@ -171,10 +171,15 @@ def test_package_exports_the_committed_module() -> None:
     assert mavlink.DIALECT == "skein"
 
 
+@pytest.fixture(scope="module")
+def fresh(regenerated: Path) -> ModuleType:
+    """The freshly generated module, imported once for the module's tests."""
+    return _load(regenerated, "skein_regenerated")
+
+
 @pytest.mark.parametrize("name", sorted(SPEC))
-def test_message_definitions(regenerated: Path, name: str) -> None:
+def test_message_definitions(fresh: ModuleType, name: str) -> None:
     msg_id, fields = SPEC[name]
-    fresh = _load(regenerated, "skein_regenerated")
     for module in (mavlink, fresh):
         cls = _msg_class(module, name)
         assert cls.id == msg_id == getattr(module, f"MAVLINK_MSG_ID_{name}")
@@ -362,6 +367,7 @@ def c_headers(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return out
 
 
+@pytest.mark.slow
 def test_c_generator_accepts_xml(c_headers: Path) -> None:
     for name in SPEC:
         assert (c_headers / "skein" / f"mavlink_msg_{name.lower()}.h").is_file(), name
@@ -372,6 +378,7 @@ def test_c_generator_accepts_xml(c_headers: Path) -> None:
         assert f"#define MAVLINK_MSG_ID_{name}_CRC {_msg_class(mavlink, name).crc_extra}\n" in header
 
 
+@pytest.mark.slow
 def test_c_to_python_round_trip(c_headers: Path, tmp_path: Path) -> None:
     gcc = shutil.which("gcc")
     if gcc is None:

@@ -24,7 +24,7 @@ from sitl_plant.physics.dynamics import (
     derivatives,
     euler_accel,
     rk4_step,
-    step_fleet,
+    step_fleet_stages,
     true_outputs,
 )
 from sitl_plant.physics.params import InitialState, VehicleParams, pack_params
@@ -520,10 +520,10 @@ def test_plant_step_advances_time_exactly_and_matches_the_kernel():
         assert plant.steps == total
         assert plant.t_s == total * dt
     assert plant.t_s == pytest.approx(1.258, abs=1e-15)
-    # Same as the raw kernel, the wind sampled at the start of each step.
+    # Same as the raw kernel, the wind sampled at each RK4 stage: the step's start, middle and end.
     for k in range(total):
-        w_k = wind.wind_enu(k * dt, X[:, POS:POS + 3])
-        step_fleet(X, plant.rotor_cmd, w_k, pack_params([TRUE, TRUE]), dt, 1)
+        w = [wind.wind_enu(t, X[:, POS:POS + 3]) for t in (k * dt, k * dt + 0.5 * dt, (k + 1) * dt)]
+        step_fleet_stages(X, plant.rotor_cmd, *w, pack_params([TRUE, TRUE]), dt)
     np.testing.assert_array_equal(plant.state, X)
     np.testing.assert_array_equal(plant.wind_now, wind.wind_enu((total - 1) * dt, X[:, POS:POS + 3]))
     # truth() is the model at the current state.

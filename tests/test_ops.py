@@ -33,7 +33,10 @@ from gcs_formation.station.links import VehicleLink
 from sitl_plant.bus import envelope, session
 from sitl_plant.bus.wind import WindModel
 from sitl_plant.physics.wind import PaperWind, WindParams
-from tests.sitl_helpers import free_tcp_port, plant_process
+from tests.sitl_helpers import plant_process
+from tests.zenoh_helpers import loopback_endpoint
+
+pytestmark = pytest.mark.slow  # every test runs gcs-formation and sitl-plant processes
 
 PAPER = load_scenario("paper")
 NEW_L3 = [2.0, -0.6, 0.2]
@@ -80,7 +83,7 @@ class Flight:
 def flight(tmp_path: Path, router: str | None = None) -> Iterator[Flight]:
     run_id = f"t{os.getpid()}-{next(_ids)}"
     if router is None:
-        ep = f"tcp/127.0.0.1:{free_tcp_port()}"
+        ep = loopback_endpoint()
         station_bus, bus_args = ["--zenoh-listen", ep], ["--zenoh-connect", ep]
         config = session.zenoh_config(connect=[ep])
     else:
@@ -123,7 +126,7 @@ def k_at(logged: LogContents, t_s: float) -> int:
 
 
 def test_status_and_land_through_a_router(tmp_path):
-    ep = f"tcp/127.0.0.1:{free_tcp_port()}"
+    ep = loopback_endpoint()
     router = subprocess.Popen([PY, "-m", "gcs_formation.cli", "router", "--listen", ep], stderr=subprocess.PIPE,
                               text=True)
     try:
@@ -238,7 +241,7 @@ def test_trajectory_and_offsets_changed_in_flight_are_followed(tmp_path):
 
 
 def test_the_plant_flies_the_broadcast_wind_not_its_configured_one():
-    ep = f"tcp/127.0.0.1:{free_tcp_port()}"
+    ep = loopback_endpoint()
     run_id = f"t{os.getpid()}-{next(_ids)}"
     broadcast = WindParams(speed_mps=8.0, direction_rad=1.0, noise_mps=0.0)
     model = WindModel(sysid=1, seed=42, from_t_s=0.0, params=broadcast)

@@ -10,177 +10,38 @@ import math
 import os
 import random
 import re
-import shutil
 import signal
 import socket
 import subprocess
-import sys
 import time
-from collections.abc import Callable, Iterator
-from contextlib import contextmanager
 from dataclasses import replace
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import pytest
 
 from mavlink_dialect import mavlink
 from sitl_plant.autopilot.params import PARAMS
-from sitl_plant.config import PlantConfig, VehicleConfig
-from sitl_plant.physics.params import VehicleParams
+from sitl_plant.config import VehicleConfig
 from sitl_plant.physics.wind import WindParams
-from sitl_plant.wire.server import Server, run_in_thread
-
-ROOT = Path(__file__).resolve().parents[1]
-P = VehicleParams()
-W = P.hover_thrust_n
-Msg = Any
-
-
-def config(n: int = 1, lockstep: bool = False, **kw: Any) -> PlantConfig:
-    vehicles = tuple(VehicleConfig(sysid=i + 1, port=0, **kw) for i in range(n))
-    return PlantConfig(vehicles=vehicles, lockstep=lockstep)
-
-
-@contextmanager
-def running(cfg: PlantConfig) -> Iterator[Server]:
-    srv = Server(cfg)
-    th, stop = run_in_thread(srv)
-    try:
-        yield srv
-    finally:
-        stop.set()
-        th.join(5.0)
-        srv.close()
-        assert not th.is_alive(), "server loop did not stop"
-
-
-class Gcs:
-    """A minimal ground station: one UDP socket, the generated parser, a log of what arrived."""
-
-    def __init__(self, addr: tuple[str, int], target: int = 1) -> None:
-        self.addr, self.target = addr, target
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.bind(("127.0.0.1", 0))
-        self.sock.settimeout(0.02)
-        self.mav = mavlink.MAVLink(None, 255, 190)
-        self.mav.robust_parsing = True
-        self.log: list[tuple[float, Msg]] = []
-        self.datagrams: list[list[Msg]] = []
-
-    def close(self) -> None:
-        self.sock.close()
-
-    def send(self, msg: Msg) -> None:
-        self.send_raw(self.pack(msg))
-
-    def pack(self, msg: Msg, v1: bool = False) -> bytes:
-        b = msg.pack(self.mav, force_mavlink1=v1)
-        self.mav.seq = (self.mav.seq + 1) & 0xFF
-        return b
-
-    def send_raw(self, data: bytes) -> None:
-        self.sock.sendto(data, self.addr)
-
-    def hello(self) -> None:
-        self.send(mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3))
-
-    def _datagram(self, timeout: float) -> list[Msg] | None:
-        self.sock.settimeout(max(timeout, 1e-4))
-        try:
-            data = self.sock.recv(65535)
-        except (TimeoutError, BlockingIOError):
-            return None
-        msgs = [m for m in self.mav.parse_buffer(data) or [] if m.get_type() != "BAD_DATA"]
-        now = time.monotonic()
-        self.datagrams.append(msgs)
-        self.log.extend((now, m) for m in msgs)
-        return msgs
-
-    def pump(self, seconds: float = 0.0) -> list[Msg]:
-        """Read for `seconds` (at least whatever is already waiting); returns what arrived."""
-        got: list[Msg] = []
-        end = time.monotonic() + seconds
-        while True:
-            msgs = self._datagram(end - time.monotonic())
-            if msgs is None:
-                return got
-            got.extend(msgs)
-
-    def wait(self, mtype: str, pred: Callable[[Msg], bool] = lambda m: True, timeout: float = 10.0) -> Msg:
-        """The next message of this type (arriving from now on) that satisfies pred."""
-        end = time.monotonic() + timeout
-        while time.monotonic() < end:
-            for m in self._datagram(end - time.monotonic()) or []:
-                if m.get_type() == mtype and pred(m):
-                    return m
-        raise AssertionError(f"no {mtype} matching within {timeout} s")
-
-    def command(self, cmd: int, *params: float, target: int | None = None) -> Msg:
-        """Send a COMMAND_LONG and return its ACK, sending it again every 2 s (as a ground station does):
-        right after a fuzz storm or a flood the plant's socket buffer may be full, and UDP drops."""
-        p = [*params, *[0.0] * (7 - len(params))]
-        for _ in range(5):
-            self.send(mavlink.MAVLink_command_long_message(self.target if target is None else target, 1, cmd, 0, *p))
-            try:
-                return self.wait("COMMAND_ACK", lambda m: m.command == cmd, timeout=2.0)
-            except AssertionError:
-                continue
-        raise AssertionError(f"no COMMAND_ACK for command {cmd} after 5 tries")
-
-    def arm(self, on: bool = True) -> int:
-        return self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0 if on else 0.0).result
-
-    def wrench(self, thrust: float, torque_frd: tuple[float, float, float] = (0.0, 0.0, 0.0), t_us: int = 0,
-               target: int | None = None) -> None:
-        self.send(mavlink.MAVLink_thrust_torque_target_message(t_us, self.target if target is None else target, 1,
-                                                               thrust, list(torque_frd)))
-
-    def param_set(self, name: str, value: float) -> float:
-        self.send(mavlink.MAVLink_param_set_message(self.target, 1, name.encode(), value,
-                                                    mavlink.MAV_PARAM_TYPE_REAL32))
-        return self.wait("PARAM_VALUE", lambda m: m.param_id == name).param_value
-
-    def fresh_stats(self, timeout: float = 2.5) -> Msg:
-        """A SKEIN_LINK_STATS sent after everything sent so far was handled (they come at 1 Hz)."""
-        time.sleep(0.01)
-        self.pump()  # whatever is queued may predate our last messages
-        return self.wait("SKEIN_LINK_STATS", timeout=timeout)
-
-    def wait_text(self, pred: Callable[[str], bool], timeout: float = 3.0) -> str:
-        """A STATUSTEXT already received or arriving within the timeout."""
-        for t in self.texts():
-            if pred(t):
-                return t
-        return self.wait("STATUSTEXT", lambda m: pred(m.text), timeout).text
-
-    def texts(self) -> list[str]:
-        return [m.text for _, m in self.log if m.get_type() == "STATUSTEXT"]
-
-    def of(self, mtype: str) -> list[Msg]:
-        return [m for _, m in self.log if m.get_type() == mtype]
-
-    def fly_for(self, seconds: float, thrust: float, rate_hz: float = 100.0) -> None:
-        end = time.monotonic() + seconds
-        while time.monotonic() < end:
-            self.wrench(thrust)
-            self.pump(1.0 / rate_hz)
-
-
-@contextmanager
-def gcs_for(srv: Server, index: int = 0) -> Iterator[Gcs]:
-    g = Gcs(srv.endpoints[index].address, srv.cfg.vehicles[index].sysid)
-    try:
-        g.hello()
-        yield g
-    finally:
-        g.close()
-
+from tests.plant_wire_helpers import (
+    ROOT,
+    Gcs,
+    Msg,
+    P,
+    W,
+    config,
+    gcs_for,
+    payload,
+    plant_command,
+    running,
+    stop_process,
+)
 
 # --- real time ------------------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_heartbeat_and_telemetry_rates() -> None:
     with running(config()) as srv, gcs_for(srv) as g:
         g.wait("HEARTBEAT")
@@ -224,6 +85,7 @@ def test_heartbeat_and_telemetry_rates() -> None:
         assert 70 <= len(g.of("ATTITUDE")) <= 130  # 100 Hz
 
 
+@pytest.mark.slow
 def test_refused_while_disarmed_then_arm_climb_disarm() -> None:
     with running(config()) as srv, gcs_for(srv) as g:
         g.wait("HEARTBEAT")
@@ -250,15 +112,24 @@ def test_refused_while_disarmed_then_arm_climb_disarm() -> None:
         assert g.wait("SKEIN_GROUND_TRUTH").thrust_applied == 0.0
 
 
+@pytest.mark.slow
 def test_failsafe_on_silence_lands_and_disarms() -> None:
     with running(config()) as srv, gcs_for(srv) as g:
         assert g.param_set("FS_TIMEOUT", 0.2) == pytest.approx(0.2)
         assert g.arm() == mavlink.MAV_RESULT_ACCEPTED
         g.fly_for(0.5, 1.3 * W)
         g.fly_for(0.2, W)
-        t_silent = time.monotonic()
-        g.wait("STATUSTEXT", lambda m: "failsafe" in m.text, timeout=1.0)
-        assert time.monotonic() - t_silent < 0.6
+        # The last command, told apart by its thrust: the frames show the sim time at which the plant
+        # took it, and the first one flown by the failsafe. Timed on that clock (control periods), not
+        # on this process's wall clock, which a loaded machine stretches while the plant keeps time.
+        last = 0.99 * W
+        g.wrench(last)
+        g.wait("STATUSTEXT", lambda m: "failsafe" in m.text, timeout=5.0)
+        g.pump(0.05)  # the failsafe's first frame may come just after its text
+        gts = g.of("SKEIN_GROUND_TRUTH")
+        taken = next(i for i, m in enumerate(gts) if m.thrust_applied == pytest.approx(last, rel=1e-5))
+        fired = next(m for m in gts[taken:] if m.thrust_applied != pytest.approx(last, rel=1e-5))
+        assert (fired.time_usec - gts[taken].time_usec) / 1e6 < 0.6
         g.wait("HEARTBEAT", lambda m: m.system_status == mavlink.MAV_STATE_CRITICAL, timeout=1.5)
         # Commands are refused until cleared; then accepted again.
         before = g.fresh_stats().refused_commands
@@ -291,6 +162,7 @@ def _quat_ned(roll: float, pitch: float, yaw: float) -> list[float]:
             cr * cp * sy - sr * sp * cy]
 
 
+@pytest.mark.slow
 def test_set_attitude_target_flown_by_onboard_controller() -> None:
     with running(config()) as srv, gcs_for(srv) as g:
         assert g.arm() == mavlink.MAV_RESULT_ACCEPTED
@@ -375,6 +247,7 @@ def test_parameters_list_read_set_and_range_checks() -> None:
         assert srv.plant.params[0].mass_kg == 1.5
 
 
+@pytest.mark.slow
 def test_bad_input_never_breaks_the_plant() -> None:
     with running(config(command_timeout_s=30.0)) as srv, gcs_for(srv) as g:
         g.wait("HEARTBEAT")
@@ -494,11 +367,6 @@ def _frames(g: Gcs, t_us: int | None = None, timeout: float = 2.0) -> Msg:
     return g.wait("SKEIN_GROUND_TRUTH", lambda m: t_us is None or m.time_usec == t_us, timeout=timeout)
 
 
-def _payload(m: Msg) -> bytes:
-    """The message's wire payload (header and CRC cut: the sequence number may differ)."""
-    return bytes(m.get_msgbuf()[10:-2])
-
-
 def _frame_of(g: Gcs, gt: Msg) -> list[Msg]:
     return next(d for d in reversed(g.datagrams) if d and d[-1] is gt)
 
@@ -517,7 +385,7 @@ def _lockstep_run(seed: int, steps: int) -> list[tuple[bytes, bytes, bytes]]:
             d = _frame_of(g, gt)
             assert [m.get_type() for m in d] == ["ATTITUDE", "LOCAL_POSITION_NED", "SKEIN_GROUND_TRUTH"]
             assert gt.time_usec == 2000 * len(out)
-            out.append(tuple(_payload(m) for m in d))  # type: ignore[arg-type]
+            out.append(tuple(payload(m) for m in d))  # type: ignore[arg-type]
             k = len(out)
             thrust = 1.3 * W if k < steps // 2 else 0.9 * W
             g.wrench(thrust, (0.002, -0.003, 0.001), gt.time_usec)
@@ -553,7 +421,7 @@ def test_lockstep_handshake_multi_vehicle() -> None:
         # A duplicate (previous frame's time): the current frame again, same bytes.
         g1.wrench(W, t_us=0)
         again = _frame_of(g1, _frames(g1, 2000))
-        assert again is not first and [_payload(m) for m in again] == [_payload(m) for m in first]
+        assert again is not first and [payload(m) for m in again] == [payload(m) for m in first]
         # Stale: counted, ignored.
         g1.wrench(W, t_us=123456)
         st = g1.fresh_stats()
@@ -591,6 +459,7 @@ def test_lockstep_nonfinite_state_is_an_emergency_not_a_crash() -> None:
         assert g.arm() == mavlink.MAV_RESULT_ACCEPTED
 
 
+@pytest.mark.slow
 def test_lockstep_attitude_target_counts_and_a_crash_is_an_emergency() -> None:
     with running(config(lockstep=True)) as srv, gcs_for(srv) as g:
         assert g.arm() == mavlink.MAV_RESULT_ACCEPTED
@@ -617,26 +486,7 @@ def test_lockstep_attitude_target_counts_and_a_crash_is_an_emergency() -> None:
 # --- the real program -----------------------------------------------------------------------------
 
 
-def plant_command() -> list[str]:
-    exe = shutil.which("sitl-plant", path=str(Path(sys.executable).parent))
-    if exe:
-        return [exe]
-    # Not installed as a console script (no `pip install -e .` yet): the same entry point.
-    return [sys.executable, "-m", "sitl_plant.cli"]
-
-
-def _stop(proc: subprocess.Popen[str], sig: int = signal.SIGTERM) -> int:
-    if proc.poll() is None:
-        os.kill(proc.pid, sig)
-        try:
-            return proc.wait(10)
-        except subprocess.TimeoutExpired:
-            os.kill(proc.pid, signal.SIGKILL)
-            proc.wait(5)
-            return -9
-    return proc.returncode
-
-
+@pytest.mark.slow
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
 def test_sitl_plant_subprocess(sig: int) -> None:
     args = ["--listen", "127.0.0.1:0", "--vehicle", "sysid=2,port=0,x=1,y=0.5"]
@@ -666,16 +516,17 @@ def test_sitl_plant_subprocess(sig: int) -> None:
             assert (lpn.x, lpn.y) == pytest.approx((0.5, 1.0))  # ENU (1, 0.5) is NED (0.5, 1)
         finally:
             g.close()
-        assert _stop(proc, sig) == 0
+        assert stop_process(proc, sig) == 0
         assert "stopped" in proc.stdout.read()
         for _, addr in addrs:  # sockets closed: the ports are free again
             s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
             s.bind(addr)
             s.close()
     finally:
-        _stop(proc, signal.SIGKILL)
+        stop_process(proc, signal.SIGKILL)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(("args", "key"), [
     (["--listen", "127.0.0.1:notaport"], "--listen"),
     (["--vehicle", "sysid=2"], "--vehicle #1.port"),

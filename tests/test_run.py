@@ -24,7 +24,8 @@ from gcs_formation.log.reader import read_log
 from gcs_formation.scenario.parse import load_scenario
 from gcs_formation.simulate import simulate
 from sitl_plant.bus import session
-from tests.sitl_helpers import alive, child_pids, cmdline, free_tcp_port
+from tests.sitl_helpers import alive, child_pids, cmdline
+from tests.zenoh_helpers import loopback_endpoint
 
 PAPER = load_scenario("paper")
 
@@ -34,9 +35,10 @@ def gcs(*args: str, timeout: float = 120) -> subprocess.CompletedProcess:
                           timeout=timeout)
 
 
+@pytest.mark.slow
 def test_run_flies_logs_and_agrees_with_simulate(tmp_path):
     log = tmp_path / "run.mcap"
-    ep = f"tcp/127.0.0.1:{free_tcp_port()}"
+    ep = loopback_endpoint()
     r = gcs("run", "--scenario", "paper", "--duration", "3", "--json", "--log", str(log), "--zenoh-listen", ep,
             "--run-id", f"t{os.getpid()}a")
     assert r.returncode == 0, r.stderr
@@ -67,7 +69,7 @@ def test_run_flies_logs_and_agrees_with_simulate(tmp_path):
 @contextmanager
 def long_run(tmp_path: Path, *extra: str) -> Iterator[tuple[subprocess.Popen, list[int]]]:
     """A 20 s `run` in the background, flying; yields it and its children's pids. Always reaped."""
-    ep = f"tcp/127.0.0.1:{free_tcp_port()}"
+    ep = loopback_endpoint()
     run_id = f"t{os.getpid()}-{time.monotonic_ns()}"
     proc = subprocess.Popen([sys.executable, "-m", "gcs_formation.cli", "run", "--scenario", "paper", "--log",
                              str(tmp_path / "long.mcap"), "--zenoh-listen", ep, "--run-id", run_id, *extra],
@@ -96,6 +98,7 @@ def assert_all_gone(kids: list[int], lines: dict[int, str]) -> None:
     assert not left, [lines[k] for k in left]
 
 
+@pytest.mark.slow
 def test_ctrl_c_stops_every_process_and_closes_the_log(tmp_path):
     with long_run(tmp_path) as (proc, kids):
         lines = {k: cmdline(k) for k in kids}
@@ -109,6 +112,7 @@ def test_ctrl_c_stops_every_process_and_closes_the_log(tmp_path):
     assert not logged.truncated and logged.status == "error: interrupted" and len(logged.record.t_s) > 0
 
 
+@pytest.mark.slow
 def test_a_child_that_dies_stops_the_run_which_names_it(tmp_path):
     with long_run(tmp_path, "--vehicles-per-plant", "2") as (proc, kids):
         lines = {k: cmdline(k) for k in kids}
@@ -122,6 +126,7 @@ def test_a_child_that_dies_stops_the_run_which_names_it(tmp_path):
         assert_all_gone(kids, lines)
 
 
+@pytest.mark.slow
 def test_even_a_killed_run_leaves_no_process_behind(tmp_path):
     with long_run(tmp_path) as (proc, kids):
         lines = {k: cmdline(k) for k in kids}
@@ -168,12 +173,13 @@ def _all_log_bytes(path: Path) -> bytes:
     return b"\n".join(out)
 
 
+@pytest.mark.slow
 def test_a_signed_run_flies_as_simulate_does_and_never_shows_a_key(tmp_path):
     from mavlink_dialect.signing import key_id, load_key
 
     keys = _keys(tmp_path)
     log = tmp_path / "signed.mcap"
-    ep = f"tcp/127.0.0.1:{free_tcp_port()}"
+    ep = loopback_endpoint()
     specs = [a for s, p in keys.items() for a in ("--signing-key-file", f"{s}={p}")]
     # Two plant processes: one vehicle's key is the process's, the other's comes with its --vehicle.
     r = gcs("run", "--scenario", "paper", "--duration", "3", "--json", "--log", str(log), "--zenoh-listen", ep,
@@ -238,10 +244,11 @@ def test_fresh_keys_are_private_and_deleted(tmp_path, monkeypatch):
     assert not keys[1].parent.exists()
 
 
+@pytest.mark.slow
 def test_run_sign_flies_with_fresh_keys_shows_their_ids_and_deletes_them(tmp_path):
     tmp = tmp_path / "tmp"
     tmp.mkdir()
-    ep = f"tcp/127.0.0.1:{free_tcp_port()}"
+    ep = loopback_endpoint()
     r = subprocess.run([sys.executable, "-m", "gcs_formation.cli", "run", "--scenario", "paper", "--duration", "1",
                         "--no-log", "--sign", "--vehicles-per-plant", "3", "--zenoh-listen", ep,
                         "--run-id", f"t{os.getpid()}f"], capture_output=True, text=True, timeout=120,
@@ -252,6 +259,7 @@ def test_run_sign_flies_with_fresh_keys_shows_their_ids_and_deletes_them(tmp_pat
     assert not list(tmp.glob("skein-keys-*"))  # deleted at the end
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("which, expected", [
     ("one", "no key for system id 2, 3"),
     ("stranger", "system id 9 is not a vehicle of the scenario"),

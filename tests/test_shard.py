@@ -8,11 +8,9 @@ import re
 import subprocess
 import sys
 import time
-from collections.abc import Iterator
 
 import numpy as np
 import pytest
-import zenoh
 
 from gcs_formation.scenario.model import ScenarioError
 from gcs_formation.scenario.parse import load_scenario
@@ -26,8 +24,7 @@ from gcs_formation.station.shard import (
     shard_scenario,
 )
 from sitl_plant.bus.envelope import BusError, PayloadError
-from sitl_plant.bus.session import zenoh_config
-from tests.sitl_helpers import free_tcp_port
+from tests.zenoh_helpers import SessionPair, loopback_endpoint
 
 
 def test_shards_partition_the_followers_and_all_keep_the_leader() -> None:
@@ -63,24 +60,8 @@ def test_leader_state_round_trip_and_refusals() -> None:
             parse_leader_state(bad)
 
 
-@pytest.fixture()
-def sessions() -> Iterator[tuple[zenoh.Session, zenoh.Session]]:
-    ep = f"tcp/127.0.0.1:{free_tcp_port()}"
-    a = zenoh.open(zenoh_config(listen=[ep]))
-    b = zenoh.open(zenoh_config(connect=[ep]))
-    try:
-        deadline = time.monotonic() + 5
-        while not list(a.info.peers_zid()):
-            assert time.monotonic() < deadline
-            time.sleep(0.01)
-        yield a, b
-    finally:
-        b.close()
-        a.close()
-
-
-def test_the_feed_gets_every_period_and_refuses_garbage(sessions: tuple[zenoh.Session, zenoh.Session]) -> None:
-    a, b = sessions
+def test_the_feed_gets_every_period_and_refuses_garbage(fresh_zenoh_pair: SessionPair) -> None:
+    a, b, _ = fresh_zenoh_pair
     run = f"shard{os.getpid()}"
     reports: list[str] = []
     feed = LeaderFeed(b, run, report=reports.append)
@@ -107,10 +88,10 @@ def test_the_feed_gets_every_period_and_refuses_garbage(sessions: tuple[zenoh.Se
         feed.close()
 
 
-def test_shard_0_flies_only_once_every_shard_listens(sessions: tuple[zenoh.Session, zenoh.Session]) -> None:
+def test_shard_0_flies_only_once_every_shard_listens(fresh_zenoh_pair: SessionPair) -> None:
     """A leader state put before a shard subscribed never reaches it (no history), and a lockstep shard
     then waits for that period until it gives up: shard 0 waits for every shard's token first."""
-    a, b = sessions
+    a, b, _ = fresh_zenoh_pair
     run = f"shardwait{os.getpid()}"
     pub = LeaderPublisher(a, run)
     try:
@@ -119,8 +100,11 @@ def test_shard_0_flies_only_once_every_shard_listens(sessions: tuple[zenoh.Sessi
         feed = LeaderFeed(b, run, shard=1)
         try:
             pub.wait_for_shards(1, 10.0)
-            pub.put(0, 0.0, np.zeros(12))  # the very first state, put once: it arrives
-            assert feed.wait_for(0, 5.0) is not None
+            meas = np.arange(12.0) - 5.5
+            pub.put(0, 0.0, meas)  # the very first state, put once: it arrives, as put
+            st = feed.wait_for(0, 5.0)
+            assert st is not None and (st.k, st.t_s, st.end_k) == (0, 0.0, -1)
+            assert st.meas.shape == (12,) and np.array_equal(st.meas, meas) and feed.latest is st
             with pytest.raises(BusError, match="1 of 2 listening"):
                 pub.wait_for_shards(2, 0.3)
         finally:
@@ -158,12 +142,13 @@ def test_the_remote_leader_says_when_shard_0_lands() -> None:
 def _run(*args: str) -> dict:
     r = subprocess.run([sys.executable, "-m", "gcs_formation.cli", "run", "--scenario", "swarm21", "--followers", "4",
                         "--vehicles-per-plant", "5", "--duration", "2.5", "--json", "--no-log", "--zenoh-listen",
-                        f"tcp/127.0.0.1:{free_tcp_port()}", "--run-id", f"sh{os.getpid()}-{len(args)}", *args],
+                        loopback_endpoint(), "--run-id", f"sh{os.getpid()}-{len(args)}", *args],
                        capture_output=True, text=True, timeout=150)
     assert r.returncode == 0, r.stderr
     return json.loads(r.stdout)
 
 
+@pytest.mark.slow
 def test_a_sharded_lockstep_run_flies_exactly_as_the_unsharded_one() -> None:
     """Two ground-station processes, the followers split between them, the leader's state shared over
     Zenoh: in lockstep every vehicle's numbers are the one-station run's, to the bit."""
@@ -176,10 +161,11 @@ def test_a_sharded_lockstep_run_flies_exactly_as_the_unsharded_one() -> None:
         assert a["rms_error_m"] == b["rms_error_m"] and a["max_error_m"] == b["max_error_m"], (a, b)
 
 
+@pytest.mark.slow
 def test_an_operator_land_lands_every_shard_after_the_same_period() -> None:
     """`land` reaches shard 0 (the operator bus); the other shards land after the very period it
     records last, as the leader's state tells them."""
-    ep = f"tcp/127.0.0.1:{free_tcp_port()}"
+    ep = loopback_endpoint()
     run_id = f"shland{os.getpid()}"
     proc = subprocess.Popen([sys.executable, "-m", "gcs_formation.cli", "run", "--scenario", "swarm21", "--followers",
                              "4", "--vehicles-per-plant", "5", "--duration", "20", "--json", "--no-log", "--gcs-shards",
@@ -208,6 +194,7 @@ def test_an_operator_land_lands_every_shard_after_the_same_period() -> None:
     assert [s["sim_time_s"] for s in summary["shards"]] == [summary["sim_time_s"]] * 2
 
 
+@pytest.mark.slow
 def test_too_many_shards_is_a_clear_error() -> None:
     r = subprocess.run([sys.executable, "-m", "gcs_formation.cli", "run", "--scenario", "paper", "--gcs-shards", "3",
                         "--no-log"], capture_output=True, text=True, timeout=60)

@@ -38,9 +38,8 @@ from mavlink_dialect.signing import (
     write_key_file,
 )
 from sitl_plant.config import PlantConfig, VehicleConfig
-from tests.test_plant_wire import ROOT, Gcs, W, _stop, plant_command, running
+from tests.plant_wire_helpers import ROOT, Gcs, Msg, W, plant_command, running, stop_process
 
-Msg = Any
 ARM = mavlink.MAV_CMD_COMPONENT_ARM_DISARM
 
 
@@ -132,6 +131,7 @@ def test_key_file_formats(tmp_path: Path) -> None:
         assert str(exc.value).startswith("--signing-key-file: ")
 
 
+@pytest.mark.slow
 def test_keygen_writes_0600_and_never_overwrites(tmp_path: Path) -> None:
     path = tmp_path / "vehicle1.key"
     cmd = [sys.executable, "-m", "mavlink_dialect.signing"]
@@ -269,6 +269,7 @@ def test_interoperates_with_stock_pymavlink_signing() -> None:
 # --- the plant with signing on -----------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_signed_telemetry_and_signed_commands_fly() -> None:
     key = generate_key()
     with running(signed_config(key)) as srv:
@@ -315,6 +316,7 @@ def test_signed_telemetry_and_signed_commands_fly() -> None:
             g.close()
 
 
+@pytest.mark.slow
 def test_unsigned_wrong_key_and_replayed_commands_are_refused_counted_reported() -> None:
     key = generate_key()
     with running(signed_config(key, command_timeout_s=30.0)) as srv:
@@ -410,6 +412,7 @@ def test_lockstep_advances_only_on_signed_commands() -> None:
 # --- the console program -----------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(("content", "why"), [
     (None, "cannot read"),
     ("abc123\n", "found 6 characters"),
@@ -437,6 +440,7 @@ def test_bad_key_file_exits_2_with_one_line(content: str | None, why: str, tmp_p
     assert "vehicle[0].signing_key_file" in r.stderr and why in r.stderr
 
 
+@pytest.mark.slow
 def test_signed_plant_process_never_shows_its_key(tmp_path: Path) -> None:
     key_path = tmp_path / "k1.key"
     write_key_file(key_path)
@@ -475,10 +479,10 @@ def test_signed_plant_process_never_shows_its_key(tmp_path: Path) -> None:
         finally:
             g.close()
             u.close()
-        assert _stop(proc) == 0
+        assert stop_process(proc) == 0
         out, err = proc.stdout.read(), proc.stderr.read() if proc.stderr else ""
     finally:
-        _stop(proc, signal.SIGKILL)
+        stop_process(proc, signal.SIGKILL)
     everything = ("".join(lines) + out + err).lower()
     for k in (key, load_key(tmp_path / "k2.key")):
         assert k.hex() not in everything and k.hex()[:12] not in everything

@@ -53,6 +53,7 @@ def test_plan_draws_each_factor_from_its_own_stream():
     assert [v.true_params.mass_kg / v.nominal_params.mass_kg for v in flown.vehicles] == pytest.approx(b[0].mass)
 
 
+@pytest.mark.slow
 def test_study_is_reproducible_bit_for_bit_from_its_seed(tmp_path, capsys):
     first = _study(capsys, tmp_path / "a")
     second = _study(capsys, tmp_path / "b")
@@ -75,6 +76,7 @@ def test_study_is_reproducible_bit_for_bit_from_its_seed(tmp_path, capsys):
     assert (tmp_path / "d" / "results.csv").read_bytes() != data and other["runs"] == 4
 
 
+@pytest.mark.slow
 def test_study_on_a_dask_cluster_gives_the_same_results(tmp_path, capsys):
     distributed = pytest.importorskip("distributed")
     local = _study(capsys, tmp_path / "local")
@@ -87,6 +89,7 @@ def test_study_on_a_dask_cluster_gives_the_same_results(tmp_path, capsys):
     assert (tmp_path / "dask" / "results.csv").read_bytes() == (tmp_path / "local" / "results.csv").read_bytes()
 
 
+@pytest.mark.slow
 def test_wind_sweep_reports_where_each_controller_fails(tmp_path, capsys):
     args = ["study", "--controllers", "backstepping,pid", "--sweep", "wind", "--wind-speed", "0:20", "--runs", "3",
             "--duration", "4", "--fail-error", "0.5", "--out", str(tmp_path), "--no-plots"]
@@ -98,11 +101,13 @@ def test_wind_sweep_reports_where_each_controller_fails(tmp_path, capsys):
     calm = [r for r in rows if r["wind_speed_mps"] == 0.0]
     assert all(r["status"] == "ok" for r in calm)
     # 20 m/s is beyond what the tilt limit can hold (about 17 m/s): every controller loses the formation.
-    fails = failure_speeds(rows)
-    assert fails == {"backstepping": fails["backstepping"], "pid": fails["pid"]} and fails["pid"] is not None
-    assert "| wind (m/s) | backstepping | pid |" in text and "| fails at |" in text
+    assert [r["status"] != "ok" for r in rows if r["wind_speed_mps"] == 20.0] == [True, True]
+    # Plain backstepping (no estimator) already loses it at 10 m/s; PID holds it there (seeded: exact).
+    assert failure_speeds(rows) == {"backstepping": 10.0, "pid": 20.0}
+    assert "| wind (m/s) | backstepping | pid |" in text and "| fails at | 10 m/s | 20 m/s |" in text
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(("extra", "message"), [
     (["--wind-speed", "10:2"], "--wind-speed: bad range '10:2': need LO <= HI"),
     (["--mass", "0:1.2"], "--mass: bad range '0:1.2': every value must be > 0"),

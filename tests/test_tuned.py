@@ -14,7 +14,9 @@ from gcs_formation.simulate import simulate
 PAPER_PATH = ([0.0, 4.0, 8.0, 14.0, 17.0], [[0, 0, 0], [1, 0, 1], [1, 1, 1], [0, 1, 1], [0, 0, 1]])
 
 
-@pytest.mark.parametrize("blend", [0.5, 1.0, 1.449])
+# paper-tuned's blend (the largest) in the quick subset; the others with the slow tests.
+@pytest.mark.parametrize("blend", [pytest.param(0.5, marks=pytest.mark.slow), pytest.param(1.0, marks=pytest.mark.slow),
+                                   1.449])
 def test_blended_reference_is_continuous_and_passes_near_every_waypoint(blend):
     w = WaypointTrajectory(*PAPER_PATH, blend_s=blend)
     ts = np.arange(-0.5, 20.0, 0.0005)
@@ -51,6 +53,7 @@ def _worst(summary):
     return max(lead["rms_error_m"]), max(max(v["rms_error_m"]) for v in fol), max(max(v["max_error_m"]) for v in fol)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("frame", ["full", "yaw"])
 def test_paper_tuned_holds_the_formation_to_the_centimetre(frame):
     s = load_scenario("paper-tuned").with_frame(frame)
@@ -61,6 +64,7 @@ def test_paper_tuned_holds_the_formation_to_the_centimetre(frame):
     assert not any(v["saturated"] for v in summary["vehicles"][1:])
 
 
+@pytest.mark.slow
 def test_feedforward_on_and_off_both_fly():
     s = load_scenario("paper-tuned")
     worst = {}
@@ -71,6 +75,7 @@ def test_feedforward_on_and_off_both_fly():
     assert worst[True][0] < worst[False][0]  # the leader tracks better with its reference fed forward
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("frame", ["full", "yaw"])
 def test_robustness_spread(frame):
     """True mass and inertia +-10 %, wind +-20 % (every corner of the spread): the same result within
