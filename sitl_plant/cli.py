@@ -181,10 +181,12 @@ def main(argv: list[str] | None = None) -> int:
     if zenoh_requested(args):
         from sitl_plant.bus.envelope import BusError
         from sitl_plant.bus.session import config_from_args
+        from sitl_plant.bus.wind import plant_acl
         from sitl_plant.bus.wind_source import ZenohWind
 
         try:
-            wind = ZenohWind.open(config_from_args(args), args.run_id, [v.sysid for v in cfg.vehicles],
+            zcfg = config_from_args(args, role="plant", acl=plant_acl, prog="sitl-plant")
+            wind = ZenohWind.open(zcfg, args.run_id, [v.sysid for v in cfg.vehicles],
                                   report=lambda msg: print(f"sitl-plant: {msg}", file=sys.stderr, flush=True))
         except (BusError, ValueError) as exc:
             print(f"sitl-plant: error: {exc}", file=sys.stderr)

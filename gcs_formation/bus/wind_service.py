@@ -112,7 +112,9 @@ def serve(args: argparse.Namespace) -> int:
         scenario = load_with_formation(args)
         if not args.from_t >= 0.0:
             raise ScenarioError(f"--from-t: must be >= 0, got {args.from_t}")
-        cfg = config_from_args(args, listen=[WIND_ENDPOINT])
+        from gcs_formation.bus.security import ground_acl
+
+        cfg = config_from_args(args, listen=[WIND_ENDPOINT], role="wind", acl=ground_acl, prog="gcs-formation wind")
         run_wind_service(scenario, args.run_id, cfg, stop, rate_hz=args.rate_hz,
                          models=scenario_wind_models(scenario, args.from_t),
                          log=lambda s: print(s, file=sys.stderr, flush=True))

@@ -151,10 +151,11 @@ def _open_shard(args: argparse.Namespace, scenario: Scenario, stack: contextlib.
     """`fly --shard I --shards N` (N > 1), for I > 0: the leader's state from shard 0 over Zenoh."""
     if args.shards == 1 or args.shard == 0:
         return {}
+    from gcs_formation.bus.security import ground_acl
     from gcs_formation.station.shard import LeaderFeed
     from sitl_plant.bus.session import config_from_args, open_session
 
-    session = open_session(config_from_args(args))
+    session = open_session(config_from_args(args, role="station", acl=ground_acl, prog="gcs-formation fly"))
     stack.callback(session.close)
     feed = LeaderFeed(session, args.run_id, report=lambda s: print(f"gcs-formation: {s}", file=sys.stderr),
                       shard=args.shard)
@@ -181,10 +182,12 @@ def _open_operations(args: argparse.Namespace, scenario: Scenario, stack: contex
     if not (args.bus or zenoh_requested(args)):
         return None
     from gcs_formation.bus.keys import STATION_ENDPOINT
+    from gcs_formation.bus.security import ground_acl
     from gcs_formation.station.ops import Operations
     from sitl_plant.bus.session import config_from_args
 
-    ops = Operations.open(config_from_args(args, listen=[STATION_ENDPOINT]), args.run_id,
+    ops = Operations.open(config_from_args(args, listen=[STATION_ENDPOINT], role="station", acl=ground_acl,
+                                           prog="gcs-formation fly"), args.run_id,
                           wind_sysids=[v.sysid for v in scenario.vehicles])
     stack.callback(ops.close)
     return ops
@@ -243,10 +246,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--csv", metavar="DIR", help="write each vehicle's time series as CSV into DIR")
     p.set_defaults(func=cmd_review)
     # The run, bus and operator commands, and the studies, register their own subcommands.
+    from gcs_formation.cli import bus as cli_bus
     from gcs_formation.cli import ops as cli_ops
     from gcs_formation.cli import study as cli_study
 
     cli_ops.add_commands(sub, common)
+    cli_bus.add_commands(sub, common)
     cli_study.add_commands(sub, common)
     return ap
 

@@ -19,6 +19,7 @@ Exit codes: 0 done, 1 refused by the station or failed, 2 bad input, 3 no statio
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import datetime as _dt
 import json
@@ -33,7 +34,6 @@ from gcs_formation.cli.common import print_summary, scenario_from_args
 from sitl_plant.bus.session import add_zenoh_arguments
 
 NO_ANSWER = 3
-ROUTER_ENDPOINT = "tcp/127.0.0.1:7446"
 
 
 def _raise_interrupt(signum: int, frame: object) -> None:
@@ -48,9 +48,11 @@ def _on_sigterm_interrupt() -> None:
 
 def _operator_config(args: argparse.Namespace) -> Any:
     from gcs_formation.bus.keys import STATION_ENDPOINT
+    from gcs_formation.bus.security import ground_acl
     from sitl_plant.bus.session import config_from_args
 
-    return config_from_args(args, connect=[STATION_ENDPOINT])
+    return config_from_args(args, connect=[STATION_ENDPOINT], role="operator", acl=ground_acl,
+                            prog="gcs-formation")
 
 
 def _err(cmd: str, msg: str) -> None:
@@ -78,13 +80,24 @@ def cmd_run(args: argparse.Namespace) -> int:
         _err("run", f"error: --vehicles-per-plant must be >= 1, got {args.vehicles_per_plant}")
         return 2
     signing = _run_signing_keys(args, scenario)
-    if args.sign:
-        from gcs_formation.run.launcher import fresh_keys
+    with contextlib.ExitStack() as stack:
+        _on_sigterm_interrupt()  # from here on a SIGTERM unwinds, and fresh keys are deleted
+        if args.secure:  # a temporary authority, deleted when the run is over (error, Ctrl-C, SIGTERM too)
+            from gcs_formation.bus.security import temporary_authority
 
-        _on_sigterm_interrupt()  # from here on a SIGTERM unwinds, and the keys are deleted
-        with fresh_keys([v.sysid for v in scenario.vehicles]) as keys:  # deleted when the run is over
+            args.bus_certs = stack.enter_context(temporary_authority())
+        elif args.bus_certs is not None:
+            from sitl_plant.bus.tls import load_tls
+
+            for role in ("station", "plant", "wind"):
+                load_tls(args.bus_certs, role)  # bad input before anything starts
+            args.bus_certs = Path(args.bus_certs).resolve()
+        if args.sign or args.secure:
+            from gcs_formation.run.launcher import fresh_keys
+
+            keys = stack.enter_context(fresh_keys([v.sysid for v in scenario.vehicles]))  # deleted at the end
             return _run(args, scenario, keys, fresh=True)
-    return _run(args, scenario, signing, fresh=False)
+        return _run(args, scenario, signing, fresh=False)
 
 
 def _run_signing_keys(args: argparse.Namespace, scenario: Any) -> dict[int, Path]:
@@ -124,7 +137,8 @@ def _run(args: argparse.Namespace, scenario: Any, signing: dict[int, Path], fres
     plan = plan_run(args.scenario, scenario, lockstep=lockstep, estimation=not args.no_estimation, log=log,
                     frame=args.frame, duration_s=args.duration, vehicles_per_plant=args.vehicles_per_plant or 1,
                     router=args.zenoh_router, station_listen=args.zenoh_listen, run_id=args.run_id,
-                    scenario_options=formation_arguments(args), gcs_shards=args.gcs_shards, signing_keys=signing)
+                    scenario_options=formation_arguments(args), gcs_shards=args.gcs_shards, signing_keys=signing,
+                    bus_certs=args.bus_certs)
     duration = scenario.duration_s if args.duration is None else args.duration
     bar = None if args.json else ProgressBar(duration, scenario.metrics_from_s)
 
@@ -135,8 +149,11 @@ def _run(args: argparse.Namespace, scenario: Any, signing: dict[int, Path], fres
         mode = "lockstep" if lockstep else "real time"
         print(f"run {plan.run_id!r} ({scenario.name}, {mode}): {procs}", file=sys.stderr)
         where = (f"--zenoh-router {plan.router}" if plan.router else
-                 "" if plan.station_endpoint == "tcp/127.0.0.1:7448" else f"--zenoh-connect {plan.station_endpoint}")
+                 "" if plan.station_endpoint in ("tcp/127.0.0.1:7448", "tls/127.0.0.1:7448")
+                 else f"--zenoh-connect {plan.station_endpoint}")
         rid = "" if plan.run_id == "default" else f" --run-id {plan.run_id}"
+        if args.bus_certs is not None:
+            rid += f" --bus-certs {args.bus_certs}"
         print(f"operator bus: gcs-formation status|hold|resume|land {where}{rid}".rstrip(), file=sys.stderr)
         if signing:  # key ids only: a key is never shown
             ids = ", ".join(f"system id {sysid} key id {key_id(load_key(path))}" for sysid, path in signing.items())
@@ -164,32 +181,13 @@ def _run(args: argparse.Namespace, scenario: Any, signing: dict[int, Path], fres
     return 0
 
 
-# --- wind service and router --------------------------------------------------------------------------
+# --- wind service --------------------------------------------------------------------------
 
 
 def cmd_wind(args: argparse.Namespace) -> int:
     from gcs_formation.bus.wind_service import serve
 
     return serve(args)
-
-
-def cmd_router(args: argparse.Namespace) -> int:
-    """A Zenoh router (this library in router mode): a stand-in for `zenohd`, for runs through a router."""
-    from sitl_plant.bus.session import open_session, zenoh_config
-
-    stop = threading.Event()
-    if threading.current_thread() is threading.main_thread():
-        for sig in (signal.SIGTERM, signal.SIGINT):
-            signal.signal(sig, lambda *_: stop.set())
-    session = open_session(zenoh_config(listen=args.listen or [ROUTER_ENDPOINT], mode="router"))
-    try:
-        print(f"gcs-formation router: routing on {', '.join(args.listen or [ROUTER_ENDPOINT])}", file=sys.stderr,
-              flush=True)
-        while not stop.wait(0.5):
-            pass
-    finally:
-        session.close()
-    return 0
 
 
 # --- operator commands ---------------------------------------------------------------------------------
@@ -340,12 +338,17 @@ def add_commands(sub: argparse._SubParsersAction, common: Callable[[argparse.Arg
                            "directory, deleted at the end)")
     sign.add_argument("--signing-key-file", action="append", metavar="SYSID=PATH",
                       help="MAVLink 2 signing with this vehicle's key file (repeatable: one per vehicle)")
+    sign.add_argument("--secure", action="store_true",
+                      help="a secure bus (a temporary authority and a certificate per role: TLS, mutual "
+                           "authentication, access control by role) and MAVLink 2 signing with fresh keys; all "
+                           "deleted at the end")
     p.add_argument("--gcs-shards", type=int, default=1, metavar="N",
                    help="N ground-station processes, each flying its share of the followers (shard 0 the leader "
                         "too, shared with the others over Zenoh); default 1")
     g = p.add_argument_group("Zenoh bus (embedded by default: peers on loopback, explicit endpoints)")
     g.add_argument("--run-id", default="default", help="the run's key prefix skein/RUN/ (default: default)")
     g.add_argument("--zenoh-router", metavar="tcp/HOST:PORT", help="every process a client of this router instead")
+    g.add_argument("--bus-certs", metavar="DIR", help="a secure bus with these certificates (gcs-formation keys DIR)")
     g.add_argument("--zenoh-listen", metavar="tcp/HOST:PORT",
                    help="where the station listens for operators (default tcp/127.0.0.1:7448 if free, else a free "
                         "port)")
@@ -356,11 +359,6 @@ def add_commands(sub: argparse._SubParsersAction, common: Callable[[argparse.Arg
     p = sub.add_parser("wind", help="broadcast the scenario's wind models over Zenoh (the wind service)")
     wind_arguments(p)
     p.set_defaults(func=cmd_wind)
-
-    p = sub.add_parser("router", help="a Zenoh router on loopback (a stand-in for zenohd)")
-    p.add_argument("--listen", action="append", metavar="tcp/HOST:PORT",
-                   help=f"listen here (repeatable; default {ROUTER_ENDPOINT})")
-    p.set_defaults(func=cmd_router)
 
     def bus_options(p: argparse.ArgumentParser, timeout: float = 5.0) -> None:
         add_zenoh_arguments(p)

@@ -161,7 +161,7 @@ def plan_run(scenario_arg: str, scenario: Scenario, *, lockstep: bool = True, es
              vehicles_per_plant: int = 1, router: str | None = None, station_listen: str | None = None,
              run_id: str = DEFAULT_RUN_ID, connect_timeout_s: float = 60.0, cores: int | None = None,
              scenario_options: Sequence[str] = (), gcs_shards: int = 1,
-             signing_keys: Mapping[int, Path] | None = None) -> RunPlan:
+             signing_keys: Mapping[int, Path] | None = None, bus_certs: Path | None = None) -> RunPlan:
     """Ports, processes and their command lines for one run of `scenario` (`scenario_arg`: the name or
     path the children load it from, with `scenario_options`, e.g. a generated formation; `cores`:
     os.cpu_count() unless given; `gcs_shards`: ground-station processes, each flying its share of the
@@ -178,17 +178,19 @@ def plan_run(scenario_arg: str, scenario: Scenario, *, lockstep: bool = True, es
     if any("," in str(path) for path in keys.values()):
         raise ValueError("signing: a key file's path must not contain ',' (a plant's --vehicle option)")
     py = sys.executable
+    proto = "tls" if bus_certs is not None else "tcp"
+    secure = ["--bus-certs", str(bus_certs)] if bus_certs is not None else []
     if router is not None:
-        plant_bus = station_bus = wind_bus = ["--zenoh-router", router, "--run-id", run_id]
+        plant_bus = station_bus = wind_bus = ["--zenoh-router", router, "--run-id", run_id, *secure]
         station_ep = None
     else:
-        wind_ep = f"tcp/127.0.0.1:{free_port(socket.SOCK_STREAM)}"
+        wind_ep = f"{proto}/127.0.0.1:{free_port(socket.SOCK_STREAM)}"
         default_port = int(STATION_ENDPOINT.rsplit(":", 1)[1])
-        station_ep = station_listen or (STATION_ENDPOINT if port_free(default_port)
-                                        else f"tcp/127.0.0.1:{free_port(socket.SOCK_STREAM)}")
-        wind_bus = ["--zenoh-listen", wind_ep, "--run-id", run_id]
-        plant_bus = ["--zenoh-connect", wind_ep, "--run-id", run_id]
-        station_bus = ["--zenoh-listen", station_ep, "--zenoh-connect", wind_ep, "--run-id", run_id]
+        station_ep = station_listen or (STATION_ENDPOINT.replace("tcp/", f"{proto}/") if port_free(default_port)
+                                        else f"{proto}/127.0.0.1:{free_port(socket.SOCK_STREAM)}")
+        wind_bus = ["--zenoh-listen", wind_ep, "--run-id", run_id, *secure]
+        plant_bus = ["--zenoh-connect", wind_ep, "--run-id", run_id, *secure]
+        station_bus = ["--zenoh-listen", station_ep, "--zenoh-connect", wind_ep, "--run-id", run_id, *secure]
     ports = free_ports(len(scenario.vehicles))
     addresses = {v.sysid: ("127.0.0.1", port) for v, port in zip(scenario.vehicles, ports, strict=True)}
     # A plant process resets all its vehicles on any one's SIM_RESET: each shard has its own processes.
@@ -236,8 +238,8 @@ def plan_run(scenario_arg: str, scenario: Scenario, *, lockstep: bool = True, es
     if gcs_shards > 1:
         station += ["--shards", str(gcs_shards), "--shard", "0"]
         # Shard 0 listens where operators connect: the other shards take the leader's state from there.
-        shard_bus = (["--zenoh-router", router, "--run-id", run_id] if router is not None else
-                     ["--zenoh-connect", station_ep, "--zenoh-connect", wind_ep, "--run-id", run_id])
+        shard_bus = (["--zenoh-router", router, "--run-id", run_id, *secure] if router is not None else
+                     ["--zenoh-connect", station_ep, "--zenoh-connect", wind_ep, "--run-id", run_id, *secure])
         for s in range(1, gcs_shards):
             args = [a for a in station if a != "--progress"]
             args = _replace_bus(args, station_bus, shard_bus)

@@ -5,15 +5,20 @@ from __future__ import annotations
 import argparse
 import json
 import re
+import sys
+from collections.abc import Callable
+from typing import Any
 
 import zenoh
 
 from sitl_plant.bus.envelope import BusConfigError, BusError
 from sitl_plant.bus.keys import DEFAULT_RUN_ID
+from sitl_plant.bus.tls import BusTls, exposed_endpoints, load_tls
 
 
 def zenoh_config(listen: list[str] | None = None, connect: list[str] | None = None, router: str | None = None,
-                 mode: str = "peer") -> zenoh.Config:
+                 mode: str = "peer", tls: BusTls | None = None, acl: dict[str, Any] | None = None,
+                 insecure_ok: bool = False) -> zenoh.Config:
     """A Zenoh configuration with explicit endpoints only.
 
     - peer (default): listens on `listen` and connects to `connect`, nothing else. Zenoh's own
@@ -22,11 +27,23 @@ def zenoh_config(listen: list[str] | None = None, connect: list[str] | None = No
       for runs across machines; `listen` must then be empty.
     - `mode="router"`: this process routes for clients connected to it (a hub).
     Multicast scouting and gossip are always off: processes meet only at the endpoints named.
+
+    - `tls`: the process speaks only `tls/`, with mutual authentication against the run's authority,
+      and `acl` (Zenoh's `access_control` section, from `tls.access_control`) is enforced.
+    - Without `tls`, an endpoint off loopback is refused (BusConfigError) unless `insecure_ok`.
     """
     listen, connect = list(listen or []), list(connect or [])
     for ep in [*listen, *connect, *([router] if router else [])]:
         if not isinstance(ep, str) or not re.match(r"^(tcp|udp|quic|tls|unixsock-stream)/.+", ep):
             raise BusConfigError(f"zenoh endpoint must look like tcp/HOST:PORT, got {ep!r}")
+    every = [*listen, *connect, *([router] if router else [])]
+    if tls is not None:
+        plain = [ep for ep in every if not ep.startswith("tls/")]
+        if plain:
+            raise BusConfigError(f"a secure bus speaks only tls/ endpoints, got {plain[0]!r}")
+    elif exposed_endpoints(every) and not insecure_ok:
+        raise BusConfigError(f"{exposed_endpoints(every)[0]} is off loopback and the bus is plain TCP: give "
+                             "--bus-certs DIR (gcs-formation keys DIR), or --insecure-bus to accept it")
     if router is not None:
         if listen:
             raise BusConfigError("a client of a router does not listen: give --zenoh-router or --zenoh-listen")
@@ -42,6 +59,10 @@ def zenoh_config(listen: list[str] | None = None, connect: list[str] | None = No
         "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
         "transport": {"shared_memory": {"enabled": False}},
     }
+    if tls is not None:
+        cfg["transport"]["link"] = {"protocols": ["tls"], "tls": tls.zenoh_tls()}  # type: ignore[index]
+        if acl is not None:
+            cfg["access_control"] = acl
     return zenoh.Config.from_json5(json.dumps(cfg))
 
 
@@ -60,6 +81,31 @@ def add_zenoh_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--zenoh-listen", action="append", metavar="tcp/HOST:PORT", help="listen here (repeatable)")
     g.add_argument("--zenoh-connect", action="append", metavar="tcp/HOST:PORT", help="connect here (repeatable)")
     g.add_argument("--zenoh-router", metavar="tcp/HOST:PORT", help="client mode through this Zenoh router")
+    add_security_arguments(g)
+
+
+def add_security_arguments(g: Any) -> None:
+    g.add_argument("--bus-certs", metavar="DIR",
+                   help="the run's certificates (gcs-formation keys DIR): tls/ only, mutual authentication")
+    g.add_argument("--bus-cert", metavar="FILE", help="this process's own certificate (instead of the directory's)")
+    g.add_argument("--bus-key", metavar="FILE", help="this process's own private key")
+    g.add_argument("--bus-ca", metavar="FILE", help="the run's certificate authority")
+    g.add_argument("--insecure-bus", action="store_true",
+                   help="accept a plain-TCP bus on endpoints off loopback (anyone who reaches them is in)")
+
+
+def tls_from_args(args: argparse.Namespace, role: str) -> BusTls | None:
+    """The process's TLS identity when any certificate option was given, else None (plain TCP)."""
+    opts = [getattr(args, n, None) for n in ("bus_certs", "bus_cert", "bus_key", "bus_ca")]
+    if not any(opts):
+        return None
+    return load_tls(opts[0], role, cert=opts[1], key=opts[2], ca=opts[3])
+
+
+def warn_insecure(args: argparse.Namespace, endpoints: list[str], prog: str) -> None:
+    if getattr(args, "insecure_bus", False) and exposed_endpoints(endpoints):
+        print(f"{prog}: warning: plain-TCP bus on {exposed_endpoints(endpoints)[0]}: anyone who reaches it can "
+              "read it and land the fleet (--insecure-bus)", file=sys.stderr, flush=True)
 
 
 def zenoh_requested(args: argparse.Namespace) -> bool:
@@ -68,9 +114,22 @@ def zenoh_requested(args: argparse.Namespace) -> bool:
 
 
 def config_from_args(args: argparse.Namespace, listen: list[str] | None = None, connect: list[str] | None = None,
-                     mode: str = "peer") -> zenoh.Config:
-    """`listen`/`connect`: the defaults of this process's role, used when no Zenoh option is given."""
+                     mode: str = "peer", role: str = "plant",
+                     acl: Callable[[str], dict[str, Any]] | None = None, prog: str = "skein") -> zenoh.Config:
+    """`listen`/`connect`: the defaults of this process's role, used when no Zenoh option is given.
+    `role`: which certificate of a --bus-certs directory is this process's; `acl(run_id)`: the access
+    control this process enforces on a secure bus."""
+    tls = tls_from_args(args, role)
+    router = None
     if zenoh_requested(args):
-        return zenoh_config(args.zenoh_listen, args.zenoh_connect, args.zenoh_router,
-                            mode="peer" if args.zenoh_router else mode)
-    return zenoh_config(listen, connect, mode=mode)
+        listen, connect, router = args.zenoh_listen, args.zenoh_connect, args.zenoh_router
+        mode = "peer" if router else mode
+    elif tls is not None:  # the defaults, as TLS endpoints
+        listen = [ep.replace("tcp/", "tls/", 1) for ep in listen or []]
+        connect = [ep.replace("tcp/", "tls/", 1) for ep in connect or []]
+    cfg = zenoh_config(listen, connect, router, mode=mode, tls=tls,
+                       acl=acl(args.run_id) if acl is not None and tls is not None else None,
+                       insecure_ok=bool(getattr(args, "insecure_bus", False)))
+    if tls is None:
+        warn_insecure(args, [*(listen or []), *(connect or []), *([router] if router else [])], prog)
+    return cfg

@@ -11,6 +11,15 @@ from sitl_plant.physics.wind import WindParams
 WIND_ENDPOINT = "tcp/127.0.0.1:7447"
 """Where the wind service listens by default, and where plants connect by default."""
 
+
+def plant_acl(run_id: str) -> dict[str, Any]:
+    """A plant's access control on a secure bus: the wind comes in from the wind service only."""
+    from sitl_plant.bus.keys import RunKeys
+    from sitl_plant.bus.tls import access_control
+
+    prefix = RunKeys(run_id).prefix
+    return access_control(prefix, {f"{prefix}/wind/*": ["wind"]}, ["plant", "wind"])
+
 _WIND_FIELDS = tuple(f.name for f in fields(WindParams))
 
 SEED_MAX = 2**63 - 1
