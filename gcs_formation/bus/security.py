@@ -40,6 +40,15 @@ def ground_publishers(run_id: str) -> dict[str, list[str]]:
             f"{keys.prefix}/leader/state": ["station"]}
 
 
+STATION_PEERS = ("operator", ROUTER_ROLE, "station", "wind")
+"""The roles whose links to the station are expected (a plant talks to the wind service, never to it)."""
+
+
+def expected_station_peer(auth_identifier: str) -> bool:
+    """Whether a link's certificate common name is one of the roles the station expects to be linked to."""
+    return auth_identifier in {common_name(r) for r in STATION_PEERS}
+
+
 def ground_acl(run_id: str) -> dict[str, Any]:
     """The access control of every ground process (station, wind service, operator, router)."""
     return access_control(StationKeys(run_id).prefix, ground_publishers(run_id), ROLES)

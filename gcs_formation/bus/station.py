@@ -19,6 +19,7 @@ import zenoh
 
 from gcs_formation.bus.keys import StationKeys
 from gcs_formation.bus.payloads import Command, Update, check_status, parse_command, parse_offsets, parse_trajectory
+from gcs_formation.bus.security import expected_station_peer
 from sitl_plant.bus.envelope import (
     PayloadError,
     Reporter,
@@ -65,6 +66,8 @@ class StationBus:
         self._winds_seen: set[bytes] = set()
         self._subs += [session.declare_subscriber(self.keys.wind(s), self._on_wind) for s in wind_sysids]
         self._token = session.liveliness().declare_token(self.keys.alive("station", str(session.info.zid())))
+        self._peers_reported: set[str] = set()
+        self._links = session.info.declare_link_events_listener(self._on_link, history=True)
 
     @classmethod
     def open(cls, config: zenoh.Config, run_id: str, **kwargs: Any) -> StationBus:
@@ -83,6 +86,7 @@ class StationBus:
         return self._session
 
     def close(self) -> None:
+        self._links.undeclare()
         for sub in self._subs:
             sub.undeclare()
         self._subs = []
@@ -97,6 +101,24 @@ class StationBus:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+    def _on_link(self, event: zenoh.LinkEvent) -> None:
+        """A secure bus: report once each peer linked to the station with a certificate of a role the
+        station does not expect (a plant's): Zenoh's access control drops its commands, trajectories
+        and offsets; the report names its certificate and address."""
+        if event.kind != zenoh.SampleKind.PUT:
+            return
+        link = event.link
+        ident = link.auth_identifier
+        if not ident or expected_station_peer(ident):
+            return
+        who = f"{ident} at {str(link.dst).split('/', 1)[-1]} (zid {link.zid})"
+        with self._lock:
+            if who in self._peers_reported:
+                return
+            self._peers_reported.add(who)
+        self._report(f"bus: refused: {who} may not send commands, trajectories or offsets (its role is not "
+                     "operator); Zenoh's access control drops them", topic=f"peer:{who}")
 
     def _receive(self, sample: zenoh.Sample, parse: Callable[[bytes], Update]) -> Update | None:
         if sample.kind != zenoh.SampleKind.PUT:

@@ -43,7 +43,7 @@ def zenoh_config(listen: list[str] | None = None, connect: list[str] | None = No
             raise BusConfigError(f"a secure bus speaks only tls/ endpoints, got {plain[0]!r}")
     elif exposed_endpoints(every) and not insecure_ok:
         raise BusConfigError(f"{exposed_endpoints(every)[0]} is off loopback and the bus is plain TCP: give "
-                             "--bus-certs DIR (gcs-formation keys DIR), or --insecure-bus to accept it")
+                             "--bus-certs DIR, or --insecure-bus to accept it")
     if router is not None:
         if listen:
             raise BusConfigError("a client of a router does not listen: give --zenoh-router or --zenoh-listen")
@@ -86,7 +86,7 @@ def add_zenoh_arguments(p: argparse.ArgumentParser) -> None:
 
 def add_security_arguments(g: Any) -> None:
     g.add_argument("--bus-certs", metavar="DIR",
-                   help="the run's certificates (gcs-formation keys DIR): tls/ only, mutual authentication")
+                   help="the run's certificate directory: tls/ only, mutual authentication, access control")
     g.add_argument("--bus-cert", metavar="FILE", help="this process's own certificate (instead of the directory's)")
     g.add_argument("--bus-key", metavar="FILE", help="this process's own private key")
     g.add_argument("--bus-ca", metavar="FILE", help="the run's certificate authority")

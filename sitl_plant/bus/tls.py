@@ -5,7 +5,7 @@ Generic on purpose: a role is a name (`plant`, `wind`, ...), a certificate's com
 ``skein-<role>``, and who may publish where is a table that the caller gives (the plant names the
 wind keys only; the ground's table lives on the ground side).
 
-A certificate directory (`gcs-formation keys DIR`) holds ``ca.pem`` and ``<role>.pem`` /
+A certificate directory (made by the ground side) holds ``ca.pem`` and ``<role>.pem`` /
 ``<role>.key`` per role. It must be private: the directory mode 0700 and the keys 0600 (no group
 or other bits), or nothing opens. Keys are read by Zenoh from their paths; Skein only checks that
 they parse, and never prints or logs them."""
@@ -75,7 +75,7 @@ def load_tls(certs_dir: str | os.PathLike[str] | None = None, role: str | None =
     d = Path(certs_dir) if certs_dir is not None else None
     if d is not None:
         if not d.is_dir():
-            raise BusConfigError(f"bus certificates: {d} is not a directory (make one with gcs-formation keys DIR)")
+            raise BusConfigError(f"bus certificates: {d} is not a directory (a run's certificate directory)")
         _private(d, "bus certificates: directory", stat.S_IRWXG | stat.S_IRWXO)
     if (cert is None or key is None or ca is None) and d is None:
         raise BusConfigError("bus certificates: give --bus-certs DIR, or all of --bus-cert, --bus-key and --bus-ca")
