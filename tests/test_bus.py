@@ -179,7 +179,7 @@ def test_config_is_loopback_explicit_and_quiet():
     assert json.loads(cfg.get_json("listen/endpoints")) == ["tcp/127.0.0.1:7000"]
     # Zenoh's own peer default would listen on every interface: an empty list must be explicit.
     assert json.loads(zenoh_config().get_json("listen/endpoints")) == []
-    client = zenoh_config(router="tcp/10.0.0.5:7447")
+    client = zenoh_config(router="tcp/10.0.0.5:7447", insecure_ok=True)  # off loopback: plain TCP only if asked
     assert json.loads(client.get_json("mode")) == "client"
     assert json.loads(client.get_json("connect/endpoints")) == ["tcp/10.0.0.5:7447"]
     assert BusConfigError is CommonBusConfigError
