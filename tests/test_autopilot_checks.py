@@ -11,7 +11,7 @@ import pytest
 from sitl_plant.autopilot.fleet import _after_step_attention, _control_attention
 from sitl_plant.autopilot.status import SEV_INFO, STATE_LIMIT, VehicleStatus
 from sitl_plant.physics.dynamics import EUL, OMG, POS, VEL
-from tests.test_failsafe import P, _fleet
+from tests.autopilot_helpers import P, make_fleet
 
 
 def test_control_attention_picks_exactly_the_vehicles_with_something_to_do():
@@ -30,7 +30,7 @@ def test_control_attention_picks_exactly_the_vehicles_with_something_to_do():
 
 
 def _after_step_inputs():
-    _, fleet = _fleet(n=5, z=0.0)
+    _, fleet = make_fleet(n=5, z=0.0)
     plant, b = fleet.plant, fleet.board
     plant.state[1, POS + 2] = 2.0  # flying, known airborne: nothing to do
     b.airborne[1] = True
@@ -61,7 +61,7 @@ def test_after_step_attention_picks_touchdowns_liftoffs_failsafes_and_bad_states
 
 
 def _on_ground_after_flight(impact: float):
-    _, fleet = _fleet(z=0.0)
+    _, fleet = make_fleet(z=0.0)
     ap = fleet.autopilots[0]
     ap.arm(0.0)
     ap.airborne = True
@@ -100,7 +100,7 @@ def test_a_sideways_or_horizontal_speed_is_not_the_impact():
 
 
 def test_liftoff_is_flagged_above_the_airborne_height_only():
-    _, fleet = _fleet(z=0.0)
+    _, fleet = make_fleet(z=0.0)
     ap = fleet.autopilots[0]
     plant = ap.plant
     plant.state[0, POS] = 1.0  # x and y beyond the height must not count
@@ -117,7 +117,7 @@ def test_liftoff_is_flagged_above_the_airborne_height_only():
 
 def test_grounded_needs_the_altitude_at_the_ground():
     """Flagged airborne, resting-like state but 1 cm up: not a touchdown (z, not x or y, decides)."""
-    _, fleet = _fleet(z=0.0)
+    _, fleet = make_fleet(z=0.0)
     ap = fleet.autopilots[0]
     ap.airborne = True
     ap.plant.state[0, POS] = -5.0
@@ -134,7 +134,7 @@ def test_grounded_needs_the_altitude_at_the_ground():
 
 @pytest.mark.parametrize("bad", [math.nan, math.inf, 2 * STATE_LIMIT])
 def test_an_insane_state_goes_back_to_the_last_good_one_at_rest(bad):
-    _, fleet = _fleet(z=3.0)
+    _, fleet = make_fleet(z=3.0)
     ap = fleet.autopilots[0]
     ap.arm(0.0)
     good = ap.plant.state[0].copy()
@@ -153,7 +153,7 @@ def test_an_insane_state_goes_back_to_the_last_good_one_at_rest(bad):
 
 
 def test_a_state_at_the_limit_is_still_sane():
-    _, fleet = _fleet(z=3.0)
+    _, fleet = make_fleet(z=3.0)
     ap = fleet.autopilots[0]
     ap.arm(0.0)
     ap.plant.state[0, VEL] = STATE_LIMIT
@@ -163,7 +163,7 @@ def test_a_state_at_the_limit_is_still_sane():
 
 def test_emergency_reason_names_what_went_wrong(monkeypatch):
     for bad, why in ((math.nan, "non-finite plant state"), (2 * STATE_LIMIT, "plant state diverged")):
-        _, fleet = _fleet(z=3.0)
+        _, fleet = make_fleet(z=3.0)
         ap = fleet.autopilots[0]
         seen = []
         monkeypatch.setattr(type(ap), "_emergency", lambda self, w, seen=seen: seen.append(w))
@@ -177,7 +177,7 @@ def test_failsafe_levels_and_holds_the_yaw():
     """Level at the held yaw and at rest: the failsafe asks for no torque (it levels, keeps the heading)."""
     from sitl_plant.physics.rotors import wrench
 
-    _, fleet = _fleet(z=5.0)
+    _, fleet = make_fleet(z=5.0)
     ap = fleet.autopilots[0]
     ap.arm(0.0)
     ap.plant.state[0, EUL + 2] = 1.1
@@ -196,7 +196,7 @@ def test_touchdown_is_decided_by_the_altitude_and_resting_alone():
     ground is not a touchdown (the vehicle is lifting off)."""
     from sitl_plant.physics.dynamics import ROT
 
-    _, fleet = _fleet(z=0.0)
+    _, fleet = make_fleet(z=0.0)
     ap = fleet.autopilots[0]
     ap.arm(0.0)
     ap.airborne = True
@@ -220,7 +220,7 @@ def test_a_wrench_after_an_attitude_setpoint_is_flown_as_sent():
     from sitl_plant.autopilot.status import ControlSource
     from sitl_plant.physics.rotors import mix
 
-    _, fleet = _fleet(z=5.0)
+    _, fleet = make_fleet(z=5.0)
     ap = fleet.autopilots[0]
     ap.arm(0.0)
     ap.command_attitude(AttitudeSetpoint((0.3, 0.0, 0.0), (0.0, 0.0, 0.0), P.hover_thrust_n), 0.0)
@@ -238,7 +238,7 @@ def test_attitude_setpoint_steers_to_the_angles_or_the_rates(euler, rates, sign)
     from sitl_plant.autopilot.attitude import AttitudeSetpoint
     from sitl_plant.physics.rotors import wrench
 
-    _, fleet = _fleet(z=5.0)
+    _, fleet = make_fleet(z=5.0)
     ap = fleet.autopilots[0]
     ap.arm(0.0)
     ap.command_attitude(AttitudeSetpoint(euler, rates, P.hover_thrust_n), 0.0)

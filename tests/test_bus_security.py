@@ -22,6 +22,7 @@ from sitl_plant.bus.envelope import BusConfigError, encode
 from sitl_plant.bus.session import open_session, zenoh_config
 from sitl_plant.bus.tls import load_tls
 from sitl_plant.bus.wind import plant_acl
+from tests.log_helpers import all_log_bytes
 
 RUN = "sec"
 
@@ -190,7 +191,6 @@ def test_secure_run_flies_as_simulate_and_shows_no_key(tmp_path: Path) -> None:
     from gcs_formation.log.reader import read_log
     from gcs_formation.scenario.parse import load_scenario
     from gcs_formation.simulate import simulate
-    from tests.test_run import _all_log_bytes
 
     log = tmp_path / "secure.mcap"
     env = {**os.environ, "TMPDIR": str(tmp_path)}
@@ -206,5 +206,5 @@ def test_secure_run_flies_as_simulate_and_shows_no_key(tmp_path: Path) -> None:
     assert np.sqrt(np.mean(diff**2, axis=0)).max() < 1e-3
     # The temporary authority and the signing keys are gone; no key material anywhere.
     assert not list(tmp_path.glob("skein-bus-*")) and not list(tmp_path.glob("skein-keys-*"))
-    blob = (r.stdout + r.stderr).encode() + log.read_bytes() + _all_log_bytes(log)
+    blob = (r.stdout + r.stderr).encode() + log.read_bytes() + all_log_bytes(log)
     assert b"PRIVATE KEY" not in blob and b"BEGIN " not in blob

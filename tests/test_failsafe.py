@@ -14,33 +14,14 @@ from sitl_plant.autopilot.attitude import AttitudeSetpoint
 from sitl_plant.autopilot.fleet import Fleet
 from sitl_plant.autopilot.status import SEV_CRITICAL, SEV_INFO, SEV_NOTICE, CommandResult, VehicleStatus
 from sitl_plant.config import VehicleConfig
-from sitl_plant.physics.params import InitialState, VehicleParams
+from sitl_plant.physics.params import InitialState
 from sitl_plant.physics.plant import Plant
 from sitl_plant.physics.rotors import wrench
-
-P = VehicleParams()
-TIMEOUT = 0.25  # exact in binary: now - last is exact for the times below
-PERIOD = 0.01
-
-
-class Env:
-    seed = 0
-
-    def set_seed(self, seed: int) -> None:
-        self.seed = seed
-
-    def wind_changed(self) -> None:
-        pass
-
-
-def _fleet(n: int = 1, z: float = 5.0, timeout: float = TIMEOUT) -> tuple[Plant, Fleet]:
-    plant = Plant([P] * n, [InitialState((float(i), 0.0, z)) for i in range(n)])
-    cfgs = [VehicleConfig(sysid=i + 1, command_timeout_s=timeout) for i in range(n)]
-    return plant, Fleet(plant, cfgs, Env(), PERIOD)
+from tests.autopilot_helpers import PERIOD, TIMEOUT, Env, P, make_fleet
 
 
 def _armed(z: float = 5.0, t0: float = 1.0):
-    plant, fleet = _fleet(z=z)
+    plant, fleet = make_fleet(z=z)
     ap = fleet.autopilots[0]
     assert ap.arm(t0) is None
     res, _ = ap.command_wrench(P.hover_thrust_n, np.zeros(3), t0)

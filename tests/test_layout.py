@@ -133,3 +133,14 @@ def test_every_package_says_what_it_is_and_may_import():
         if p.name == "__init__.py":
             doc = ast.get_docstring(ast.parse(p.read_text(encoding="utf-8")))
             assert doc and "import" in doc.lower(), f"{m}: its docstring must say what it is and what it may import"
+
+
+def test_no_test_module_imports_another():
+    """Shared fixtures and helpers live in conftest.py or helper modules, never in a test module."""
+    wrong = []
+    for path in sorted((ROOT / "tests").glob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            names = ([a.name for a in node.names] if isinstance(node, ast.Import)
+                     else [node.module or ""] if isinstance(node, ast.ImportFrom) else [])
+            wrong += [f"{path.name} imports {n}" for n in names if n.startswith("tests.test_")]
+    assert not wrong, wrong

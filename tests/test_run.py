@@ -24,6 +24,7 @@ from gcs_formation.log.reader import read_log
 from gcs_formation.scenario.parse import load_scenario
 from gcs_formation.simulate import simulate
 from sitl_plant.bus import session
+from tests.log_helpers import all_log_bytes
 from tests.sitl_helpers import alive, child_pids, cmdline
 from tests.zenoh_helpers import loopback_endpoint
 
@@ -161,18 +162,6 @@ def _keys(tmp_path: Path) -> dict[int, Path]:
     return keys
 
 
-def _all_log_bytes(path: Path) -> bytes:
-    """Every message and metadata record of an MCAP file, decompressed."""
-    from mcap.reader import make_reader
-
-    out = []
-    with open(path, "rb") as f:
-        reader = make_reader(f)
-        out += [msg.data for _, _, msg in reader.iter_messages()]
-        out += [json.dumps(m.metadata).encode() for m in reader.iter_metadata()]
-    return b"\n".join(out)
-
-
 @pytest.mark.slow
 def test_a_signed_run_flies_as_simulate_does_and_never_shows_a_key(tmp_path):
     from mavlink_dialect.signing import key_id, load_key
@@ -197,7 +186,7 @@ def test_a_signed_run_flies_as_simulate_does_and_never_shows_a_key(tmp_path):
     for sysid, path in keys.items():  # the log names each key by its id
         assert f"signed link to system id {sysid} (key id {key_id(load_key(path))})" in texts
     # Never a key: not printed, not in the log (any record, decompressed).
-    everything = r.stdout.encode() + r.stderr.encode() + _all_log_bytes(log) + log.read_bytes()
+    everything = r.stdout.encode() + r.stderr.encode() + all_log_bytes(log) + log.read_bytes()
     for path in keys.values():
         key = load_key(path)
         assert key.hex().encode() not in everything and key.hex().upper().encode() not in everything
