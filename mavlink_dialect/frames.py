@@ -21,9 +21,11 @@ from numpy.typing import ArrayLike, NDArray
 
 __all__ = [
     "BODY_FLU_FRD",
+    "EARTH_RADIUS_M",
     "EULER_ENU_NED",
     "EULER_YAW_OFFSET",
     "WORLD_ENU_NED",
+    "GeoOrigin",
     "SignedAxes",
     "body_rates_flu_to_frd",
     "body_rates_frd_to_flu",
@@ -36,7 +38,9 @@ __all__ = [
     "euler_rates_ned_to_enu",
     "flu_to_frd",
     "frd_to_flu",
+    "geodetic_to_ned",
     "ned_to_enu",
+    "ned_to_geodetic",
     "rotation_body_to_world",
     "wrap_pi",
     "wrap_pi_core",
@@ -189,3 +193,46 @@ def rotation_body_to_world(roll: ArrayLike, pitch: ArrayLike, yaw: ArrayLike) ->
         [-st, ct * sf, ct * cf],
     ]
     return np.stack([np.stack(r, axis=-1) for r in rows], axis=-2).astype(np.float64)
+
+
+# --- geodetic <-> local ---------------------------------------------------------------------------
+
+EARTH_RADIUS_M = 6371000.0
+"""The sphere of PX4's local projection (`map_projection`, azimuthal equidistant)."""
+
+
+class GeoOrigin(NamedTuple):
+    """The geodetic point of the local frame's origin: WGS84 latitude and longitude (deg) and the
+    altitude above mean sea level (m) of local height 0."""
+
+    lat_deg: float
+    lon_deg: float
+    alt_amsl_m: float
+
+
+def ned_to_geodetic(pos_ned_m: ArrayLike, origin: GeoOrigin) -> tuple[float, float, float]:
+    """A local NED position -> (latitude deg, longitude deg, altitude AMSL m), by PX4's azimuthal
+    equidistant projection about the origin (the inverse of `geodetic_to_ned`)."""
+    n, e, d = (float(v) for v in _vec3(pos_ned_m))
+    lat0, lon0 = np.radians(origin.lat_deg), np.radians(origin.lon_deg)
+    x, y = n / EARTH_RADIUS_M, e / EARTH_RADIUS_M
+    c = float(np.hypot(x, y))
+    if c == 0.0:
+        return origin.lat_deg, origin.lon_deg, origin.alt_amsl_m - d
+    sin_c, cos_c = np.sin(c), np.cos(c)
+    lat = np.arcsin(cos_c * np.sin(lat0) + x * sin_c * np.cos(lat0) / c)
+    lon = lon0 + np.arctan2(y * sin_c, c * np.cos(lat0) * cos_c - x * np.sin(lat0) * sin_c)
+    return float(np.degrees(lat)), float(np.degrees(lon)), origin.alt_amsl_m - d
+
+
+def geodetic_to_ned(lat_deg: float, lon_deg: float, alt_amsl_m: float, origin: GeoOrigin) -> FloatArray:
+    """(latitude deg, longitude deg, altitude AMSL m) -> local NED position (m) about the origin."""
+    lat0, lon0 = np.radians(origin.lat_deg), np.radians(origin.lon_deg)
+    lat, lon = np.radians(lat_deg), np.radians(lon_deg)
+    cos_dlon = np.cos(lon - lon0)
+    arg = np.clip(np.sin(lat0) * np.sin(lat) + np.cos(lat0) * np.cos(lat) * cos_dlon, -1.0, 1.0)
+    c = np.arccos(arg)
+    k = c / np.sin(c) if abs(c) > 0.0 else 1.0
+    n = k * (np.cos(lat0) * np.sin(lat) - np.sin(lat0) * np.cos(lat) * cos_dlon) * EARTH_RADIUS_M
+    e = k * np.cos(lat) * np.sin(lon - lon0) * EARTH_RADIUS_M
+    return np.array([n, e, origin.alt_amsl_m - alt_amsl_m])

@@ -68,6 +68,8 @@ def _parser() -> _Parser:
     p.add_argument("--control-period", type=float, metavar="S", help="control/telemetry period, s (default 0.002)")
     p.add_argument("--telemetry-rate", type=float, metavar="HZ",
                    help="real-time telemetry rate, Hz (default: every control period)")
+    p.add_argument("--origin", metavar="LAT,LON,ALT",
+                   help="geodetic origin of local (0,0,0): degrees, degrees, m AMSL (default PX4 SITL's home)")
     p.add_argument("--bind", metavar="HOST", help="default host of the vehicles (default 127.0.0.1)")
     p.add_argument("--signing-key-file", metavar="PATH",
                    help="MAVLink 2 signing: the key (64 hex characters; make one with python -m "
@@ -98,7 +100,7 @@ def build_config(args: argparse.Namespace) -> PlantConfig:
         raise ConfigError(f"--loss-seed: must be in 0..{2**32 - 1}, got {args.loss_seed}")
     for key, value in (("lockstep", args.lockstep), ("seed", args.seed), ("physics_dt_s", args.physics_dt),
                        ("control_period_s", args.control_period), ("bind", args.bind),
-                       ("loss_rate", args.loss_rate), ("loss_seed", args.loss_seed)):
+                       ("loss_rate", args.loss_rate), ("loss_seed", args.loss_seed), ("origin", args.origin)):
         if value is not None:
             d[key] = value
     if args.telemetry_rate is not None:

@@ -18,6 +18,15 @@ TOML schema (every key optional; units SI, world ENU, body FLU as inside the pro
     loss_rate = 0.0             # fault injection (tests): drop each datagram in and out with this
                                 # probability, 0..0.5
     loss_seed = 0               # seed of the loss generators (per vehicle and direction)
+    origin = [47.397742, 8.545594, 488.0]  # geodetic origin of local (0, 0, 0): lat deg, lon deg, alt AMSL m
+                                # (default: PX4 SITL's home, so stock clients' examples work unchanged)
+    [gps]                       # the simulated GPS (GPS_RAW_INT): a 3D fix
+    satellites = 12
+    hdop = 0.8
+    vdop = 1.2
+    h_acc_m = 0.5
+    v_acc_m = 0.8
+    vel_acc_mps = 0.2
 
     [[vehicle]]                 # one table per vehicle; none = one nominal vehicle, sysid 1, port 14560
     sysid = 1                   # 1..255, unique
@@ -42,6 +51,7 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
+from mavlink_dialect.frames import GeoOrigin
 from mavlink_dialect.signing import KeyFileError, load_key
 from sitl_plant.common.validate import Checks
 from sitl_plant.physics.params import InitialState, VehicleParams
@@ -61,6 +71,22 @@ CALM = WindParams(speed_mps=0.0, noise_mps=0.0)
 
 class ConfigError(ValueError):
     """A bad configuration value; the message names the key and is meant for one line of output."""
+
+
+DEFAULT_ORIGIN = GeoOrigin(47.397742, 8.545594, 488.0)
+"""PX4 SITL's default home (Zurich): stock clients' examples, which often assume it, work unchanged."""
+
+
+@dataclass(frozen=True)
+class GpsConfig:
+    """The simulated GPS: always a 3D fix, with these reported qualities."""
+
+    satellites: int = 12
+    hdop: float = 0.8
+    vdop: float = 1.2
+    h_acc_m: float = 0.5
+    v_acc_m: float = 0.8
+    vel_acc_mps: float = 0.2
 
 
 @dataclass(frozen=True)
@@ -97,6 +123,9 @@ class PlantConfig:
     loss_rate: float = 0.0
     """Fault injection: probability of dropping each datagram received or sent (0..0.5)."""
     loss_seed: int = 0
+    origin: GeoOrigin = DEFAULT_ORIGIN
+    """The geodetic point of local (0, 0, 0), shared by the process's vehicles."""
+    gps: GpsConfig = field(default_factory=GpsConfig)
 
     @property
     def steps_per_control(self) -> int:
@@ -117,7 +146,7 @@ class PlantConfig:
 
 _TOP_KEYS = {"lockstep", "physics_dt_s", "control_period_s", "telemetry_period_s", "heartbeat_period_s",
              "status_period_s", "hud_period_s", "keepalive_s", "lockstep_spin_s", "seed", "bind",
-             "loss_rate", "loss_seed", "vehicle"}
+             "loss_rate", "loss_seed", "vehicle", "origin", "gps"}
 _VEHICLE_KEYS = {"sysid", "compid", "host", "port", "out", "command_timeout_s", "mass_factor",
                  "inertia_factor", "params", "initial", "wind", "signing_key_file"}
 MAX_LOSS_RATE = 0.5
@@ -221,7 +250,23 @@ def config_from_dict(d: dict[str, Any], vehicle_keys: list[str] | None = None,
         lockstep_spin_s=CHECK.number(d.get("lockstep_spin_s", 0.0005), "lockstep_spin_s", 0.0, 0.1),
         seed=CHECK.integer(d.get("seed", 0), "seed", 0, 2**24),
         loss_rate=CHECK.number(d.get("loss_rate", 0.0), "loss_rate", 0.0, MAX_LOSS_RATE),
-        loss_seed=CHECK.integer(d.get("loss_seed", 0), "loss_seed", 0, 2**32 - 1))
+        loss_seed=CHECK.integer(d.get("loss_seed", 0), "loss_seed", 0, 2**32 - 1),
+        origin=parse_origin(d.get("origin", list(DEFAULT_ORIGIN)), "origin"),
+        gps=CHECK.fields(GpsConfig, GpsConfig(), CHECK.table(d.get("gps", {}), "gps"), "gps"))
+
+
+def parse_origin(value: Any, key: str) -> GeoOrigin:
+    """[lat deg, lon deg, alt AMSL m] (or "LAT,LON,ALT") -> GeoOrigin, checked."""
+    if isinstance(value, str):
+        try:
+            value = [float(v) for v in value.split(",")]
+        except ValueError:
+            raise ConfigError(f"{key}: expected LAT,LON,ALT numbers, got {value!r}") from None
+    if not isinstance(value, list | tuple) or len(value) != 3:
+        raise ConfigError(f"{key}: expected [latitude deg, longitude deg, altitude AMSL m], got {value!r}")
+    return GeoOrigin(CHECK.number(value[0], f"{key}[0] (latitude)", -89.0, 89.0),
+                     CHECK.number(value[1], f"{key}[1] (longitude)", -180.0, 180.0),
+                     CHECK.number(value[2], f"{key}[2] (altitude)", -1000.0, 10000.0))
 
 
 def load_toml(path: str | Path) -> dict[str, Any]:

@@ -189,7 +189,7 @@ def test_heartbeat_and_telemetry_rates() -> None:
         hb = [(t, m) for t, m in g.log if m.get_type() == "HEARTBEAT"]
         assert 2 <= len(hb) <= 4
         for _, m in hb:
-            assert m.type == mavlink.MAV_TYPE_QUADROTOR and m.autopilot == mavlink.MAV_AUTOPILOT_GENERIC
+            assert m.type == mavlink.MAV_TYPE_QUADROTOR and m.autopilot == mavlink.MAV_AUTOPILOT_PX4
             assert not m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
             assert m.system_status == mavlink.MAV_STATE_STANDBY
         gaps = np.diff([t for t, _ in hb])
@@ -296,6 +296,9 @@ def test_set_attitude_target_flown_by_onboard_controller() -> None:
         assert g.arm() == mavlink.MAV_RESULT_ACCEPTED
         q = _quat_ned(0.2, -0.1, math.pi / 2)
         throttle = 1.1 * W / P.thrust_max_n
+        # PX4's offboard rule: setpoints stream first, then the switch to OFFBOARD; only then are they flown.
+        g.send(mavlink.MAVLink_set_attitude_target_message(0, 1, 1, 0b111, q, 0, 0, 0, throttle))
+        assert g.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 6, 0).result == mavlink.MAV_RESULT_ACCEPTED
         end = time.monotonic() + 1.5
         while time.monotonic() < end:
             g.send(mavlink.MAVLink_set_attitude_target_message(0, 1, 1, 0b111, q, 0, 0, 0, throttle))
@@ -475,7 +478,8 @@ def test_a_mavutil_ground_station_sees_a_quadrotor() -> None:
             assert len(conn.params) == len(PARAMS) and conn.params["SIM_MASS"] == pytest.approx(1.3)
             att = conn.recv_match(type="ATTITUDE", blocking=True, timeout=2)
             hud = conn.recv_match(type="VFR_HUD", blocking=True, timeout=2)
-            assert att is not None and abs(att.roll) < 1e-6 and hud is not None and hud.alt == 0.0
+            # VFR_HUD's altitude is above mean sea level: the default origin's 488 m at local height 0.
+            assert att is not None and abs(att.roll) < 1e-6 and hud is not None and hud.alt == 488.0
         finally:
             conn.close()
             if saved_env is None:
@@ -598,6 +602,8 @@ def test_lockstep_attitude_target_counts_and_a_crash_is_an_emergency() -> None:
         t_us = 0
         for k in range(1400):
             gt = _frames(g, t_us)
+            if k == 1:  # streamed once, now OFFBOARD (PX4's rule): flown from here on
+                assert g.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 6, 0).result == mavlink.MAV_RESULT_ACCEPTED
             if k < 500:  # climb on the onboard attitude controller: time_boot_ms answers the frame
                 g.send(mavlink.MAVLink_set_attitude_target_message(t_us // 1000, 1, 1, 0b111, level, 0, 0, 0, 0.7))
             else:  # then cut the thrust

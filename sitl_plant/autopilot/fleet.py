@@ -5,10 +5,11 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from mavlink_dialect.frames import GeoOrigin
 from sitl_plant.autopilot.attitude import AttitudeGains
 from sitl_plant.autopilot.status import STATE_LIMIT, Environment
 from sitl_plant.autopilot.vehicle import Autopilot, Board
-from sitl_plant.config import VehicleConfig
+from sitl_plant.config import DEFAULT_ORIGIN, VehicleConfig
 from sitl_plant.physics.dynamics import POS, resting
 from sitl_plant.physics.plant import Plant
 from sitl_plant.physics.rotors import mix_checked
@@ -62,10 +63,11 @@ class Fleet:
     vehicles that need it (same results as calling each autopilot's method)."""
 
     def __init__(self, plant: Plant, cfgs: list[VehicleConfig] | tuple[VehicleConfig, ...], env: Environment,
-                 control_period_s: float, gains: AttitudeGains | None = None) -> None:
+                 control_period_s: float, gains: AttitudeGains | None = None,
+                 origin: GeoOrigin = DEFAULT_ORIGIN) -> None:
         self.plant = plant
         self.board = Board(plant.n)
-        self.autopilots = [Autopilot(plant, i, c, env, control_period_s, gains, self.board)
+        self.autopilots = [Autopilot(plant, i, c, env, control_period_s, gains, self.board, origin)
                            for i, c in enumerate(cfgs)]
 
     def control(self, now: float, realtime: bool) -> None:

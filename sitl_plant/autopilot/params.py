@@ -18,7 +18,8 @@ class ParamRefusal:
 class ParamDef:
     name: str
     kind: str
-    """'phys' (VehicleParams field), 'init' (NED initial state), 'wind' (WindParams field), 'seed', 'fs'."""
+    """'phys' (VehicleParams field), 'init' (NED initial state), 'wind' (WindParams field), 'seed', 'fs',
+    'nav' (NavParams field: PX4's names and meanings)."""
     key: str
     lo: float
     hi: float
@@ -56,6 +57,16 @@ PARAMS: tuple[ParamDef, ...] = (
     ParamDef("SIM_WIND_VZ", "wind", "vertical_mps", -10.0, 10.0, "vertical wind (ENU up), m/s"),
     ParamDef("SIM_WIND_SEED", "seed", "seed", 0.0, float(2**24), "noise seed (whole process)"),
     ParamDef("FS_TIMEOUT", "fs", "command_timeout_s", 0.05, 60.0, "command timeout before failsafe, s"),
+    ParamDef("MIS_TAKEOFF_ALT", "nav", "takeoff_alt_m", 0.5, 100.0, "takeoff altitude above home, m"),
+    ParamDef("MPC_TKO_SPEED", "nav", "takeoff_speed_mps", 0.2, 3.0, "takeoff climb speed, m/s"),
+    ParamDef("MPC_LAND_SPEED", "nav", "land_speed_mps", 0.2, 1.5, "landing descent speed, m/s"),
+    ParamDef("RTL_RETURN_ALT", "nav", "rtl_return_alt_m", 1.0, 150.0, "return altitude above home, m"),
+    ParamDef("MPC_XY_CRUISE", "nav", "cruise_speed_mps", 0.5, 8.0, "horizontal cruise speed, m/s"),
+    ParamDef("NAV_ACC_RAD", "nav", "acceptance_radius_m", 0.05, 50.0, "waypoint acceptance radius, m"),
+    ParamDef("COM_DISARM_LAND", "nav", "disarm_land_s", 0.1, 20.0, "disarm after landing, s"),
+    ParamDef("COM_DISARM_PRFLT", "nav", "disarm_preflight_s", 0.5, 60.0, "disarm without takeoff, s"),
+    ParamDef("COM_OF_LOSS_T", "nav", "offboard_loss_s", 0.1, 60.0, "offboard setpoint loss timeout, s"),
+    ParamDef("MPC_THR_HOVER", "nav", "hover_thrust_norm", 0.05, 0.95, "normalised thrust that hovers"),
 )
 
 PARAM_INDEX = {d.name: i for i, d in enumerate(PARAMS)}

@@ -31,6 +31,8 @@ class CommandResult(Enum):
 class ControlSource(Enum):
     WRENCH = "wrench"
     ATTITUDE = "attitude"
+    POSITION = "position"
+    """SET_POSITION_TARGET_* (position, velocity, acceleration, yaw), flown by the position controller."""
 
 
 class Environment(Protocol):

@@ -17,9 +17,19 @@ from dataclasses import replace
 
 import numpy as np
 
-from mavlink_dialect.frames import enu_to_ned, euler_enu_to_ned, euler_ned_to_enu, ned_to_enu, rotation_body_to_world
+from mavlink_dialect.frames import (
+    GeoOrigin,
+    enu_to_ned,
+    euler_enu_to_ned,
+    euler_ned_to_enu,
+    ned_to_enu,
+    rotation_body_to_world,
+)
 from sitl_plant.autopilot.attitude import AttitudeGains, AttitudeSetpoint, attitude_torque
+from sitl_plant.autopilot.modes import FlightMode
+from sitl_plant.autopilot.navigator import Navigator, NavParams
 from sitl_plant.autopilot.params import PARAM_INDEX, PARAMS, ParamRefusal
+from sitl_plant.autopilot.position import PositionGains, PositionState, PositionTarget, position_control
 from sitl_plant.autopilot.status import (
     SEV_CRITICAL,
     SEV_EMERGENCY,
@@ -31,7 +41,7 @@ from sitl_plant.autopilot.status import (
     Environment,
     VehicleStatus,
 )
-from sitl_plant.config import VehicleConfig
+from sitl_plant.config import DEFAULT_ORIGIN, VehicleConfig
 from sitl_plant.physics.dynamics import EUL, N_STATE, OMG, POS, VEL, resting
 from sitl_plant.physics.params import InitialState, VehicleParams, pack_params
 from sitl_plant.physics.plant import Plant
@@ -48,10 +58,12 @@ class Board:
         self.armed = np.zeros(n, dtype=np.bool_)
         self.failsafe = np.zeros(n, dtype=np.bool_)
         self.attitude = np.zeros(n, dtype=np.bool_)
-        """Source is ATTITUDE: the onboard attitude controller runs every control period."""
+        """An onboard controller runs every control period (any mode but OFFBOARD at the wrench level)."""
         self.airborne = np.zeros(n, dtype=np.bool_)
         self.last_command_wall = np.full(n, -math.inf)
         self.command_timeout_s = np.zeros(n)
+        """The command timeout in force (s): FS_TIMEOUT at the wrench level, COM_OF_LOSS_T for other
+        offboard setpoints, infinite in the modes that fly themselves."""
         self.airborne_m = np.zeros(n)
         self.last_good = np.zeros((n, N_STATE))
         """The state after the last sane control period (restored when the state goes non-finite)."""
@@ -83,10 +95,10 @@ class Autopilot:
     failsafe = _mirrored("failsafe")
     airborne = _mirrored("airborne")
     last_command_wall = _mirrored("last_command_wall")
-    command_timeout_s = _mirrored("command_timeout_s")
 
     def __init__(self, plant: Plant, index: int, cfg: VehicleConfig, env: Environment,
-                 control_period_s: float, gains: AttitudeGains | None = None, board: Board | None = None) -> None:
+                 control_period_s: float, gains: AttitudeGains | None = None, board: Board | None = None,
+                 origin: GeoOrigin = DEFAULT_ORIGIN) -> None:
         self.plant, self.i, self.env = plant, index, env
         self.board = board if board is not None else Board(plant.n)
         self.gains = gains or AttitudeGains()
@@ -94,6 +106,17 @@ class Autopilot:
         self.control_period_s = control_period_s
         self.wind: WindParams = cfg.wind
         self.command_timeout_s = cfg.command_timeout_s
+        """FS_TIMEOUT (s)."""
+        self.nav = Navigator(origin, NavParams(hover_thrust_norm=round(cfg.params.hover_thrust_n
+                                                                         / cfg.params.thrust_max_n, 3)))
+        self.pos_gains = PositionGains()
+        self.pos_state = PositionState()
+        self.news = False
+        """Something for the link beyond events: an arming change, mission progress (`flush_events`)."""
+        self.arming_changed = False
+        """Set on every arming change (the link sends a HEARTBEAT at once and clears it)."""
+        self.last_setpoint_wall = -math.inf
+        """When the last standard offboard setpoint arrived (OFFBOARD may be entered within COM_OF_LOSS_T)."""
         self.events: list[tuple[int, str]] = []
         """(severity, text) worth a human's eye, drained by the link as STATUSTEXT."""
         self._sync_params()
@@ -113,6 +136,8 @@ class Autopilot:
     def reset(self) -> None:
         """Disarmed, no failsafe or emergency; the plant row itself is reset by the caller."""
         self.armed = self.failsafe = self.emergency = False
+        self.nav.mode = FlightMode.LOITER
+        self.nav.hold = self.nav.offboard = None
         self.source = ControlSource.WRENCH
         self.setpoint: AttitudeSetpoint | None = None
         self.last_command_wall = -math.inf
@@ -129,7 +154,19 @@ class Autopilot:
     @source.setter
     def source(self, value: ControlSource) -> None:
         self._source = value
-        self.board.attitude[self.i] = value is ControlSource.ATTITUDE
+        self.update_board()
+
+    @property
+    def mode(self) -> FlightMode:
+        return self.nav.mode
+
+    def update_board(self) -> None:
+        """The board's onboard flag and timeout in force, after a mode or source change."""
+        offboard = self.nav.mode is FlightMode.OFFBOARD
+        wrench = offboard and self._source is ControlSource.WRENCH
+        self.board.attitude[self.i] = not wrench
+        self.board.command_timeout_s[self.i] = (self.command_timeout_s if wrench else
+                                                self.nav.p.offboard_loss_s if offboard else math.inf)
 
     @property
     def _last_good(self) -> np.ndarray:
@@ -163,8 +200,13 @@ class Autopilot:
             self.events.append((SEV_NOTICE, "failsafe cleared by arming"))
         if not self.armed:
             self.armed = True
+            self.arming_changed = True
             self.source = ControlSource.WRENCH
             self.plant.stop_rotors(self.i)
+            x = self.plant.state[self.i]
+            self.nav.home_enu_m = (float(x[POS]), float(x[POS + 1]), float(x[POS + 2]))
+            self.nav.hold = None
+            self.pos_state.reset(float(x[EUL + 2]))
             self.events.append((SEV_INFO, "armed"))
         self.last_command_wall = now  # the command timeout starts at arming
         return None
@@ -172,6 +214,8 @@ class Autopilot:
     def disarm(self, why: str = "") -> None:
         was = self.armed
         self.armed = self.failsafe = False
+        self.arming_changed |= was
+        self.news |= was
         self.setpoint = None
         self.plant.stop_rotors(self.i)
         if was:
@@ -216,7 +260,8 @@ class Autopilot:
             tol = 1e-9 * self._f_max
             saturated = min(f) < -tol or max(f) > self._f_max + tol
             self.plant.set_command(self.i, thrust_n, torque_flu)
-        if self._source is not ControlSource.WRENCH:
+        if self._source is not ControlSource.WRENCH or self.nav.mode is not FlightMode.OFFBOARD:
+            self.nav.mode = FlightMode.OFFBOARD  # Skein's own rule: its wrench takes the vehicle offboard
             self.source = ControlSource.WRENCH
         self.last_command_wall = now
         return (CommandResult.SATURATED, "wrench beyond rotor limits") if saturated else (CommandResult.ACCEPTED, "")
@@ -228,13 +273,54 @@ class Autopilot:
             return CommandResult.BAD_VALUE, "non-finite attitude target"
         if not 0.0 <= sp.thrust_n <= self.params.thrust_max_n * (1 + 1e-6):
             return CommandResult.BAD_VALUE, "thrust outside 0..1"
-        why = self._refusal()
-        if why:
-            return CommandResult.REFUSED, why
+        if self.emergency or self.failsafe:
+            return CommandResult.REFUSED, self._refusal() or ""
         self.setpoint = sp
-        self.source = ControlSource.ATTITUDE
-        self.last_command_wall = now
+        self.last_setpoint_wall = now
+        if self.nav.mode is FlightMode.OFFBOARD:  # PX4's rule: streamed always, flown only offboard
+            self.source = ControlSource.ATTITUDE
+            self.last_command_wall = now
         return CommandResult.ACCEPTED, ""
+
+    def command_position(self, target: PositionTarget, now: float) -> tuple[CommandResult, str]:
+        """SET_POSITION_TARGET_*: fly it in OFFBOARD (streamed before, it allows entering OFFBOARD)."""
+        vals = [*target.pos_enu_m, *target.vel_enu_mps, *target.acc_enu_mps2]
+        if all(math.isnan(v) for v in vals) and target.yaw_enu_rad is None and target.yaw_rate_radps is None:
+            return CommandResult.BAD_VALUE, "every field ignored"
+        if any(math.isinf(v) for v in vals):
+            return CommandResult.BAD_VALUE, "infinite position target"
+        if self.emergency or self.failsafe:
+            return CommandResult.REFUSED, self._refusal() or ""
+        self.nav.offboard = target
+        self.last_setpoint_wall = now
+        if self.nav.mode is FlightMode.OFFBOARD:
+            self.source = ControlSource.POSITION
+            self.last_command_wall = now
+        return CommandResult.ACCEPTED, ""
+
+    def set_mode(self, mode: FlightMode, now: float) -> str | None:
+        """Switch flight mode; returns why when denied (the mode then stays)."""
+        if self.emergency:
+            return "EMERGENCY"
+        x = self.plant.state[self.i]
+        if mode is FlightMode.OFFBOARD:
+            if now - self.last_setpoint_wall > self.nav.p.offboard_loss_s:
+                return "no offboard setpoints streaming"
+            self.nav.enter(mode, x)
+            self.source = ControlSource.ATTITUDE if self.nav.offboard is None else ControlSource.POSITION
+            self.last_command_wall = now
+        elif mode is FlightMode.MISSION and not self.nav.mission:
+            return "no mission"
+        elif mode is FlightMode.RTL and self.nav.home_enu_m is None:
+            return "no home: arm first"
+        else:
+            self.nav.enter(mode, x)
+            self.update_board()
+        if self.failsafe:
+            self.failsafe = False
+            self.events.append((SEV_NOTICE, "failsafe ended by a mode change"))
+        self.events.append((SEV_INFO, f"mode {mode.value}"))
+        return None
 
     # --- the control period ---------------------------------------------------------------------
 
@@ -243,7 +329,12 @@ class Autopilot:
         if not self.armed:
             return
         x = self.plant.state[self.i]
-        if realtime and not self.failsafe and now - self.last_command_wall > self.command_timeout_s:
+        if realtime and not self.failsafe and now - self.last_command_wall > self.board.command_timeout_s[self.i]:
+            if self._source is not ControlSource.WRENCH:  # offboard setpoints lost: hold here (PX4)
+                self.nav.enter(FlightMode.LOITER, x)
+                self.update_board()
+                self.events.append((SEV_CRITICAL, "offboard setpoints lost: LOITER"))
+                return
             self.failsafe = True
             self._hold_yaw = float(x[EUL + 2])
             self._ground_s = 0.0
@@ -256,10 +347,33 @@ class Autopilot:
             thrust = min(max(thrust, 0.05 * p.thrust_max_n), 0.9 * p.thrust_max_n)
             r_des = rotation_body_to_world(0.0, 0.0, self._hold_yaw)
             self._fly(thrust, attitude_torque(x, r_des, np.zeros(3), p, g))
-        elif self.source is ControlSource.ATTITUDE and self.setpoint is not None:
-            sp = self.setpoint
-            r_des = None if sp.euler_enu is None else rotation_body_to_world(*sp.euler_enu)
-            self._fly(sp.thrust_n, attitude_torque(x, r_des, np.asarray(sp.rates_flu), self.params, self.gains))
+        elif self.nav.mode is FlightMode.OFFBOARD and self._source is ControlSource.ATTITUDE:
+            if self.setpoint is not None:
+                sp = self.setpoint
+                r_des = None if sp.euler_enu is None else rotation_body_to_world(*sp.euler_enu)
+                self._fly(sp.thrust_n, attitude_torque(x, r_des, np.asarray(sp.rates_flu), self.params,
+                                                       self.gains))
+        elif self.nav.mode is not FlightMode.OFFBOARD or self._source is not ControlSource.WRENCH:
+            self._navigate(x)
+
+    def _navigate(self, x: np.ndarray) -> None:
+        """The modes that fly a position target: the navigator's target through the cascade."""
+        dt = self.control_period_s
+        nav = self.nav
+        t = nav.target(x, not self.airborne, dt)
+        if nav.reached or nav.current_changed:
+            self.news = True
+        if self.nav.disarm_request:
+            why, self.nav.disarm_request = self.nav.disarm_request, None
+            self.disarm(why)
+            return
+        if t is None:
+            self.plant.stop_rotors(self.i)
+            self.pos_state.reset(float(x[EUL + 2]))
+            return
+        out = position_control(x, t, self.params, self.pos_gains, self.pos_state, dt)
+        self._fly(out.thrust_n, attitude_torque(x, out.r_des, np.array([0.0, 0.0, out.yaw_rate_ff_radps]),
+                                                self.params, self.gains))
 
     def _fly(self, thrust_n: float, torque_flu: np.ndarray) -> None:
         # Prioritised allocation (SPEC 5a): keep thrust, then roll/pitch, then yaw, inside rotor limits.
@@ -299,6 +413,8 @@ class Autopilot:
 
     def _emergency(self, why: str) -> None:
         self.emergency = True
+        self.arming_changed |= self.armed
+        self.news = True
         self.armed = self.failsafe = False
         self.plant.stop_rotors(self.i)
         self.events.append((SEV_EMERGENCY, f"EMERGENCY: {why}; rotors stopped"))
@@ -320,6 +436,8 @@ class Autopilot:
             return float(getattr(self.wind, d.key))
         if d.kind == "seed":
             return float(self.env.seed)
+        if d.kind == "nav":
+            return float(getattr(self.nav.p, d.key))
         return float(self.command_timeout_s)
 
     def set_param(self, name: str, value: float) -> ParamRefusal | None:
@@ -372,6 +490,10 @@ class Autopilot:
             if value != int(value):
                 return ParamRefusal(f"{name}: must be a whole number", True)
             self.env.set_seed(int(value))
+        elif d.kind == "nav":
+            self.nav.p = replace(self.nav.p, **{d.key: value})
+            self.update_board()
         else:
             self.command_timeout_s = float(value)
+            self.update_board()
         return None

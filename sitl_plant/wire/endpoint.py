@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 import sys
+import time
 import traceback
 from collections.abc import Callable
 from typing import Any
@@ -20,16 +21,16 @@ from sitl_plant.autopilot.attitude import AttitudeSetpoint
 from sitl_plant.autopilot.params import PARAM_INDEX, PARAMS
 from sitl_plant.autopilot.status import SEV_CRITICAL, SEV_NOTICE, SEV_WARNING, CommandResult
 from sitl_plant.autopilot.vehicle import Autopilot
-from sitl_plant.config import VehicleConfig
-from sitl_plant.wire import status
+from sitl_plant.config import GpsConfig, VehicleConfig
+from sitl_plant.wire import services, status
 from sitl_plant.wire.commands import TTT_ID, FastCommand
 from sitl_plant.wire.link import Link
+from sitl_plant.wire.missions import MissionServer
+from sitl_plant.wire.orders import Orders
 from sitl_plant.wire.reports import LinkStats, LossInjector, RefusalReport, ReportLimiter
+from sitl_plant.wire.setpoints import position_target, sticks
 from sitl_plant.wire.telemetry import FleetFrames, quaternion_to_euler
 from sitl_plant.wire.values import Address, Message, Payload
-
-RESET_DUPLICATE_S = 5.0
-"""A retransmitted SIM_RESET this soon after one was executed is acknowledged, not executed again."""
 
 
 class VehicleEndpoint:
@@ -39,8 +40,14 @@ class VehicleEndpoint:
     command, `prev_frame_us` the one before, `has_command` whether the command has arrived."""
 
     def __init__(self, cfg: VehicleConfig, autopilot: Autopilot, lockstep: bool,
-                 on_reset: Callable[[int | None], None], loss_rate: float = 0.0, loss_seed: int = 0) -> None:
+                 on_reset: Callable[[int | None], None], loss_rate: float = 0.0, loss_seed: int = 0,
+                 gps: GpsConfig | None = None, many: bool = False, housekeeping_s: float = 1.0) -> None:
         self.cfg = cfg
+        self.gps = gps or GpsConfig()
+        self.housekeeping_s = housekeeping_s
+        self.streams = services.Streams(services.stream_defaults(many), time.monotonic())
+        self.orders = Orders(self)
+        self.missions = MissionServer(autopilot)
         self.ap = autopilot
         self.sysid, self.compid = cfg.sysid, cfg.compid
         self.stats = LinkStats()
@@ -75,8 +82,21 @@ class VehicleEndpoint:
             mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_LIST: self._on_param_list,
             mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_READ: self._on_param_read,
             mavlink.MAVLINK_MSG_ID_PARAM_SET: self._on_param_set,
-            mavlink.MAVLINK_MSG_ID_MISSION_REQUEST_LIST: self._on_mission_list,
+            mavlink.MAVLINK_MSG_ID_SET_MODE: self._on_set_mode,
+            mavlink.MAVLINK_MSG_ID_COMMAND_INT: self._on_command,
+            mavlink.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED: self._on_position,
+            mavlink.MAVLINK_MSG_ID_SET_POSITION_TARGET_GLOBAL_INT: self._on_position,
+            mavlink.MAVLINK_MSG_ID_MANUAL_CONTROL: self._on_manual,
+            mavlink.MAVLINK_MSG_ID_PING: self._on_reply(services.ping_reply),
+            mavlink.MAVLINK_MSG_ID_TIMESYNC: self._on_reply(services.timesync_reply),
+            mavlink.MAVLINK_MSG_ID_FILE_TRANSFER_PROTOCOL: self._on_reply(services.ftp_refusal),
+            mavlink.MAVLINK_MSG_ID_MISSION_ACK: lambda m, now: None,
         }
+        for mid in (mavlink.MAVLINK_MSG_ID_MISSION_COUNT, mavlink.MAVLINK_MSG_ID_MISSION_ITEM_INT,
+                    mavlink.MAVLINK_MSG_ID_MISSION_ITEM, mavlink.MAVLINK_MSG_ID_MISSION_REQUEST_LIST,
+                    mavlink.MAVLINK_MSG_ID_MISSION_REQUEST_INT, mavlink.MAVLINK_MSG_ID_MISSION_REQUEST,
+                    mavlink.MAVLINK_MSG_ID_MISSION_CLEAR_ALL, mavlink.MAVLINK_MSG_ID_MISSION_SET_CURRENT):
+            self._handlers[mid] = self._on_mission
 
     @property
     def address(self) -> Address:
@@ -261,65 +281,59 @@ class VehicleEndpoint:
         if mask & mavlink.ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE:
             thrust_n = self.ap.setpoint.thrust_n if self.ap.setpoint else 0.0
         else:
-            thrust_n = float(m.thrust) * self.ap.params.thrust_max_n
+            # As PX4 and ArduPilot read it: normalised thrust, MPC_THR_HOVER of it hovers.
+            ap = self.ap
+            thrust_n = min(float(m.thrust) / ap.nav.p.hover_thrust_norm * ap.params.hover_thrust_n,
+                           ap.params.thrust_max_n) if math.isfinite(m.thrust) and m.thrust >= 0 else float(m.thrust)
         result, why = self.ap.command_attitude(AttitudeSetpoint(euler, rates_flu, thrust_n), now)
         self._count(result, why, "attitude", now)
 
-    def _ack(self, m: Message, result: int, heartbeat: bool = False) -> None:
-        """COMMAND_ACK to the sender; with `heartbeat`, the new state at once in the same datagram (the
-        ground need not wait up to a second for the periodic one to learn it is armed and active)."""
-        ack = mavlink.MAVLink_command_ack_message(m.command, result, 0, 0, m.get_srcSystem(), m.get_srcComponent())
-        self.link.send([ack, status.heartbeat(self.ap)] if heartbeat else [ack])
-
     def _on_command(self, m: Message, now: float) -> None:
-        cmd = m.command
-        p1 = float(m.param1)
-        if cmd == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
-            if p1 == 1.0:
-                why = self.ap.arm(now)
-                if why:
-                    self.stats.refused_commands += 1
-                    self.statustext(SEV_WARNING, f"arming refused: {why}")
-                self._ack(m, mavlink.MAV_RESULT_DENIED if why else mavlink.MAV_RESULT_ACCEPTED, heartbeat=not why)
-            elif p1 == 0.0:
-                airborne = self.ap.armed and not self.ap.on_ground()
-                self.ap.disarm("in flight" if airborne else "")
-                self._ack(m, mavlink.MAV_RESULT_ACCEPTED, heartbeat=True)
-            else:
-                self._bad_command(m, now)
-        elif cmd == mavlink.MAV_CMD_SKEIN_SIM_RESET:
-            if p1 == -1.0 or (math.isfinite(p1) and p1 == int(p1) and 0 <= p1 <= 2**24):
-                self._ack(m, mavlink.MAV_RESULT_ACCEPTED)
-                # A retransmission (confirmation > 0, MAVLink's command protocol) of a reset done moments
-                # ago only lost its ACK: resetting again would undo what the ground did since (arming).
-                if not (m.confirmation > 0 and now - self._last_reset_wall < RESET_DUPLICATE_S):
-                    self._last_reset_wall = now
-                    self.on_reset(None if p1 == -1.0 else int(p1))
-            else:
-                self._bad_command(m, now)
-        elif cmd == mavlink.MAV_CMD_SKEIN_FAILSAFE_CLEAR:
-            why = self.ap.clear_failsafe(now)
-            if why:
-                self.statustext(SEV_WARNING, f"failsafe clear refused: {why}")
-            self._ack(m, mavlink.MAV_RESULT_DENIED if why else mavlink.MAV_RESULT_ACCEPTED)
-        elif cmd == mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES or (
-                cmd == mavlink.MAV_CMD_REQUEST_MESSAGE and p1 == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION):
-            self._ack(m, mavlink.MAV_RESULT_ACCEPTED)
-            self.link.send([status.autopilot_version(self.sysid)])
-        elif cmd == mavlink.MAV_CMD_REQUEST_MESSAGE and p1 in (mavlink.MAVLINK_MSG_ID_HEARTBEAT,
-                                                                mavlink.MAVLINK_MSG_ID_SYS_STATUS,
-                                                                mavlink.MAVLINK_MSG_ID_SKEIN_LINK_STATS):
-            self._ack(m, mavlink.MAV_RESULT_ACCEPTED)
-            self.link.send([status.heartbeat(self.ap) if p1 == 0
-                            else status.sys_status(self.ap, self.stats, 0) if p1 == 1
-                            else status.link_stats(self.ap, self.stats)])
-        else:
-            self._ack(m, mavlink.MAV_RESULT_UNSUPPORTED)
+        self.orders.command(m, now)
+        self.flush_events(now)
 
-    def _bad_command(self, m: Message, now: float) -> None:
-        self.stats.bad_values += 1
-        self._report("bad_value:command", SEV_WARNING, f"command {m.command}: bad param1 {m.param1}", now)
-        self._ack(m, mavlink.MAV_RESULT_DENIED)
+    def _on_set_mode(self, m: Message, now: float) -> None:
+        self.orders.set_mode_message(m, now)
+        self.flush_events(now)
+
+    def _on_mission(self, m: Message, now: float) -> None:
+        out = self.missions.handle(m, now)
+        if self.missions.problem:
+            self.statustext(SEV_WARNING, f"mission refused: {self.missions.problem}")
+            self.missions.problem = None
+        if out:
+            self.link.send(out)
+
+    def _on_position(self, m: Message, now: float) -> None:
+        ap = self.ap
+        home_z = ap.nav.home_enu_m[2] if ap.nav.home_enu_m is not None else 0.0
+        target = position_target(m, ap.nav.origin, home_z)
+        if isinstance(target, str):
+            self._count(CommandResult.BAD_VALUE, target, "position", now)
+            return
+        result, why = ap.command_position(target, now)
+        self._count(result, why, "position", now)
+
+    def _on_manual(self, m: Message, now: float) -> None:
+        self.ap.nav.sticks = sticks(m)
+
+    def _on_reply(self, build: Callable[[Message], Message | None]) -> Callable[[Message, float], None]:
+        def handler(m: Message, now: float) -> None:
+            r = build(m)
+            if r is not None:
+                self.link.send([r])
+        return handler
+
+    # --- the Face of `orders` ---------------------------------------------------------------------
+
+    def send(self, msgs: list[Message]) -> None:
+        self.link.send([m for m in msgs if m is not None])
+
+    def report(self, kind: str, severity: int, text: str, now: float) -> None:
+        self._report(kind, severity, text, now)
+
+    def reset(self, seed: int | None) -> None:
+        self.on_reset(seed)
 
     def _param_value(self, index: int) -> Message:
         d = PARAMS[index]
@@ -363,11 +377,6 @@ class VehicleEndpoint:
         self.link.send([self._param_value(PARAM_INDEX[name])])
         self.flush_events(now)
 
-    def _on_mission_list(self, m: Message, now: float) -> None:
-        # No missions here; answering keeps GCSs from retrying their mission download.
-        self.link.send([mavlink.MAVLink_mission_count_message(m.get_srcSystem(), m.get_srcComponent(), 0,
-                                                              getattr(m, "mission_type", 0))])
-
     # --- sending ---------------------------------------------------------------------------------
 
     def statustext(self, severity: int, text: str) -> None:
@@ -375,8 +384,32 @@ class VehicleEndpoint:
         self.link.send([mavlink.MAVLink_statustext_message(severity, data, 0, 0)])
 
     def flush_events(self, now: float) -> None:
-        while self.ap.events:
-            self.statustext(*self.ap.events.pop(0))
+        """STATUSTEXT of the autopilot's events; a HEARTBEAT at once on an arming change (a failsafe
+        disarm too); MISSION_ITEM_REACHED and MISSION_CURRENT as the mission progresses."""
+        ap = self.ap
+        while ap.events:
+            self.statustext(*ap.events.pop(0))
+        out = []
+        if ap.arming_changed:
+            ap.arming_changed = False
+            out.append(status.heartbeat(ap))
+        nav = ap.nav
+        if nav.reached:
+            out += [mavlink.MAVLink_mission_item_reached_message(s) for s in nav.reached]
+            nav.reached.clear()
+        if nav.current_changed:
+            nav.current_changed = False
+            out.append(status.mission_current(ap))
+        ap.news = False
+        if out:
+            self.link.send(out)
+
+    def send_streams(self, now: float) -> None:
+        """The streamed messages due now (SET_MESSAGE_INTERVAL), in one datagram."""
+        out = [services.build(mid, self.ap, self.gps, self.sysid) for mid in self.streams.due(now)]
+        out = [m for m in out if m is not None]
+        if out:
+            self.link.send(out)
 
     def new_frame(self, frames: FleetFrames, row: int, now: float) -> None:
         """A new telemetry frame, row `row` of `frames` (lockstep: the one that now awaits this vehicle's
@@ -402,7 +435,8 @@ class VehicleEndpoint:
             self.resend_frame(now)
 
     def send_heartbeat(self) -> None:
-        self.link.send([status.heartbeat(self.ap)])
+        if mavlink.MAVLINK_MSG_ID_HEARTBEAT not in self.streams.taken_over:
+            self.link.send([status.heartbeat(self.ap)])
 
     def send_status(self, now: float, load_permille: int) -> None:
         for r in self.limiter.flush(now):
@@ -410,10 +444,16 @@ class VehicleEndpoint:
         text = self.refusals.text(now)
         if text:
             self.statustext(SEV_WARNING, text)
-        self.link.send([status.sys_status(self.ap, self.stats, load_permille), status.link_stats(self.ap, self.stats)])
+        taken = self.streams.taken_over
+        out = [] if mavlink.MAVLINK_MSG_ID_SYS_STATUS in taken else [status.sys_status(self.ap, self.stats,
+                                                                                       load_permille)]
+        if mavlink.MAVLINK_MSG_ID_SKEIN_LINK_STATS not in taken:
+            out.append(status.link_stats(self.ap, self.stats))
+        self.link.send(out)
 
     def send_hud(self) -> None:
-        self.link.send([status.vfr_hud(self.ap)])
+        if mavlink.MAVLINK_MSG_ID_VFR_HUD not in self.streams.taken_over:
+            self.link.send([status.vfr_hud(self.ap)])
 
     def notify(self, severity: int, text: str) -> None:
         """A process-level event (reset, overload) for this vehicle's ground station."""

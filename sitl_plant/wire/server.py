@@ -111,14 +111,15 @@ class Server:
         """The Zenoh wind broadcast: when given, the vehicles fly it; the configured wind is its fallback."""
         self.plant = Plant([v.params for v in cfg.vehicles], [v.initial for v in cfg.vehicles],
                            physics_dt_s=cfg.physics_dt_s)
-        self.fleet = Fleet(self.plant, cfg.vehicles, self, cfg.control_period_s)
+        self.fleet = Fleet(self.plant, cfg.vehicles, self, cfg.control_period_s, origin=cfg.origin)
         self.autopilots = self.fleet.autopilots
         self._rebuild_wind()
         self.endpoints: list[VehicleEndpoint] = []
         for v, ap in zip(cfg.vehicles, self.autopilots, strict=True):
             try:
                 self.endpoints.append(VehicleEndpoint(v, ap, cfg.lockstep, self.request_reset, cfg.loss_rate,
-                                                     cfg.loss_seed))
+                                                     cfg.loss_seed, cfg.gps, len(cfg.vehicles) > 10,
+                                                     cfg.status_period_s))
             except OSError as exc:
                 self.close()
                 raise OSError(exc.errno, f"vehicle sysid {v.sysid}: cannot bind udp {v.host}:{v.port}: "
@@ -249,7 +250,8 @@ class Server:
     def _flush_events(self, now: float) -> None:
         """Each vehicle's events (STATUSTEXT), after its frame."""
         for ep in self.endpoints:
-            if ep.ap.events:
+            ap = ep.ap
+            if ap.events or ap.news:
                 ep.flush_events(now)
 
     @staticmethod
@@ -464,6 +466,7 @@ class _Housekeeping:
         self.hud = _Rota(n, hud, now) if hud > 0 else None
         self.next_load = now
         self.load = 0
+        self.streams_soonest = now
         self._cpu0, self._wall0 = time.thread_time(), now
 
     def tick(self, now: float) -> None:
@@ -478,6 +481,11 @@ class _Housekeeping:
             self._cpu0, self._wall0 = cpu, now
         for i in self.status.due(now):
             eps[i].send_status(now, self.load)
+        if now >= self.streams_soonest:
+            for ep in eps:
+                if now >= ep.streams.soonest:
+                    ep.send_streams(now)
+            self.streams_soonest = min(ep.streams.soonest for ep in eps)
         if self.hud is not None:
             for i in self.hud.due(now):
                 eps[i].send_hud()
