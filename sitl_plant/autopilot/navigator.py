@@ -103,6 +103,11 @@ class Navigator:
         self.hold = PositionTarget(pos_enu_m=pos, yaw_enu_rad=yaw_enu_rad if yaw_enu_rad is not None
                                    else float(x[EUL + 2]))  # type: ignore[arg-type]
 
+    def armed(self) -> None:
+        """Just armed: the ground timers start again."""
+        self._ground_s = 0.0
+        self.disarm_request = None
+
     def set_current(self, seq: int) -> None:
         self.current, self._phase, self._timer_s = seq, 0, 0.0
         self.current_changed = True

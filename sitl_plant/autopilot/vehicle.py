@@ -206,6 +206,7 @@ class Autopilot:
             x = self.plant.state[self.i]
             self.nav.home_enu_m = (float(x[POS]), float(x[POS + 1]), float(x[POS + 2]))
             self.nav.hold = None
+            self.nav.armed()
             self.pos_state.reset(float(x[EUL + 2]))
             self.events.append((SEV_INFO, "armed"))
         self.last_command_wall = now  # the command timeout starts at arming
