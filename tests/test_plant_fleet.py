@@ -36,9 +36,10 @@ from sitl_plant.physics.rotors import mix, mix_checked, rotor_thrusts, saturated
 from sitl_plant.physics.wind import PaperWind, WindParams
 from sitl_plant.wire import server as server_mod
 from sitl_plant.wire.commands import decode_commands
+from sitl_plant.wire.housekeeping import Rota
 from sitl_plant.wire.link import Link
 from sitl_plant.wire.reports import LinkStats
-from sitl_plant.wire.server import Server, _Rota, run_in_thread
+from sitl_plant.wire.server import Server, run_in_thread
 from sitl_plant.wire.telemetry import fleet_frames
 from tests.frame_reference import frame_payloads
 
@@ -424,7 +425,7 @@ def test_many_vehicle_lockstep_is_the_same_with_and_without_the_fleet_paths(
 
 def test_rota_spreads_each_vehicle_once_per_period() -> None:
     n, period = 101, 1.0
-    rota = _Rota(n, period, 100.0)
+    rota = Rota(n, period, 100.0)
     assert sorted(rota.due(100.0)) == list(range(n))  # everyone at the start
     sent: dict[int, list[float]] = {i: [] for i in range(n)}
     per_tick = []
@@ -438,7 +439,7 @@ def test_rota_spreads_each_vehicle_once_per_period() -> None:
     assert max(per_tick) <= -(-n // 10)  # at most one group of ~n/10 at a time
     for ts in sent.values():
         assert len(ts) in (9, 10) and np.allclose(np.diff(ts), period, atol=0.011)
-    one = _Rota(1, period, 0.0)  # one vehicle: the plain schedule
+    one = Rota(1, period, 0.0)  # one vehicle: the plain schedule
     assert one.due(0.0) == [0] and one.due(0.99) == [] and one.due(1.0) == [0]
     assert one.due(5.5) == [0] and one.due(5.9) == [] and one.due(6.0) == [0]  # late: once, then its phase
 

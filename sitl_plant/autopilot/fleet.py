@@ -7,8 +7,9 @@ from numba import njit
 
 from mavlink_dialect.frames import GeoOrigin
 from sitl_plant.autopilot.attitude import AttitudeGains
+from sitl_plant.autopilot.board import Board
 from sitl_plant.autopilot.status import STATE_LIMIT, Environment
-from sitl_plant.autopilot.vehicle import Autopilot, Board
+from sitl_plant.autopilot.vehicle import Autopilot
 from sitl_plant.config import DEFAULT_ORIGIN, VehicleConfig
 from sitl_plant.physics.dynamics import POS, resting
 from sitl_plant.physics.plant import Plant

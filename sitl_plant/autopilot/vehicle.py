@@ -1,4 +1,4 @@
-"""One vehicle's autopilot: arming, command checks, failsafe, the held command, parameters.
+"""One vehicle's autopilot: arming, command checks, failsafe, the held command (parameters: `param_access`).
 
 States (`VehicleStatus`, reported as HEARTBEAT system_status):
   STANDBY   disarmed, rotors stopped, wrench commands refused.
@@ -13,22 +13,15 @@ States (`VehicleStatus`, reported as HEARTBEAT system_status):
 from __future__ import annotations
 
 import math
-from dataclasses import replace
 
 import numpy as np
 
-from mavlink_dialect.frames import (
-    GeoOrigin,
-    enu_to_ned,
-    euler_enu_to_ned,
-    euler_ned_to_enu,
-    ned_to_enu,
-    rotation_body_to_world,
-)
+from mavlink_dialect.frames import GeoOrigin, rotation_body_to_world
 from sitl_plant.autopilot.attitude import AttitudeGains, AttitudeSetpoint, attitude_torque
+from sitl_plant.autopilot.board import Board, mirrored
 from sitl_plant.autopilot.modes import FlightMode
 from sitl_plant.autopilot.navigator import Navigator, NavParams
-from sitl_plant.autopilot.params import PARAM_INDEX, PARAMS, ParamRefusal
+from sitl_plant.autopilot.param_access import ParamAccess
 from sitl_plant.autopilot.position import PositionGains, PositionState, PositionTarget, position_control
 from sitl_plant.autopilot.status import (
     SEV_CRITICAL,
@@ -42,59 +35,22 @@ from sitl_plant.autopilot.status import (
     VehicleStatus,
 )
 from sitl_plant.config import DEFAULT_ORIGIN, VehicleConfig
-from sitl_plant.physics.dynamics import EUL, N_STATE, OMG, POS, VEL, resting
-from sitl_plant.physics.params import InitialState, VehicleParams, pack_params
+from sitl_plant.physics.dynamics import EUL, OMG, POS, VEL, resting
+from sitl_plant.physics.params import pack_params
 from sitl_plant.physics.plant import Plant
 from sitl_plant.physics.rotors import allocate, rotor_thrusts
 from sitl_plant.physics.wind import WindParams
 
 
-class Board:
-    """What the per-period checks read of every vehicle of a plant, as fleet arrays (row = vehicle):
-    `Fleet` checks them all in one compiled call, and only the vehicles it flags run Python. Written
-    only through the `Autopilot` properties of the same names."""
-
-    def __init__(self, n: int) -> None:
-        self.armed = np.zeros(n, dtype=np.bool_)
-        self.failsafe = np.zeros(n, dtype=np.bool_)
-        self.attitude = np.zeros(n, dtype=np.bool_)
-        """An onboard controller runs every control period (any mode but OFFBOARD at the wrench level)."""
-        self.airborne = np.zeros(n, dtype=np.bool_)
-        self.last_command_wall = np.full(n, -math.inf)
-        self.command_timeout_s = np.zeros(n)
-        """The command timeout in force (s): FS_TIMEOUT at the wrench level, COM_OF_LOSS_T for other
-        offboard setpoints, infinite in the modes that fly themselves."""
-        self.airborne_m = np.zeros(n)
-        self.last_good = np.zeros((n, N_STATE))
-        """The state after the last sane control period (restored when the state goes non-finite)."""
-        self.f_max = np.zeros(n)
-        """Rotor thrust limit, N (`VehicleParams.rotor_thrust_max_n`)."""
-
-
-def _mirrored(name: str) -> property:
-    """An `Autopilot` attribute mirrored into its `Board` row: read from the object (cheap, per
-    message), written to both."""
-    attr = "_" + name
-
-    def get(self: Autopilot) -> bool:
-        return getattr(self, attr)  # type: ignore[no-any-return]
-
-    def set_(self: Autopilot, value: bool) -> None:
-        setattr(self, attr, value)
-        getattr(self.board, name)[self.i] = value
-
-    return property(get, set_)
-
-
-class Autopilot:
+class Autopilot(ParamAccess):
     """Onboard logic of vehicle `index` of `plant`. Call `control` before and `after_step` after every
     control period's physics (or `Fleet.control` / `Fleet.after_step` for all vehicles at once);
     everything else is driven by messages. `board` is the fleet's (default: one of its own)."""
 
-    armed = _mirrored("armed")
-    failsafe = _mirrored("failsafe")
-    airborne = _mirrored("airborne")
-    last_command_wall = _mirrored("last_command_wall")
+    armed = mirrored("armed")
+    failsafe = mirrored("failsafe")
+    airborne = mirrored("airborne")
+    last_command_wall = mirrored("last_command_wall")
 
     def __init__(self, plant: Plant, index: int, cfg: VehicleConfig, env: Environment,
                  control_period_s: float, gains: AttitudeGains | None = None, board: Board | None = None,
@@ -119,14 +75,10 @@ class Autopilot:
         """When the last standard offboard setpoint arrived (OFFBOARD may be entered within COM_OF_LOSS_T)."""
         self.events: list[tuple[int, str]] = []
         """(severity, text) worth a human's eye, drained by the link as STATUSTEXT."""
-        self._sync_params()
+        self.sync_params()
         self.reset()
 
-    @property
-    def params(self) -> VehicleParams:
-        return self.plant.params[self.i]
-
-    def _sync_params(self) -> None:
+    def sync_params(self) -> None:
         self.p_row = pack_params([self.params])[0]
         self._f_max = self.params.rotor_thrust_max_n
         self.board.f_max[self.i] = self._f_max
@@ -419,82 +371,3 @@ class Autopilot:
         self.armed = self.failsafe = False
         self.plant.stop_rotors(self.i)
         self.events.append((SEV_EMERGENCY, f"EMERGENCY: {why}; rotors stopped"))
-
-    # --- parameters -------------------------------------------------------------------------------
-
-    def get_param(self, name: str) -> float:
-        d = PARAMS[PARAM_INDEX[name]]
-        if d.kind == "phys":
-            if d.key.startswith("aero_centre_flu_m"):
-                return float(self.params.aero_centre_flu_m[int(d.key[-2])])
-            return float(getattr(self.params, d.key))
-        if d.kind == "init":
-            init = self.plant.initial[self.i]
-            if d.key == "yaw":
-                return float(euler_enu_to_ned([0.0, 0.0, init.yaw_rad])[2])
-            return float(enu_to_ned(init.pos_enu_m)["ned".index(d.key)])
-        if d.kind == "wind":
-            return float(getattr(self.wind, d.key))
-        if d.kind == "seed":
-            return float(self.env.seed)
-        if d.kind == "nav":
-            return float(getattr(self.nav.p, d.key))
-        return float(self.command_timeout_s)
-
-    def set_param(self, name: str, value: float) -> ParamRefusal | None:
-        """Set a parameter; returns why when refused (the value then stays unchanged)."""
-        d = PARAMS[PARAM_INDEX[name]]
-        if not math.isfinite(value):
-            return ParamRefusal(f"{name}: not a finite number", True)
-        if not d.lo <= value <= d.hi:
-            return ParamRefusal(f"{name}: {value:g} outside [{d.lo:g}, {d.hi:g}]", True)
-        # The wire carries float32: a value equal to ours in float32 is ours, kept exact.
-        if np.float32(value) == np.float32(self.get_param(name)):
-            return None
-        if d.kind == "phys":
-            if self.armed:
-                return ParamRefusal(f"{name}: refused while armed", False)
-            if d.key.startswith("aero_centre_flu_m"):
-                rc = list(self.params.aero_centre_flu_m)
-                rc[int(d.key[-2])] = value
-                kw: dict[str, object] = {"aero_centre_flu_m": tuple(rc)}
-            else:
-                kw = {d.key: value}
-            try:
-                new = replace(self.params, **kw)
-            except ValueError as exc:
-                return ParamRefusal(f"{name}: {exc}", True)
-            self.plant.set_params(self.i, new)
-            self._sync_params()
-        elif d.kind == "init":
-            init = self.plant.initial[self.i]
-            ned = enu_to_ned(init.pos_enu_m)
-            yaw = init.yaw_rad
-            if d.key == "yaw":
-                yaw = float(euler_ned_to_enu([0.0, 0.0, value])[2])
-            else:
-                ned["ned".index(d.key)] = value
-            new_init = InitialState(tuple(float(v) for v in ned_to_enu(ned)), yaw, init.vel_enu_mps)
-            if self.armed:
-                self.plant.initial[self.i] = new_init  # used at the next reset
-            else:
-                self.plant.place(self.i, new_init)
-                self._last_good = self.plant.state[self.i]
-                self.airborne = new_init.pos_enu_m[2] > self.gains.airborne_m
-        elif d.kind == "wind":
-            try:
-                self.wind = replace(self.wind, **{d.key: value})
-            except ValueError as exc:
-                return ParamRefusal(f"{name}: {exc}", True)
-            self.env.wind_changed()
-        elif d.kind == "seed":
-            if value != int(value):
-                return ParamRefusal(f"{name}: must be a whole number", True)
-            self.env.set_seed(int(value))
-        elif d.kind == "nav":
-            self.nav.p = replace(self.nav.p, **{d.key: value})
-            self.update_board()
-        else:
-            self.command_timeout_s = float(value)
-            self.update_board()
-        return None

@@ -1,5 +1,5 @@
-"""The MAVLink face of one vehicle: dispatch of what arrives, the lockstep gate, commands, parameters,
-and the telemetry and status it sends."""
+"""The MAVLink face of one vehicle: dispatch of what arrives, the lockstep gate, the setpoints, and the
+telemetry and status it sends (commands: `orders`, parameters: `parameters`, missions: `missions`)."""
 
 from __future__ import annotations
 
@@ -12,13 +12,9 @@ from typing import Any
 
 from mavlink_dialect import mavlink
 from mavlink_dialect.frames import (
-    body_rates_frd_to_flu,
-    euler_ned_to_enu,
     frd_to_flu,
 )
 from mavlink_dialect.signing import LinkSigning
-from sitl_plant.autopilot.attitude import AttitudeSetpoint
-from sitl_plant.autopilot.params import PARAM_INDEX, PARAMS
 from sitl_plant.autopilot.status import SEV_CRITICAL, SEV_NOTICE, SEV_WARNING, CommandResult
 from sitl_plant.autopilot.vehicle import Autopilot
 from sitl_plant.config import GpsConfig, VehicleConfig
@@ -27,9 +23,10 @@ from sitl_plant.wire.commands import TTT_ID, FastCommand
 from sitl_plant.wire.link import Link
 from sitl_plant.wire.missions import MissionServer
 from sitl_plant.wire.orders import Orders
+from sitl_plant.wire.parameters import ParamServer
 from sitl_plant.wire.reports import LinkStats, LossInjector, RefusalReport, ReportLimiter
-from sitl_plant.wire.setpoints import position_target, sticks
-from sitl_plant.wire.telemetry import FleetFrames, quaternion_to_euler
+from sitl_plant.wire.setpoints import attitude_setpoint, position_target, sticks
+from sitl_plant.wire.telemetry import FleetFrames
 from sitl_plant.wire.values import Address, Message, Payload
 
 
@@ -47,6 +44,7 @@ class VehicleEndpoint:
         self.housekeeping_s = housekeeping_s
         self.streams = services.Streams(services.stream_defaults(many), time.monotonic())
         self.orders = Orders(self)
+        self.parameters = ParamServer(self)
         self.missions = MissionServer(autopilot)
         self.ap = autopilot
         self.sysid, self.compid = cfg.sysid, cfg.compid
@@ -79,9 +77,9 @@ class VehicleEndpoint:
             mavlink.MAVLINK_MSG_ID_THRUST_TORQUE_TARGET: self._on_wrench,
             mavlink.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET: self._on_attitude,
             mavlink.MAVLINK_MSG_ID_COMMAND_LONG: self._on_command,
-            mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_LIST: self._on_param_list,
-            mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_READ: self._on_param_read,
-            mavlink.MAVLINK_MSG_ID_PARAM_SET: self._on_param_set,
+            mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_LIST: self.parameters.request_list,
+            mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_READ: self.parameters.request_read,
+            mavlink.MAVLINK_MSG_ID_PARAM_SET: self.parameters.set,
             mavlink.MAVLINK_MSG_ID_SET_MODE: self._on_set_mode,
             mavlink.MAVLINK_MSG_ID_COMMAND_INT: self._on_command,
             mavlink.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED: self._on_position,
@@ -265,27 +263,11 @@ class VehicleEndpoint:
     def _on_attitude(self, m: Message, now: float) -> None:
         if self.lockstep and not self._lockstep_gate(m.time_boot_ms, 1000, now):
             return
-        mask = m.type_mask
-        euler = None
-        if not mask & mavlink.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE:
-            q = [float(v) for v in m.q]
-            norm = math.sqrt(sum(v * v for v in q))
-            if not math.isfinite(norm) or norm < 0.5:
-                self._count(CommandResult.BAD_VALUE, "bad quaternion", "attitude", now)
-                return
-            e_ned = quaternion_to_euler([v / norm for v in q])
-            euler = tuple(float(v) for v in euler_ned_to_enu(e_ned))
-        rates = [0.0 if mask & bit else float(v) for bit, v in
-                 ((1, m.body_roll_rate), (2, m.body_pitch_rate), (4, m.body_yaw_rate))]
-        rates_flu = tuple(float(v) for v in body_rates_frd_to_flu(rates))
-        if mask & mavlink.ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE:
-            thrust_n = self.ap.setpoint.thrust_n if self.ap.setpoint else 0.0
-        else:
-            # As PX4 and ArduPilot read it: normalised thrust, MPC_THR_HOVER of it hovers.
-            ap = self.ap
-            thrust_n = min(float(m.thrust) / ap.nav.p.hover_thrust_norm * ap.params.hover_thrust_n,
-                           ap.params.thrust_max_n) if math.isfinite(m.thrust) and m.thrust >= 0 else float(m.thrust)
-        result, why = self.ap.command_attitude(AttitudeSetpoint(euler, rates_flu, thrust_n), now)
+        sp = attitude_setpoint(m, self.ap)
+        if isinstance(sp, str):
+            self._count(CommandResult.BAD_VALUE, sp, "attitude", now)
+            return
+        result, why = self.ap.command_attitude(sp, now)
         self._count(result, why, "attitude", now)
 
     def _on_command(self, m: Message, now: float) -> None:
@@ -334,48 +316,6 @@ class VehicleEndpoint:
 
     def reset(self, seed: int | None) -> None:
         self.on_reset(seed)
-
-    def _param_value(self, index: int) -> Message:
-        d = PARAMS[index]
-        return mavlink.MAVLink_param_value_message(d.name.encode(), self.ap.get_param(d.name),
-                                                   mavlink.MAV_PARAM_TYPE_REAL32, len(PARAMS), index)
-
-    def _on_param_list(self, m: Message, now: float) -> None:
-        # One datagram per few params keeps each well under any MTU; a burst is what GCSs expect.
-        for k in range(0, len(PARAMS), 8):
-            self.link.send([self._param_value(i) for i in range(k, min(k + 8, len(PARAMS)))])
-
-    def _param_name(self, raw: Any) -> str:
-        return (raw.decode(errors="replace") if isinstance(raw, bytes) else str(raw)).rstrip("\x00")
-
-    def _on_param_read(self, m: Message, now: float) -> None:
-        if m.param_index >= 0:
-            if m.param_index < len(PARAMS):
-                self.link.send([self._param_value(m.param_index)])
-            else:
-                self._report("param", SEV_WARNING, f"no parameter #{m.param_index}", now)
-            return
-        name = self._param_name(m.param_id)
-        if name in PARAM_INDEX:
-            self.link.send([self._param_value(PARAM_INDEX[name])])
-        else:
-            self._report("param", SEV_WARNING, f"unknown parameter {name[:16]}", now)
-
-    def _on_param_set(self, m: Message, now: float) -> None:
-        name = self._param_name(m.param_id)
-        if name not in PARAM_INDEX:
-            self._report("param", SEV_WARNING, f"unknown parameter {name[:16]}", now)
-            return
-        value = float(m.param_value)
-        refusal = self.ap.set_param(name, value)
-        if refusal:
-            if refusal.bad_value:
-                self.stats.bad_values += 1
-            else:
-                self.stats.refused_commands += 1
-            self.statustext(SEV_WARNING, refusal.reason)
-        self.link.send([self._param_value(PARAM_INDEX[name])])
-        self.flush_events(now)
 
     # --- sending ---------------------------------------------------------------------------------
 

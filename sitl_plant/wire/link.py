@@ -41,6 +41,9 @@ _RECEIVE_BUDGET_S = 0.002
 
 V2_HEADER = struct.Struct("<BBBBBBBHB")
 
+MAX_DATAGRAM_BYTES = 60000
+"""A batched telemetry datagram stays below this (UDP's limit is 65507): past ~300 vehicles sharing
+one destination, their frames are split over several datagrams."""
 CRC_FORMAT = struct.Struct("<H")
 
 
@@ -217,3 +220,22 @@ class Link:
             parts.append(m.pack(tx))
             tx.seq = (tx.seq + 1) & 0xFF
         self._sendto(b"".join(parts), dest)
+
+
+def send_batched(groups: dict[tuple[Address, ...], list[tuple[Link, bytes | memoryview]]]) -> None:
+    """Per destination set, the frames of its links (in order) as one datagram, from the first link's
+    socket (its loss injector: a lost datagram loses the batch), split only where it would pass
+    `MAX_DATAGRAM_BYTES`."""
+    for dest, members in groups.items():
+        if len(members) == 1:
+            link, frame = members[0]
+            link._sendto(frame, list(dest))
+            continue
+        start, parts, size = members[0][0], [], 0
+        for link, frame in members:
+            if size + len(frame) > MAX_DATAGRAM_BYTES and parts:
+                start._sendto(b"".join(parts), list(dest))
+                start, parts, size = link, [], 0
+            parts.append(frame)
+            size += len(frame)
+        start._sendto(b"".join(parts), list(dest))

@@ -62,16 +62,17 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from mavlink_dialect import fastcodec, mavlink
 from sitl_plant.autopilot.fleet import Fleet
 from sitl_plant.autopilot.status import SEV_WARNING
 from sitl_plant.config import PlantConfig
 from sitl_plant.physics.plant import Plant
-from sitl_plant.physics.wind import NoWind, PaperWind, WindParams
+from sitl_plant.physics.wind import NoWind, PaperWind
 from sitl_plant.wire.commands import FastCommand, decode_commands
 from sitl_plant.wire.endpoint import VehicleEndpoint
+from sitl_plant.wire.housekeeping import Housekeeping
+from sitl_plant.wire.link import send_batched
 from sitl_plant.wire.telemetry import fleet_frames
-from sitl_plant.wire.values import Address
+from sitl_plant.wire.warmup import warm_up
 
 if TYPE_CHECKING:
     from sitl_plant.bus.wind_source import ZenohWind
@@ -95,9 +96,6 @@ _BATCH_MIN_BYTES = 80
 """The same from this many bytes (2 THRUST_TORQUE_TARGETs): one datagram holding the commands of
 several vehicles (routing) is worth the compiled scan too (`benchmarks/bench_commands.py`: per
 datagram 33 against 43 us at 2 wrenches, 37 against 56 at 3; about even at 1)."""
-_MAX_DATAGRAM_BYTES = 60000
-"""A batched telemetry datagram stays below this (UDP's limit is 65507): past ~300 vehicles sharing
-one destination, their frames are split over several datagrams."""
 
 
 class Server:
@@ -145,27 +143,7 @@ class Server:
         self.periods = 0
         """Control periods since the last reset."""
         self._codec_traced = False
-        self._warm_up()
-
-    def _warm_up(self) -> None:
-        """Run every compiled kernel once on a scratch plant: the first call loads or compiles it
-        (up to seconds without numba's cache), which must not happen inside the real-time loop."""
-        scratch = Plant([self.plant.params[0]], physics_dt_s=self.cfg.physics_dt_s)
-        scratch.wind = PaperWind([WindParams(speed_mps=1.0)])
-        fleet = Fleet(scratch, self.cfg.vehicles[:1], self, self.cfg.control_period_s)
-        ap = fleet.autopilots[0]
-        ap.arm(0.0)
-        ap.command_wrench(scratch.params[0].hover_thrust_n * 1.5, np.array([0.01, 0.0, 0.0]), 0.0)
-        fleet.control(1e9, realtime=True)  # failsafe: attitude controller, allocation
-        scratch.step(2)
-        fleet.after_step()
-        fastcodec.warm_up()
-        fleet_frames(scratch).pack(np.zeros(1, np.uint8), np.ones(1, np.uint8), np.ones(1, np.uint8))
-        mav = mavlink.MAVLink(None, 255, 190)
-        cmds = decode_commands([mavlink.MAVLink_thrust_torque_target_message(0, 1, 1, 1.0, [0.0, 0.0, 0.0]).pack(mav),
-                                mavlink.MAVLink_set_attitude_target_message(0, 1, 1, 0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0,
-                                                                            0.0, 0.5).pack(mav)])
-        fleet.premix(np.zeros(1, np.int64), cmds.thrust, cmds.torque_flu)
+        warm_up(self.plant.params[0], self.cfg, self)
 
     # --- Environment ------------------------------------------------------------------------------
 
@@ -225,7 +203,7 @@ class Server:
     def _send_frames(self, now: float) -> None:
         """Every vehicle's frame: packed for all unsigned links in one call (fastcodec, the links'
         own sequence numbers), signed links each through `Link.pack` with signing. The frames of
-        unsigned links with the same destinations go out as one datagram (`_send_batched`)."""
+        unsigned links with the same destinations go out as one datagram (`link.send_batched`)."""
         eps = self.endpoints
         frames = fleet_frames(self.plant)
         seq = self._seq
@@ -243,8 +221,8 @@ class Server:
                 link.send_payloads(ep.frame)
             elif link.peer is not None or link.out is not None:  # else nothing is sent, no seq is used
                 link.tx.seq = after[i]
-                groups.setdefault(tuple(link.destinations()), []).append((ep, view[bounds[i]:bounds[i + 1]]))
-        self._send_batched(groups)
+                groups.setdefault(tuple(link.destinations()), []).append((link, view[bounds[i]:bounds[i + 1]]))
+        send_batched(groups)
         self._flush_events(now)
 
     def _flush_events(self, now: float) -> None:
@@ -253,25 +231,6 @@ class Server:
             ap = ep.ap
             if ap.events or ap.news:
                 ep.flush_events(now)
-
-    @staticmethod
-    def _send_batched(groups: dict[tuple[Address, ...], list[tuple[VehicleEndpoint, bytes | memoryview]]]) -> None:
-        """Per destination set, the frames of its vehicles (vehicle order) as one datagram, from the
-        first vehicle's socket (its loss injector: a lost datagram loses the batch), split only where
-        it would pass `_MAX_DATAGRAM_BYTES`."""
-        for dest, members in groups.items():
-            if len(members) == 1:
-                ep, frame = members[0]
-                ep.link._sendto(frame, list(dest))
-                continue
-            start, parts, size = members[0][0], [], 0
-            for ep, frame in members:
-                if size + len(frame) > _MAX_DATAGRAM_BYTES and parts:
-                    start.link._sendto(b"".join(parts), list(dest))
-                    start, parts, size = ep, [], 0
-                parts.append(frame)
-                size += len(frame)
-            start.link._sendto(b"".join(parts), list(dest))
 
     def _poll(self, timeout: float) -> None:
         ready = self._selector.select(max(timeout, 0.0))
@@ -344,7 +303,7 @@ class Server:
     def _run_realtime(self, stop: threading.Event) -> None:
         cp = self.cfg.control_period_s
         per_tel = self.cfg.controls_per_telemetry
-        house = _Housekeeping(self)
+        house = Housekeeping(self)
         anchor = time.monotonic()
         while not stop.is_set():
             now = time.monotonic()
@@ -370,7 +329,7 @@ class Server:
             house.tick(now)
 
     def _run_lockstep(self, stop: threading.Event) -> None:
-        house = _Housekeeping(self)
+        house = Housekeeping(self)
         keep = self.cfg.keepalive_s
         self._send_frames(time.monotonic())
         while not stop.is_set():
@@ -424,71 +383,6 @@ class Server:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
-
-
-_SLOTS = 10
-"""Wall-clock messages of a many-vehicle process go out in this many groups per period (vehicle k
-in group k * slots // n, all of them at the start): a few datagrams at a time, not n at once."""
-
-
-class _Rota:
-    """When each vehicle is due one periodic message: vehicle k every `period`, in its group's phase.
-    A vehicle late by more than a period is sent once and resumes its phase (no burst)."""
-
-    def __init__(self, n: int, period: float, now: float) -> None:
-        slots = min(n, _SLOTS)
-        self.period = period
-        self.next = now - period * ((np.arange(n) * slots) // n) / slots  # all due now, then spread
-        self.soonest = float(self.next.min())
-
-    def due(self, now: float) -> list[int]:
-        if now < self.soonest:
-            return []
-        idx = np.flatnonzero(self.next <= now)
-        self.next[idx] += self.period * (np.floor((now - self.next[idx]) / self.period) + 1.0)
-        self.soonest = float(self.next.min())
-        return idx.tolist()  # type: ignore[no-any-return]
-
-
-class _Housekeeping:
-    """Wall-clock periodic messages: HEARTBEAT, SYS_STATUS + SKEIN_LINK_STATS (+ rate-limited
-    STATUSTEXT summaries), VFR_HUD, each spread over its period (`_Rota`). Load = share of wall
-    time not spent waiting, per mille, measured every status period."""
-
-    def __init__(self, server: Server) -> None:
-        self.s = server
-        cfg = server.cfg
-        now = time.monotonic()
-        n = len(server.endpoints)
-        self.hb = _Rota(n, cfg.heartbeat_period_s, now)
-        self.status = _Rota(n, cfg.status_period_s, now)
-        hud = cfg.hud_period
-        self.hud = _Rota(n, hud, now) if hud > 0 else None
-        self.next_load = now
-        self.load = 0
-        self.streams_soonest = now
-        self._cpu0, self._wall0 = time.thread_time(), now
-
-    def tick(self, now: float) -> None:
-        eps = self.s.endpoints
-        for i in self.hb.due(now):
-            eps[i].send_heartbeat()
-        if now >= self.next_load:
-            nxt = self.next_load + self.s.cfg.status_period_s
-            self.next_load = nxt if nxt > now else now + self.s.cfg.status_period_s
-            cpu = time.thread_time()
-            self.load = round(1000 * (cpu - self._cpu0) / max(now - self._wall0, 1e-9))
-            self._cpu0, self._wall0 = cpu, now
-        for i in self.status.due(now):
-            eps[i].send_status(now, self.load)
-        if now >= self.streams_soonest:
-            for ep in eps:
-                if now >= ep.streams.soonest:
-                    ep.send_streams(now)
-            self.streams_soonest = min(ep.streams.soonest for ep in eps)
-        if self.hud is not None:
-            for i in self.hud.due(now):
-                eps[i].send_hud()
 
 
 def run_in_thread(server: Server) -> tuple[threading.Thread, threading.Event]:

@@ -1,14 +1,25 @@
 """Standard setpoint messages read as the vehicle's targets: SET_POSITION_TARGET_LOCAL_NED and
-SET_POSITION_TARGET_GLOBAL_INT (type mask honoured per axis), MANUAL_CONTROL sticks."""
+SET_POSITION_TARGET_GLOBAL_INT (type mask honoured per axis), SET_ATTITUDE_TARGET, MANUAL_CONTROL
+sticks."""
 
 from __future__ import annotations
 
 import math
+from typing import Any
 
 from mavlink_dialect import mavlink
-from mavlink_dialect.frames import GeoOrigin, euler_ned_to_enu, geodetic_to_ned, ned_to_enu
+from mavlink_dialect.frames import (
+    GeoOrigin,
+    body_rates_frd_to_flu,
+    euler_ned_to_enu,
+    geodetic_to_ned,
+    ned_to_enu,
+)
+from sitl_plant.autopilot.attitude import AttitudeSetpoint
 from sitl_plant.autopilot.navigator import Sticks
 from sitl_plant.autopilot.position import PositionTarget
+from sitl_plant.autopilot.vehicle import Autopilot
+from sitl_plant.wire.telemetry import quaternion_to_euler
 from sitl_plant.wire.values import Message
 
 IGNORE_POS = (1, 2, 4)
@@ -67,3 +78,28 @@ def sticks(m: Message) -> Sticks | None:
         return None
     return Sticks(max(-1.0, min(1.0, m.x / 1000)), max(-1.0, min(1.0, m.y / 1000)),
                   max(0.0, min(1.0, m.z / 1000)), max(-1.0, min(1.0, m.r / 1000)))
+
+
+def attitude_setpoint(m: Any, ap: Autopilot) -> AttitudeSetpoint | str:
+    """The setpoint a SET_ATTITUDE_TARGET (a message, or a `FastCommand` of one) asks for, in ENU/FLU
+    with thrust in N (normalised thrust as PX4 and ArduPilot read it), or why it cannot be flown.
+    Ignored thrust keeps the held setpoint's."""
+    mask = m.type_mask
+    euler = None
+    if not mask & mavlink.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE:
+        q = [float(v) for v in m.q]
+        norm = math.sqrt(sum(v * v for v in q))
+        if not math.isfinite(norm) or norm < 0.5:
+            return "bad quaternion"
+        e_ned = quaternion_to_euler([v / norm for v in q])
+        euler = tuple(float(v) for v in euler_ned_to_enu(e_ned))
+    rates = [0.0 if mask & bit else float(v) for bit, v in
+             ((1, m.body_roll_rate), (2, m.body_pitch_rate), (4, m.body_yaw_rate))]
+    rates_flu = tuple(float(v) for v in body_rates_frd_to_flu(rates))
+    if mask & mavlink.ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE:
+        thrust_n = ap.setpoint.thrust_n if ap.setpoint else 0.0
+    else:
+        # As PX4 and ArduPilot read it: normalised thrust, MPC_THR_HOVER of it hovers.
+        thrust_n = min(float(m.thrust) / ap.nav.p.hover_thrust_norm * ap.params.hover_thrust_n,
+                       ap.params.thrust_max_n) if math.isfinite(m.thrust) and m.thrust >= 0 else float(m.thrust)
+    return AttitudeSetpoint(euler, rates_flu, thrust_n)
