@@ -40,7 +40,8 @@ class FlightMode(Enum):
     """What the vehicle flies (the names are PX4's, as pymavlink and MAVProxy spell them)."""
 
     STABILIZED = "STABILIZED"
-    """Attitude mode: MANUAL_CONTROL sticks as tilt, yaw rate and normalised thrust."""
+    """Attitude mode: MANUAL_CONTROL x/y as pitch/roll (a full stick tilts MPC_MAN_TILT_MAX, 35 deg),
+    r as yaw rate, z as normalised thrust (MPC_THR_HOVER hovers); entered only once sticks arrived."""
     POSCTL = "POSCTL"
     """Position mode: MANUAL_CONTROL sticks as velocities; centred sticks (or none) hold the position."""
     OFFBOARD = "OFFBOARD"

@@ -91,6 +91,8 @@ class Navigator:
         if mode in (FlightMode.LOITER, FlightMode.POSCTL):
             self.hold = PositionTarget(pos_enu_m=(float(pos[0]), float(pos[1]), float(pos[2])),
                                        yaw_enu_rad=float(x[EUL + 2]))
+        elif mode is FlightMode.STABILIZED:
+            self.hold = None  # the sticks fly it (`Autopilot`); nothing held
         if mode is FlightMode.MISSION:
             self._speed = None
             self.current_changed = True

@@ -66,6 +66,8 @@ class Autopilot(ParamAccess):
         self.nav = Navigator(origin, NavParams(hover_thrust_norm=round(cfg.params.hover_thrust_n
                                                                          / cfg.params.thrust_max_n, 3)))
         self.pos_gains = PositionGains()
+        self.max_tilt_rad = math.radians(35.0)
+        """STABILIZED: the tilt of a full stick (PX4's MPC_MAN_TILT_MAX)."""
         self.pos_state = PositionState()
         self.news = False
         """Something for the link beyond events: an arming change, mission progress (`flush_events`)."""
@@ -266,9 +268,12 @@ class Autopilot(ParamAccess):
             return "no mission"
         elif mode is FlightMode.RTL and self.nav.home_enu_m is None:
             return "no home: arm first"
+        elif mode is FlightMode.STABILIZED and self.nav.sticks is None:
+            return "no manual control (MANUAL_CONTROL)"
         else:
             self.nav.enter(mode, x)
             self.update_board()
+            self._hold_yaw = float(x[EUL + 2])
         if self.failsafe:
             self.failsafe = False
             self.events.append((SEV_NOTICE, "failsafe ended by a mode change"))
@@ -300,6 +305,8 @@ class Autopilot(ParamAccess):
             thrust = min(max(thrust, 0.05 * p.thrust_max_n), 0.9 * p.thrust_max_n)
             r_des = rotation_body_to_world(0.0, 0.0, self._hold_yaw)
             self._fly(thrust, attitude_torque(x, r_des, np.zeros(3), p, g))
+        elif self.nav.mode is FlightMode.STABILIZED:
+            self._stabilized(x)
         elif self.nav.mode is FlightMode.OFFBOARD and self._source is ControlSource.ATTITUDE:
             if self.setpoint is not None:
                 sp = self.setpoint
@@ -308,6 +315,28 @@ class Autopilot(ParamAccess):
                                                        self.gains))
         elif self.nav.mode is not FlightMode.OFFBOARD or self._source is not ControlSource.WRENCH:
             self._navigate(x)
+
+    def _stabilized(self, x: np.ndarray) -> None:
+        """STABILIZED: the sticks as tilt (x pitch forward, y roll right, up to `max_tilt_rad`), yaw
+        rate (r, up to the attitude controller's yaw rate limit) and normalised thrust (z, MPC_THR_HOVER
+        of it hovers); without sticks, centred with hover thrust aloft. On the ground with the thrust
+        stick low, the rotors stop (and COM_DISARM_PRFLT disarms, as in the other modes)."""
+        s = self.nav.sticks
+        hover = self.nav.p.hover_thrust_norm
+        sx, sy, sz, sr = (s.x, s.y, s.z, s.r) if s is not None else (0.0, 0.0, hover, 0.0)
+        if not self.airborne and sz < 0.5 * hover:
+            self.nav.target(x, True, self.control_period_s)  # the ground timer only
+            if self.nav.disarm_request:
+                self.nav.disarm_request = None
+                self.disarm("no takeoff")
+            self.plant.stop_rotors(self.i)
+            return
+        p = self.params
+        rate = sr * self.gains.max_rate[2]
+        self._hold_yaw = math.remainder(self._hold_yaw - rate * self.control_period_s, math.tau)
+        r_des = rotation_body_to_world(sy * self.max_tilt_rad, sx * self.max_tilt_rad, self._hold_yaw)
+        thrust = min(sz / hover * p.hover_thrust_n, p.thrust_max_n)
+        self._fly(thrust, attitude_torque(x, r_des, np.array([0.0, 0.0, -rate]), p, self.gains))
 
     def _navigate(self, x: np.ndarray) -> None:
         """The modes that fly a position target: the navigator's target through the cascade."""
