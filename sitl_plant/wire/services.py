@@ -75,6 +75,7 @@ class Streams:
         if interval_us == 0:
             if msgid in self.defaults:
                 self.interval_s[msgid] = self.defaults[msgid]
+                self.next_s[msgid] = now  # stopped (-1) before: its next time was never
             else:
                 self.interval_s.pop(msgid, None)
                 self.next_s.pop(msgid, None)
