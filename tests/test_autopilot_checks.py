@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from sitl_plant.autopilot.fleet import _after_step_attention, _control_attention
+from sitl_plant.autopilot.modes import FlightMode
 from sitl_plant.autopilot.status import SEV_INFO, STATE_LIMIT, VehicleStatus
 from sitl_plant.physics.dynamics import EUL, OMG, POS, VEL
 from tests.autopilot_helpers import P, make_fleet
@@ -180,6 +181,7 @@ def test_failsafe_levels_and_holds_the_yaw():
     _, fleet = make_fleet(z=5.0)
     ap = fleet.autopilots[0]
     ap.arm(0.0)
+    ap.command_wrench(P.hover_thrust_n, np.zeros(3), 0.0)  # wrench level: the failsafe's timer runs
     ap.plant.state[0, EUL + 2] = 1.1
     ap.control(1.0, True)
     assert ap.failsafe
@@ -242,6 +244,7 @@ def test_attitude_setpoint_steers_to_the_angles_or_the_rates(euler, rates, sign)
     ap = fleet.autopilots[0]
     ap.arm(0.0)
     ap.command_attitude(AttitudeSetpoint(euler, rates, P.hover_thrust_n), 0.0)
+    assert ap.set_mode(FlightMode.OFFBOARD, 0.0) is None  # flown in OFFBOARD only (PX4's rule)
     fleet.control(0.01, True)
     _, tau = wrench(ap.plant.rotor_cmd[0], ap.p_row)
     assert sign * tau[0] > 1e-3 and abs(tau[1]) < 1e-9

@@ -12,7 +12,8 @@ import pytest
 
 from sitl_plant.autopilot.attitude import AttitudeSetpoint
 from sitl_plant.autopilot.fleet import Fleet
-from sitl_plant.autopilot.status import SEV_CRITICAL, SEV_INFO, SEV_NOTICE, CommandResult, VehicleStatus
+from sitl_plant.autopilot.modes import FlightMode
+from sitl_plant.autopilot.status import SEV_CRITICAL, SEV_INFO, SEV_NOTICE, CommandResult, ControlSource, VehicleStatus
 from sitl_plant.config import VehicleConfig
 from sitl_plant.physics.params import InitialState
 from sitl_plant.physics.plant import Plant
@@ -59,11 +60,18 @@ def test_every_accepted_command_restarts_the_timer():
     ap.command_wrench(P.hover_thrust_n, np.zeros(3), 1.2)
     fleet.control(1.2 + TIMEOUT, True)
     assert not ap.failsafe  # 1.45 > 1.0 + TIMEOUT, but the timer restarted at 1.2
-    ap.command_attitude(AttitudeSetpoint((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), P.hover_thrust_n), 1.4)
-    fleet.control(1.4 + TIMEOUT, True)
-    assert not ap.failsafe
-    fleet.control(1.4 + TIMEOUT + 1e-9, True)
+    fleet.control(1.2 + TIMEOUT + 1e-9, True)
     assert ap.failsafe
+    # In OFFBOARD at attitude level (PX4's rule) every accepted setpoint restarts the offboard-loss
+    # timer (COM_OF_LOSS_T), whose end is LOITER, not the wrench failsafe.
+    _, fleet, ap = _armed()
+    loss = ap.nav.p.offboard_loss_s
+    ap.command_attitude(AttitudeSetpoint((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), P.hover_thrust_n), 1.4)
+    assert ap.mode is FlightMode.OFFBOARD and ap.source is ControlSource.ATTITUDE
+    fleet.control(1.4 + loss, True)
+    assert ap.mode is FlightMode.OFFBOARD and not ap.failsafe
+    fleet.control(1.4 + loss + 1e-9, True)
+    assert ap.mode is FlightMode.LOITER and not ap.failsafe
 
 
 def test_refused_commands_do_not_restart_the_timer():
@@ -96,6 +104,7 @@ def test_the_timeout_is_the_configured_one_per_vehicle():
     a, b = fleet.autopilots
     for ap in (a, b):
         ap.arm(0.0)
+        ap.command_wrench(P.hover_thrust_n, np.zeros(3), 0.0)  # wrench level: the failsafe's timer runs
     fleet.control(0.125, True)
     assert not a.failsafe and not b.failsafe
     fleet.control(0.125 + 1e-9, True)
