@@ -49,7 +49,7 @@ def test_after_step_attention_picks_touchdowns_liftoffs_failsafes_and_bad_states
 
     def picked():
         return _after_step_attention(p.state, p.rotor_cmd, wind, p.packed_params, b.last_good, b.airborne,
-                                     b.failsafe, b.airborne_m, STATE_LIMIT).tolist()
+                                     b.failsafe, b.airborne_m, STATE_LIMIT, b.sink_mps).tolist()
 
     assert picked() == [2, 4]
     assert np.array_equal(b.last_good[1], p.state[1]) and np.array_equal(b.last_good[3], p.state[3])

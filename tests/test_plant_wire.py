@@ -145,7 +145,7 @@ def test_failsafe_on_silence_lands_and_disarms() -> None:
         g.wait("STATUSTEXT", lambda m: "failsafe landing complete" in m.text, timeout=8.0)
         g.wait("HEARTBEAT", lambda m: m.system_status == mavlink.MAV_STATE_STANDBY
                and not m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED, timeout=1.5)
-        assert any(t.startswith("landed at 0.") for t in g.texts())
+        assert any(t.startswith("landed at 0.") for t in g.texts()), g.texts()
         vz = [m.vz for m in g.of("LOCAL_POSITION_NED")]
         assert max(vz) == pytest.approx(0.5, abs=0.1)  # NED: positive is down
         att = g.of("ATTITUDE")

@@ -29,6 +29,9 @@ class Board:
         self.airborne_m = np.zeros(n)
         self.last_good = np.zeros((n, N_STATE))
         """The state after the last sane control period (restored when the state goes non-finite)."""
+        self.sink_mps = np.zeros(n)
+        """Descent speed (m/s) in the last control period that ended in the air: a touchdown's impact
+        speed (the period that touches down settles the state at rest)."""
         self.f_max = np.zeros(n)
         """Rotor thrust limit, N (`VehicleParams.rotor_thrust_max_n`)."""
 

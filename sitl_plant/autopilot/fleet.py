@@ -11,7 +11,7 @@ from sitl_plant.autopilot.board import Board
 from sitl_plant.autopilot.status import STATE_LIMIT, Environment
 from sitl_plant.autopilot.vehicle import Autopilot
 from sitl_plant.config import DEFAULT_ORIGIN, VehicleConfig
-from sitl_plant.physics.dynamics import POS, resting
+from sitl_plant.physics.dynamics import POS, VEL, resting
 from sitl_plant.physics.plant import Plant
 from sitl_plant.physics.rotors import mix_checked
 
@@ -33,7 +33,7 @@ def _control_attention(armed: np.ndarray, failsafe: np.ndarray, attitude: np.nda
 @njit(cache=True)
 def _after_step_attention(X: np.ndarray, W_cmd: np.ndarray, wind_enu: np.ndarray, P: np.ndarray,
                           last_good: np.ndarray, airborne: np.ndarray, failsafe: np.ndarray,
-                          airborne_m: np.ndarray, limit: float) -> np.ndarray:
+                          airborne_m: np.ndarray, limit: float, sink_mps: np.ndarray) -> np.ndarray:
     """`Autopilot.after_step`'s checks for every vehicle: the ones with something to do (state not
     sane, touching down, taking off, in failsafe) are returned; the others only keep their state as
     the last good one, done here."""
@@ -55,6 +55,8 @@ def _after_step_attention(X: np.ndarray, W_cmd: np.ndarray, wind_enu: np.ndarray
             k += 1
         else:
             last_good[i, :] = x
+            if x[POS + 2] > 1e-9:
+                sink_mps[i] = -x[VEL + 2]
     return out[:k]
 
 
@@ -96,5 +98,5 @@ class Fleet:
         aps = self.autopilots
         wind = np.ascontiguousarray(p.wind_now, dtype=np.float64)
         for i in _after_step_attention(p.state, p.rotor_cmd, wind, p.packed_params, b.last_good, b.airborne,
-                                       b.failsafe, b.airborne_m, STATE_LIMIT).tolist():
+                                       b.failsafe, b.airborne_m, STATE_LIMIT, b.sink_mps).tolist():
             aps[i].after_step()

@@ -100,6 +100,7 @@ class Autopilot(ParamAccess):
         self.plant.stop_rotors(self.i)
         self._last_good = self.plant.state[self.i]
         self.airborne = self._last_good[POS + 2] > self.gains.airborne_m
+        self.board.sink_mps[self.i] = 0.0
 
     @property
     def source(self) -> ControlSource:
@@ -379,7 +380,9 @@ class Autopilot(ParamAccess):
         grounded = x[POS + 2] <= 1e-9 and self.on_ground()
         if self.airborne and grounded:
             self.airborne = False
-            impact = -float(self._last_good[VEL + 2])
+            last = self._last_good
+            # The last good state, unless the period that touched down already settled it at rest.
+            impact = -float(last[VEL + 2]) if last[POS + 2] > 1e-9 else float(self.board.sink_mps[self.i])
             if impact > g.crash_speed_mps:
                 self._emergency(f"crashed at {impact:.1f} m/s")
                 return
@@ -391,6 +394,8 @@ class Autopilot(ParamAccess):
             if self._ground_s >= g.landed_s - 1e-9:
                 self.events.append((SEV_NOTICE, "failsafe landing complete"))
                 self.disarm("failsafe")
+        if x[POS + 2] > 1e-9:
+            self.board.sink_mps[self.i] = -float(x[VEL + 2])
         self._last_good = x
 
     def _emergency(self, why: str) -> None:
