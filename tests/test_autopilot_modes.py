@@ -47,7 +47,7 @@ class Sim:
 
     def __init__(self, cfg: VehicleConfig | None = None) -> None:
         self.cfg = cfg or VehicleConfig()
-        self.plant = Plant([self.cfg.params], [InitialState()], physics_dt_s=0.001)
+        self.plant = Plant([self.cfg.params], [self.cfg.initial], physics_dt_s=0.001)
         self.ap = Autopilot(self.plant, 0, self.cfg, Env(), DT)
         self.now = 0.0
 
@@ -139,9 +139,14 @@ def test_rtl_climbs_flies_home_lands_and_disarms() -> None:
     assert any("disarmed: landed" in text for _, text in s.ap.events)
 
 
-def test_rtl_without_home_is_refused() -> None:
-    s = Sim()
-    assert s.ap.set_mode(FlightMode.RTL, s.now) == "no home: arm first"
+def test_home_is_set_from_the_start_and_again_at_arming() -> None:
+    s = Sim(VehicleConfig(initial=InitialState((1.0, 2.0, 0.0))))
+    assert s.ap.nav.home_enu_m == pytest.approx((1.0, 2.0, 0.0))
+    s.ap.set_param("SIM_INIT_N", 5.0)  # moved while disarmed: home follows
+    assert s.ap.nav.home_enu_m == pytest.approx((1.0, 5.0, 0.0))
+    s.plant.state[0, POS:POS + 2] = (7.0, 8.0)
+    s.ap.arm(s.now)
+    assert s.ap.nav.home_enu_m == pytest.approx((7.0, 8.0, 0.0))
 
 
 # --- the link's services ------------------------------------------------------------------------------

@@ -45,6 +45,9 @@ class ParamAccess:
     def update_board(self) -> None:
         raise NotImplementedError
 
+    def set_home(self) -> None:
+        raise NotImplementedError
+
     def get_param(self, name: str) -> float:
         d = PARAMS[PARAM_INDEX[name]]
         if d.kind == "phys":
@@ -103,6 +106,7 @@ class ParamAccess:
             else:
                 self.plant.place(self.i, new_init)
                 self.board.last_good[self.i] = self.plant.state[self.i]
+                self.set_home()
                 self.airborne = new_init.pos_enu_m[2] > self.gains.airborne_m
         elif d.kind == "wind":
             try:

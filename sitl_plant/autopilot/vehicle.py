@@ -100,6 +100,13 @@ class Autopilot(ParamAccess):
         self.plant.stop_rotors(self.i)
         self._last_good = self.plant.state[self.i]
         self.airborne = self._last_good[POS + 2] > self.gains.airborne_m
+        self.set_home()
+
+    def set_home(self) -> None:
+        """Home is where the vehicle is: from the start (a 3D fix at once, as PX4 sets it at its first
+        fix), again at every arming and when the initial state moves while disarmed."""
+        x = self.plant.state[self.i]
+        self.nav.home_enu_m = (float(x[POS]), float(x[POS + 1]), float(x[POS + 2]))
 
     @property
     def source(self) -> ControlSource:
@@ -158,7 +165,7 @@ class Autopilot(ParamAccess):
             self.source = ControlSource.WRENCH
             self.plant.stop_rotors(self.i)
             x = self.plant.state[self.i]
-            self.nav.home_enu_m = (float(x[POS]), float(x[POS + 1]), float(x[POS + 2]))
+            self.set_home()
             self.nav.hold = None
             self.nav.armed()
             self.pos_state.reset(float(x[EUL + 2]))

@@ -1,0 +1,68 @@
+"""Real third-party clients fly a real `sitl-plant` (the `test` extra installs them): MAVSDK (the
+native binding) and MAVProxy. Each client that binds more than loopback runs in a network namespace
+of its own holding only loopback (`unshare -n`), with the plant inside it too; every process is
+stopped in every outcome (the namespace's processes die with its shell's timeout)."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _namespace_ok() -> bool:
+    if shutil.which("unshare") is None or shutil.which("ip") is None:
+        return False
+    r = subprocess.run(["unshare", "-n", "--", "sh", "-c", "ip link set lo up"], capture_output=True, timeout=10)
+    return r.returncode == 0
+
+
+def in_loopback_namespace(module: str, timeout_s: float) -> dict[str, Any]:
+    """`python -m module` inside a fresh loopback-only network namespace; its last line of JSON."""
+    if not _namespace_ok():
+        pytest.skip("no network namespaces here (unshare -n)")
+    cmd = ["unshare", "-n", "--", "sh", "-c", f"ip link set lo up && exec {sys.executable} -m {module}"]
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    try:
+        out, err = proc.communicate(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        proc.kill()  # the client (exec'd in place of the shell); the plant exits with its parent
+        out, err = proc.communicate(timeout=10)
+        raise AssertionError(f"{module} took longer than {timeout_s} s: {err[-2000:]}") from None
+    lines = [line for line in out.splitlines() if line.startswith("{")]
+    assert lines, f"{module} printed no result (exit {proc.returncode}): {err[-2000:]}"
+    result: dict[str, Any] = json.loads(lines[-1])
+    assert "error" not in result, result
+    return result
+
+
+@pytest.mark.slow
+def test_mavsdk_flies_the_vehicle() -> None:
+    pytest.importorskip("mavsdk")
+    r = in_loopback_namespace("tests.clients.mavsdk_flight", 240.0)
+    assert r["health_s"] is not None and r["health_since_connect_s"] < 5.0, r["health"]
+    assert all(r["health"].values()), r["health"]
+    assert r["mode_before"] == "HOLD"  # PX4's AUTO.LOITER, as MAVSDK names it
+    # Parameters: read, set, a refused set answered at once.
+    assert r["hover"] == pytest.approx(0.5, abs=0.01) and r["takeoff_alt"] == pytest.approx(2.5)
+    assert r["refused"] != "accepted" and r["refused_s"] < 0.5
+    # Takeoff to 2.5 m, go-to a point 5 m away, offboard velocity and position setpoints.
+    assert r["takeoff_s"] is not None and r["takeoff_alt_m"] == pytest.approx(2.5, abs=0.2)
+    assert r["goto_s"] is not None and r["goto_err_m"] < 0.3
+    assert r["offboard_mode"]
+    assert r["offboard_vel"] == pytest.approx([1.0, 0.0, 0.0], abs=0.15)
+    assert r["offboard_pos_s"] is not None
+    # A 4-waypoint mission: downloaded equal, flown (each reached within its acceptance radius).
+    assert r["mission_equal"] and r["mission_mode"]
+    assert r["mission_s"] is not None and r["mission_progress"] == [4, 4]
+    assert max(r["mission_closest_m"]) < 0.5, r["mission_closest_m"]
+    # Land and auto-disarm.
+    assert r["landed_disarmed_s"] is not None
