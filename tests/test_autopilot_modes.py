@@ -294,3 +294,25 @@ def test_stabilized_flies_sticks_as_attitude() -> None:
     assert s.fly(20.0, until=lambda: not s.ap.airborne)
     s.fly(0.5)
     assert not s.plant.rotor_cmd[0].any() or s.plant.rotor_cmd[0].max() < 1e-9
+
+
+def test_no_false_fence_breach_and_takeoff_height_over_home() -> None:
+    from sitl_plant.wire import status
+
+    s = Sim()
+    face = Face(s.ap)
+    m = status.sys_status(s.ap, face.stats, 0)
+    fence = mavlink.MAV_SYS_STATUS_GEOFENCE
+    # No fence: neither present nor enabled, and never breached (MAVProxy reads a clear bit as a breach).
+    assert not m.onboard_control_sensors_present & fence and m.onboard_control_sensors_health & fence
+    # NAV_TAKEOFF with an altitude below home (MAVProxy's `takeoff 2.5`): 2.5 m over home.
+    orders = Orders(face)
+    s.ap.arm(0.0)
+    nan = math.nan
+    assert _command(orders, face, mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, nan, nan, nan, 2.5) == \
+        mavlink.MAV_RESULT_ACCEPTED
+    assert s.ap.mode is FlightMode.TAKEOFF and s.ap.nav.takeoff_z_m == pytest.approx(2.5)
+    amsl = s.ap.nav.origin.alt_amsl_m + 4.0  # an AMSL altitude above home is PX4's reading
+    assert _command(orders, face, mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, nan, nan, nan, amsl) == \
+        mavlink.MAV_RESULT_ACCEPTED
+    assert s.ap.nav.takeoff_z_m == pytest.approx(4.0, abs=1e-3)

@@ -69,7 +69,9 @@ def test_pymavlink_flies_takeoff_goto_land_and_a_mission() -> None:
             pv = c.recv_match(type="PARAM_VALUE", blocking=True, timeout=1)
             assert pv.param_id == "MIS_TAKEOFF_ALT" and pv.param_value == pytest.approx(2.5)
             c.mav.command_long_send(1, 1, 512, 0, mavutil.mavlink.MAVLINK_MSG_ID_HOME_POSITION, 0, 0, 0, 0, 0, 0)
-            assert _ack(c, 512) == mavutil.mavlink.MAV_RESULT_DENIED  # no home before arming
+            assert _ack(c, 512) == mavutil.mavlink.MAV_RESULT_ACCEPTED  # home from the first fix, as PX4
+            home = c.recv_match(type="HOME_POSITION", blocking=True, timeout=1)
+            assert home is not None and home.latitude == round(ORIGIN.lat_deg * 1e7)
             # Modes by name; OFFBOARD without setpoints is refused.
             c.set_mode("POSCTL")
             assert _ack(c, 176) == 0

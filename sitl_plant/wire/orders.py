@@ -219,6 +219,9 @@ class Orders:
             if math.isfinite(alt):
                 z = float(geodetic_to_ned(ap.nav.origin.lat_deg, ap.nav.origin.lon_deg, alt, ap.nav.origin)[2])
                 z = -z
+                home_z = ap.nav.home_enu_m[2] if ap.nav.home_enu_m is not None else 0.0
+                if z <= home_z:  # below home: a height over home, as ArduPilot and MAVProxy's `takeoff N` mean it
+                    z = home_z + alt if alt > 0 else math.nan
             ap.nav.takeoff_z_m = z if math.isfinite(z) else None
             why = ap.set_mode(FlightMode.TAKEOFF, now)
         else:  # DO_REPOSITION: to (lat, lon, alt), NaN or 0/0 = here; yaw p4 (deg, NaN: keep)

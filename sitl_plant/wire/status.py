@@ -33,6 +33,9 @@ SENSORS = (mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSOR
 """What the simulated vehicle has, all of it healthy while its state is sane (no fence, no RC: not
 present, so no client warns of them)."""
 PREARM = mavlink.MAV_SYS_STATUS_PREARM_CHECK
+NO_BREACH = mavlink.MAV_SYS_STATUS_GEOFENCE
+"""No fence (not present, not enabled), so never breached: its health bit says so, as ArduPilot's does
+(MAVProxy reads a clear geofence health bit as "fence breach")."""
 MAX_AUTO_DOWN = 1
 
 
@@ -50,7 +53,7 @@ def sys_status(ap: Autopilot, s: LinkStats, load_permille: int) -> Message:
     drop = round(10000 * s.bad_frames / total) if total else 0
     sane = ap.status is not VehicleStatus.EMERGENCY
     # The pre-arm bit: present and enabled, healthy when arming would be accepted now.
-    health = (SENSORS if sane else 0) | (PREARM if sane and not ap.armed else 0)
+    health = (SENSORS if sane else 0) | (PREARM if sane and not ap.armed else 0) | NO_BREACH
     return mavlink.MAVLink_sys_status_message(
         SENSORS | PREARM, SENSORS | PREARM, health,
         min(load_permille, 1000), round(BATTERY.voltage_v * 1000), round(BATTERY.current_a(ap) * 100),
