@@ -324,10 +324,8 @@ class Autopilot(ParamAccess):
             self._navigate(x)
 
     def _stabilized(self, x: np.ndarray) -> None:
-        """STABILIZED: the sticks as tilt (x pitch forward, y roll right, up to `max_tilt_rad`), yaw
-        rate (r, up to the attitude controller's yaw rate limit) and normalised thrust (z, MPC_THR_HOVER
-        of it hovers); without sticks, centred with hover thrust aloft. On the ground with the thrust
-        stick low, the rotors stop (and COM_DISARM_PRFLT disarms, as in the other modes)."""
+        """STABILIZED: sticks as tilt (x, y), yaw rate (r) and normalised thrust (z) (modes.py); none:
+        centred. On the ground with the thrust stick low the rotors stop (COM_DISARM_PRFLT applies)."""
         s = self.nav.sticks
         hover = self.nav.p.hover_thrust_norm
         sx, sy, sz, sr = (s.x, s.y, s.z, s.r) if s is not None else (0.0, 0.0, hover, 0.0)
