@@ -69,11 +69,11 @@ def euler_rate_matrix_spec(phi: float, th: float) -> np.ndarray:
 
 
 def rotor_wrench_spec(w: np.ndarray, vp: VehicleParams) -> tuple[float, np.ndarray]:
-    """Thrust and torque from rotor positions (X frame: 1 FL, 2 FR, 3 RR, 4 RL) as sum r_i x F_i, plus
-    the reaction torques (1, 3 counter-clockwise: -z on the body)."""
+    """Thrust and torque from rotor positions (quad-X as PX4 numbers it: 1 FR, 2 RL, 3 FL, 4 RR) as sum
+    r_i x F_i, plus the reaction torques (1, 2 counter-clockwise: -z on the body)."""
     d = vp.arm_m / math.sqrt(2.0)
-    pos = np.array([[d, d, 0.0], [d, -d, 0.0], [-d, -d, 0.0], [-d, d, 0.0]])
-    react = np.array([-1.0, 1.0, -1.0, 1.0])
+    pos = np.array([[d, -d, 0.0], [-d, d, 0.0], [d, d, 0.0], [-d, -d, 0.0]])
+    react = np.array([-1.0, -1.0, 1.0, 1.0])
     f = vp.c_thrust * w**2
     tau = sum(np.cross(pos[i], [0.0, 0.0, f[i]]) for i in range(4))
     tau = tau + np.array([0.0, 0.0, float(np.sum(react * vp.c_rotor_drag * w**2))])
@@ -158,14 +158,14 @@ def test_pure_body_torque_from_rest_gives_tau_over_inertia(axis):
 def _expected_omega_dot(omega: np.ndarray, w: np.ndarray, vp: VehicleParams) -> np.ndarray:
     inertia = np.diag([vp.ixx_kgm2, vp.iyy_kgm2, vp.izz_kgm2])
     _, tau = rotor_wrench_spec(w, vp)
-    omega_r = w[0] - w[1] + w[2] - w[3]
+    omega_r = w[0] + w[1] - w[2] - w[3]
     p_, q_, _r = omega
     tau_gyro = np.array([-vp.rotor_inertia_kgm2 * q_ * omega_r, vp.rotor_inertia_kgm2 * p_ * omega_r, 0.0])
     return np.linalg.solve(inertia, -np.cross(omega, inertia @ omega) + tau + tau_gyro)
 
 
 def test_gyroscopic_term_has_the_spec_sign():
-    w = np.array([31.0, 24.0, 29.0, 20.0])  # Omega_r = 31 - 24 + 29 - 20 = 16
+    w = np.array([31.0, 29.0, 24.0, 20.0])  # Omega_r = 31 + 29 - 24 - 20 = 16
     omega = np.array([1.3, -2.1, 0.7])
     x = state(pos=(0.0, 0.0, 5.0), eul=(0.1, -0.2, 0.3), omg=omega, rot=w)
     no_ir = replace(TRUE, rotor_inertia_kgm2=0.0)
@@ -476,10 +476,10 @@ def test_plant_command_applied_and_saturation():
     assert thrust == pytest.approx(hover, rel=1e-12)
     np.testing.assert_allclose(tau, [0.05, -0.04, 0.01], atol=1e-12)
     assert plant.saturated_rotors(0) == 0
-    # 2 N per rotor and a roll torque of 3 N per rotor: rotors 2, 3 (right) would go negative -> 0,
-    # rotors 1, 4 reach 5 N, below the 6.39 N limit.
+    # 2 N per rotor and a roll torque of 3 N per rotor: rotors 1, 4 (right) would go negative -> 0,
+    # rotors 2, 3 reach 5 N, below the 6.39 N limit.
     plant.set_command(0, 8.0, np.array([4.0 * 3.0 * d, 0.0, 0.0]))
-    assert plant.saturated_rotors(0) == 0b0110
+    assert plant.saturated_rotors(0) == 0b1001
     thrust, tau = plant.applied(0)
     assert thrust == pytest.approx(10.0, rel=1e-12)
     np.testing.assert_allclose(tau, [2.0 * 5.0 * d, 0.0, 0.0], rtol=1e-12, atol=1e-12)
@@ -495,14 +495,14 @@ def test_plant_command_applied_and_saturation():
 
 def test_plant_set_commands_is_set_command_per_vehicle():
     plant = Plant([TRUE, VehicleParams(), TRUE])
-    roll = 4.0 * 3.0 * TRUE.arm_m / math.sqrt(2.0)  # rotors 2, 3 to zero at 2 N per rotor
+    roll = 4.0 * 3.0 * TRUE.arm_m / math.sqrt(2.0)  # rotors 1, 4 (right) to zero at 2 N per rotor
     wrenches = np.array([[13.0, 0.05, -0.02, 0.01], [100.0, 0.0, 0.0, 0.0], [8.0, roll, 0.0, 0.0]])
     plant.set_commands(wrenches)
     cmd = plant.rotor_cmd.copy()
     for i, row in enumerate(wrenches):
         plant.set_command(i, row[0], row[1:])
     np.testing.assert_array_equal(cmd, plant.rotor_cmd)
-    assert [plant.saturated_rotors(i) for i in range(3)] == [0, 0b1111, 0b0110]
+    assert [plant.saturated_rotors(i) for i in range(3)] == [0, 0b1111, 0b1001]
 
 
 def test_plant_step_advances_time_exactly_and_matches_the_kernel():

@@ -1,6 +1,6 @@
 """X-configuration mixer, saturation and prioritised allocation (SPEC 2, 5a), against the rotor
-geometry: 1 front-left, 2 front-right, 3 rear-right, 4 rear-left, arm l at 45 deg, 1 and 3
-counter-clockwise."""
+geometry, numbered as PX4 and ArduPilot number a quad-X: 1 front-right, 2 rear-left, 3 front-left,
+4 rear-right, arm l at 45 deg, 1 and 2 counter-clockwise."""
 
 from __future__ import annotations
 
@@ -17,8 +17,8 @@ VP = VehicleParams().varied(1.05, 1.05)
 P = pack_params([VP])[0]
 D = VP.arm_m / math.sqrt(2.0)
 F_MAX = VP.c_thrust * VP.rotor_speed_max**2
-ROTOR_POS = np.array([[D, D, 0.0], [D, -D, 0.0], [-D, -D, 0.0], [-D, D, 0.0]])
-REACTION = np.array([-1.0, 1.0, -1.0, 1.0])  # CCW rotors (1, 3) push the body clockwise (-z)
+ROTOR_POS = np.array([[D, -D, 0.0], [-D, D, 0.0], [D, D, 0.0], [-D, -D, 0.0]])
+REACTION = np.array([-1.0, -1.0, 1.0, 1.0])  # CCW rotors (1, 2) push the body clockwise (-z)
 
 
 def wrench_spec(w: np.ndarray) -> tuple[float, np.ndarray]:
@@ -43,17 +43,17 @@ def test_single_rotor_wrench_is_r_cross_f(i):
     exp_t, exp_tau = wrench_spec(w)
     assert thrust == pytest.approx(exp_t, rel=1e-14)
     np.testing.assert_allclose(tau, exp_tau, rtol=1e-12, atol=1e-15)
-    # Rotor 1 (front-left) rolls left side up (+x) and pitches nose up (-y torque, FLU).
-    signs = [(1, -1, -1), (-1, -1, 1), (-1, 1, -1), (1, 1, 1)][i]
+    # Rotor 1 (front-right) rolls right side up (-x) and pitches nose up (-y torque, FLU).
+    signs = [(-1, -1, -1), (1, 1, -1), (1, -1, 1), (-1, 1, 1)][i]
     assert tuple(np.sign(tau).astype(int)) == signs
 
 
 def test_spin_sign_matches_the_reaction_torque():
-    """A positive yaw torque demand speeds up the clockwise rotors (2, 4): Omega_r goes negative."""
+    """A positive yaw torque demand speeds up the clockwise rotors (3, 4): Omega_r goes negative."""
     w = mix(VP.mass_kg * 9.81, np.array([0.0, 0.0, 0.05]), P)
-    assert w[1] > w[0] and w[3] > w[2] and np.isclose(w[0], w[2]) and np.isclose(w[1], w[3])
+    assert w[2] > w[0] and w[3] > w[1] and np.isclose(w[0], w[1]) and np.isclose(w[2], w[3])
     assert float(SPIN_SIGN @ w) < 0.0
-    np.testing.assert_array_equal(SPIN_SIGN, [1.0, -1.0, 1.0, -1.0])
+    np.testing.assert_array_equal(SPIN_SIGN, [1.0, 1.0, -1.0, -1.0])
 
 
 def test_mixer_inverts_the_geometry():
@@ -180,9 +180,9 @@ def test_allocate_is_continuous_across_the_reachable_boundary():
     t = 4.0  # 1 N per rotor, f_max about 6.4 N
     k = VP.c_rotor_drag / VP.c_thrust
     d = D
-    tau_xy = 1.5 * 4.0 * d / 2.0  # rotors 1, 3 asked for +-1.5 N (rotors 2, 4 nothing)
-    assert rotor_f(t, np.array([tau_xy, -tau_xy, 0.0]))[2] < 0.0  # unreachable without yaw
-    yaws = np.linspace(-0.0, -4.0 * k * 3.0, 2001)  # rotors 1, 3 up, 2, 4 down by up to 3 N
+    tau_xy = 1.5 * 4.0 * d / 2.0  # rotors 3, 4 (front-left, rear-right) asked for +-1.5 N (1, 2 nothing)
+    assert rotor_f(t, np.array([tau_xy, -tau_xy, 0.0]))[3] < 0.0  # unreachable without yaw
+    yaws = np.linspace(0.0, 4.0 * k * 3.0, 2001)  # rotors 3, 4 up, 1, 2 down by up to 3 N
     outs = np.array([allocate(t, np.array([tau_xy, -tau_xy, tz]), P)[1] for tz in yaws])
     assert np.any(outs[:, 0] == tau_xy) and np.any(outs[:, 0] < 0.9 * tau_xy)  # both regimes seen
     step = np.max(np.abs(np.diff(outs, axis=0)), axis=0)

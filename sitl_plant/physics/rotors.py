@@ -1,16 +1,17 @@
 """X-configuration rotors: mixer, saturation and prioritised control allocation (SPEC 2, 5a).
 
-Layout, body FLU, arm l at 45 deg: rotor 1 front-left, 2 front-right, 3 rear-right, 4 rear-left.
-Rotors 1 and 3 turn counter-clockwise seen from above (reaction torque -z on the body), 2 and 4
-clockwise, so the net rotor speed is Omega_r = w1 - w2 + w3 - w4 (SPEC section 2).
+Layout, body FLU, arm l at 45 deg, numbered as PX4 and ArduPilot number a quad-X: rotor 1
+front-right, 2 rear-left, 3 front-left, 4 rear-right. Rotors 1 and 2 turn counter-clockwise seen
+from above (reaction torque -z on the body), 3 and 4 clockwise, so the net rotor speed is
+Omega_r = w1 + w2 - w3 - w4 (SPEC section 2, renumbered). SERVO_OUTPUT_RAW servo1..4 are these.
 
 Wrench (T, tau_x, tau_y, tau_z) from rotor thrusts F_i = c_thrust w_i^2, with d = l / sqrt(2) and
 k = c_rotor_drag / c_thrust:
 
     T     = F1 + F2 + F3 + F4
-    tau_x = d ( F1 - F2 - F3 + F4)     roll, +x forward: left rotors push the left side up
-    tau_y = d (-F1 - F2 + F3 + F4)     pitch, +y left: tau = r x F gives -x F
-    tau_z = k (-F1 + F2 - F3 + F4)
+    tau_x = d (-F1 + F2 + F3 - F4)     roll, +x forward: left rotors push the left side up
+    tau_y = d (-F1 + F2 - F3 + F4)     pitch, +y left: tau = r x F gives -x F
+    tau_z = k (-F1 - F2 + F3 + F4)
 
 Everything here is compiled with numba and takes the packed parameter row of `params.pack_params`.
 """
@@ -25,10 +26,10 @@ from numba import njit
 from sitl_plant.physics.params import P_ARM, P_CD, P_CT, P_WMAX
 
 # Sign patterns of the wrench rows above, per rotor.
-ROLL_SIGN = np.array([1.0, -1.0, -1.0, 1.0])
-PITCH_SIGN = np.array([-1.0, -1.0, 1.0, 1.0])
-YAW_SIGN = np.array([-1.0, 1.0, -1.0, 1.0])
-SPIN_SIGN = np.array([1.0, -1.0, 1.0, -1.0])
+ROLL_SIGN = np.array([-1.0, 1.0, 1.0, -1.0])
+PITCH_SIGN = np.array([-1.0, 1.0, -1.0, 1.0])
+YAW_SIGN = np.array([-1.0, -1.0, 1.0, 1.0])
+SPIN_SIGN = np.array([1.0, 1.0, -1.0, -1.0])
 """Omega_r = sum SPIN_SIGN * w."""
 
 
