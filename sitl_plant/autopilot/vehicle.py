@@ -101,6 +101,13 @@ class Autopilot(ParamAccess):
         self._last_good = self.plant.state[self.i]
         self.airborne = self._last_good[POS + 2] > self.gains.airborne_m
         self.board.sink_mps[self.i] = 0.0
+        self.set_home()
+
+    def set_home(self) -> None:
+        """Home is where the vehicle is: from the start (a 3D fix at once, as PX4 sets it at its first
+        fix), again at every arming and when the initial state moves while disarmed."""
+        x = self.plant.state[self.i]
+        self.nav.home_enu_m = (float(x[POS]), float(x[POS + 1]), float(x[POS + 2]))
 
     @property
     def source(self) -> ControlSource:
@@ -159,7 +166,7 @@ class Autopilot(ParamAccess):
             self.source = ControlSource.WRENCH
             self.plant.stop_rotors(self.i)
             x = self.plant.state[self.i]
-            self.nav.home_enu_m = (float(x[POS]), float(x[POS + 1]), float(x[POS + 2]))
+            self.set_home()
             self.nav.hold = None
             self.nav.armed()
             self.pos_state.reset(float(x[EUL + 2]))
@@ -318,10 +325,8 @@ class Autopilot(ParamAccess):
             self._navigate(x)
 
     def _stabilized(self, x: np.ndarray) -> None:
-        """STABILIZED: the sticks as tilt (x pitch forward, y roll right, up to `max_tilt_rad`), yaw
-        rate (r, up to the attitude controller's yaw rate limit) and normalised thrust (z, MPC_THR_HOVER
-        of it hovers); without sticks, centred with hover thrust aloft. On the ground with the thrust
-        stick low, the rotors stop (and COM_DISARM_PRFLT disarms, as in the other modes)."""
+        """STABILIZED: sticks as tilt (x, y), yaw rate (r) and normalised thrust (z) (modes.py); none:
+        centred. On the ground with the thrust stick low the rotors stop (COM_DISARM_PRFLT applies)."""
         s = self.nav.sticks
         hover = self.nav.p.hover_thrust_norm
         sx, sy, sz, sr = (s.x, s.y, s.z, s.r) if s is not None else (0.0, 0.0, hover, 0.0)
