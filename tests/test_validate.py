@@ -78,3 +78,18 @@ def test_the_three_domains_share_it_with_their_own_errors():
           "must be a list of 3 numbers", ConfigError)
     fails(lambda: parse_scenario("duration_s = 1.0\n[rates]\nphysics_hz = true\n"), "rates.physics_hz",
           "must be a finite number", ScenarioError)
+
+
+def test_the_edges_of_each_check():
+    fails(lambda: C.keys({}, "t", required={"b", "a"}), "t.a", "missing")  # the first missing, sorted
+    fails(lambda: C.keys({"z": 1, "y": 2}, "t"), "t.y", "unknown key")  # the first unknown, sorted
+    assert C.integer(1, "n", 1, 9) == 1 and C.integer(9, "n", 1, 9) == 9  # both ends included
+    fails(lambda: C.integer(0, "n", 1, 9), "n", "from 1 to 9")
+    fails(lambda: C.integer(10, "n", 1, 9), "n", "from 1 to 9")
+    fails(lambda: C.integer(5.0, "n", 1, 9), "n", "an integer")
+    assert C.string("x" * 256, "s") == "x" * 256  # the default limit, included
+    fails(lambda: C.string("x" * 257, "s"), "s", "at most 256 characters")
+    assert C.string("abcd", "s", max_len=4) == "abcd"
+    fails(lambda: C.string(1234, "s"), "s", "must be a string")
+    fails(lambda: C.address(14550, "a"), "a", "must be HOST:PORT")  # not a string: the check's own error
+    fails(lambda: C.address(":14550", "a"), "a", "must be HOST:PORT with a port")  # no host
