@@ -33,9 +33,11 @@ def _reference(x: np.ndarray, w_cmd: np.ndarray, wind: np.ndarray) -> np.ndarray
     w = x[ROT:ROT + 4]
     f = p.c_thrust * w**2
     T = f.sum()
-    # X configuration (rotors 1..4 at front-right... as rotors.py's sign rows), reaction torques C_D w^2.
-    tau = np.array([D * (f[0] - f[1] - f[2] + f[3]), D * (-f[0] - f[1] + f[2] + f[3]),
-                    p.c_rotor_drag * (-w[0] ** 2 + w[1] ** 2 - w[2] ** 2 + w[3] ** 2)])
+    # X configuration numbered as PX4 and ArduPilot do: rotor 1 front-right (FLU (+D, -D)), 2 rear-left
+    # (-D, +D), 3 front-left (+D, +D), 4 rear-right (-D, -D); 1 and 2 turn counter-clockwise seen from
+    # above, so their reaction torques turn the body clockwise. tau = r x (0, 0, f): (y f, -x f).
+    tau = np.array([D * (-f[0] + f[1] + f[2] - f[3]), D * (-f[0] + f[1] - f[2] + f[3]),
+                    p.c_rotor_drag * (-w[0] ** 2 - w[1] ** 2 + w[2] ** 2 + w[3] ** 2)])
     # Drag on the apparent wind in the yaw frame (horizontal) and vertically.
     va = x[VEL:VEL + 3] - wind
     cy, sy = math.cos(psi), math.sin(psi)
@@ -46,7 +48,7 @@ def _reference(x: np.ndarray, w_cmd: np.ndarray, wind: np.ndarray) -> np.ndarray
     f_aero = np.array([cy * fyaw[0] - sy * fyaw[1], sy * fyaw[0] + cy * fyaw[1], fyaw[2]])
     t_aero = np.cross(np.array(p.aero_centre_flu_m), fyaw)
     inertia = np.array([p.ixx_kgm2, p.iyy_kgm2, p.izz_kgm2])
-    om_r = w[0] - w[1] + w[2] - w[3]
+    om_r = w[0] + w[1] - w[2] - w[3]  # the counter-clockwise rotors count positive
     tau_gyro = -p.rotor_inertia_kgm2 * np.cross(om, [0.0, 0.0, om_r])
     dx = np.zeros(N_STATE)
     dx[POS:POS + 3] = x[VEL:VEL + 3]
