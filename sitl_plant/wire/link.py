@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import socket
 import struct
+import sys
 import time
 from collections.abc import Iterator
 
@@ -65,6 +66,8 @@ class Link:
         self.out = out
         self.peer: Address | None = None
         self.stats = stats
+        self._unpackable: set[str] = set()
+        """Message types a field of which did not fit its wire type (shown once each)."""
         self.signing = signing
         self.loss = loss
         # The decoder never holds the key: signatures are judged by `signing.verify` (its order of
@@ -217,9 +220,19 @@ class Link:
         parts = []
         tx = self.tx
         for m in msgs:
-            parts.append(m.pack(tx))
+            try:
+                parts.append(m.pack(tx))
+            except (struct.error, ValueError, OverflowError) as exc:
+                # A field beyond its wire type (a diverged state, absurd parameters): that message is
+                # dropped, counted and shown once; the vehicle's loop goes on.
+                self.stats.internal_errors += 1
+                if m.get_type() not in self._unpackable:
+                    self._unpackable.add(m.get_type())
+                    print(f"sitl-plant: {m.get_type()} not sent: {exc}", file=sys.stderr)
+                continue
             tx.seq = (tx.seq + 1) & 0xFF
-        self._sendto(b"".join(parts), dest)
+        if parts:
+            self._sendto(b"".join(parts), dest)
 
 
 def send_batched(groups: dict[tuple[Address, ...], list[tuple[Link, bytes | memoryview]]]) -> None:

@@ -56,7 +56,7 @@ def sys_status(ap: Autopilot, s: LinkStats, load_permille: int) -> Message:
     health = (SENSORS if sane else 0) | (PREARM if sane and not ap.armed else 0) | NO_BREACH
     return mavlink.MAVLink_sys_status_message(
         SENSORS | PREARM, SENSORS | PREARM, health,
-        min(load_permille, 1000), round(BATTERY.voltage_v * 1000), round(BATTERY.current_a(ap) * 100),
+        min(load_permille, 1000), round(BATTERY.voltage_v * 1000), min(round(BATTERY.current_a(ap) * 100), 32767),
         BATTERY.remaining_pct, drop, min(s.bad_frames, U16_MAX), min(s.wrong_target, U16_MAX),
         min(s.bad_values, U16_MAX), min(s.refused_commands, U16_MAX), min(s.saturated_commands, U16_MAX), 0, 0, 0)
 
