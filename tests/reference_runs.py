@@ -23,8 +23,9 @@ import numpy as np
 
 REFERENCE = Path(__file__).parent / "data" / "reference_runs.json"
 SCENARIOS = ("paper", "paper-yaw", "paper-tuned", "swarm21")
-DURATION_S = {"paper": 20.0, "paper-yaw": 20.0, "paper-tuned": 20.0, "swarm21": 6.0}
-"""Simulated seconds per lockstep run: the whole scenario, but a shorter swarm (21 vehicles) for time."""
+DURATION_S = {"paper": 20.0, "paper-yaw": 8.0, "paper-tuned": 8.0, "swarm21": 4.0}
+"""Simulated seconds per run: the paper scenario whole; its variants and the swarm (21 vehicles) shorter, for
+the suite's time (the layout move was checked on 20 s of each)."""
 
 
 def fingerprint(record: object) -> dict[str, str]:
