@@ -89,7 +89,7 @@ def test_the_edges_of_each_check():
     fails(lambda: C.integer(5.0, "n", 1, 9), "n", "an integer")
     assert C.string("x" * 256, "s") == "x" * 256  # the default limit, included
     fails(lambda: C.string("x" * 257, "s"), "s", "at most 256 characters")
-    assert C.string("abcd", "s", max_len=4) == "abcd"
+    assert C.string("abcd", "s", max_len=4) == "abcd" and C.string("ab", "s", max_len=4) == "ab"
     fails(lambda: C.string(1234, "s"), "s", "must be a string")
     fails(lambda: C.address(14550, "a"), "a", "must be HOST:PORT")  # not a string: the check's own error
     fails(lambda: C.address(":14550", "a"), "a", "must be HOST:PORT with a port")  # no host
