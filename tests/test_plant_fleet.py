@@ -18,8 +18,6 @@ import select
 import socket
 import struct
 import time
-from collections.abc import Iterator
-from contextlib import contextmanager
 from typing import Any
 
 import numpy as np
@@ -39,9 +37,10 @@ from sitl_plant.wire.commands import decode_commands
 from sitl_plant.wire.housekeeping import Rota
 from sitl_plant.wire.link import Link
 from sitl_plant.wire.reports import LinkStats
-from sitl_plant.wire.server import Server, run_in_thread
+from sitl_plant.wire.server import Server
 from sitl_plant.wire.telemetry import fleet_frames
 from tests.frame_reference import frame_payloads
+from tests.plant_wire_helpers import running
 
 P = VehicleParams()
 W = P.hover_thrust_n
@@ -320,19 +319,6 @@ def test_decode_commands_agrees_with_pymavlink() -> None:
 # --- whole sessions: fleet paths on and off -------------------------------------------------------------
 
 
-@contextmanager
-def _running(cfg: PlantConfig) -> Iterator[Server]:
-    srv = Server(cfg)
-    th, stop = run_in_thread(srv)
-    try:
-        yield srv
-    finally:
-        stop.set()
-        th.join(5.0)
-        srv.close()
-        assert not th.is_alive()
-
-
 def _session(n: int, steps: int) -> tuple[list[list[tuple[int, bytes]]], list[dict[str, int]]]:
     """A lockstep session of n vehicles doing different things; every frame's payloads, and each
     vehicle's SKEIN_LINK_STATS counters at the end."""
@@ -342,7 +328,7 @@ def _session(n: int, steps: int) -> tuple[list[list[tuple[int, bytes]]], list[di
                      for i in range(n))
     frames: list[list[tuple[int, bytes]]] = [[] for _ in range(n)]
     stats: list[dict[str, int]] = [{} for _ in range(n)]
-    with _running(PlantConfig(vehicles=vehicles, lockstep=True, seed=3)) as srv:
+    with running(PlantConfig(vehicles=vehicles, lockstep=True, seed=3)) as srv:
         socks, mavs = [], []
         for _ in range(n):
             s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -471,7 +457,7 @@ def _shared_session(n: int, steps: int, batched: bool) -> dict[str, Any]:
     out: dict[str, Any] = {"frames": [[] for _ in range(n)], "carriers": [], "seqs": [],
                            "stats": [{} for _ in range(n)]}
     frames: list[list[tuple[int, bytes]]] = out["frames"]
-    with _running(PlantConfig(vehicles=vehicles, lockstep=True, seed=3)) as srv:
+    with running(PlantConfig(vehicles=vehicles, lockstep=True, seed=3)) as srv:
         addrs = [ep.address for ep in srv.endpoints]
         socks = []
         for _ in range(1 if batched else n):
