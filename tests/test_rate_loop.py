@@ -29,7 +29,9 @@ PROW = pack_params([NOM])[0]
 K, K0 = np.array([30.0, 25.0, 10.0]), np.array([60.0, 50.0, 10.0])
 
 
-def _run(omega_flu, om_r: float, eta=(0.0, 0.0, 0.4), k=K, k0=K0, tau_prev=(0.0, 0.0, 0.0)):
+def _inputs(omega_flu, om_r: float, eta=(0.0, 0.0, 0.4), k=K, k0=K0, tau_prev=(0.0, 0.0, 0.0)):
+    """Airborne measurements, gains with the attitude loop off (the rate loop's demand is -k e - k0 I_e)
+    and a memory holding the rotors' Omega_r, hover thrust and the previous torque."""
     meas = np.zeros(12)
     meas[2] = 5.0  # airborne: no ground holds
     meas[6:9] = eta
@@ -44,6 +46,11 @@ def _run(omega_flu, om_r: float, eta=(0.0, 0.0, 0.4), k=K, k0=K0, tau_prev=(0.0,
     mem[M_OMR] = om_r
     mem[M_THRUST] = NOM.hover_thrust_n
     mem[M_TAU:M_TAU + 3] = tau_prev
+    return meas, g, mem
+
+
+def _run(omega_flu, om_r: float, eta=(0.0, 0.0, 0.4), k=K, k0=K0, tau_prev=(0.0, 0.0, 0.0)):
+    meas, g, mem = _inputs(omega_flu, om_r, eta, k, k0, tau_prev)
     out = np.zeros(N_OUT)
     inner_loops(meas, np.zeros(3), np.zeros(3), np.zeros(3), eta[2], 0.0, EST_NONE, mem, g, np.zeros(8), PROW, H, out)
     assert mem[M_INIT] == 1.0
@@ -177,19 +184,7 @@ def test_the_estimate_of_the_angular_disturbances_is_subtracted():
     from gcs_formation.control.registry import EST_HOSM
 
     omega, om_r, eta = (0.03, -0.02, 0.01), 15.0, (0.0, 0.0, 0.4)
-    meas = np.zeros(12)
-    meas[2] = 5.0
-    meas[6:9] = eta
-    meas[9:12] = omega
-    g = pack_gains(Gains(), leader=True)
-    g[G_ATT_K:G_ATT_K + 3] = 0.0
-    g[G_ATT_K0:G_ATT_K0 + 3] = 0.0
-    g[G_SIN_W] = 0.0
-    g[G_RATE_K:G_RATE_K + 3] = K
-    g[G_RATE_K0:G_RATE_K0 + 3] = K0
-    mem = np.zeros(N_MEM)
-    mem[M_OMR] = om_r
-    mem[M_THRUST] = NOM.hover_thrust_n
+    meas, g, mem = _inputs(omega, om_r, eta)
     deta = euler_rates(meas[6:9], meas[9:12])
     f_bar = nominal_accel(meas, deta, NOM.hover_thrust_n, np.zeros(3), om_r, PROW)
     s = np.concatenate([meas[3:6], deta])
