@@ -8,9 +8,8 @@ namespace holding only loopback (`tests/test_third_party_clients.py` does):
 
     unshare -n -- sh -c 'ip link set lo up && exec python -m tests.clients.mavproxy_flight'
 
-Not yet asserted by a test: on a loaded machine (the plant reporting "overload") the takeoff and the
-mission were not seen through; the parameter list (under 3 s), the true mode in the prompt, mode
-changes, arming, the takeoff command, `wp load` and the absence of fence and battery warnings were.
+`tests/test_third_party_clients.py::test_mavproxy_flies_the_vehicle` asserts what it prints. Set
+SKEIN_CLIENT_ECHO=1 to see MAVProxy's console on stderr as it comes.
 """
 
 from __future__ import annotations
@@ -49,6 +48,8 @@ class Console:
         for line in self.proc.stdout:
             with self.lock:
                 self.lines.append((time.monotonic(), line.rstrip()))
+            if os.environ.get("SKEIN_CLIENT_ECHO"):
+                print(f"{time.monotonic():.2f} {line.rstrip()}", file=sys.stderr, flush=True)
 
     def send(self, command: str) -> float:
         assert self.proc.stdin is not None
@@ -81,6 +82,25 @@ def mission_file(path: Path) -> None:
     path.write_text("\n".join(rows) + "\n")
 
 
+def tlog_facts(tlog: Path) -> dict[str, Any]:
+    """What MAVProxy's own telemetry log holds: the heights after the takeoff, the waypoints the
+    vehicle reported reached (MISSION_ITEM_REACHED) and how close it came to each."""
+    import mavlink_dialect
+
+    conn = mavlink_dialect.mavlink_connection(str(tlog), source_system=255)
+    reached: list[int] = []
+    closest = [float("inf")] * len(POINTS)
+    max_alt = 0.0
+    while (m := conn.recv_match(type=["MISSION_ITEM_REACHED", "LOCAL_POSITION_NED"])) is not None:
+        if m.get_type() == "MISSION_ITEM_REACHED":
+            reached.append(int(m.seq))
+        else:
+            max_alt = max(max_alt, -float(m.z))
+            for i, (n, e) in enumerate(POINTS):
+                closest[i] = min(closest[i], ((m.x - n) ** 2 + (m.y - e) ** 2 + (-m.z - 3.0) ** 2) ** 0.5)
+    return {"reached_seqs": reached, "closest_m": closest, "max_alt_m": max_alt}
+
+
 def flight(out: dict[str, Any], tmp: Path) -> None:
     exe = shutil.which("mavproxy.py") or str(Path(sys.executable).parent / "mavproxy.py")
     with plant_process([1], lockstep=False) as addrs:
@@ -94,16 +114,18 @@ def flight(out: dict[str, Any], tmp: Path) -> None:
         con = Console(proc)
         try:
             t0 = time.monotonic()
-            hb = con.wait(r"Detected vehicle|online system|Received \d+ parameters", 20.0)
-            out["connected_s"] = None if hb is None else hb - t0
-            got = con.wait(r"Received \d+ parameters", 20.0)
-            out["params_s"] = None if got is None or hb is None else got - hb
-            out["mode_seen"] = con.wait(r"\bLOITER\b", 5.0) is not None
-            # `mode NAME` on a PX4 vehicle: MAVProxy 1.8.75 with pymavlink 2.4.50 passes PX4's mode tuple
-            # where a number belongs (its own bug: "required argument is not a float"); recorded, and
-            # the mode set with DO_SET_MODE by MAVProxy's `long` command, as PX4 numbers it.
+            hb = con.wait(r"Detected vehicle", 20.0)
+            if hb is None:
+                raise RuntimeError("MAVProxy saw no vehicle in 20 s")
+            out["connected_s"] = hb - t0
+            got = con.wait(r"Received \d+ parameters", 10.0)
+            out["params_s"] = None if got is None else got - hb
+            out["mode_seen"] = con.wait(r"^LOITER> |Mode LOITER", 5.0) is not None
+            # `mode NAME` on any PX4 vehicle: MAVProxy 1.8.75 hands pymavlink PX4's (base, main, sub)
+            # tuple where one number belongs, and fails before sending ("required argument is not a
+            # float"); recorded, not asserted. The modes are set with DO_SET_MODE by MAVProxy's `long`.
             t = con.send("mode POSCTL")
-            out["mode_command"] = con.wait(r"AP: mode POSCTL", 3.0, t) is not None
+            out["mode_name_command"] = con.wait(r"AP: mode POSCTL", 2.0, t) is not None
             for mode, (main, sub) in (("POSCTL", (3, 0)), ("LOITER", (4, 3))):
                 t = con.send(f"long DO_SET_MODE 1 {main} {sub}")
                 out[f"mode_{mode}"] = con.wait(rf"AP: mode {mode}\b", 5.0, t) is not None
@@ -111,23 +133,27 @@ def flight(out: dict[str, Any], tmp: Path) -> None:
             t = con.send("arm throttle")
             out["armed"] = con.wait(r"AP: armed", 5.0, t) is not None
             t = con.send("takeoff 2.5")
-            out["takeoff"] = con.wait(r"TAKEOFF", 5.0, t) is not None
-            out["takeoff_done"] = con.wait(r"AP: mode LOITER", 20.0, t + 0.5) is not None
+            out["takeoff"] = con.wait(r"AP: mode TAKEOFF", 5.0, t) is not None
+            # PX4: TAKEOFF ends in LOITER (AUTO.LOITER) at the takeoff height.
+            done = con.wait(r"Mode LOITER", 30.0, t + 0.1)
+            out["takeoff_done_s"] = None if done is None else done - t
             t = con.send(f"wp load {mission}")
-            out["wp_loaded"] = con.wait(r"[Ss]ent all \d+ waypoints|Loaded \d+ waypoints|[Ss]ent waypoint", 10.0, t) \
-                is not None
-            time.sleep(1.0)
+            out["wp_loaded"] = con.wait(r"Sent all \d+ waypoints", 10.0, t) is not None
+            out["wp_acked"] = con.wait(r"MISSION_ACK: TYPE_MISSION: ACCEPTED", 10.0, t) is not None
             t = con.send("long DO_SET_MODE 1 4 4")  # AUTO.MISSION
             out["mission_mode"] = con.wait(r"AP: mode MISSION", 5.0, t) is not None
-            reached = []
-            for seq in range(len(POINTS)):
-                r = con.wait(rf"[Rr]eached (waypoint|wp) #?{seq}\b|Reached waypoint {seq}", 40.0, t)
-                reached.append(r is not None)
-            out["reached"] = reached
-            con.send("long DO_SET_MODE 1 4 6")  # AUTO.LAND
+            # MAVProxy says "waypoint N" as MISSION_CURRENT moves on; the last one is reached when
+            # the vehicle reports it (in its telemetry log, read below).
+            out["current_seen"] = [con.wait(rf"^waypoint {seq}$", 40.0, t) is not None for seq in range(1, len(POINTS))]
+            time.sleep(0.5)
+            end = time.monotonic() + 30.0
+            while time.monotonic() < end and len(tlog_facts(tmp / "mav.tlog")["reached_seqs"]) < len(POINTS):
+                time.sleep(0.5)
+            t = con.send("long DO_SET_MODE 1 4 6")  # AUTO.LAND
+            out["land_mode"] = con.wait(r"AP: mode LAND", 5.0, t) is not None
             out["disarmed"] = con.wait(r"AP: disarmed", 40.0, t) is not None
             text = con.text()
-            out["warnings"] = [line for line in text if re.search(r"[Ff]ence|[Bb]attery|FENCE|BATTERY", line)]
+            out["warnings"] = [line for line in text if re.search(r"fence|battery|low volt", line, re.IGNORECASE)]
             out["tail"] = text[-15:]
         finally:
             if proc.poll() is None:
@@ -137,6 +163,7 @@ def flight(out: dict[str, Any], tmp: Path) -> None:
                 except subprocess.TimeoutExpired:
                     proc.kill()
                     proc.wait(5)
+        out.update(tlog_facts(tmp / "mav.tlog"))
 
 
 def main() -> None:
