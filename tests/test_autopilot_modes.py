@@ -316,3 +316,19 @@ def test_no_false_fence_breach_and_takeoff_height_over_home() -> None:
     assert _command(orders, face, mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, nan, nan, nan, amsl) == \
         mavlink.MAV_RESULT_ACCEPTED
     assert s.ap.nav.takeoff_z_m == pytest.approx(4.0, abs=1e-3)
+
+
+def test_battery_current_of_an_over_driven_vehicle_is_held_at_the_fields_largest_value() -> None:
+    """A heavy vehicle at full rotor speed draws (1 A/N) more than int16 centiamps carry: SYS_STATUS
+    and BATTERY_STATUS both say 327.67 A and are sent (found by the fuzz test: a refused send)."""
+    from sitl_plant.wire import status
+
+    heavy = VehicleParams(mass_kg=60.0, rotor_speed_max=3000.0)
+    plant = Plant([heavy], [InitialState((0.0, 0.0, 5.0))])
+    ap = Autopilot(plant, 0, VehicleConfig(sysid=1), Env(), DT)
+    plant.rotor_cmd[0, :] = heavy.rotor_speed_max
+    assert status.Battery.current_a(ap) > 400.0
+    mav = mavlink.MAVLink(None, srcSystem=1)
+    for msg in (status.battery_status(ap), status.sys_status(ap, LinkStats(), 0)):
+        msg.pack(mav)  # raises if a field is out of its range
+    assert status.battery_status(ap).current_battery == 32767

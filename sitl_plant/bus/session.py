@@ -15,6 +15,11 @@ from sitl_plant.bus.envelope import BusConfigError, BusError
 from sitl_plant.bus.keys import DEFAULT_RUN_ID
 from sitl_plant.bus.tls import BusTls, exposed_endpoints, load_tls
 
+HANDSHAKE_LOOPBACK_MS = 1000
+"""Zenoh's transport open/accept timeout when every endpoint is on loopback, ms."""
+HANDSHAKE_NETWORK_MS = 3000
+"""The same when an endpoint is off loopback (several machines), ms."""
+
 
 def zenoh_config(listen: list[str] | None = None, connect: list[str] | None = None, router: str | None = None,
                  mode: str = "peer", tls: BusTls | None = None, acl: dict[str, Any] | None = None,
@@ -48,6 +53,8 @@ def zenoh_config(listen: list[str] | None = None, connect: list[str] | None = No
         if listen:
             raise BusConfigError("a client of a router does not listen: give --zenoh-router or --zenoh-listen")
         mode, connect = "client", [router, *connect]
+    # Zenoh's default is 10 s; a handshake on loopback takes milliseconds, across machines (TLS) tens.
+    handshake_ms = HANDSHAKE_LOOPBACK_MS if not exposed_endpoints(every) else HANDSHAKE_NETWORK_MS
     if mode not in ("peer", "client", "router"):
         raise BusConfigError(f"zenoh mode must be peer, client or router, got {mode!r}")
     cfg = {
@@ -57,7 +64,11 @@ def zenoh_config(listen: list[str] | None = None, connect: list[str] | None = No
                     # Reconnect within about a second when a peer comes back (defaults back off to 4 s).
                     "retry": {"period_init_ms": 250, "period_max_ms": 1000, "period_increase_factor": 2}},
         "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
-        "transport": {"shared_memory": {"enabled": False}},
+        "transport": {"shared_memory": {"enabled": False},
+                      # Bounds how long `Session.close` can block (docs/reliability.md, "the close hang"):
+                      # close waits for the runtime's tasks, and a reconnect to a peer that accepts TCP
+                      # but never answers (one dying, frozen or starved) waits the whole handshake.
+                      "unicast": {"open_timeout": handshake_ms, "accept_timeout": handshake_ms}},
     }
     if tls is not None:
         cfg["transport"]["link"] = {"protocols": ["tls"], "tls": tls.zenoh_tls()}  # type: ignore[index]

@@ -17,7 +17,7 @@ from sitl_plant.autopilot.vehicle import Autopilot
 from sitl_plant.config import GpsConfig
 from sitl_plant.physics.dynamics import EUL, POS, VEL
 from sitl_plant.wire.reports import STATS_FIELDS, LinkStats
-from sitl_plant.wire.values import U16_MAX, U32_MAX, Message, clamp_f32
+from sitl_plant.wire.values import I16_MAX, U16_MAX, U32_MAX, Message, clamp_f32
 
 STATUS_OF = {VehicleStatus.STANDBY: mavlink.MAV_STATE_STANDBY, VehicleStatus.ACTIVE: mavlink.MAV_STATE_ACTIVE,
              VehicleStatus.CRITICAL: mavlink.MAV_STATE_CRITICAL,
@@ -56,7 +56,7 @@ def sys_status(ap: Autopilot, s: LinkStats, load_permille: int) -> Message:
     health = (SENSORS if sane else 0) | (PREARM if sane and not ap.armed else 0) | NO_BREACH
     return mavlink.MAVLink_sys_status_message(
         SENSORS | PREARM, SENSORS | PREARM, health,
-        min(load_permille, 1000), round(BATTERY.voltage_v * 1000), min(round(BATTERY.current_a(ap) * 100), 32767),
+        min(load_permille, 1000), round(BATTERY.voltage_v * 1000), BATTERY.current_ca(ap),
         BATTERY.remaining_pct, drop, min(s.bad_frames, U16_MAX), min(s.wrong_target, U16_MAX),
         min(s.bad_values, U16_MAX), min(s.refused_commands, U16_MAX), min(s.saturated_commands, U16_MAX), 0, 0, 0)
 
@@ -95,6 +95,12 @@ class Battery:
         thrust, _ = ap.plant.applied(ap.i)
         return max(float(thrust), 0.0) * 1.0 + 0.3
 
+    @classmethod
+    def current_ca(cls, ap: Autopilot) -> int:
+        """The current in the wire's unit (cA, int16): held at its largest value, 327.67 A, which a
+        heavy or over-driven vehicle's thrust can pass."""
+        return min(round(cls.current_a(ap) * 100), I16_MAX)
+
 
 BATTERY = Battery()
 
@@ -103,7 +109,7 @@ def battery_status(ap: Autopilot) -> Message:
     cell_mv = round(BATTERY.voltage_v * 1000 / BATTERY.cells)
     return mavlink.MAVLink_battery_status_message(
         0, mavlink.MAV_BATTERY_FUNCTION_ALL, mavlink.MAV_BATTERY_TYPE_LIPO, 2500,
-        [cell_mv] * BATTERY.cells + [U16_MAX] * 6, round(BATTERY.current_a(ap) * 100), -1, -1,
+        [cell_mv] * BATTERY.cells + [U16_MAX] * 6, BATTERY.current_ca(ap), -1, -1,
         BATTERY.remaining_pct, 0, mavlink.MAV_BATTERY_CHARGE_STATE_OK)
 
 

@@ -11,7 +11,7 @@ Message = Any  # a pymavlink MAVLink_message; the generated module is not typed 
 Payload = tuple[int, int, bytes]
 """A message ready for the header: (msgid, crc_extra, payload in wire order)."""
 
-U16_MAX, U32_MAX = 0xFFFF, 0xFFFFFFFF
+U16_MAX, U32_MAX, I16_MAX = 0xFFFF, 0xFFFFFFFF, 0x7FFF
 FLT_MAX = float(np.finfo(np.float32).max)
 
 
