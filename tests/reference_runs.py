@@ -26,6 +26,10 @@ SCENARIOS = ("paper", "paper-yaw", "paper-tuned", "swarm21")
 DURATION_S = {"paper": 20.0, "paper-yaw": 8.0, "paper-tuned": 8.0, "swarm21": 4.0}
 """Simulated seconds per run: the paper scenario whole; its variants and the swarm (21 vehicles) shorter, for
 the suite's time (the layout move was checked on 20 s of each)."""
+VEHICLES_PER_PLANT = {"swarm21": 21}
+"""Plant processes: `run`'s default layout (one per vehicle), but the swarm's 21 vehicles in one plant
+process, for the suite's time (layouts record the same arrays: tests/test_shard.py, and the swarm21
+fingerprint was the same in both layouts when this was set)."""
 
 
 def fingerprint(record: object) -> dict[str, str]:
@@ -51,6 +55,8 @@ def lockstep_fingerprint(scenario: str) -> dict[str, str]:
         args = [sys.executable, "-m", "gcs_formation.cli", "run", "--scenario", scenario, "--lockstep", "--json",
                 "--duration", str(DURATION_S[scenario]), "--log", str(log),
                 "--zenoh-listen", f"tcp/127.0.0.1:{free_port()}", "--run-id", f"ref{os.getpid()}{scenario}"]
+        if scenario in VEHICLES_PER_PLANT:
+            args += ["--vehicles-per-plant", str(VEHICLES_PER_PLANT[scenario])]
         r = subprocess.run(args, capture_output=True, text=True, timeout=300)
         if r.returncode != 0:
             raise RuntimeError(f"run --scenario {scenario} failed ({r.returncode}): {r.stderr[-2000:]}")
