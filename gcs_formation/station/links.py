@@ -15,6 +15,7 @@ from gcs_formation.scenario.model import VehicleSpec
 from gcs_formation.station.telemetry import split_enu, telemetry_enu
 from mavlink_dialect import frames, mavlink
 from mavlink_dialect.signing import LinkSigning
+from sitl_plant.common.validate import is_loopback
 
 SPIN_S = 0.0005
 """Lockstep: poll without blocking this long before sleeping in select. A blocked process takes tens
@@ -146,7 +147,9 @@ class VehicleLink:
         family = socket.AF_INET6 if ":" in self.address[0] else socket.AF_INET
         self.sock = socket.socket(family, socket.SOCK_DGRAM)
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 21)
-        self.sock.bind(("::1" if family == socket.AF_INET6 else "127.0.0.1", 0))
+        # Loopback unless the vehicle is elsewhere (then the kernel's route picks the source address).
+        local = ("::1" if family == socket.AF_INET6 else "127.0.0.1") if is_loopback(self.address[0]) else ""
+        self.sock.bind((local, 0))
         self.sock.connect(self.address)
         self.sock.setblocking(False)
         self.mav = mavlink.MAVLink(None, srcSystem=GCS_SYSID, srcComponent=GCS_COMPID)

@@ -12,7 +12,6 @@ they parse, and never prints or logs them."""
 
 from __future__ import annotations
 
-import ipaddress
 import os
 import stat
 from collections.abc import Mapping, Sequence
@@ -20,6 +19,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from sitl_plant.bus.envelope import BusConfigError
+from sitl_plant.common.validate import is_loopback
 
 CN_PREFIX = "skein-"
 """A role's certificate has the common name ``skein-<role>``."""
@@ -98,15 +98,6 @@ def endpoint_host(endpoint: str) -> str:
     addr = endpoint.split("/", 1)[1].split("#", 1)[0]
     host = addr.rsplit(":", 1)[0] if ":" in addr else addr
     return host[1:-1] if host.startswith("[") and host.endswith("]") else host
-
-
-def is_loopback(host: str) -> bool:
-    if host == "localhost":
-        return True
-    try:
-        return ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        return False
 
 
 def exposed_endpoints(endpoints: Sequence[str]) -> list[str]:

@@ -11,9 +11,20 @@ a user sees which key to fix. Bound to an error class once per domain:
 
 from __future__ import annotations
 
+import ipaddress
 import math
 from collections.abc import Collection, Mapping
 from typing import Any
+
+
+def is_loopback(host: str) -> bool:
+    """Whether a host (an address, or `localhost`) is this machine's loopback."""
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
 
 
 def join(path: str, key: str) -> str:
