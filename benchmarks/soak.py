@@ -1,0 +1,183 @@
+"""Soak (issue 18): 1 + 20 vehicles in real time for 10 minutes, an operator busy all along.
+
+    python benchmarks/soak.py [--minutes 10] [--json]
+
+One `gcs-formation run --scenario swarm21 --realtime` (the 21 vehicles in one plant process, with
+the wind service and the station: every part its own process, on loopback) flies for the given
+minutes. Every minute (a third of a shorter run) an operator sends `hold`, then `resume` 10 s
+later, then a new formation (follower 2 moved by 0.3 m, and back the next minute) over the bus. At the end it reports:
+
+- the resident memory of each process (plant, wind service, station) one minute in and at the end,
+  and its growth (target: under 20 MB);
+- the share of control periods met and the p99 latency (the station's own count; target 99.5 %);
+- the operator commands sent and answered (none may be lost);
+- the log's completeness: every control period recorded, each operator command in its events.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from gcs_formation.log.reader import read_log  # noqa: E402
+from gcs_formation.run.ports import free_port  # noqa: E402
+from gcs_formation.scenario.parse import load_scenario  # noqa: E402
+
+
+def descendants(pid: int) -> list[int]:
+    """Every process below pid (Linux /proc)."""
+    out: list[int] = []
+    todo = [pid]
+    while todo:
+        p = todo.pop()
+        try:
+            kids = [int(c) for t in os.listdir(f"/proc/{p}/task")
+                    for c in Path(f"/proc/{p}/task/{t}/children").read_text().split()]
+        except OSError:
+            continue
+        out += kids
+        todo += kids
+    return out
+
+
+def rss_by_role(run_pid: int) -> dict[str, float]:
+    """Resident memory (MB) of the run's children, by role (from their command lines)."""
+    roles: dict[str, float] = {}
+    for pid in descendants(run_pid):
+        try:
+            cmd = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
+            rss_kb = next(int(line.split()[1]) for line in Path(f"/proc/{pid}/status").read_text().splitlines()
+                          if line.startswith("VmRSS:"))
+        except (OSError, StopIteration):
+            continue
+        words = [w.decode(errors="replace") for w in cmd]
+        role = ("plant" if "sitl_plant.cli" in words else "wind service" if "wind" in words
+                else "station" if "fly" in words else None)
+        if role is not None:
+            roles[role] = roles.get(role, 0.0) + rss_kb / 1024.0
+    return roles
+
+
+def operator(args: list[str], bus: list[str], refused: list[str]) -> bool:
+    """One operator command; its one-line refusal (or error) appended to `refused`."""
+    r = subprocess.run([sys.executable, "-m", "gcs_formation.cli", *args, *bus], cwd=ROOT, capture_output=True,
+                       text=True, timeout=30)
+    if r.returncode != 0:
+        refused.append(f"{args[0]}: exit {r.returncode}: {r.stderr.strip()[-300:]}")
+    return r.returncode == 0
+
+
+def soak(minutes: float) -> dict[str, object]:
+    scenario = load_scenario("swarm21")
+    base = {v.sysid: v.offsets.sample(0.0)[0] for v in scenario.vehicles if v.offsets is not None}
+    mover = sorted(base)[0]
+    duration = minutes * 60.0
+    port = free_port()
+    run_id = f"soak{os.getpid()}"
+    bus = ["--zenoh-connect", f"tcp/127.0.0.1:{port}", "--run-id", run_id]
+    with tempfile.TemporaryDirectory() as tmp:
+        log = Path(tmp) / "soak.mcap"
+        offsets = Path(tmp) / "offsets.toml"
+        run = subprocess.Popen([sys.executable, "-m", "gcs_formation.cli", "run", "--scenario", "swarm21",
+                                "--realtime", "--duration", repr(duration), "--vehicles-per-plant", "21",
+                                "--json", "--log", str(log), "--zenoh-listen", f"tcp/127.0.0.1:{port}",
+                                "--run-id", run_id, "--timeout", repr(duration + 120.0)],
+                               cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        sent = answered = 0
+        refused: list[str] = []
+        mem_start: dict[str, float] = {}
+        mem_end: dict[str, float] = {}
+        try:
+            t0 = time.monotonic()
+            minute = 0
+            every = 60.0 if minutes >= 3 else duration / 3  # a shorter --minutes: three rounds
+            while run.poll() is None:
+                t = time.monotonic() - t0
+                if t > every * (minute + 1) and t < duration - 15.0:
+                    minute += 1
+                    if not mem_start:
+                        mem_start = rss_by_role(run.pid)
+                    steps = [["hold"], None, ["resume"]]
+                    for step in steps:
+                        if step is None:
+                            time.sleep(10.0)
+                            continue
+                        sent += 1
+                        answered += operator(step, bus, refused)
+                    shift = 0.3 if minute % 2 else 0.0
+                    o = base[mover]
+                    offsets.write_text(f"[[followers]]\nsysid = {mover}\n"
+                                       f"offset_m = [{o[0] + shift!r}, {o[1]!r}, {o[2]!r}]\n")
+                    sent += 1
+                    answered += operator(["formation", "set", str(offsets)], bus, refused)
+                if t > duration - 5.0 and not mem_end:
+                    mem_end = rss_by_role(run.pid)
+                time.sleep(0.5)
+            out, err = run.communicate(timeout=60)
+        finally:
+            if run.poll() is None:
+                run.send_signal(signal.SIGINT)
+                try:
+                    run.communicate(timeout=30)
+                except subprocess.TimeoutExpired:
+                    run.kill()
+                    run.communicate(timeout=10)
+        if run.returncode != 0:
+            raise SystemExit(f"soak: the run failed ({run.returncode}): {err[-2000:]}")
+        summary = json.loads(out)
+        logged = read_log(log)
+        rec = logged.record
+        periods = round(summary["sim_time_s"] / scenario.control_period_s)
+        ops_logged = sum(1 for e in logged.events if e.text.startswith("operator: ") and ": ok" in e.text)
+    rt = summary["realtime"]
+    return {
+        "minutes": minutes, "vehicles": len(scenario.vehicles),
+        "memory_mb": {role: {"after_1_min": round(mem_start.get(role, float("nan")), 1),
+                             "end": round(mem_end.get(role, float("nan")), 1),
+                             "growth": round(mem_end.get(role, float("nan")) - mem_start.get(role, float("nan")), 1)}
+                      for role in sorted(set(mem_start) | set(mem_end))},
+        "periods": rt["periods"], "deadlines_met": rt["deadlines_met"], "p99_latency_ms": rt["p99_latency_ms"],
+        "operator_commands": {"sent": sent, "answered": answered, "in_log": ops_logged, "refused": refused},
+        "log": {"periods_recorded": len(rec.t_s), "periods_flown": periods,
+                "complete": abs(len(rec.t_s) - periods) <= 1},
+    }
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--minutes", type=float, default=10.0)
+    p.add_argument("--json", action="store_true", help="one JSON object")
+    a = p.parse_args()
+    if not 0.5 <= a.minutes <= 240:
+        p.error("--minutes must be within [0.5, 240]")
+    r = soak(a.minutes)
+    if a.json:
+        print(json.dumps(r))
+        return
+    print(f"soak: {r['minutes']:g} min, {r['vehicles']} vehicles in real time")
+    for role, m in r["memory_mb"].items():
+        print(f"  {role:13s} {m['after_1_min']:7.1f} MB after 1 min, {m['end']:7.1f} MB at the end "
+              f"(growth {m['growth']:+.1f} MB)")
+    print(f"  periods met  {100 * r['deadlines_met']:.2f} % of {r['periods']}, "
+          f"p99 latency {r['p99_latency_ms']:.2f} ms")
+    o = r["operator_commands"]
+    print(f"  operator     {o['answered']} of {o['sent']} commands answered, {o['in_log']} in the log's events")
+    for line in o["refused"]:
+        print(f"               {line}")
+    lg = r["log"]
+    print(f"  log          {lg['periods_recorded']} of {lg['periods_flown']} periods recorded "
+          f"({'complete' if lg['complete'] else 'INCOMPLETE'})")
+
+
+if __name__ == "__main__":
+    main()
