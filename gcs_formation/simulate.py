@@ -1,7 +1,8 @@
 """The in-process path: the plant and the controller in one process, as fast as the machine allows.
 
 It runs the very same `Plant` and `FormationController` objects as the SITL path; only the wire
-(float32 rounding, MAVLink framing) is missing.
+(float32 rounding, MAVLink framing) is missing. With an attitude or rate command (`scenario.command`)
+the vehicles' own inner loop is the SITL vehicle's onboard attitude controller (`OnboardAttitude`).
 """
 
 from __future__ import annotations
@@ -11,10 +12,14 @@ import time
 import numpy as np
 
 from gcs_formation.control.outputs import O_THRUST
+from gcs_formation.control.setpoints import WRENCH, attitude_targets
 from gcs_formation.formation_controller import FormationController
 from gcs_formation.interrupts import whole
 from gcs_formation.log.record import FlightRecord, Recorder, StepSink
 from gcs_formation.scenario.model import Scenario
+from mavlink_dialect.frames import normalised_to_thrust, thrust_to_normalised
+from sitl_plant.autopilot.attitude import AttitudeGains, fleet_setpoint_wrenches
+from sitl_plant.physics.params import pack_params
 from sitl_plant.physics.plant import T_ACCEL, T_EULER_ACCEL, Plant
 from sitl_plant.physics.wind import PaperWind
 
@@ -24,6 +29,37 @@ def build_plant(scenario: Scenario) -> Plant:
     return Plant([v.true_params for v in vs], [v.initial for v in vs],
                  PaperWind([v.wind for v in vs], seed=scenario.seed, keys=[v.sysid for v in vs]),
                  physics_dt_s=scenario.physics_dt_s)
+
+
+class OnboardAttitude:
+    """The vehicles' own attitude and rate loops, in-process: what a SITL vehicle in OFFBOARD does with
+    a SET_ATTITUDE_TARGET each control period (`Autopilot.control`: `setpoint_torque`, then the
+    prioritised allocation; here one compiled call for the fleet), with its true parameters (a vehicle
+    knows itself). The thrust goes through the wire's normalisation both ways: the ground normalises
+    with the hover thrust it believes (nominal mass), the vehicle reads it with its own (true mass),
+    as PX4's MPC_THR_HOVER works."""
+
+    def __init__(self, scenario: Scenario, command: str, gains: AttitudeGains | None = None) -> None:
+        vs = scenario.vehicles
+        self.command = command
+        self.true = [v.true_params for v in vs]
+        self.p_rows = pack_params(self.true)
+        self.believed_hover_n = [v.nominal_params.hover_thrust_n for v in vs]
+        self.hover_norm = [round(p.hover_thrust_n / p.thrust_max_n, 3) for p in self.true]
+        """MPC_THR_HOVER as a SITL vehicle sets it for itself."""
+        g = gains or AttitudeGains()
+        self._gains = (np.array(g.k_att, np.float64), np.array(g.k_rate, np.float64), np.array(g.max_rate, np.float64))
+
+    def wrenches(self, state: np.ndarray, out: np.ndarray, meas: np.ndarray) -> np.ndarray:
+        """(N, 4): the wrench each vehicle applies for the controller's output rows `out`."""
+        tg = attitude_targets(out, meas, self.command)
+        thrust = np.array([normalised_to_thrust(thrust_to_normalised(t, hn, believed), hn, p.hover_thrust_n,
+                                                p.thrust_max_n)
+                           for t, hn, believed, p in zip(tg.thrust_n.tolist(), self.hover_norm, self.believed_hover_n,
+                                                         self.true, strict=True)])
+        euler = np.zeros((len(self.true), 3)) if tg.euler_enu is None else tg.euler_enu
+        return fleet_setpoint_wrenches(np.ascontiguousarray(state), euler, tg.euler_enu is not None,
+                                       np.ascontiguousarray(tg.rates_flu), thrust, self.p_rows, *self._gains)
 
 
 def simulate(scenario: Scenario, estimation: bool = True, duration_s: float | None = None,
@@ -40,7 +76,9 @@ def simulate(scenario: Scenario, estimation: bool = True, duration_s: float | No
                    ctrl.leader, scenario.frame, n_ctrl + 1, ctrl.estimation, sink)
     rec.event(0.0, f"in-process simulation: {len(scenario.vehicles)} vehicles, {duration:g} s, "
                    f"estimation {'on' if ctrl.estimation else 'off'}"
-                   + ("" if ctrl.controller in ("backstepping-hosm", "backstepping") else f", {ctrl.controller}"))
+                   + ("" if ctrl.controller in ("backstepping-hosm", "backstepping") else f", {ctrl.controller}")
+                   + ("" if scenario.command == WRENCH else f", {scenario.command} command"))
+    onboard = None if scenario.command == WRENCH else OnboardAttitude(scenario, scenario.command)
     true_accel = np.empty((plant.n, 6))
     update = whole(ctrl.update)  # compiled calls: an interrupt comes after them, never as a SystemError out of one
     wall0 = time.perf_counter()
@@ -54,6 +92,9 @@ def simulate(scenario: Scenario, estimation: bool = True, duration_s: float | No
         rec.append(t, meas, out, true_accel, plant.wind_now, ctrl.p_ref, ctrl.L_d)
         if k == n_ctrl:
             break
-        plant.set_commands(out[:, O_THRUST:O_THRUST + 4])
+        if onboard is None:
+            plant.set_commands(out[:, O_THRUST:O_THRUST + 4])
+        else:
+            plant.set_commands(onboard.wrenches(plant.state, out, meas))
         plant.step(sub)
     return rec.finish(), time.perf_counter() - wall0

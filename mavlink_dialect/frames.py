@@ -13,6 +13,7 @@ functions shares one formula; the pairs exist so call sites say which way they c
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import numpy as np
@@ -36,12 +37,17 @@ __all__ = [
     "euler_ned_to_enu",
     "euler_rates_enu_to_ned",
     "euler_rates_ned_to_enu",
+    "euler_to_quaternion",
     "flu_to_frd",
     "frd_to_flu",
     "geodetic_to_ned",
     "ned_to_enu",
     "ned_to_geodetic",
+    "normalised_to_thrust",
+    "quaternion_to_euler",
     "rotation_body_to_world",
+    "rotation_zyx",
+    "thrust_to_normalised",
     "wrap_pi",
     "wrap_pi_core",
 ]
@@ -193,6 +199,55 @@ def rotation_body_to_world(roll: ArrayLike, pitch: ArrayLike, yaw: ArrayLike) ->
         [-st, ct * sf, ct * cf],
     ]
     return np.stack([np.stack(r, axis=-1) for r in rows], axis=-2).astype(np.float64)
+
+
+def quaternion_to_euler(q: list[float]) -> tuple[float, float, float]:
+    """ZYX Euler angles of the body-to-world quaternion (w, x, y, z), same frames in and out."""
+    w, x, y, z = q
+    roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+    pitch = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
+    yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    return roll, pitch, yaw
+
+
+def euler_to_quaternion(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
+    """The body-to-world quaternion (w, x, y, z) of ZYX Euler angles, same frames in and out: the
+    inverse of `quaternion_to_euler` (for |pitch| < pi/2)."""
+    cr, sr = math.cos(0.5 * roll), math.sin(0.5 * roll)
+    cp, sp = math.cos(0.5 * pitch), math.sin(0.5 * pitch)
+    cy, sy = math.cos(0.5 * yaw), math.sin(0.5 * yaw)
+    return (cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy,
+            cr * cp * sy - sr * sp * cy)
+
+
+# --- normalised thrust (SET_ATTITUDE_TARGET.thrust) -------------------------------------------------
+# PX4 and ArduPilot read an offboard thrust as a fraction of full thrust, with MPC_THR_HOVER of it
+# hovering: the vehicle scales by its own hover thrust. The two functions are each other's inverse.
+
+
+def normalised_to_thrust(norm: float, hover_norm: float, hover_thrust_n: float, thrust_max_n: float) -> float:
+    """Collective thrust (N) of a normalised thrust, as the vehicle reads it (capped at full thrust);
+    a negative or non-finite value comes back as it is, for the caller to refuse."""
+    if not (math.isfinite(norm) and norm >= 0):
+        return float(norm)
+    return min(float(norm) / hover_norm * hover_thrust_n, thrust_max_n)
+
+
+def thrust_to_normalised(thrust_n: float, hover_norm: float, hover_thrust_n: float) -> float:
+    """The normalised thrust (0..1) that asks for thrust_n from a vehicle hovering at hover_norm with
+    hover_thrust_n (what the sender believes it weighs, times g)."""
+    return min(max(float(thrust_n) / hover_thrust_n * hover_norm, 0.0), 1.0)
+
+
+@njit(cache=True)
+def rotation_zyx(roll: float, pitch: float, yaw: float) -> np.ndarray:
+    """`rotation_body_to_world` of one attitude, compiled, for the kernels (Eq. 1)."""
+    cf, sf = math.cos(roll), math.sin(roll)
+    ct, st = math.cos(pitch), math.sin(pitch)
+    cp, sp = math.cos(yaw), math.sin(yaw)
+    return np.array([[cp * ct, cp * st * sf - sp * cf, cp * st * cf + sp * sf],
+                     [sp * ct, sp * st * sf + cp * cf, sp * st * cf - cp * sf],
+                     [-st, ct * sf, ct * cf]])
 
 
 # --- geodetic <-> local ---------------------------------------------------------------------------

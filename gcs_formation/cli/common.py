@@ -12,13 +12,15 @@ from gcs_formation.scenario.parse import load_with_formation
 
 
 def scenario_from_args(args: argparse.Namespace) -> Scenario:
-    """The scenario a command flies: `--scenario` with `--followers`, `--frame` and `--controller` applied;
+    """The scenario a command flies: `--scenario` with `--followers`, `--frame`, `--controller` and `--command` applied;
     warns (stderr) where the HOSM gains break its convergence condition."""
     scenario = load_with_formation(args)
     if args.frame:
         scenario = scenario.with_frame(args.frame)
     if getattr(args, "controller", None):  # the hook of cli_study: every path flies scenario.controller
         scenario = scenario.with_controller(args.controller)
+    if getattr(args, "command_level", None):
+        scenario = scenario.with_command(args.command_level)
     if scenario.controller != DEFAULT_CONTROLLER:
         return scenario  # the HOSM gain check concerns the HOSM only
     for v in scenario.vehicles:

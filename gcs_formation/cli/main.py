@@ -1,7 +1,7 @@
 """`gcs-formation`: the operator's command line.
 
     gcs-formation simulate --scenario paper [--no-estimation] [--controller NAME] [--frame full|yaw] [--json]
-                           [--log FILE.mcap]
+                           [--command wrench|attitude|rates] [--log FILE.mcap]
     gcs-formation fly --scenario paper [--lockstep] [--vehicle SYSID=HOST:PORT ...] [--json] [--log FILE.mcap]
                       [--signing-key-file SYSID=PATH ...]
                       [--bus] [--run-id RUN] [--zenoh-listen EP] [--zenoh-connect EP] [--zenoh-router EP]
@@ -25,6 +25,7 @@ from typing import Any
 from gcs_formation import interrupts
 from gcs_formation.cli.common import print_summary, scenario_from_args
 from gcs_formation.control.registry import DEFAULT_CONTROLLER, resolve_controller
+from gcs_formation.control.setpoints import COMMANDS
 from gcs_formation.scenario.model import CHECK as SCENARIO_CHECK
 from gcs_formation.scenario.model import Scenario, ScenarioError
 from gcs_formation.scenario.parse import add_formation_arguments
@@ -209,6 +210,9 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--scenario", default="paper", help="built-in name (paper, paper-yaw, swarm21) or a TOML path")
         p.add_argument("--no-estimation", action="store_true", help="fly without the HOSM estimators")
         p.add_argument("--frame", choices=("full", "yaw"), help="override the scenario's formation frame")
+        p.add_argument("--command", dest="command_level", metavar="|".join(COMMANDS),
+                       help="what the ground sends: the wrench (default), or an attitude or body-rate target "
+                            "(SET_ATTITUDE_TARGET) that the vehicle's own inner loop flies")
         p.add_argument("--duration", type=float, help="override the scenario's duration (s)")
         p.add_argument("--json", action="store_true", help="print one JSON summary object on stdout")
         p.add_argument("--log", metavar="FILE.mcap", help="write the run, as it goes, into an MCAP log")

@@ -137,7 +137,8 @@ def _run(args: argparse.Namespace, scenario: Any, signing: dict[int, Path], fres
         Path(log).parent.mkdir(parents=True, exist_ok=True)
     lockstep = not args.realtime
     plan = plan_run(args.scenario, scenario, lockstep=lockstep, estimation=not args.no_estimation, log=log,
-                    frame=args.frame, duration_s=args.duration, vehicles_per_plant=args.vehicles_per_plant or 1,
+                    frame=args.frame, command=args.command_level, duration_s=args.duration,
+                    vehicles_per_plant=args.vehicles_per_plant or 1,
                     router=args.zenoh_router, station_listen=args.zenoh_listen, run_id=args.run_id,
                     scenario_options=formation_arguments(args), gcs_shards=args.gcs_shards, signing_keys=signing,
                     bus_certs=args.bus_certs)

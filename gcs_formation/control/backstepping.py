@@ -82,6 +82,8 @@ from gcs_formation.control.outputs import (
     M_XI,
     O_E,
     O_FBAR,
+    O_PSI_D,
+    O_RATE_D,
     O_REST,
     O_SAT,
     O_SIN_D,
@@ -307,6 +309,8 @@ def inner_loops(meas: np.ndarray, V_d: np.ndarray, v_base: np.ndarray, a_base: n
     out[O_VD:O_VD + 3] = V_d
     out[O_SIN_D] = sphi_d
     out[O_SIN_D + 1] = sth_d
+    out[O_PSI_D] = psi_d
+    out[O_RATE_D:O_RATE_D + 3] = rates_d
     out[O_SAT] = 1.0 if (cut or thr_sat or sat_a or sat_b) and not resting else 0.0
     out[O_REST] = 1.0 if resting else 0.0
 

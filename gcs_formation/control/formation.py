@@ -12,16 +12,7 @@ import math
 import numpy as np
 from numba import njit
 
-
-@njit(cache=True)
-def rotation_zyx(roll: float, pitch: float, yaw: float) -> np.ndarray:
-    """R(eta), body to world (Eq. 1)."""
-    cf, sf = math.cos(roll), math.sin(roll)
-    ct, st = math.cos(pitch), math.sin(pitch)
-    cp, sp = math.cos(yaw), math.sin(yaw)
-    return np.array([[cp * ct, cp * st * sf - sp * cf, cp * st * cf + sp * sf],
-                     [sp * ct, sp * st * sf + cp * cf, sp * st * cf - cp * sf],
-                     [-st, ct * sf, ct * cf]])
+from mavlink_dialect.frames import rotation_zyx
 
 
 @njit(cache=True)

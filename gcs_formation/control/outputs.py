@@ -2,7 +2,7 @@
 
 The output row is what the station sends and records (thrust, torque FLU, the estimator states, the
 nominal accelerations, the desired velocity, attitude references, saturation and rest flags, the
-position loop's error); the memory row holds integrators, filters and estimator states."""
+position loop's error, the yaw and rate references); the memory row holds integrators, filters and estimator states."""
 
 from __future__ import annotations
 
@@ -22,4 +22,9 @@ N_MEM = 56
 # Output layout (per vehicle).
 O_THRUST, O_TAU, O_XI1, O_XI2, O_FBAR, O_VD, O_SIN_D, O_SAT, O_REST, O_E = 0, 1, 4, 10, 16, 22, 25, 27, 28, 29
 
-N_OUT = 32
+O_PSI_D, O_RATE_D = 32, 33
+"""The yaw the attitude loop follows (rad, ENU) and the desired Euler rates (rad/s) it asked the rate
+loop for: with sin(phi_d), sin(theta_d) and the thrust, what an attitude or rate command sends to a
+vehicle that closes its own inner loop (`control.setpoints`). Backstepping only; zeros for `pid`."""
+
+N_OUT = 36

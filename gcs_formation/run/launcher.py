@@ -84,6 +84,7 @@ class RunPlan:
 
 def plan_run(scenario_arg: str, scenario: Scenario, *, lockstep: bool = True, estimation: bool = True,
              log: str | Path | None = None, frame: str | None = None, duration_s: float | None = None,
+             command: str | None = None,
              vehicles_per_plant: int = 1, router: str | None = None, station_listen: str | None = None,
              run_id: str = DEFAULT_RUN_ID, connect_timeout_s: float = 60.0, cores: int | None = None,
              scenario_options: Sequence[str] = (), gcs_shards: int = 1,
@@ -148,6 +149,8 @@ def plan_run(scenario_arg: str, scenario: Scenario, *, lockstep: bool = True, es
         station.append("--no-estimation")
     if frame:
         station += ["--frame", frame]
+    if command:
+        station += ["--command", command]
     if duration_s is not None:
         station += ["--duration", repr(duration_s)]
     if log is not None:

@@ -9,11 +9,13 @@ from dataclasses import dataclass, field, replace
 from gcs_formation.control.gains import Gains
 from gcs_formation.control.registry import (
     DEFAULT_CONTROLLER,
+    LAW_BACKSTEPPING,
     EsoGains,
     PidGains,
     UnknownControllerError,
     get_controller,
 )
+from gcs_formation.control.setpoints import COMMANDS, WRENCH
 from gcs_formation.scenario.shapes import ShapeError, formation_offsets
 from gcs_formation.scenario.trajectory import WaypointTrajectory
 from sitl_plant.common.validate import Checks
@@ -29,6 +31,17 @@ class ScenarioError(ValueError):
 
 CHECK = Checks(ScenarioError)
 """The project's validators, raising ScenarioError naming the key."""
+
+
+def check_command(command: object, controller: str, key: str = "command") -> str:
+    """The command level a scenario flies (`control.setpoints.COMMANDS`), checked against its controller:
+    an attitude or rate command needs the yaw and rate references only the backstepping law writes."""
+    if command not in COMMANDS:
+        raise CHECK.fail(key, f"must be one of {', '.join(COMMANDS)}, got {command!r}")
+    if command != WRENCH and get_controller(controller).law != LAW_BACKSTEPPING:
+        raise CHECK.fail(key, f"{command!r} needs a backstepping controller (backstepping-hosm, backstepping, "
+                              f"backstepping-eso), not {controller!r}")
+    return str(command)
 
 
 @dataclass(frozen=True)
@@ -70,6 +83,9 @@ class Scenario:
     """Which controller flies it (`control.registry.CONTROLLERS`); every path picks it up."""
     pid: PidGains = field(default_factory=PidGains)
     eso: EsoGains = field(default_factory=EsoGains)
+    command: str = WRENCH
+    """What the ground sends (`control.setpoints`): the wrench, or an attitude or rate target that the
+    vehicle's own inner loop flies."""
 
     @property
     def leader_index(self) -> int:
@@ -123,4 +139,8 @@ class Scenario:
             get_controller(name)
         except UnknownControllerError as exc:
             raise ScenarioError(f"controller: {exc}") from None
+        check_command(self.command, name, "--command")
         return replace(self, controller=name)
+
+    def with_command(self, command: str) -> Scenario:
+        return replace(self, command=check_command(command, self.controller, "--command"))

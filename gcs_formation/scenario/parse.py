@@ -22,7 +22,8 @@ from gcs_formation.control.registry import (
     UnknownControllerError,
     get_controller,
 )
-from gcs_formation.scenario.model import BUILTIN, CHECK, Scenario, ScenarioError, VehicleSpec
+from gcs_formation.control.setpoints import WRENCH
+from gcs_formation.scenario.model import BUILTIN, CHECK, Scenario, ScenarioError, VehicleSpec, check_command
 from gcs_formation.scenario.shapes import SHAPES
 from gcs_formation.scenario.trajectory import WaypointTrajectory
 from sitl_plant.physics.params import InitialState, VehicleParams
@@ -60,7 +61,8 @@ _VEHICLE_KEYS = {"sysid", "role", "initial", "params", "nominal", "mass_variatio
                  "gains", "offset_m", "offsets", "address"}
 
 _TOP_KEYS = {"name", "duration_s", "seed", "frame", "metrics_from_s", "rates", "trajectory", "defaults",
-             "gains", "vehicles", "feedforward", "assembly_s", "controller", "pid", "eso"}
+             "gains", "vehicles", "feedforward", "assembly_s", "controller", "pid", "eso",
+             "command"}
 
 
 def _vehicle(v: Any, i: int, defaults: dict, gains_default: Gains) -> VehicleSpec:
@@ -167,7 +169,8 @@ def parse_scenario(text: str, name: str = "scenario") -> Scenario:
         feedforward=CHECK.flag(doc.get("feedforward", False), "feedforward"),
         assembly_s=CHECK.number(doc.get("assembly_s", 0.0), "assembly_s", lo=0.0, hi=600.0), source=text,
         controller=controller, pid=CHECK.fields(PidGains, PidGains(), doc.get("pid", {}), "pid"),
-        eso=CHECK.fields(EsoGains, EsoGains(), doc.get("eso", {}), "eso"))
+        eso=CHECK.fields(EsoGains, EsoGains(), doc.get("eso", {}), "eso"),
+        command=check_command(doc.get("command", WRENCH), controller))
 
 
 def add_formation_arguments(p: argparse.ArgumentParser) -> None:

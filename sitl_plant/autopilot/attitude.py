@@ -5,10 +5,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
-from mavlink_dialect.frames import rotation_body_to_world
+from mavlink_dialect.frames import rotation_body_to_world, rotation_zyx
 from sitl_plant.physics.dynamics import EUL, OMG
-from sitl_plant.physics.params import VehicleParams
+from sitl_plant.physics.params import P_IXX, P_IYY, P_IZZ, VehicleParams
+from sitl_plant.physics.rotors import allocate
 
 
 @dataclass(frozen=True)
@@ -40,16 +42,70 @@ class AttitudeSetpoint:
     thrust_n: float
 
 
+@njit(cache=True)
+def torque_kernel(omega: np.ndarray, r: np.ndarray, r_des: np.ndarray, use_att: bool, rates_ff_flu: np.ndarray,
+                  inertia: np.ndarray, k_att: np.ndarray, k_rate: np.ndarray, max_rate: np.ndarray) -> np.ndarray:
+    """The controller's law, compiled: body rates w_d = rates_ff - k_att e_R (e_R the geometric attitude
+    error, vee of (R_d^T R - R^T R_d) / 2, when use_att), clipped to max_rate; torque
+    I k_rate (w_d - omega) + omega x I omega."""
+    w_d = rates_ff_flu.copy()
+    if use_att:
+        e = np.empty((3, 3))  # R_d^T R - R^T R_d: the skew matrix of twice the attitude error (body frame)
+        for a in range(3):
+            for b in range(3):
+                acc = 0.0
+                for c in range(3):
+                    acc += r_des[c, a] * r[c, b] - r[c, a] * r_des[c, b]
+                e[a, b] = acc
+        w_d[0] -= k_att[0] * 0.5 * e[2, 1]
+        w_d[1] -= k_att[1] * 0.5 * e[0, 2]
+        w_d[2] -= k_att[2] * 0.5 * e[1, 0]
+    tau = np.empty(3)
+    io = inertia * omega
+    cross = np.array([omega[1] * io[2] - omega[2] * io[1], omega[2] * io[0] - omega[0] * io[2],
+                      omega[0] * io[1] - omega[1] * io[0]])
+    for a in range(3):
+        w = min(max(w_d[a], -max_rate[a]), max_rate[a])
+        tau[a] = inertia[a] * k_rate[a] * (w - omega[a]) + cross[a]
+    return tau
+
+
 def attitude_torque(state: np.ndarray, r_des: np.ndarray | None, rates_ff_flu: np.ndarray,
                     p: VehicleParams, g: AttitudeGains) -> np.ndarray:
     """Body torque (N.m, FLU) that steers the attitude to r_des (body-to-world ENU/FLU) or, with
     r_des None, the body rates to rates_ff_flu. Uses the vehicle's own inertia (it knows itself)."""
-    omega = state[OMG:OMG + 3]
-    w_d = np.asarray(rates_ff_flu, dtype=np.float64).copy()
-    if r_des is not None:
-        r = rotation_body_to_world(state[EUL], state[EUL + 1], state[EUL + 2])
-        e = r_des.T @ r - r.T @ r_des  # skew matrix of twice the attitude error (body frame)
-        w_d -= np.asarray(g.k_att) * 0.5 * np.array([e[2, 1], e[0, 2], e[1, 0]])
-    w_d = np.clip(w_d, -np.asarray(g.max_rate), np.asarray(g.max_rate))
-    inertia = np.array([p.ixx_kgm2, p.iyy_kgm2, p.izz_kgm2])
-    return inertia * np.asarray(g.k_rate) * (w_d - omega) + np.cross(omega, inertia * omega)
+    x = np.asarray(state, dtype=np.float64)
+    r = rotation_zyx(float(x[EUL]), float(x[EUL + 1]), float(x[EUL + 2]))
+    return torque_kernel(np.ascontiguousarray(x[OMG:OMG + 3]), r, r if r_des is None else np.asarray(r_des, np.float64),
+                         r_des is not None, np.asarray(rates_ff_flu, dtype=np.float64),
+                         np.array([p.ixx_kgm2, p.iyy_kgm2, p.izz_kgm2]), np.asarray(g.k_att, np.float64),
+                         np.asarray(g.k_rate, np.float64), np.asarray(g.max_rate, np.float64))
+
+
+def setpoint_torque(state: np.ndarray, sp: AttitudeSetpoint, p: VehicleParams, g: AttitudeGains) -> np.ndarray:
+    """The torque (N.m, FLU) with which the vehicle flies an attitude setpoint: its attitude, or with
+    none its body rates. The SITL vehicle calls this; `fleet_setpoint_wrenches` is the same for a fleet."""
+    r_des = None if sp.euler_enu is None else rotation_body_to_world(*sp.euler_enu)
+    return attitude_torque(state, r_des, np.asarray(sp.rates_flu), p, g)
+
+
+@njit(cache=True)
+def fleet_setpoint_wrenches(X: np.ndarray, euler_enu: np.ndarray, use_att: bool, rates_ff_flu: np.ndarray,
+                            thrust_n: np.ndarray, P: np.ndarray, k_att: np.ndarray, k_rate: np.ndarray,
+                            max_rate: np.ndarray) -> np.ndarray:
+    """What every vehicle of a fleet applies for its attitude setpoint (row i: desired ZYX angles ENU/FLU,
+    body-rate feed-forward FLU, thrust N) in one compiled call: `setpoint_torque` and the prioritised
+    allocation of `Autopilot._fly`, per row of the packed parameters P. Returns (N, 4) wrenches."""
+    n = X.shape[0]
+    out = np.empty((n, 4))
+    for i in range(n):
+        x = X[i]
+        r = rotation_zyx(x[EUL], x[EUL + 1], x[EUL + 2])
+        r_des = rotation_zyx(euler_enu[i, 0], euler_enu[i, 1], euler_enu[i, 2]) if use_att else r
+        inertia = np.array([P[i, P_IXX], P[i, P_IYY], P[i, P_IZZ]])
+        tau = torque_kernel(x[OMG:OMG + 3].copy(), r, r_des, use_att, rates_ff_flu[i].copy(), inertia, k_att, k_rate,
+                            max_rate)
+        t, tau_a, _ = allocate(thrust_n[i], tau, P[i])
+        out[i, 0] = t
+        out[i, 1:4] = tau_a
+    return out

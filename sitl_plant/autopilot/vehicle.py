@@ -17,7 +17,7 @@ import math
 import numpy as np
 
 from mavlink_dialect.frames import GeoOrigin, rotation_body_to_world
-from sitl_plant.autopilot.attitude import AttitudeGains, AttitudeSetpoint, attitude_torque
+from sitl_plant.autopilot.attitude import AttitudeGains, AttitudeSetpoint, attitude_torque, setpoint_torque
 from sitl_plant.autopilot.board import Board, mirrored
 from sitl_plant.autopilot.modes import FlightMode
 from sitl_plant.autopilot.navigator import Navigator, NavParams
@@ -317,10 +317,7 @@ class Autopilot(ParamAccess):
             self._stabilized(x)
         elif self.nav.mode is FlightMode.OFFBOARD and self._source is ControlSource.ATTITUDE:
             if self.setpoint is not None:
-                sp = self.setpoint
-                r_des = None if sp.euler_enu is None else rotation_body_to_world(*sp.euler_enu)
-                self._fly(sp.thrust_n, attitude_torque(x, r_des, np.asarray(sp.rates_flu), self.params,
-                                                       self.gains))
+                self._fly(self.setpoint.thrust_n, setpoint_torque(x, self.setpoint, self.params, self.gains))
         elif self.nav.mode is not FlightMode.OFFBOARD or self._source is not ControlSource.WRENCH:
             self._navigate(x)
 

@@ -14,12 +14,13 @@ from mavlink_dialect.frames import (
     euler_ned_to_enu,
     geodetic_to_ned,
     ned_to_enu,
+    normalised_to_thrust,
+    quaternion_to_euler,
 )
 from sitl_plant.autopilot.attitude import AttitudeSetpoint
 from sitl_plant.autopilot.navigator import Sticks
 from sitl_plant.autopilot.position import PositionTarget
 from sitl_plant.autopilot.vehicle import Autopilot
-from sitl_plant.wire.telemetry import quaternion_to_euler
 from sitl_plant.wire.values import Message
 
 IGNORE_POS = (1, 2, 4)
@@ -100,6 +101,6 @@ def attitude_setpoint(m: Any, ap: Autopilot) -> AttitudeSetpoint | str:
         thrust_n = ap.setpoint.thrust_n if ap.setpoint else 0.0
     else:
         # As PX4 and ArduPilot read it: normalised thrust, MPC_THR_HOVER of it hovers.
-        thrust_n = min(float(m.thrust) / ap.nav.p.hover_thrust_norm * ap.params.hover_thrust_n,
-                       ap.params.thrust_max_n) if math.isfinite(m.thrust) and m.thrust >= 0 else float(m.thrust)
+        thrust_n = normalised_to_thrust(float(m.thrust), ap.nav.p.hover_thrust_norm, ap.params.hover_thrust_n,
+                                        ap.params.thrust_max_n)
     return AttitudeSetpoint(euler, rates_flu, thrust_n)

@@ -3,8 +3,6 @@ compiled call from the plant's state, converted to NED/FRD by `mavlink_dialect.f
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 from numba import njit
 
@@ -21,17 +19,6 @@ from mavlink_dialect.frames import (
 from sitl_plant.physics.dynamics import EUL, OMG, POS, ROT, VEL, frame_outputs
 from sitl_plant.physics.plant import T_ACCEL, T_EULER_ACCEL, T_FORCE_AERO, T_TORQUE_AERO, Plant
 from sitl_plant.wire.values import FLT_MAX, U32_MAX, Payload
-
-
-def quaternion_to_euler(q: list[float]) -> tuple[float, float, float]:
-    """ZYX Euler angles of the body-to-world quaternion (w, x, y, z), same frames in and out."""
-    w, x, y, z = q
-    roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
-    pitch = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
-    yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
-    return roll, pitch, yaw
-
-
 
 _ATT = mavlink.MAVLink_attitude_message
 
