@@ -58,6 +58,21 @@ def plant_process(sysids: list[int], lockstep: bool = True, extra: list[str] | N
         reader.join(2.0)
 
 
+def fly_station(scenario, addresses, duration_s: float, lockstep: bool = True, log=None):
+    """Connect, configure, arm and fly a `Station` to `addresses`; returns (record, station), closed."""
+    from gcs_formation.formation_controller import FormationController
+    from gcs_formation.station.flight import Station
+
+    station = Station(scenario, addresses, **({} if log is None else {"log": log}))
+    try:
+        station.connect(10.0)
+        station.configure()
+        station.arm()
+        return station.fly(FormationController(scenario), lockstep=lockstep, duration_s=duration_s), station
+    finally:
+        station.close()
+
+
 def free_tcp_port() -> int:
     return free_port(socket.SOCK_STREAM)
 

@@ -7,12 +7,10 @@ import sys
 import numpy as np
 import pytest
 
-from gcs_formation.formation_controller import FormationController
 from gcs_formation.log.metrics import summarize, tracking_errors
 from gcs_formation.scenario.parse import load_scenario
 from gcs_formation.simulate import simulate
-from gcs_formation.station.flight import Station
-from tests.sitl_helpers import free_udp_ports, plant_process
+from tests.sitl_helpers import fly_station, free_udp_ports, plant_process
 
 pytestmark = pytest.mark.slow  # every test runs sitl-plant (and gcs-formation) processes
 
@@ -21,14 +19,7 @@ def test_lockstep_sitl_agrees_with_in_process_within_1mm():
     s = load_scenario("paper")
     duration = 4.0
     with plant_process([1, 2, 3]) as addresses:
-        station = Station(s, addresses)
-        try:
-            station.connect(10.0)
-            station.configure()
-            station.arm()
-            rec = station.fly(FormationController(s), lockstep=True, duration_s=duration)
-        finally:
-            station.close()
+        rec, _ = fly_station(s, addresses, duration)
     sim, _ = simulate(s, True, duration_s=duration)
     assert len(rec.t_s) == len(sim.t_s)
     win = rec.t_s >= 3.0

@@ -304,12 +304,18 @@ class FleetIO:
         buf = out.tobytes()
         off_l = off.tolist()
         seq_l = seq.tolist()
+        for j, i in enumerate(sel):
+            links[i].mav.seq = seq_l[j]
+        self.send_packed(sel, [buf[off_l[j]:off_l[j + 1]] for j in range(len(sel))])
+
+    def send_packed(self, idx: list[int], datas: list[bytes]) -> None:
+        """Packed commands datas[j] to links[idx[j]], kept as each link's last command (the lockstep
+        duplicate); the shared socket's go out as one datagram per plant process."""
+        links = self.links
         batches: dict[tuple[str, int], list[bytes]] = {}
         route = self.route
-        for j, i in enumerate(sel):
+        for i, data in zip(idx, datas, strict=True):
             lk = links[i]
-            lk.mav.seq = seq_l[j]
-            data = buf[off_l[j]:off_l[j + 1]]
             lk._last_cmd = data
             if lk._shared and i in route:
                 batches.setdefault(route[i], []).append(data)  # one datagram per plant process

@@ -17,12 +17,14 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from gcs_formation.control.outputs import O_THRUST
+from gcs_formation.control.setpoints import WRENCH
 from gcs_formation.formation_controller import FormationController
 from gcs_formation.interrupts import whole
 from gcs_formation.log.metrics import formation_errors
-from gcs_formation.log.record import DEBUG, ERROR, INFO, WARNING, FlightRecord, Recorder, StepSink
+from gcs_formation.log.record import ERROR, INFO, WARNING, FlightRecord, Recorder, StepSink
 from gcs_formation.scenario.model import Scenario
 from gcs_formation.scenario.trajectory import WaypointTrajectory
+from gcs_formation.station.events import FlightEvents, at_rest
 from gcs_formation.station.fleet_io import FleetIO
 from gcs_formation.station.links import (
     ARM_RETRY_S,
@@ -41,6 +43,7 @@ from gcs_formation.station.links import (
     param_table,
 )
 from gcs_formation.station.lost import LostLinks, first_jump
+from gcs_formation.station.offboard import HOVER_PARAM, OffboardControl
 from gcs_formation.station.pacing import FramePacing
 from gcs_formation.station.shard import LeaderFeed, LeaderPublisher, RemoteLeaderLink
 from gcs_formation.station.timing import DeadlineStats
@@ -50,7 +53,7 @@ if TYPE_CHECKING:
     from gcs_formation.station.ops import Operations
 
 
-class Station(FramePacing, LostLinks):
+class Station(FramePacing, LostLinks, FlightEvents):
     """Links to every vehicle of a scenario; `fly` runs the whole procedure."""
 
     def __init__(self, scenario: Scenario, addresses: dict[int, tuple[str, int]],
@@ -100,6 +103,10 @@ class Station(FramePacing, LostLinks):
         self._lost_info: dict[int, LostVehicle] = {}
         self._back: list[int] = []
         """Lost vehicles whose telemetry came back, for `fly` to report."""
+        self.released: set[int] = set()
+        """Attitude-level flight: the system ids that refused OFFBOARD or left it (`offboard`): flown by
+        someone else from then on, so sent nothing (in lockstep only the setpoints its clock needs, which
+        it keeps but does not fly), and left out of the landing and the disarm."""
         self._next_heartbeat = 0.0
         self._tick: Callable[[], None] = lambda: None
         """The log's `tick` (closes its chunk on wall time), called every period and while waiting."""
@@ -173,6 +180,11 @@ class Station(FramePacing, LostLinks):
                     lk.param_set(name, value)
 
         self._wait(confirmed, timeout_s, "setting parameters", retry=resend, retry_s=0.5)
+        if self.scenario.command != WRENCH:  # the normalised thrust that hovers, as the vehicle reads it
+            for link in self.mav_links:
+                link.param_read(HOVER_PARAM)
+            self._wait(lambda lk: HOVER_PARAM in lk.params, timeout_s, f"reading {HOVER_PARAM}",
+                       retry=lambda lk: lk.param_read(HOVER_PARAM), retry_s=0.5)
         self._command_all(mavlink.MAV_CMD_SKEIN_SIM_RESET, timeout_s, "resetting the simulation",
                           float(self.scenario.seed))
         # A plant acknowledges a reset before it executes it, and a process hosting several vehicles
@@ -209,7 +221,7 @@ class Station(FramePacing, LostLinks):
     def arm(self, arm: bool = True, timeout_s: float = 5.0) -> None:
         """Arm or disarm every vehicle whose link is not lost."""
         self.state = "arming" if arm else "disarming"
-        live = [lk for lk in self.mav_links if lk.sysid not in self.lost]
+        live = [lk for lk in self.mav_links if lk.sysid not in self.lost | self.released]
         self._command_all(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, timeout_s, "arming" if arm else "disarming",
                           1.0 if arm else 0.0, links=live, retry_s=ARM_RETRY_S if arm else 0.5)
         for lk in live:  # accepted by every vehicle: known now, before their next heartbeat says so
@@ -281,6 +293,8 @@ class Station(FramePacing, LostLinks):
                 lk.keep = 1 << 20 if lockstep else 64
         self.restarted = set()
         self._lost_info, self._back = {}, []
+        self.released = set()
+        offboard = None if sc.command == WRENCH else OffboardControl(sc, self.links)
         self._tick = getattr(self.sink, "tick", None) or (lambda: None)
         reported: set[int] = set()
         lead_sysid = self.links[controller.leader].sysid
@@ -302,20 +316,23 @@ class Station(FramePacing, LostLinks):
                 self.note(str(exc), ERROR, rec, echo=False)  # the command line prints it
                 raise
             self.t_s = t_s
+            left = offboard.problems() if offboard is not None else []  # before the vehicles' texts are taken
             self._vehicle_events(rec, status)
             for sysid in sorted(self.lost - reported):
                 reported.add(sysid)
                 self.note(f"lost link: system id {sysid}", ERROR, rec)
                 if sysid == lead_sysid:
-                    frozen_lead = meas[controller.leader].copy()
-                    frozen_lead[3:6] = 0.0  # at rest, level, on its last position and yaw
-                    frozen_lead[6:8] = 0.0
-                    frozen_lead[9:12] = 0.0
-                    hold_k = k + round(LEADER_HOLD_S / sc.control_period_s)
-                    if hold_k < end_k:
-                        end_k = hold_k
+                    frozen_lead = at_rest(meas[controller.leader])
+                    end_k = min(end_k, k + round(LEADER_HOLD_S / sc.control_period_s))
                     self.note(f"leader lost: followers hold formation for {LEADER_HOLD_S:g} s, then land",
                               WARNING, rec)
+            for sysid, why in left:
+                # Flown by someone else from now on: the others land (the leader's last state, at rest, leads them).
+                self.released.add(sysid)
+                self.note(f"system id {sysid}: {why}; stopping: the others land", ERROR, rec)
+                end_k = min(end_k, k)
+                if sysid == lead_sysid and frozen_lead is None:
+                    frozen_lead = at_rest(meas[controller.leader])
             if self._lost_info:
                 self._service_lost(rec)
             if frozen_lead is not None:
@@ -339,23 +356,27 @@ class Station(FramePacing, LostLinks):
                 self.state = "landing"
             out = update(t_s, meas)
             if k > end_k + 1 and (all(f.on_ground for lk, f in zip(self.links, frames_k, strict=True)
-                                      if lk.sysid not in self.lost) or k > end_k + land_s):
+                                      if lk.sysid not in self.lost | self.released) or k > end_k + land_s):
                 break
             if k == end_k + 1:
                 rec_wall = time.monotonic() - t0
             wrench = out[:, O_THRUST:O_THRUST + 4].copy()
-            to, stamps = [], []
+            to, stamps, down = [], [], set()
             for i, (link, f) in enumerate(zip(self.links, frames_k, strict=True)):
-                if link.sysid in self.lost or link.remote:
+                if link.sysid in self.lost or link.remote or (link.sysid in self.released and not lockstep):
                     continue  # nothing to a lost vehicle (its own failsafe has it), nor to another shard's
                 if landing is not None and f.meas[2] < 0.05:
                     wrench[i] = 0.0  # touch-down: stop the rotors
+                    down.add(i)
                     if link.sysid not in stopped:
                         stopped.add(link.sysid)
                         self.note(f"system id {link.sysid}: landed, rotors stopped", INFO, rec, echo=False)
                 to.append(i)
                 stamps.append(f.time_usec)
-            self._io.send_wrenches(to, stamps, wrench[to])
+            if offboard is None:
+                self._io.send_wrenches(to, stamps, wrench[to])
+            else:
+                offboard.send(self._io, to, stamps, out, meas, down)
             if not lockstep:
                 deadlines.add(self._io.sent_at, self._io.frame_rx[to], self.rt_fresh, sc.control_period_s)
             # The rest comes after the commands are out: in lockstep the plants step meanwhile (the
@@ -382,30 +403,3 @@ class Station(FramePacing, LostLinks):
             out_rec.meta["realtime"] = deadlines.summary()
         out_rec.meta["lost"] = sorted(self.lost)
         return out_rec
-
-    def _vehicle_events(self, rec: Recorder, status: dict[int, int]) -> None:
-        """What the vehicles said since the last frame: STATUSTEXT (failsafes, refusals) and state changes."""
-        for lk in self.links:
-            while lk.statustext:
-                severity, text = lk.statustext.pop(0)
-                # MAV_SEVERITY: 0-3 emergency..error, 4 warning, 5-6 notice/info, 7 debug.
-                level = ERROR if severity <= 3 else WARNING if severity == 4 else INFO if severity <= 6 else DEBUG
-                self.note(f"system id {lk.sysid}: {text}", level, rec, echo=False)
-            if lk.system_status != status[lk.sysid]:
-                status[lk.sysid] = lk.system_status
-                entry = mavlink.enums["MAV_STATE"].get(lk.system_status)
-                name = entry.name.removeprefix("MAV_STATE_") if entry is not None else str(lk.system_status)
-                level = WARNING if lk.system_status >= mavlink.MAV_STATE_CRITICAL else INFO
-                self.note(f"system id {lk.sysid}: state {name}", level, rec, echo=False)
-
-    def _landing_path(self, controller: FormationController, meas: np.ndarray, t_s: float,
-                      rec: Recorder | None = None) -> WaypointTrajectory:
-        """After the scenario: the leader descends at 0.5 m/s where it is; followers keep formation,
-        their targets lifted to the ground as they come down."""
-        p = meas[controller.leader, 0:3].copy()
-        ground = p.copy()
-        ground[2] = -0.3  # aim below the ground so that touch-down is firm
-        path = WaypointTrajectory([t_s, t_s + max(p[2] + 0.3, 0.1) / 0.5], [p, ground])
-        controller.set_trajectory(path)
-        self.note("scenario done: landing", INFO, rec)
-        return path

@@ -135,6 +135,9 @@ class VehicleLink:
     acks: dict[int, int] = field(default_factory=dict)
     statustext: list[tuple[int, str]] = field(default_factory=list)
     """(MAV_SEVERITY, text) of each STATUSTEXT not yet taken by the station."""
+    mode_events: list[tuple[str, int]] = field(default_factory=list)
+    """("mode", HEARTBEAT custom_mode) and ("ack", DO_SET_MODE result), in arrival order, for the station's
+    mode handling (`offboard`) to drain: the order tells a heartbeat sent before a mode change from one after."""
     _att: object = None
     _lpn: object = None
     _last_cmd: bytes | None = None
@@ -166,6 +169,10 @@ class VehicleLink:
 
     def send(self, msg: object) -> None:
         self._send_bytes(self._pack(msg))
+
+    def pack(self, msg: object) -> bytes:
+        """A message packed for this link (signed if it signs), its sequence number taken."""
+        return self._pack(msg)
 
     def _pack(self, msg: object) -> bytes:
         """Pack with the next sequence number (pymavlink's `pack` alone leaves it where it is)."""
@@ -207,6 +214,8 @@ class VehicleLink:
             self.heartbeat_wall = time.monotonic()
             self.armed = bool(m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
             self.system_status = m.system_status
+            self.mode_events.append(("mode", m.custom_mode))
+            del self.mode_events[:-64]  # nobody drains them in a wrench flight
         elif kind == "ATTITUDE":
             self._att = m
         elif kind == "LOCAL_POSITION_NED":
@@ -218,6 +227,8 @@ class VehicleLink:
             self.params[m.param_id] = m.param_value
         elif kind == "COMMAND_ACK":
             self.acks[m.command] = m.result
+            if m.command == mavlink.MAV_CMD_DO_SET_MODE:
+                self.mode_events.append(("ack", m.result))
             if m.command == mavlink.MAV_CMD_SKEIN_SIM_RESET:
                 # The plant acknowledges before it resets: every frame before this is from the old run.
                 self.frames.clear()
@@ -254,6 +265,10 @@ class VehicleLink:
         if confirmation == 0:
             self.acks.pop(command, None)
         self.send(mavlink.MAVLink_command_long_message(self.sysid, 1, command, min(confirmation, 255), *p))
+
+    def param_read(self, name: str) -> None:
+        self.params.pop(name, None)
+        self.send(mavlink.MAVLink_param_request_read_message(self.sysid, 1, name.encode(), -1))
 
     def param_set(self, name: str, value: float) -> None:
         self.params.pop(name, None)

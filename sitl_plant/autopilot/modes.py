@@ -14,10 +14,23 @@ from __future__ import annotations
 from dataclasses import dataclass
 from enum import Enum
 
-# PX4 main modes (px4_custom_mode.h).
-MAIN_MANUAL, MAIN_ALTCTL, MAIN_POSCTL, MAIN_AUTO, MAIN_ACRO, MAIN_OFFBOARD, MAIN_STABILIZED = 1, 2, 3, 4, 5, 6, 7
-# PX4 AUTO sub modes.
-SUB_READY, SUB_TAKEOFF, SUB_LOITER, SUB_MISSION, SUB_RTL, SUB_LAND = 1, 2, 3, 4, 5, 6
+from mavlink_dialect.px4_modes import (  # noqa: F401 (re-exported: the vehicle's names for them)
+    MAIN_ACRO,
+    MAIN_ALTCTL,
+    MAIN_AUTO,
+    MAIN_MANUAL,
+    MAIN_OFFBOARD,
+    MAIN_POSCTL,
+    MAIN_STABILIZED,
+    SUB_LAND,
+    SUB_LOITER,
+    SUB_MISSION,
+    SUB_READY,
+    SUB_RTL,
+    SUB_TAKEOFF,
+    decode_custom_mode,
+    encode_custom_mode,
+)
 
 # MAV_MODE_FLAG bits (common.xml), as PX4 sets them per mode.
 FLAG_CUSTOM, FLAG_AUTO, FLAG_GUIDED, FLAG_STABILIZE, FLAG_MANUAL, FLAG_ARMED = 1, 4, 8, 16, 64, 128
@@ -33,7 +46,7 @@ class ModeCode:
 
     @property
     def custom_mode(self) -> int:
-        return (self.main << 16) | (self.sub << 24)
+        return encode_custom_mode(self.main, self.sub)
 
 
 class FlightMode(Enum):
@@ -82,11 +95,6 @@ _BY_CODE = {(c.main, c.sub): m for m, c in CODES.items()}
 def mode_of(main: int, sub: int) -> FlightMode | None:
     """The mode of a PX4 (main, sub) pair; a non-AUTO main mode ignores sub (as PX4 does)."""
     return _BY_CODE.get((main, sub if main == MAIN_AUTO else 0))
-
-
-def decode_custom_mode(custom_mode: int) -> tuple[int, int]:
-    """(main, sub) of a PX4 custom_mode word."""
-    return (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
 
 
 class LandedState(Enum):
