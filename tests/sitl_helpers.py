@@ -9,8 +9,12 @@ import sys
 import threading
 import time
 from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
 
 from gcs_formation.run.ports import free_port, free_ports
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def free_udp_ports(n: int) -> list[int]:
@@ -71,6 +75,46 @@ def fly_station(scenario, addresses, duration_s: float, lockstep: bool = True, l
         return station.fly(FormationController(scenario), lockstep=lockstep, duration_s=duration_s), station
     finally:
         station.close()
+
+
+def namespace_ok() -> bool:
+    """Loopback-only network namespaces (`unshare -n`) can be made here."""
+    import shutil
+
+    if shutil.which("unshare") is None or shutil.which("ip") is None:
+        return False
+    r = subprocess.run(["unshare", "-n", "--", "sh", "-c", "ip link set lo up"], capture_output=True, timeout=10)
+    return r.returncode == 0
+
+
+def in_loopback_namespace(module: str, timeout_s: float, args: list[str] | None = None) -> dict[str, Any]:
+    """`python -m module [args]` inside a fresh loopback-only network namespace; its last line of JSON
+    (skips the test where namespaces cannot be made; fails on an "error" key)."""
+    import json
+    import shlex
+
+    import pytest
+
+    if not namespace_ok():
+        pytest.skip("no network namespaces here (unshare -n)")
+    tail = " ".join(shlex.quote(a) for a in args or [])
+    cmd = ["unshare", "-n", "--", "sh", "-c", f"ip link set lo up && exec {sys.executable} -m {module} {tail}"]
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    try:
+        out, err = proc.communicate(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        import os
+        import signal
+
+        os.killpg(proc.pid, signal.SIGKILL)  # its own session: the client and every process it started
+        out, err = proc.communicate(timeout=10)
+        raise AssertionError(f"{module} took longer than {timeout_s} s: {err[-2000:]}") from None
+    lines = [line for line in out.splitlines() if line.startswith("{")]
+    assert lines, f"{module} printed no result (exit {proc.returncode}): {err[-2000:]}"
+    result: dict[str, Any] = json.loads(lines[-1])
+    assert "error" not in result, result
+    return result
 
 
 def free_tcp_port() -> int:

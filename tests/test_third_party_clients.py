@@ -5,43 +5,9 @@ stopped in every outcome (the namespace's processes die with its shell's timeout
 
 from __future__ import annotations
 
-import json
-import shutil
-import subprocess
-import sys
-from pathlib import Path
-from typing import Any
-
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
-
-
-def _namespace_ok() -> bool:
-    if shutil.which("unshare") is None or shutil.which("ip") is None:
-        return False
-    r = subprocess.run(["unshare", "-n", "--", "sh", "-c", "ip link set lo up"], capture_output=True, timeout=10)
-    return r.returncode == 0
-
-
-def in_loopback_namespace(module: str, timeout_s: float) -> dict[str, Any]:
-    """`python -m module` inside a fresh loopback-only network namespace; its last line of JSON."""
-    if not _namespace_ok():
-        pytest.skip("no network namespaces here (unshare -n)")
-    cmd = ["unshare", "-n", "--", "sh", "-c", f"ip link set lo up && exec {sys.executable} -m {module}"]
-    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            start_new_session=True)
-    try:
-        out, err = proc.communicate(timeout=timeout_s)
-    except subprocess.TimeoutExpired:
-        proc.kill()  # the client (exec'd in place of the shell); the plant exits with its parent
-        out, err = proc.communicate(timeout=10)
-        raise AssertionError(f"{module} took longer than {timeout_s} s: {err[-2000:]}") from None
-    lines = [line for line in out.splitlines() if line.startswith("{")]
-    assert lines, f"{module} printed no result (exit {proc.returncode}): {err[-2000:]}"
-    result: dict[str, Any] = json.loads(lines[-1])
-    assert "error" not in result, result
-    return result
+from tests.sitl_helpers import in_loopback_namespace
 
 
 @pytest.mark.slow

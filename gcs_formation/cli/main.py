@@ -41,6 +41,10 @@ def _open_log(args: argparse.Namespace, scenario: Scenario, command: str) -> con
     spec = resolve_controller(scenario.controller, not args.no_estimation)
     if scenario.controller != DEFAULT_CONTROLLER:
         command = f"{command} --controller {spec.name}"
+    if scenario.command != "wrench":
+        command = f"{command} --command {scenario.command}"
+    if getattr(args, "external_leader", None):  # in the log: the leader was flown by someone else
+        command = f"{command} --external-leader {args.external_leader}"
     return open_log(args.log, scenario, spec.estimates, command, duration_s=args.duration)
 
 
@@ -83,8 +87,14 @@ def cmd_fly(args: argparse.Namespace) -> int:
         if not sysid_s.isdigit() or not addr:
             raise ScenarioError(f"--vehicle {item!r}: expected SYSID=HOST:PORT")
         addresses[int(sysid_s)] = SCENARIO_CHECK.address(addr, f"--vehicle {item}")
+    external = None
+    if args.external_leader is not None:
+        if args.lockstep or args.shards != 1:
+            raise ScenarioError("--external-leader: flies in real time with one station (not with --lockstep "
+                                "or --shards)")
+        external = SCENARIO_CHECK.address(args.external_leader, "--external-leader")
     missing = [v.sysid for v in scenario.vehicles if v.sysid not in addresses
-               and not (args.shard > 0 and v.role == "leader")]  # a shard > 0 does not fly the leader
+               and not ((args.shard > 0 or external is not None) and v.role == "leader")]  # not flown here
     if missing:
         raise ScenarioError(f"no address for system id {', '.join(map(str, missing))} "
                             "(give vehicles.address in the scenario or --vehicle SYSID=HOST:PORT)")
@@ -116,7 +126,8 @@ def cmd_fly(args: argparse.Namespace) -> int:
             shard["leader_pub"] = _leader_publisher(ops, args, stack)
         sink = stack.enter_context(_open_log(args, scenario, "fly"))
         spin = {} if args.lockstep_spin is None else {"spin_s": args.lockstep_spin}
-        station = Station(scenario, addresses, log=log, sink=sink, ops=ops, signing_keys=keys, **spin, **shard)
+        station = Station(scenario, addresses, log=log, sink=sink, ops=ops, signing_keys=keys, **spin, **shard,
+                          external_leader=external)
         stack.callback(station.close)
         if ops is not None:
             log(f"operator bus: run id {args.run_id!r}")
@@ -236,6 +247,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="fly as one of N ground-station shards (the followers split round robin; see shard.py)")
     p.add_argument("--shard", type=int, default=0, metavar="I",
                    help="with --shards: this shard's index; 0 flies the leader and publishes its state over Zenoh")
+    p.add_argument("--external-leader", metavar="HOST:PORT",
+                   help="the leader is flown by someone else: fly only the followers, taking the leader's state "
+                        "from its telemetry pushed to this address (e.g. sitl-plant --out, MAVProxy --out)")
     p.add_argument("--lockstep-spin", type=float, metavar="S",
                    help="lockstep: poll without blocking this long before sleeping (default 0.0005 s)")
     p.add_argument("--exit-with-parent", action="store_true",

@@ -1,25 +1,57 @@
-"""What a flight does beside its control loop: the vehicles' texts and state changes as events, the
-landing path after the scenario, and a leader held where it is. A part of `flight.Station` (its base
-class)."""
+"""What a flight does beside its control loop: the station's status, the vehicles' texts and state
+changes as events, the landing path after the scenario, and a leader held where it is or not flown
+here. A part of `flight.Station` (its base class)."""
 
 from __future__ import annotations
 
+import math
+import time
 from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 
 from gcs_formation.formation_controller import FormationController
+from gcs_formation.log.metrics import formation_errors
 from gcs_formation.log.record import DEBUG, ERROR, INFO, WARNING, Recorder
+from gcs_formation.scenario.model import Scenario
 from gcs_formation.scenario.trajectory import WaypointTrajectory
-from gcs_formation.station.links import VehicleLink
+from gcs_formation.station.links import LINK_TIMEOUT_S, MODES, VehicleLink
 from mavlink_dialect import mavlink
 
 
 class FlightEvents:
-    """The event and landing helpers of `Station`."""
+    """The status, event and landing helpers of `Station`."""
 
     links: list[VehicleLink]
     note: Callable[..., None]
+    scenario: Scenario
+    state: str
+    t_s: float
+
+    # Status.
+    def status(self, meas: np.ndarray | None = None, controller: FormationController | None = None
+               ) -> dict[str, Any]:
+        """The `skein.status` body: the station's state and each vehicle's link, arming, mode, position
+        and formation error (followers, in flight)."""
+        now = time.monotonic()
+        err = None
+        if meas is not None and controller is not None:
+            err = formation_errors(meas, controller.leader, controller.L_d, controller.yaw_only)
+        vehicles = []
+        for i, (lk, v) in enumerate(zip(self.links, self.scenario.vehicles, strict=True)):
+            if meas is not None:
+                pos = meas[i, 0:3]
+            elif lk.frame is not None:
+                pos = lk.frame.meas[0:3]
+            else:
+                pos = np.asarray(v.initial.pos_enu_m, dtype=np.float64)
+            e = None if err is None or v.role == "leader" or not math.isfinite(err[i]) else float(err[i])
+            vehicles.append({"sysid": lk.sysid, "role": v.role,
+                             "link_ok": lk.heartbeat_wall > 0.0 and now - lk.heartbeat_wall < LINK_TIMEOUT_S,
+                             "armed": lk.armed, "mode": MODES.get(lk.system_status, f"state {lk.system_status}"),
+                             "pos_enu_m": [float(x) for x in pos], "formation_error_m": e})
+        return {"t_s": float(self.t_s), "state": self.state, "vehicles": vehicles}
 
     def _vehicle_events(self, rec: Recorder, status: dict[int, int]) -> None:
         """What the vehicles said since the last frame: STATUSTEXT (failsafes, refusals) and state changes."""
@@ -57,3 +89,11 @@ def at_rest(state: np.ndarray) -> np.ndarray:
     out[6:8] = 0.0
     out[9:12] = 0.0
     return out
+
+
+def unflown(out: np.ndarray, leader: int) -> np.ndarray:
+    """The controller's output rows as recorded when the leader is flown by someone else: its row is
+    none of ours (nothing was sent to it), so NaN."""
+    rec = out.copy()
+    rec[leader] = np.nan
+    return rec

@@ -24,7 +24,8 @@ from gcs_formation.log.metrics import formation_errors
 from gcs_formation.log.record import ERROR, INFO, WARNING, FlightRecord, Recorder, StepSink
 from gcs_formation.scenario.model import Scenario
 from gcs_formation.scenario.trajectory import WaypointTrajectory
-from gcs_formation.station.events import FlightEvents, at_rest
+from gcs_formation.station.events import FlightEvents, at_rest, unflown
+from gcs_formation.station.external import ExternalLeaderLink
 from gcs_formation.station.fleet_io import FleetIO
 from gcs_formation.station.links import (
     ARM_RETRY_S,
@@ -32,8 +33,6 @@ from gcs_formation.station.links import (
     GCS_SYSID,
     JUMP_M,
     LEADER_HOLD_S,
-    LINK_TIMEOUT_S,
-    MODES,
     PROGRESS_EVERY,
     REMOTE_START_S,
     SPIN_S,
@@ -60,7 +59,7 @@ class Station(FramePacing, LostLinks, FlightEvents):
                  log: Callable[[str], None] = lambda s: None, sink: StepSink | None = None,
                  ops: Operations | None = None, spin_s: float = SPIN_S,
                  signing_keys: dict[int, bytes] | None = None, leader_feed: LeaderFeed | None = None,
-                 leader_pub: LeaderPublisher | None = None) -> None:
+                 leader_pub: LeaderPublisher | None = None, external_leader: tuple[str, int] | None = None) -> None:
         self.scenario = scenario
         self.spin_s = spin_s
         """Lockstep: how long to poll without blocking before sleeping (SPIN_S; 0 when the processes
@@ -81,9 +80,12 @@ class Station(FramePacing, LostLinks, FlightEvents):
         keys = signing_keys or {}
         self.links: list[VehicleLink] = [
             RemoteLeaderLink(v.sysid, leader_feed) if leader_feed is not None and v.role == "leader"  # type: ignore[misc]
+            else ExternalLeaderLink(v.sysid, external_leader) if external_leader is not None and v.role == "leader"
             else VehicleLink(v.sysid, addresses[v.sysid], keys.get(v.sysid)) for v in scenario.vehicles]
         """One per vehicle, in the scenario's order. A shard that does not fly the leader has a
-        `shard.RemoteLeaderLink` in its place, fed by shard 0 over Zenoh."""
+        `shard.RemoteLeaderLink` in its place, fed by shard 0 over Zenoh; a leader flown by someone else
+        an `external.ExternalLeaderLink`, fed by its telemetry."""
+        self.external_leader = external_leader
         self.mav_links = [lk for lk in self.links if not lk.remote]
         """The links this station talks MAVLink to (connects, configures, arms, commands)."""
         self.leader_pub = leader_pub
@@ -212,10 +214,12 @@ class Station(FramePacing, LostLinks, FlightEvents):
             raise StationError(f"{what}: refused by system id {', '.join(map(str, refused))}")
 
     def wait_for_leader(self, timeout_s: float = REMOTE_START_S) -> None:
-        """A shard that does not fly the leader: wait for its first state from shard 0 (arm only then:
+        """A shard that does not fly the leader, or a leader flown by someone else: wait for its first state
+        from shard 0 or its telemetry (arm only then:
         an armed vehicle left without commands would go into its failsafe)."""
         self.state = "waiting for the leader"
-        self._wait(lambda lk: lk.frame is not None, timeout_s, "waiting for the leader's state from shard 0",
+        self._wait(lambda lk: lk.frame is not None, timeout_s, "waiting for the leader's state from "
+                   + ("its telemetry" if self.external_leader is not None else "shard 0"),
                    links=[lk for lk in self.links if lk.remote])
 
     def arm(self, arm: bool = True, timeout_s: float = 5.0) -> None:
@@ -227,30 +231,6 @@ class Station(FramePacing, LostLinks, FlightEvents):
         for lk in live:  # accepted by every vehicle: known now, before their next heartbeat says so
             lk.armed = arm
         self.note("armed" if arm else "disarmed", echo=False)
-
-    # Status.
-    def status(self, meas: np.ndarray | None = None, controller: FormationController | None = None
-               ) -> dict[str, Any]:
-        """The `skein.status` body: the station's state and each vehicle's link, arming, mode, position
-        and formation error (followers, in flight)."""
-        now = time.monotonic()
-        err = None
-        if meas is not None and controller is not None:
-            err = formation_errors(meas, controller.leader, controller.L_d, controller.yaw_only)
-        vehicles = []
-        for i, (lk, v) in enumerate(zip(self.links, self.scenario.vehicles, strict=True)):
-            if meas is not None:
-                pos = meas[i, 0:3]
-            elif lk.frame is not None:
-                pos = lk.frame.meas[0:3]
-            else:
-                pos = np.asarray(v.initial.pos_enu_m, dtype=np.float64)
-            e = None if err is None or v.role == "leader" or not math.isfinite(err[i]) else float(err[i])
-            vehicles.append({"sysid": lk.sysid, "role": v.role,
-                             "link_ok": lk.heartbeat_wall > 0.0 and now - lk.heartbeat_wall < LINK_TIMEOUT_S,
-                             "armed": lk.armed, "mode": MODES.get(lk.system_status, f"state {lk.system_status}"),
-                             "pos_enu_m": [float(x) for x in pos], "formation_error_m": e})
-        return {"t_s": float(self.t_s), "state": self.state, "vehicles": vehicles}
 
     # Flight.
     def fly(self, controller: FormationController, lockstep: bool, duration_s: float,
@@ -272,6 +252,8 @@ class Station(FramePacing, LostLinks, FlightEvents):
         older than the flight, or a position jump no flight makes in one period): StationError
         "system id N: state jumped (plant restarted?)"."""
         sc = self.scenario
+        if lockstep and self.external_leader is not None:
+            raise StationError("a leader flown by someone else flies in real time only (not --lockstep)")
         n_ctrl = round(duration_s / sc.control_period_s)
         end_k = n_ctrl
         """The last recorded period: the scenario's end, or the period of the operator's land."""
@@ -300,11 +282,17 @@ class Station(FramePacing, LostLinks, FlightEvents):
         lead_sysid = self.links[controller.leader].sysid
         remote_lead = next((lk for lk in self.links if lk.remote), None)
         """Shards 1..N-1: the leader's stand-in, whose states also say when shard 0 lands."""
+        lead_up = False
+        """An external leader has been in the air."""
         frozen_lead: np.ndarray | None = None
         """The leader lost: its last measured state, at rest, is the followers' formation reference."""
         self._rec = rec
         ops = self.ops
         deadlines = DeadlineStats()
+        if self.external_leader is not None:
+            host, port = self.external_leader
+            self.note(f"leader (system id {lead_sysid}) flown by someone else: its state from its telemetry on "
+                      f"{host}:{port}", INFO, rec)
         frames_it = step(frame_timeout_s, t0)
         update = whole(controller.update)  # compiled calls: an interrupt comes after them, never inside
         while True:
@@ -335,6 +323,8 @@ class Station(FramePacing, LostLinks, FlightEvents):
                     frozen_lead = at_rest(meas[controller.leader])
             if self._lost_info:
                 self._service_lost(rec)
+            if self.external_leader is not None and k == end_k + 1 and frozen_lead is None:
+                frozen_lead = at_rest(meas[controller.leader])  # the followers land under where it is now
             if frozen_lead is not None:
                 meas[controller.leader] = frozen_lead
                 if landing is not None:  # a virtual leader on the landing path leads the followers down
@@ -348,6 +338,11 @@ class Station(FramePacing, LostLinks, FlightEvents):
                     self.state = ops.state
             if remote_lead is not None and landing is None and 0 <= remote_lead.end_k < end_k:
                 end_k = max(remote_lead.end_k, k - 1)  # shard 0 lands (an operator's land): so does this one
+            if self.external_leader is not None and landing is None:  # its landing ends the formation's flight
+                lead_up = lead_up or not frames_k[controller.leader].on_ground
+                if lead_up and frames_k[controller.leader].on_ground and end_k > k:
+                    end_k = k
+                    self.note(f"the leader (system id {lead_sysid}) landed: the followers land", INFO, rec)
             if self.leader_pub is not None:  # the other shards fly on the leader as flown here, and land with it
                 self.leader_pub.put(k, t_s, meas[controller.leader], end_k)
             if k == end_k + 1 and landing is None:
@@ -382,8 +377,11 @@ class Station(FramePacing, LostLinks, FlightEvents):
             # The rest comes after the commands are out: in lockstep the plants step meanwhile (the
             # record and its log are a fifth of the station's work per period).
             if k <= end_k:
-                rec.append(t_s, meas, out, np.stack([f.true_accel for f in frames_k]),
-                           np.stack([f.wind_enu for f in frames_k]), controller.p_ref, controller.L_d)
+                # An external leader has no reference: its own position stands in (its error reads 0).
+                p_ref = controller.p_ref if self.external_leader is None else meas[controller.leader, 0:3]
+                rec.append(t_s, meas, out if self.external_leader is None else unflown(out, controller.leader),
+                           np.stack([f.true_accel for f in frames_k]), np.stack([f.wind_enu for f in frames_k]), p_ref,
+                           controller.L_d)
             if progress is not None and k % PROGRESS_EVERY == 0:
                 err = formation_errors(meas, controller.leader, controller.L_d, controller.yaw_only)
                 worst = float(np.nanmax(err)) if np.isfinite(err).any() else math.nan
@@ -402,4 +400,6 @@ class Station(FramePacing, LostLinks, FlightEvents):
         if not lockstep:
             out_rec.meta["realtime"] = deadlines.summary()
         out_rec.meta["lost"] = sorted(self.lost)
+        if self.external_leader is not None:
+            out_rec.meta["external_leader"] = lead_sysid
         return out_rec
