@@ -20,7 +20,7 @@ import time
 
 import numpy as np
 
-from gcs_formation.station.links import GCS_COMPID, GCS_SYSID, Frame
+from gcs_formation.station.links import GCS_COMPID, GCS_SYSID, Frame, take_heartbeat
 from gcs_formation.station.telemetry import split_enu, telemetry_enu
 from mavlink_dialect import mavlink
 from mavlink_dialect.px4_modes import mode_name
@@ -82,9 +82,7 @@ class ExternalLeaderLink:
     def _handle(self, m: object) -> None:
         kind = m.get_type()
         if kind == "HEARTBEAT":
-            self.heartbeat_wall = time.monotonic()
-            self.armed = bool(m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
-            self.system_status = m.system_status
+            take_heartbeat(self, m)
             if m.custom_mode != self.custom_mode:
                 # Not from the vehicle's own texts: a stock autopilot says its mode in the heartbeat only.
                 self.statustext.append((mavlink.MAV_SEVERITY_INFO, f"flown in {mode_name(m.custom_mode)}"))

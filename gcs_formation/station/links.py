@@ -211,11 +211,7 @@ class VehicleLink:
     def _handle(self, m: object) -> None:
         kind = m.get_type()
         if kind == "HEARTBEAT":
-            self.heartbeat_wall = time.monotonic()
-            self.armed = bool(m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
-            self.system_status = m.system_status
-            self.mode_events.append(("mode", m.custom_mode))
-            del self.mode_events[:-64]  # nobody drains them in a wrench flight
+            take_heartbeat(self, m)
         elif kind == "ATTITUDE":
             self._att = m
         elif kind == "LOCAL_POSITION_NED":
@@ -286,6 +282,15 @@ class VehicleLink:
         """Send the last command again: in lockstep, a duplicate asks the plant to repeat its frame."""
         if self._last_cmd is not None:
             self._send_bytes(self._last_cmd)
+
+
+def take_heartbeat(link: VehicleLink | object, m: object) -> None:
+    """What a link keeps of a vehicle's HEARTBEAT: when, arming, state, and its mode as an event."""
+    link.heartbeat_wall = time.monotonic()
+    link.armed = bool(m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+    link.system_status = m.system_status
+    link.mode_events.append(("mode", m.custom_mode))
+    del link.mode_events[:-64]  # nobody drains them in a wrench flight
 
 
 def same_param(sent: float, value: float) -> bool:

@@ -25,6 +25,7 @@ from mavsdk.plugins.param import Param
 from mavsdk.plugins.telemetry import Telemetry
 
 from mavlink_dialect.frames import enu_to_ned, ned_to_geodetic
+from tests.clients import print_result
 from tests.clients.mavsdk_flight import ORIGIN, until
 from tests.sitl_helpers import free_udp_ports, plant_process
 
@@ -108,13 +109,7 @@ def _mission(addr: tuple[str, int], out: dict[str, Any]) -> None:
 
 
 def main() -> None:
-    out: dict[str, Any] = {}
-    try:
-        flight(sys.argv[1], sys.argv[2], out)
-    except Exception as exc:  # the JSON says where it stopped
-        out["error"] = f"{type(exc).__name__}: {exc}"
-    print(json.dumps(out))
-    sys.stdout.flush()
+    print_result(lambda out: flight(sys.argv[1], sys.argv[2], out))
 
 
 if __name__ == "__main__":

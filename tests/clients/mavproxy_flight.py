@@ -15,7 +15,6 @@ changes, arming, the takeoff command, `wp load` and the absence of fence and bat
 
 from __future__ import annotations
 
-import json
 import os
 import re
 import shutil
@@ -28,6 +27,7 @@ from pathlib import Path
 from typing import Any
 
 from mavlink_dialect.frames import GeoOrigin, ned_to_geodetic
+from tests.clients import print_result
 from tests.sitl_helpers import plant_process
 
 ORIGIN = GeoOrigin(47.397742, 8.545594, 488.0)
@@ -140,14 +140,8 @@ def flight(out: dict[str, Any], tmp: Path) -> None:
 
 
 def main() -> None:
-    out: dict[str, Any] = {}
     with tempfile.TemporaryDirectory() as tmp:
-        try:
-            flight(out, Path(tmp))
-        except Exception as exc:  # the JSON says where it stopped
-            out["error"] = f"{type(exc).__name__}: {exc}"
-    print(json.dumps(out))
-    sys.stdout.flush()
+        print_result(lambda out: flight(out, Path(tmp)))
 
 
 if __name__ == "__main__":

@@ -10,9 +10,7 @@ network namespace holding only loopback (`tests/test_mavsdk.py` does):
 
 from __future__ import annotations
 
-import json
 import math
-import sys
 import time
 from collections.abc import Callable
 from typing import Any
@@ -25,6 +23,7 @@ from mavsdk.plugins.param import Param
 from mavsdk.plugins.telemetry import Telemetry
 
 from mavlink_dialect.frames import GeoOrigin, ned_to_geodetic
+from tests.clients import print_result
 from tests.sitl_helpers import plant_process
 
 ORIGIN = GeoOrigin(47.397742, 8.545594, 488.0)
@@ -132,13 +131,7 @@ def flight(out: dict[str, Any]) -> None:
 
 
 def main() -> None:
-    out: dict[str, Any] = {}
-    try:
-        flight(out)
-    except Exception as exc:  # the JSON says where it stopped
-        out["error"] = f"{type(exc).__name__}: {exc}"
-    print(json.dumps(out))
-    sys.stdout.flush()
+    print_result(flight)
 
 
 if __name__ == "__main__":
