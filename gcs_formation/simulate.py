@@ -39,12 +39,16 @@ class OnboardAttitude:
     with the hover thrust it believes (nominal mass), the vehicle reads it with its own (true mass),
     as PX4's MPC_THR_HOVER works."""
 
-    def __init__(self, scenario: Scenario, command: str, gains: AttitudeGains | None = None) -> None:
+    def __init__(self, scenario: Scenario, command: str, gains: AttitudeGains | None = None,
+                 exact_thrust: bool = False) -> None:
+        """exact_thrust: the ground normalises with the true hover thrust, so that the vehicle applies
+        exactly the thrust the controller asked for (a study of what the normalisation contributes)."""
         vs = scenario.vehicles
         self.command = command
         self.true = [v.true_params for v in vs]
         self.p_rows = pack_params(self.true)
-        self.believed_hover_n = [v.nominal_params.hover_thrust_n for v in vs]
+        believed = self.true if exact_thrust else [v.nominal_params for v in vs]
+        self.believed_hover_n = [p.hover_thrust_n for p in believed]
         self.hover_norm = [round(p.hover_thrust_n / p.thrust_max_n, 3) for p in self.true]
         """MPC_THR_HOVER as a SITL vehicle sets it for itself."""
         g = gains or AttitudeGains()
@@ -63,10 +67,11 @@ class OnboardAttitude:
 
 
 def simulate(scenario: Scenario, estimation: bool = True, duration_s: float | None = None,
-             controller: FormationController | None = None, sink: StepSink | None = None
-             ) -> tuple[FlightRecord, float]:
+             controller: FormationController | None = None, sink: StepSink | None = None,
+             onboard: OnboardAttitude | None = None) -> tuple[FlightRecord, float]:
     """Fly the scenario in-process; returns the record and the wall time (s). Each recorded period
-    and event also goes to `sink` (e.g. a `log.McapLogger`), as it happens."""
+    and event also goes to `sink` (e.g. a `log.McapLogger`), as it happens. `onboard`: the vehicles'
+    own inner loop for an attitude or rate command (default: the SITL vehicle's, `OnboardAttitude`)."""
     duration = scenario.duration_s if duration_s is None else duration_s
     plant = build_plant(scenario)
     ctrl = controller or FormationController(scenario, estimation)
@@ -78,7 +83,8 @@ def simulate(scenario: Scenario, estimation: bool = True, duration_s: float | No
                    f"estimation {'on' if ctrl.estimation else 'off'}"
                    + ("" if ctrl.controller in ("backstepping-hosm", "backstepping") else f", {ctrl.controller}")
                    + ("" if scenario.command == WRENCH else f", {scenario.command} command"))
-    onboard = None if scenario.command == WRENCH else OnboardAttitude(scenario, scenario.command)
+    if onboard is None and scenario.command != WRENCH:
+        onboard = OnboardAttitude(scenario, scenario.command)
     true_accel = np.empty((plant.n, 6))
     update = whole(ctrl.update)  # compiled calls: an interrupt comes after them, never as a SystemError out of one
     wall0 = time.perf_counter()

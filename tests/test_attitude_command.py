@@ -135,3 +135,17 @@ def test_attitude_command_flies_the_paper_take_off():
     rec, _ = simulate(sc, duration_s=4.0)
     assert rec.meas[-1, rec.leader, 2] > 0.95
     assert np.all(np.linalg.norm(tracking_errors(rec)[-1], axis=1) < 0.15)
+
+
+@pytest.mark.parametrize(("argv", "said"), [
+    (["simulate", "--command", "foo"], "--command: must be one of wrench, attitude, rates, got 'foo'"),
+    (["simulate", "--command", "attitude", "--controller", "pid"], "needs a backstepping controller"),
+    (["fly", "--external-leader", "127.0.0.1:14599", "--lockstep"], "--external-leader: flies in real time"),
+    (["fly", "--external-leader", "nowhere"], "--external-leader"),
+])
+def test_bad_command_line_input_is_one_line(argv, said, capsys):
+    from gcs_formation.cli.main import main
+
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert said in err and "Traceback" not in err and err.count("\n") == 1, err

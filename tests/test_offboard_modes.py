@@ -66,11 +66,14 @@ def test_a_vehicle_that_refuses_offboard_is_named_and_the_others_land(monkeypatc
     assert armed[:2] == [False, False]  # the others landed (never far off the ground) and were disarmed
 
 
-def test_a_vehicle_that_leaves_offboard_in_flight_is_named_and_the_others_land(monkeypatch):
+@pytest.mark.parametrize("who", [1, 0])
+def test_a_vehicle_that_leaves_offboard_in_flight_is_named_and_the_others_land(monkeypatch, who):
+    """A follower (row 1) or the leader (row 0) is switched to LOITER at 2 s, as by its pilot; a leader
+    that left is held where it was seen last, and the followers land under it."""
     plain = Autopilot.control
 
     def pilot_takes_over(self, now, realtime):
-        if self.i == 1 and self.plant.t_s >= 2.0 and self.mode is FlightMode.OFFBOARD:
+        if self.i == who and self.plant.t_s >= 2.0 and self.mode is FlightMode.OFFBOARD:
             self.set_mode(FlightMode.LOITER, now)
         return plain(self, now, realtime)
 
@@ -80,11 +83,13 @@ def test_a_vehicle_that_leaves_offboard_in_flight_is_named_and_the_others_land(m
         rec, events, station = _fly(s, srv, 20.0)
         aps = srv.fleet.autopilots
         state = srv.plant.state.copy()
-        armed, mode2 = [ap.armed for ap in aps], aps[1].mode
-    said = [e for e in events if "system id 2: left OFFBOARD" in e]
+        armed, mode = [ap.armed for ap in aps], aps[who].mode
+    sysid = who + 1
+    said = [e for e in events if f"system id {sysid}: left OFFBOARD" in e]
     assert said and "left OFFBOARD (now LOITER); stopping: the others land" in said[0]
     assert 2.0 < rec.t_s[-1] < 8.0  # the scenario ended when it was seen (heartbeats: 1 Hz of wall time)
-    assert station.released == {2}
-    assert armed == [False, True, False]  # the leader and follower 2 landed and were disarmed
-    assert state[0, 2] < 0.05 and state[2, 2] < 0.05
-    assert mode2 is FlightMode.LOITER and state[1, 2] > 0.1  # still in the air (about 0.3 m at 2 s), flown by itself
+    assert station.released == {sysid}
+    others = [i for i in range(3) if i != who]
+    assert [armed[i] for i in others] == [False, False] and armed[who]  # the others landed and were disarmed
+    assert all(state[i, 2] < 0.05 for i in others)
+    assert mode is FlightMode.LOITER and state[who, 2] > 0.1  # still in the air, flown by itself
