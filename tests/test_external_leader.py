@@ -8,14 +8,19 @@ from __future__ import annotations
 import csv
 import subprocess
 import sys
+import threading
+import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from gcs_formation.formation_controller import FormationController
 from gcs_formation.log.metrics import tracking_errors
 from gcs_formation.log.reader import read_log
-from tests.sitl_helpers import ROOT, in_loopback_namespace
+from gcs_formation.scenario.parse import load_scenario
+from gcs_formation.station.flight import Station
+from tests.sitl_helpers import ROOT, free_udp_ports, in_loopback_namespace, plant_process
 
 SCENARIO = ROOT / "tests" / "data" / "external_leader.toml"
 
@@ -57,3 +62,46 @@ def test_followers_hold_the_paper_formation_around_a_leader_flown_by_mavsdk(tmp_
         rows = list(csv.DictReader(f))
     z = np.array([float(row["pos_enu_z"]) for row in rows])
     assert np.allclose(z, lead[:, 2], atol=1e-9) and z.max() > 0.9
+
+
+@pytest.mark.slow
+def test_an_external_leader_whose_telemetry_stops_is_a_lost_leader() -> None:
+    """Real time: the leader's plant (on the ground, pushing its telemetry to the station) is killed at
+    2 s; the station reports it lost, the followers hold, then land and are disarmed, and nothing is
+    ever sent to the leader."""
+    s = load_scenario(str(SCENARIO))
+    listen = free_udp_ports(1)[0]
+    lead = plant_process([1], lockstep=False, extra=["--out", f"127.0.0.1:{listen}"])
+    lead.__enter__()
+    events: list[tuple[float, str]] = []
+    try:
+        with plant_process([2, 3], lockstep=False) as followers:
+            station = Station(s, followers, log=lambda text: events.append((station.t_s, text)),
+                              external_leader=("127.0.0.1", listen))
+            killed = threading.Event()
+
+            def killer() -> None:
+                deadline = time.monotonic() + 60.0
+                while time.monotonic() < deadline and not (station.state == "flying" and station.t_s >= 2.0):
+                    time.sleep(0.01)
+                lead.__exit__(None, None, None)
+                killed.set()
+
+            thread = threading.Thread(target=killer, daemon=True)
+            try:
+                station.connect(10.0)
+                station.configure()
+                station.wait_for_leader(10.0)
+                station.arm()
+                thread.start()
+                rec = station.fly(FormationController(s), lockstep=False, duration_s=10.0)
+            finally:
+                thread.join(70.0)
+                station.close()
+    finally:
+        if not killed.is_set():
+            lead.__exit__(None, None, None)
+    texts = [text for _, text in events]
+    assert "lost link: system id 1" in texts and any("leader lost: followers hold" in t for t in texts), texts
+    assert rec.t_s[-1] < 6.0  # held 2 s after the loss was seen, then landed
+    assert [lk.armed for lk in station.links[1:]] == [False, False] and station.lost == {1}

@@ -76,7 +76,10 @@ class LostLinks:
             sysid = self._back.pop(0)
             lost = self._lost_info[sysid]
             lost.back_wall = now
-            if lost.restarted:
+            if next(lk for lk in self.links if lk.sysid == sysid).remote:  # nothing of ours to restore there
+                self.note(f"link back: system id {sysid} (the leader's state, flown elsewhere); it stays out of "
+                          "the formation", WARNING, rec)
+            elif lost.restarted:
                 self.restarted.add(sysid)
                 lost.params = param_table(specs[sysid], self.scenario.seed)
                 lost.restoring = True

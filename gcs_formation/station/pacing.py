@@ -155,8 +155,8 @@ class FramePacing:
                 if now >= self._next_heartbeat:  # so that a restarted plant learns where we are
                     self._next_heartbeat = now + LOST_HEARTBEAT_S
                     for lk in self.links:
-                        if lk.sysid in self._lost_info and not self._lost_info[lk.sysid].back:
-                            lk.heartbeat()
+                        if lk.sysid in self._lost_info and not self._lost_info[lk.sysid].back and not lk.remote:
+                            lk.heartbeat()  # never to a leader another shard, or someone else, flies
                 frames_k = [self._lost_info[lk.sysid].frame if lk.sysid in self._lost_info else lk.frame
                             for lk in self.links]
                 yield k, k * h, frames_k, np.stack([f.meas for f in frames_k])
