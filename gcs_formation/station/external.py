@@ -20,7 +20,7 @@ import time
 
 import numpy as np
 
-from gcs_formation.station.links import GCS_COMPID, GCS_SYSID, Frame, take_heartbeat
+from gcs_formation.station.links import GCS_COMPID, GCS_SYSID, Frame, received, take_heartbeat
 from gcs_formation.station.telemetry import split_enu, telemetry_enu
 from mavlink_dialect import mavlink
 from mavlink_dialect.px4_modes import mode_name
@@ -66,18 +66,8 @@ class ExternalLeaderLink:
         self._att = None
 
     def poll(self) -> None:
-        while True:
-            try:
-                data = self.wake.recv(65536)
-            except (BlockingIOError, InterruptedError, ConnectionRefusedError):
-                return
-            try:
-                msgs = self.mav.parse_buffer(data) or []
-            except Exception:  # not MAVLink: dropped
-                continue
-            for m in msgs:
-                if m.get_srcSystem() == self.sysid:
-                    self._handle(m)
+        for m in received(self.wake, self.mav, self.sysid):
+            self._handle(m)
 
     def _handle(self, m: object) -> None:
         kind = m.get_type()

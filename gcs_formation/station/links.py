@@ -6,6 +6,7 @@ from __future__ import annotations
 import math
 import socket
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from typing import ClassVar
 
@@ -192,21 +193,8 @@ class VehicleLink:
 
     def poll(self) -> None:
         """Read and handle everything that has arrived."""
-        while True:
-            try:
-                data = self.sock.recv(65536)
-            except (BlockingIOError, ConnectionRefusedError):
-                return
-            try:
-                msgs = self.mav.parse_buffer(data) or []
-            except Exception:
-                continue
-            for m in msgs:
-                # Signing on: unsigned and forged frames come back as BAD_DATA, unknown ids unverified.
-                if self.signing is not None and not m.get_signed():
-                    continue
-                if m.get_srcSystem() == self.sysid:
-                    self._handle(m)
+        for m in received(self.sock, self.mav, self.sysid, self.signing is not None):
+            self._handle(m)
 
     def _handle(self, m: object) -> None:
         kind = m.get_type()
@@ -282,6 +270,23 @@ class VehicleLink:
         """Send the last command again: in lockstep, a duplicate asks the plant to repeat its frame."""
         if self._last_cmd is not None:
             self._send_bytes(self._last_cmd)
+
+
+def received(sock: socket.socket, mav: object, sysid: int, signed: bool = False) -> Iterator[object]:
+    """Every message waiting on `sock` from system `sysid`, decoded by `mav` (only signed ones if
+    `signed`: with signing on, unsigned and forged frames come back as BAD_DATA, unknown ids unverified)."""
+    while True:
+        try:
+            data = sock.recv(65536)
+        except (BlockingIOError, InterruptedError, ConnectionRefusedError):
+            return
+        try:
+            msgs = mav.parse_buffer(data) or []
+        except Exception:  # not MAVLink: dropped
+            continue
+        for m in msgs:
+            if (not signed or m.get_signed()) and m.get_srcSystem() == sysid:
+                yield m
 
 
 def take_heartbeat(link: VehicleLink | object, m: object) -> None:
