@@ -149,3 +149,54 @@ def test_bad_command_line_input_is_one_line(argv, said, capsys):
     assert main(argv) == 2
     err = capsys.readouterr().err
     assert said in err and "Traceback" not in err and err.count("\n") == 1, err
+
+
+def test_the_station_packs_set_attitude_target_as_pymavlink_does():
+    """`OffboardControl.send`: the batch-packed SET_ATTITUDE_TARGET frames are byte for byte pymavlink's,
+    their fields the wire's inverse of what the vehicle reads; the OFFBOARD request rides along once."""
+    from gcs_formation.station.links import GCS_COMPID, GCS_SYSID, VehicleLink
+    from gcs_formation.station.offboard import OffboardControl
+    from mavlink_dialect import mavlink
+    from mavlink_dialect.frames import euler_enu_to_ned
+
+    sc = load_scenario("paper").with_command(ATTITUDE)
+    links = [VehicleLink(v.sysid, ("127.0.0.1", 9)) for v in sc.vehicles]
+    sent: list[list[bytes]] = []
+
+    class Sink:
+        def send_packed(self, idx, datas):
+            sent.append(datas)
+
+    try:
+        for lk in links:
+            lk.params["MPC_THR_HOVER"] = 0.52
+        oc = OffboardControl(sc, links)
+        out, meas = _outputs(3)
+        for _ in range(2):
+            oc.send(Sink(), [0, 1, 2], [4000, 4000, 4000], out, meas, {2})
+    finally:
+        for lk in links:
+            lk.close()
+    parser = mavlink.MAVLink(None)
+    ref = mavlink.MAVLink(None, srcSystem=GCS_SYSID, srcComponent=GCS_COMPID)
+    tg = attitude_targets(out, meas, ATTITUDE)
+    for rnd, datas in enumerate(sent):
+        for i, data in enumerate(datas):
+            msgs = parser.parse_buffer(data)
+            assert [m.get_type() for m in msgs] == ["SET_ATTITUDE_TARGET"] + (["COMMAND_LONG"] if rnd == 0 else [])
+            m = msgs[0]
+            ref.seq = m.get_seq()
+            assert data.startswith(mavlink.MAVLink_set_attitude_target_message(
+                m.time_boot_ms, m.target_system, m.target_component, m.type_mask, m.q, m.body_roll_rate,
+                m.body_pitch_rate, m.body_yaw_rate, m.thrust).pack(ref))
+            assert m.time_boot_ms == 4 and m.target_system == sc.vehicles[i].sysid and m.type_mask == 7
+            if i == 2:  # touched down: level, no thrust
+                assert list(m.q) == [1.0, 0.0, 0.0, 0.0] and m.thrust == 0.0
+                continue
+            e_ned = euler_enu_to_ned(tg.euler_enu[i])
+            assert np.allclose(quaternion_to_euler(list(m.q)), e_ned, atol=1e-6)
+            believed = sc.vehicles[i].nominal_params.hover_thrust_n
+            assert math.isclose(m.thrust, tg.thrust_n[i] * 0.52 / believed, rel_tol=1e-6)
+            if rnd == 0:
+                mode = msgs[1]
+                assert (mode.command, mode.param1, mode.param2) == (mavlink.MAV_CMD_DO_SET_MODE, 1.0, 6.0)

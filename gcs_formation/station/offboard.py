@@ -25,9 +25,11 @@ import numpy as np
 
 from gcs_formation.control.setpoints import attitude_targets
 from gcs_formation.scenario.model import Scenario
-from gcs_formation.station.links import VehicleLink
+from gcs_formation.station.links import GCS_COMPID, GCS_SYSID, VehicleLink
+from mavlink_dialect import fastcodec as fc
 from mavlink_dialect import mavlink
 from mavlink_dialect.frames import body_rates_flu_to_frd, euler_enu_to_ned, euler_to_quaternion, thrust_to_normalised
+from mavlink_dialect.kernels import pack_kernel
 from mavlink_dialect.px4_modes import MAIN_OFFBOARD, decode_custom_mode, mode_name
 
 OFFBOARD_RETRY_S = 1.0
@@ -37,6 +39,10 @@ OFFBOARD_GIVE_UP_S = 5.0
 """No answer to the OFFBOARD request within this long (wall): the vehicle is taken to refuse it."""
 
 HOVER_PARAM = "MPC_THR_HOVER"
+
+SAT = fc.MessageLayout.of(mavlink.MAVLink_set_attitude_target_message)
+IDENTITY = (1.0, 0.0, 0.0, 0.0)
+_SAT_META = np.array([[SAT.dtype.itemsize, SAT.msgid, SAT.crc_extra]], np.int64)
 
 _RATES_IGNORED = (mavlink.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE
                   | mavlink.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
@@ -62,34 +68,63 @@ class OffboardControl:
     def send(self, io: object, idx: list[int], stamps_us: list[int], out: np.ndarray, meas: np.ndarray,
              stop: set[int]) -> None:
         """SET_ATTITUDE_TARGET to links[idx[j]] stamped stamps_us[j] (time_boot_ms: the frame's ms), from
-        the controller's rows `out`; rows in `stop` (touched down) get zero thrust, level. A vehicle not
-        yet asked gets its OFFBOARD request in the same datagram."""
+        the controller's rows `out`; rows in `stop` (touched down) get zero thrust, level. Packed for all
+        unsigned links at once (`fastcodec`; a signed link packs its own). A vehicle not yet asked gets
+        its OFFBOARD request in the same datagram."""
+        links = [self.links[i] for i in idx]
+        n = len(idx)
         tg = attitude_targets(out[idx], meas[idx], self.command)
-        now = time.monotonic()
-        datas = []
-        for j, i in enumerate(idx):
-            lk = self.links[i]
-            if i in stop:
-                q, mask, rates, thrust = (1.0, 0.0, 0.0, 0.0), _RATES_IGNORED, np.zeros(3), 0.0
-            elif tg.euler_enu is None:
-                q, mask = (1.0, 0.0, 0.0, 0.0), mavlink.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE
-                rates, thrust = body_rates_flu_to_frd(tg.rates_flu[j]), float(tg.thrust_n[j])
-            else:
-                q, mask = euler_to_quaternion(*euler_enu_to_ned(tg.euler_enu[j]).tolist()), _RATES_IGNORED
-                rates, thrust = np.zeros(3), float(tg.thrust_n[j])
-            norm = thrust_to_normalised(thrust, self.hover_norm(lk), self.believed_hover_n[i])
-            data = lk.pack(mavlink.MAVLink_set_attitude_target_message(
-                int(stamps_us[j]) // 1000, lk.sysid, 1, mask, [float(v) for v in q], *(float(v) for v in rates), norm))
-            state = self.state.get(lk.sysid)
-            first, last = self._asked.get(lk.sysid, (now, -1e9))
-            if state == STREAMING or (state == REQUESTED and now - last > OFFBOARD_RETRY_S):
-                data += lk.pack(mavlink.MAVLink_command_long_message(
-                    lk.sysid, 1, mavlink.MAV_CMD_DO_SET_MODE, 0, float(mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED),
-                    float(MAIN_OFFBOARD), 0.0, 0.0, 0.0, 0.0, 0.0))
-                self.state[lk.sysid] = REQUESTED
-                self._asked[lk.sysid] = (first, now)
-            datas.append(data)
+        rec = SAT.records(n)
+        rec["time_boot_ms"] = np.asarray(stamps_us, dtype=np.int64) // 1000
+        rec["target_system"] = [lk.sysid for lk in links]
+        rec["target_component"] = 1
+        down = np.array([i in stop for i in idx], dtype=bool)
+        if tg.euler_enu is None:
+            rec["q"] = IDENTITY
+            rec["type_mask"] = mavlink.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE
+            rates = body_rates_flu_to_frd(tg.rates_flu)
+            rec["body_roll_rate"], rec["body_pitch_rate"], rec["body_yaw_rate"] = rates.T
+        else:
+            rec["q"] = euler_to_quaternion(*euler_enu_to_ned(tg.euler_enu).T)
+            rec["type_mask"] = _RATES_IGNORED
+        rec["thrust"] = thrust_to_normalised(np.where(down, 0.0, tg.thrust_n), [self.hover_norm(lk) for lk in links],
+                                             [self.believed_hover_n[i] for i in idx])
+        rec["q"][down] = IDENTITY
+        rec["type_mask"][down] = _RATES_IGNORED
+        datas = [b""] * n
+        fast = [j for j, lk in enumerate(links) if lk.signing is None]
+        if fast:
+            seq = np.array([links[j].mav.seq for j in fast], dtype=np.uint8)
+            m = len(fast)
+            # The codec's kernel itself (`fastcodec.pack_frames` without its checks: the records are ours).
+            packed, off = pack_kernel(rec[fast].view(np.uint8), _SAT_META, seq, np.full(m, GCS_SYSID, np.uint8),
+                                      np.full(m, GCS_COMPID, np.uint8))
+            buf = packed.tobytes()
+            for k, j in enumerate(fast):
+                links[j].mav.seq = int(seq[k])
+                datas[j] = buf[off[k]:off[k + 1]]
+        for j, lk in enumerate(links):
+            if lk.signing is not None:
+                r = rec[j]
+                datas[j] = lk.pack(mavlink.MAVLink_set_attitude_target_message(
+                    int(r["time_boot_ms"]), lk.sysid, 1, int(r["type_mask"]), [float(v) for v in r["q"]],
+                    float(r["body_roll_rate"]), float(r["body_pitch_rate"]), float(r["body_yaw_rate"]),
+                    float(r["thrust"])))
+            datas[j] += self._mode_request(lk)
         io.send_packed(idx, datas)  # type: ignore[attr-defined]
+
+    def _mode_request(self, lk: VehicleLink) -> bytes:
+        """DO_SET_MODE OFFBOARD, packed, when this vehicle is still to be asked or asked again; else b""."""
+        now = time.monotonic()
+        state = self.state.get(lk.sysid)
+        first, last = self._asked.get(lk.sysid, (now, -1e9))
+        if not (state == STREAMING or (state == REQUESTED and now - last > OFFBOARD_RETRY_S)):
+            return b""
+        self.state[lk.sysid] = REQUESTED
+        self._asked[lk.sysid] = (first, now)
+        return lk.pack(mavlink.MAVLink_command_long_message(
+            lk.sysid, 1, mavlink.MAV_CMD_DO_SET_MODE, 0, float(mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED),
+            float(MAIN_OFFBOARD), 0.0, 0.0, 0.0, 0.0, 0.0))
 
     def problems(self) -> list[tuple[int, str]]:
         """(sysid, what) for each vehicle that refused OFFBOARD (with its latest warning, the reason a

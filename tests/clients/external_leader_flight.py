@@ -6,7 +6,8 @@ followers of the paper scenario around it, in real time, taking the leader's sta
 MAVSDK binds the UDP address it is given; run this inside a network namespace holding only loopback
 (`tests/test_external_leader.py` does):
 
-    unshare -n -- sh -c 'ip link set lo up && exec python -m tests.clients.external_leader_flight SCENARIO LOG'
+    unshare -n -- sh -c 'ip link set lo up && \
+        exec python -m tests.clients.external_leader_flight SCENARIO LOG [STATION OPTION ...]'
 """
 
 from __future__ import annotations
@@ -37,13 +38,13 @@ STATION_S = 35.0
 """The station's flight: long enough for take-off, mission and landing; then it lands the followers."""
 
 
-def flight(scenario: str, log: str, out: dict[str, Any]) -> None:
+def flight(scenario: str, log: str, out: dict[str, Any], station_options: list[str]) -> None:
     listen = free_udp_ports(1)[0]
     with plant_process([1], lockstep=False, extra=["--out", f"127.0.0.1:{listen}", "--exit-with-parent"]) as lead, \
             plant_process([2, 3], lockstep=False, extra=["--exit-with-parent"]) as followers:
         args = [sys.executable, "-m", "gcs_formation.cli", "fly", "--scenario", scenario, "--external-leader",
                 f"127.0.0.1:{listen}", "--duration", repr(STATION_S), "--json", "--progress", "--log", log,
-                "--connect-timeout", "20", "--exit-with-parent"]
+                "--connect-timeout", "20", "--exit-with-parent", *station_options]
         for sysid, (host, port) in followers.items():
             args += ["--vehicle", f"{sysid}={host}:{port}"]
         station = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -109,7 +110,7 @@ def _mission(addr: tuple[str, int], out: dict[str, Any]) -> None:
 
 
 def main() -> None:
-    print_result(lambda out: flight(sys.argv[1], sys.argv[2], out))
+    print_result(lambda out: flight(sys.argv[1], sys.argv[2], out, sys.argv[3:]))
 
 
 if __name__ == "__main__":
