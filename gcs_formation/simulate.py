@@ -18,7 +18,7 @@ from gcs_formation.interrupts import whole
 from gcs_formation.log.record import FlightRecord, Recorder, StepSink
 from gcs_formation.scenario.model import Scenario
 from mavlink_dialect.frames import normalised_to_thrust, thrust_to_normalised
-from sitl_plant.autopilot.attitude import AttitudeGains, fleet_setpoint_wrenches
+from sitl_plant.autopilot.attitude import AttitudeGains, fleet_setpoint_wrenches, gain_rows
 from sitl_plant.physics.params import pack_params
 from sitl_plant.physics.plant import T_ACCEL, T_EULER_ACCEL, Plant
 from sitl_plant.physics.wind import PaperWind
@@ -33,11 +33,11 @@ def build_plant(scenario: Scenario) -> Plant:
 
 class OnboardAttitude:
     """The vehicles' own attitude and rate loops, in-process: what a SITL vehicle in OFFBOARD does with
-    a SET_ATTITUDE_TARGET each control period (`Autopilot.control`: `setpoint_torque`, then the
-    prioritised allocation; here one compiled call for the fleet), with its true parameters (a vehicle
-    knows itself). The thrust goes through the wire's normalisation both ways: the ground normalises
-    with the hover thrust it believes (nominal mass), the vehicle reads it with its own (true mass),
-    as PX4's MPC_THR_HOVER works."""
+    a SET_ATTITUDE_TARGET each control period (`Autopilot.control`: the compiled attitude law and the
+    prioritised allocation, `fleet_setpoint_wrenches`; here one call for the fleet), with its true
+    parameters (a vehicle knows itself). The thrust goes through the wire's normalisation both ways:
+    the ground normalises with the hover thrust it believes (nominal mass), the vehicle reads it with
+    its own (true mass), as PX4's MPC_THR_HOVER works."""
 
     def __init__(self, scenario: Scenario, command: str, gains: AttitudeGains | None = None,
                  exact_thrust: bool = False) -> None:
@@ -51,8 +51,7 @@ class OnboardAttitude:
         self.believed_hover_n = [p.hover_thrust_n for p in believed]
         self.hover_norm = [round(p.hover_thrust_n / p.thrust_max_n, 3) for p in self.true]
         """MPC_THR_HOVER as a SITL vehicle sets it for itself."""
-        g = gains or AttitudeGains()
-        self._gains = (np.array(g.k_att, np.float64), np.array(g.k_rate, np.float64), np.array(g.max_rate, np.float64))
+        self._gains = gain_rows(gains or AttitudeGains())
 
     def wrenches(self, state: np.ndarray, out: np.ndarray, meas: np.ndarray) -> np.ndarray:
         """(N, 4): the wrench each vehicle applies for the controller's output rows `out`."""

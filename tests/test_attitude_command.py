@@ -23,7 +23,7 @@ from mavlink_dialect.frames import (
     rotation_body_to_world,
     thrust_to_normalised,
 )
-from sitl_plant.autopilot.attitude import AttitudeGains, AttitudeSetpoint, setpoint_torque
+from sitl_plant.autopilot.attitude import AttitudeGains, AttitudeSetpoint, attitude_torque, gain_rows, setpoint_wrench
 from sitl_plant.physics.params import pack_params
 from sitl_plant.physics.rotors import allocate
 
@@ -93,8 +93,8 @@ def test_attitude_targets():
 
 @pytest.mark.parametrize("command", [ATTITUDE, RATES])
 def test_the_in_process_inner_loop_is_the_sitl_vehicles(command):
-    """The fleet kernel gives, vehicle by vehicle, what `Autopilot.control` flies for the same setpoint:
-    `setpoint_torque` then the prioritised allocation, with the vehicle's own (true) parameters."""
+    """The fleet kernel gives, vehicle by vehicle, the vehicle's law (numpy's `attitude_torque`, then the
+    prioritised allocation, with its own true parameters), and exactly what `Autopilot.control` flies."""
     sc = load_scenario("paper")
     onboard = OnboardAttitude(sc, command)
     out, meas = _outputs(len(sc.vehicles))
@@ -108,10 +108,16 @@ def test_the_in_process_inner_loop_is_the_sitl_vehicles(command):
         thrust = normalised_to_thrust(thrust_to_normalised(tg.thrust_n[i], hover_norm, v.nominal_params.hover_thrust_n),
                                       hover_norm, p.hover_thrust_n, p.thrust_max_n)
         assert math.isclose(thrust, tg.thrust_n[i] * 1.05, rel_tol=1e-9)  # the true mass hovers at MPC_THR_HOVER
-        euler = None if tg.euler_enu is None else tuple(tg.euler_enu[i])
-        sp = AttitudeSetpoint(euler, tuple(tg.rates_flu[i]), thrust)
-        t, tau, _ = allocate(thrust, setpoint_torque(state[i], sp, p, AttitudeGains()), pack_params([p])[0])
+        # The vehicle's law written out with numpy: the geometric attitude controller, then the allocation.
+        r_des = None if tg.euler_enu is None else rotation_body_to_world(*tg.euler_enu[i])
+        tau = attitude_torque(state[i], r_des, tg.rates_flu[i], p, AttitudeGains())
+        t, tau, _ = allocate(thrust, tau, pack_params([p])[0])
         assert np.allclose(got[i], [t, *tau], rtol=1e-12, atol=1e-12)
+        # And what the SITL vehicle itself flies for that setpoint (`Autopilot.control`).
+        euler = None if tg.euler_enu is None else tuple(tg.euler_enu[i])
+        sp = AttitudeSetpoint(euler, tuple(tg.rates_flu[i]), thrust)  # type: ignore[arg-type]
+        t_v, tau_v = setpoint_wrench(state[i], sp, pack_params([p])[0], gain_rows(AttitudeGains()))
+        assert np.array_equal(got[i], [t_v, *tau_v])
 
 
 def test_command_is_checked():

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from mavlink_dialect.frames import rotation_body_to_world, rotation_zyx
+from mavlink_dialect.frames import rotation_zyx
 from sitl_plant.physics.dynamics import EUL, OMG
 from sitl_plant.physics.params import P_IXX, P_IYY, P_IZZ, VehicleParams
 from sitl_plant.physics.rotors import allocate
@@ -82,20 +82,15 @@ def attitude_torque(state: np.ndarray, r_des: np.ndarray | None, rates_ff_flu: n
                          np.asarray(g.k_rate, np.float64), np.asarray(g.max_rate, np.float64))
 
 
-def setpoint_torque(state: np.ndarray, sp: AttitudeSetpoint, p: VehicleParams, g: AttitudeGains) -> np.ndarray:
-    """The torque (N.m, FLU) with which the vehicle flies an attitude setpoint: its attitude, or with
-    none its body rates. The SITL vehicle calls this; `fleet_setpoint_wrenches` is the same for a fleet."""
-    r_des = None if sp.euler_enu is None else rotation_body_to_world(*sp.euler_enu)
-    return attitude_torque(state, r_des, np.asarray(sp.rates_flu), p, g)
-
-
 @njit(cache=True)
 def fleet_setpoint_wrenches(X: np.ndarray, euler_enu: np.ndarray, use_att: bool, rates_ff_flu: np.ndarray,
                             thrust_n: np.ndarray, P: np.ndarray, k_att: np.ndarray, k_rate: np.ndarray,
                             max_rate: np.ndarray) -> np.ndarray:
     """What every vehicle of a fleet applies for its attitude setpoint (row i: desired ZYX angles ENU/FLU,
-    body-rate feed-forward FLU, thrust N) in one compiled call: `setpoint_torque` and the prioritised
-    allocation of `Autopilot._fly`, per row of the packed parameters P. Returns (N, 4) wrenches."""
+    or with use_att False none, body-rate feed-forward FLU, thrust N) in one compiled call: the law of
+    `attitude_torque` and the prioritised allocation of `Autopilot._fly`, per row of the packed
+    parameters P. Returns (N, 4) wrenches. The SITL vehicle flies its setpoint through this (one row),
+    and so does the in-process model of it (`gcs_formation.simulate.OnboardAttitude`, the fleet)."""
     n = X.shape[0]
     out = np.empty((n, 4))
     for i in range(n):
@@ -109,3 +104,17 @@ def fleet_setpoint_wrenches(X: np.ndarray, euler_enu: np.ndarray, use_att: bool,
         out[i, 0] = t
         out[i, 1:4] = tau_a
     return out
+
+
+def gain_rows(g: AttitudeGains) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(k_att, k_rate, max_rate) as the arrays `fleet_setpoint_wrenches` takes."""
+    return np.array(g.k_att, np.float64), np.array(g.k_rate, np.float64), np.array(g.max_rate, np.float64)
+
+
+def setpoint_wrench(state: np.ndarray, sp: AttitudeSetpoint, p_row: np.ndarray,
+                    gains: tuple[np.ndarray, np.ndarray, np.ndarray]) -> tuple[float, np.ndarray]:
+    """(thrust N, torque N.m FLU) one vehicle applies for its setpoint: `fleet_setpoint_wrenches` of one row."""
+    w = fleet_setpoint_wrenches(np.ascontiguousarray(state, dtype=np.float64)[None, :],
+                                np.array([sp.euler_enu or (0.0, 0.0, 0.0)]), sp.euler_enu is not None,
+                                np.array([sp.rates_flu]), np.array([sp.thrust_n]), p_row[None, :], *gains)
+    return float(w[0, 0]), w[0, 1:4]

@@ -17,7 +17,13 @@ import math
 import numpy as np
 
 from mavlink_dialect.frames import GeoOrigin, rotation_body_to_world
-from sitl_plant.autopilot.attitude import AttitudeGains, AttitudeSetpoint, attitude_torque, setpoint_torque
+from sitl_plant.autopilot.attitude import (
+    AttitudeGains,
+    AttitudeSetpoint,
+    attitude_torque,
+    gain_rows,
+    setpoint_wrench,
+)
 from sitl_plant.autopilot.board import Board, mirrored
 from sitl_plant.autopilot.modes import FlightMode
 from sitl_plant.autopilot.navigator import Navigator, NavParams
@@ -58,6 +64,7 @@ class Autopilot(ParamAccess):
         self.plant, self.i, self.env = plant, index, env
         self.board = board if board is not None else Board(plant.n)
         self.gains = gains or AttitudeGains()
+        self._gain_rows = gain_rows(self.gains)
         self.board.airborne_m[index] = self.gains.airborne_m
         self.control_period_s = control_period_s
         self.wind: WindParams = cfg.wind
@@ -316,8 +323,8 @@ class Autopilot(ParamAccess):
         elif self.nav.mode is FlightMode.STABILIZED:
             self._stabilized(x)
         elif self.nav.mode is FlightMode.OFFBOARD and self._source is ControlSource.ATTITUDE:
-            if self.setpoint is not None:
-                self._fly(self.setpoint.thrust_n, setpoint_torque(x, self.setpoint, self.params, self.gains))
+            if self.setpoint is not None:  # through the compiled law the in-process model flies too
+                self.plant.set_command(self.i, *setpoint_wrench(x, self.setpoint, self.p_row, self._gain_rows))
         elif self.nav.mode is not FlightMode.OFFBOARD or self._source is not ControlSource.WRENCH:
             self._navigate(x)
 

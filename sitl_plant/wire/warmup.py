@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 from mavlink_dialect import fastcodec, mavlink
+from sitl_plant.autopilot.attitude import AttitudeSetpoint, gain_rows, setpoint_wrench
 from sitl_plant.autopilot.fleet import Fleet
 from sitl_plant.autopilot.status import Environment
 from sitl_plant.config import PlantConfig
@@ -17,8 +18,8 @@ from sitl_plant.wire.telemetry import fleet_frames
 
 
 def warm_up(params: VehicleParams, cfg: PlantConfig, env: Environment) -> None:
-    """Fly one scratch vehicle with `params` through arming, a wrench, the failsafe, a physics step, the
-    frame packing and the command scan and premix (`env`: the process's `Environment`)."""
+    """Fly one scratch vehicle with `params` through arming, a wrench, the failsafe, attitude setpoints, a
+    physics step, the frame packing and the command scan and premix (`env`: the process's `Environment`)."""
     scratch = Plant([params], physics_dt_s=cfg.physics_dt_s)
     scratch.wind = PaperWind([WindParams(speed_mps=1.0)])
     fleet = Fleet(scratch, cfg.vehicles[:1], env, cfg.control_period_s)
@@ -26,6 +27,8 @@ def warm_up(params: VehicleParams, cfg: PlantConfig, env: Environment) -> None:
     ap.arm(0.0)
     ap.command_wrench(scratch.params[0].hover_thrust_n * 1.5, np.array([0.01, 0.0, 0.0]), 0.0)
     fleet.control(1e9, realtime=True)  # failsafe: attitude controller, allocation
+    for euler in ((0.0, 0.0, 0.0), None):  # an attitude and a rate setpoint, as OFFBOARD flies them
+        setpoint_wrench(scratch.state[0], AttitudeSetpoint(euler, (0.0, 0.0, 0.0), 5.0), ap.p_row, gain_rows(ap.gains))
     scratch.step(2)
     fleet.after_step()
     fastcodec.warm_up()
