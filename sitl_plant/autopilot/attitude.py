@@ -90,7 +90,7 @@ def fleet_setpoint_wrenches(X: np.ndarray, euler_enu: np.ndarray, use_att: bool,
     or with use_att False none, body-rate feed-forward FLU, thrust N) in one compiled call: the law of
     `attitude_torque` and the prioritised allocation of `Autopilot._fly`, per row of the packed
     parameters P. Returns (N, 4) wrenches. The SITL vehicle flies its setpoint through this (one row),
-    and so does the in-process model of it (`gcs_formation.simulate.OnboardAttitude`, the fleet)."""
+    and so does an in-process model of it (for a whole fleet)."""
     n = X.shape[0]
     out = np.empty((n, 4))
     for i in range(n):
