@@ -22,9 +22,10 @@ from tests.sitl_helpers import fly_station
 pytestmark = pytest.mark.slow  # flights of a few simulated seconds over loopback
 
 
-def _fly(s, srv, duration_s: float):
+def _fly(s, srv, duration_s: float, lockstep: bool = True):
     events: list[str] = []
-    rec, station = fly_station(s, {ep.sysid: ep.address for ep in srv.endpoints}, duration_s, log=events.append)
+    rec, station = fly_station(s, {ep.sysid: ep.address for ep in srv.endpoints}, duration_s, lockstep=lockstep,
+                               log=events.append)
     return rec, events, station
 
 
@@ -66,10 +67,11 @@ def test_a_vehicle_that_refuses_offboard_is_named_and_the_others_land(monkeypatc
     assert armed[:2] == [False, False]  # the others landed (never far off the ground) and were disarmed
 
 
-@pytest.mark.parametrize("who", [1, 0])
-def test_a_vehicle_that_leaves_offboard_in_flight_is_named_and_the_others_land(monkeypatch, who):
+@pytest.mark.parametrize(("who", "lockstep"), [(1, True), (0, True), (1, False)])
+def test_a_vehicle_that_leaves_offboard_in_flight_is_named_and_the_others_land(monkeypatch, who, lockstep):
     """A follower (row 1) or the leader (row 0) is switched to LOITER at 2 s, as by its pilot; a leader
-    that left is held where it was seen last, and the followers land under it."""
+    that left is held where it was seen last, and the followers land under it. In real time too: the
+    vehicle that left is then sent nothing more."""
     plain = Autopilot.control
 
     def pilot_takes_over(self, now, realtime):
@@ -79,8 +81,8 @@ def test_a_vehicle_that_leaves_offboard_in_flight_is_named_and_the_others_land(m
 
     monkeypatch.setattr(Autopilot, "control", pilot_takes_over)
     s = load_scenario("paper").with_command("attitude")
-    with running(config(3, lockstep=True)) as srv:
-        rec, events, station = _fly(s, srv, 20.0)
+    with running(config(3, lockstep=lockstep)) as srv:
+        rec, events, station = _fly(s, srv, 20.0, lockstep)
         aps = srv.fleet.autopilots
         state = srv.plant.state.copy()
         armed, mode = [ap.armed for ap in aps], aps[who].mode
