@@ -41,18 +41,21 @@ def test_followers_hold_the_paper_formation_around_a_leader_flown_by_mavsdk(tmp_
     assert len(up) and lead[:, 2].max() < 1.2
     for corner in ((1.0, 0.0), (1.0, 1.0), (0.0, 1.0), (0.0, 0.0)):
         assert np.min(np.hypot(lead[up, 0] - corner[0], lead[up, 1] - corner[1])) < 0.15, corner
-    # The followers, from the leader's take-off to the start of its landing: within 10 cm RMS.
+    # The followers, from the leader's take-off to the start of its landing: within 10 cm RMS; the
+    # station's own summary, over the whole recorded flight from 3 s, within 10 cm on every axis.
     err = tracking_errors(rec)[up[0]:up[-1] + 1]
     for i in range(rec.n_vehicles):
         if i != rec.leader:
             rms = float(np.sqrt(np.mean(np.sum(err[:, i] ** 2, axis=1))))
             assert rms < 0.10, (rec.sysids[i], rms)
+    for v in r["summary"]["vehicles"]:
+        assert max(v["rms_error_m"]) < 0.10, v
     # The log says who flew the leader, and how; nothing of ours was recorded as sent to it.
     texts = [e.text for e in lg.events]
     assert "--external-leader" in lg.command
     assert any("leader (system id 1) flown by someone else" in t for t in texts), texts
     assert "system id 1: flown in MISSION" in texts and "system id 1: flown in TAKEOFF" in texts
-    assert any("the leader (system id 1) landed: the followers land" in t for t in texts)
+    assert any("the leader (system id 1) is landing: the followers land" in t for t in texts)
     assert np.isnan(rec.cmd[:, rec.leader]).all()
     # `review` shows the leader as flown: its path in the CSV is the telemetry's.
     out = subprocess.run([sys.executable, "-m", "gcs_formation.cli", "review", str(log), "--csv", str(tmp_path)],

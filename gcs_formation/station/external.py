@@ -63,6 +63,8 @@ class ExternalLeaderLink:
         self.keep = 64
         self.landed: bool | None = None
         """EXTENDED_SYS_STATE's MAV_LANDED_STATE_ON_GROUND, once it came."""
+        self.landing = False
+        """EXTENDED_SYS_STATE says MAV_LANDED_STATE_LANDING (or it is on the ground)."""
         self._att = None
 
     def poll(self) -> None:
@@ -83,6 +85,7 @@ class ExternalLeaderLink:
             self._complete(self._att, m)
         elif kind == "EXTENDED_SYS_STATE":
             self.landed = m.landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND
+            self.landing = m.landed_state in (mavlink.MAV_LANDED_STATE_LANDING, mavlink.MAV_LANDED_STATE_ON_GROUND)
         elif kind == "STATUSTEXT":
             self.statustext.append((m.severity, m.text))
 

@@ -339,10 +339,11 @@ class Station(FramePacing, LostLinks, FlightEvents):
             if remote_lead is not None and landing is None and 0 <= remote_lead.end_k < end_k:
                 end_k = max(remote_lead.end_k, k - 1)  # shard 0 lands (an operator's land): so does this one
             if self.external_leader is not None and landing is None:  # its landing ends the formation's flight
+                lead_link = self.links[controller.leader]
                 lead_up = lead_up or not frames_k[controller.leader].on_ground
-                if lead_up and frames_k[controller.leader].on_ground and end_k > k:
+                if lead_up and (frames_k[controller.leader].on_ground or lead_link.landing) and end_k > k:
                     end_k = k
-                    self.note(f"the leader (system id {lead_sysid}) landed: the followers land", INFO, rec)
+                    self.note(f"the leader (system id {lead_sysid}) is landing: the followers land", INFO, rec)
             if self.leader_pub is not None:  # the other shards fly on the leader as flown here, and land with it
                 self.leader_pub.put(k, t_s, meas[controller.leader], end_k)
             if k == end_k + 1 and landing is None:
