@@ -214,9 +214,9 @@ class Station(FramePacing, LostLinks, FlightEvents):
             raise StationError(f"{what}: refused by system id {', '.join(map(str, refused))}")
 
     def wait_for_leader(self, timeout_s: float = REMOTE_START_S) -> None:
-        """A shard that does not fly the leader, or a leader flown by someone else: wait for its first state
-        from shard 0 or its telemetry (arm only then:
-        an armed vehicle left without commands would go into its failsafe)."""
+        """A shard that does not fly the leader, or a leader flown by someone else: wait for its first
+        state, from shard 0 or its telemetry (arm only then: an armed vehicle left without commands
+        would go into its failsafe)."""
         self.state = "waiting for the leader"
         self._wait(lambda lk: lk.frame is not None, timeout_s, "waiting for the leader's state from "
                    + ("its telemetry" if self.external_leader is not None else "shard 0"),
@@ -250,7 +250,11 @@ class Station(FramePacing, LostLinks, FlightEvents):
 
         In lockstep a silent vehicle still ends the flight, and so does one whose state jumped (a frame
         older than the flight, or a position jump no flight makes in one period): StationError
-        "system id N: state jumped (plant restarted?)"."""
+        "system id N: state jumped (plant restarted?)".
+
+        With an attitude or rate command (`offboard`), a vehicle that refuses OFFBOARD or leaves it is
+        named and released, and the scenario ends there; with an external leader (real time only), its
+        landing ends it."""
         sc = self.scenario
         if lockstep and self.external_leader is not None:
             raise StationError("a leader flown by someone else flies in real time only (not --lockstep)")
