@@ -210,13 +210,15 @@ def quaternion_to_euler(q: list[float]) -> tuple[float, float, float]:
     return roll, pitch, yaw
 
 
-def euler_to_quaternion(roll: ArrayLike, pitch: ArrayLike, yaw: ArrayLike) -> FloatArray:
-    """The body-to-world quaternion (w, x, y, z), last axis, of ZYX Euler angles (scalars or arrays,
-    broadcast), same frames in and out: the inverse of `quaternion_to_euler` (for |pitch| < pi/2)."""
-    hr, hp, hy = (0.5 * np.asarray(a, dtype=np.float64) for a in (roll, pitch, yaw))
-    cr, sr, cp, sp, cy, sy = np.cos(hr), np.sin(hr), np.cos(hp), np.sin(hp), np.cos(hy), np.sin(hy)
-    return np.stack([cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy,
-                     cr * cp * sy - sr * sp * cy], axis=-1)
+@njit(cache=True)
+def euler_to_quaternion(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
+    """The body-to-world quaternion (w, x, y, z) of ZYX Euler angles, same frames in and out: the
+    inverse of `quaternion_to_euler` (for |pitch| < pi/2). Compiled: kernels call it too."""
+    cr, sr = math.cos(0.5 * roll), math.sin(0.5 * roll)
+    cp, sp = math.cos(0.5 * pitch), math.sin(0.5 * pitch)
+    cy, sy = math.cos(0.5 * yaw), math.sin(0.5 * yaw)
+    return (cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy,
+            cr * cp * sy - sr * sp * cy)
 
 
 # --- normalised thrust (SET_ATTITUDE_TARGET.thrust) -------------------------------------------------
@@ -232,10 +234,11 @@ def normalised_to_thrust(norm: float, hover_norm: float, hover_thrust_n: float, 
     return min(float(norm) / hover_norm * hover_thrust_n, thrust_max_n)
 
 
-def thrust_to_normalised(thrust_n: ArrayLike, hover_norm: ArrayLike, hover_thrust_n: ArrayLike) -> FloatArray:
+@njit(cache=True)
+def thrust_to_normalised(thrust_n: float, hover_norm: float, hover_thrust_n: float) -> float:
     """The normalised thrust (0..1) that asks for thrust_n from a vehicle hovering at hover_norm with
-    hover_thrust_n (what the sender believes it weighs, times g); scalars or arrays."""
-    return np.clip(np.asarray(thrust_n, dtype=np.float64) / hover_thrust_n * hover_norm, 0.0, 1.0)
+    hover_thrust_n (what the sender believes it weighs, times g). Compiled: kernels call it too."""
+    return min(max(thrust_n / hover_thrust_n * hover_norm, 0.0), 1.0)
 
 
 @njit(cache=True)

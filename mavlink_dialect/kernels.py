@@ -171,6 +171,20 @@ def payload_uint(buf: np.ndarray, start: int, off: int, size: int) -> int:
     return np.int64(t)
 
 
+@njit(cache=True)
+def put_uint(buf: np.ndarray, at: int, value: np.uint64, size: int) -> None:
+    """For compiled writers of payloads: `value` as a little-endian unsigned integer of `size` bytes."""
+    for b in range(size):
+        buf[at + b] = (value >> np.uint64(8 * b)) & np.uint64(0xFF)
+
+
+@njit(cache=True)
+def put_bytes(buf: np.ndarray, at: int, src: np.ndarray, start: int, count: int) -> None:
+    """For compiled writers of payloads: src[start:start + count] (bytes, e.g. a float32 array's view)."""
+    for b in range(count):
+        buf[at + b] = src[start + b]
+
+
 pack_payloads = pack_kernel
 """The packing kernel itself, for compiled callers that write their payloads in their own kernel
 (`pack_frames` checks and lays out records for it): same arguments, same bytes."""

@@ -14,9 +14,11 @@ references an attitude or rate command needs (`outputs.O_PSI_D`, `O_RATE_D`).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from gcs_formation.control.outputs import O_PSI_D, O_RATE_D, O_SIN_D, O_THRUST
 
@@ -36,13 +38,34 @@ class AttitudeTargets:
     """(N,) collective thrust (N)."""
 
 
+@njit(cache=True)
 def body_rates_flu(euler: np.ndarray, euler_rates: np.ndarray) -> np.ndarray:
     """W(eta)^-1 deta/dt (Eq. 2 inverted): body rates FLU of Euler-angle rates, rows of vehicles."""
-    sf, cf = np.sin(euler[:, 0]), np.cos(euler[:, 0])
-    st, ct = np.sin(euler[:, 1]), np.cos(euler[:, 1])
-    d = euler_rates
-    return np.stack([d[:, 0] - st * d[:, 2], cf * d[:, 1] + sf * ct * d[:, 2], -sf * d[:, 1] + cf * ct * d[:, 2]],
-                    axis=1)
+    out = np.empty((euler.shape[0], 3))
+    for i in range(euler.shape[0]):
+        sf, cf = math.sin(euler[i, 0]), math.cos(euler[i, 0])
+        st, ct = math.sin(euler[i, 1]), math.cos(euler[i, 1])
+        d = euler_rates[i]
+        out[i, 0] = d[0] - st * d[2]
+        out[i, 1] = cf * d[1] + sf * ct * d[2]
+        out[i, 2] = -sf * d[1] + cf * ct * d[2]
+    return out
+
+
+@njit(cache=True)
+def target_rows(out: np.ndarray, meas: np.ndarray, rates: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(euler_enu (N, 3), rates_flu (N, 3), thrust_n (N,)) of the controller's rows: the attitude (zeros
+    for a rate command) and the body rates (zeros for an attitude command), see `attitude_targets`."""
+    n = out.shape[0]
+    euler = np.zeros((n, 3))
+    thrust = out[:, O_THRUST].copy()
+    if rates:
+        return euler, body_rates_flu(meas[:, 6:9], out[:, O_RATE_D:O_RATE_D + 3]), thrust
+    for i in range(n):
+        for a in range(2):
+            euler[i, a] = math.asin(min(max(out[i, O_SIN_D + a], -1.0), 1.0))
+        euler[i, 2] = out[i, O_PSI_D]
+    return euler, np.zeros((n, 3)), thrust
 
 
 def attitude_targets(out: np.ndarray, meas: np.ndarray, command: str) -> AttitudeTargets:
@@ -50,12 +73,7 @@ def attitude_targets(out: np.ndarray, meas: np.ndarray, command: str) -> Attitud
     `meas` (rows of 12: pos_enu, vel_enu, euler, omega_flu). The attitude is asin of the references
     sin(phi_d), sin(theta_d) (the tilt limit keeps them inside 35 deg) with the followed yaw psi_d;
     the thrust is the allocated U1, the one the wrench would carry."""
-    thrust = out[:, O_THRUST].copy()
-    if command == RATES:
-        return AttitudeTargets(None, body_rates_flu(meas[:, 6:9], out[:, O_RATE_D:O_RATE_D + 3]), thrust)
-    if command != ATTITUDE:
+    if command not in (ATTITUDE, RATES):
         raise ValueError(f"not an attitude-level command: {command!r}")
-    euler = np.empty((out.shape[0], 3))
-    euler[:, 0:2] = np.arcsin(np.clip(out[:, O_SIN_D:O_SIN_D + 2], -1.0, 1.0))
-    euler[:, 2] = out[:, O_PSI_D]
-    return AttitudeTargets(euler, np.zeros((out.shape[0], 3)), thrust)
+    euler, rates, thrust = target_rows(np.ascontiguousarray(out), np.ascontiguousarray(meas), command == RATES)
+    return AttitudeTargets(None if command == RATES else euler, rates, thrust)

@@ -71,16 +71,12 @@ def _wrench_kernel(time_usec, wrench, target, seq, src_sys, src_comp, meta, off,
     fb = f.view(np.uint8)
     for i in range(n):
         base = i * size
-        t = np.uint64(time_usec[i])
-        for b in range(8):
-            payloads[base + off[0] + b] = (t >> np.uint64(8 * b)) & np.uint64(0xFF)
+        kernels.put_uint(payloads, base + off[0], np.uint64(time_usec[i]), 8)
         f[0] = wrench[i, 0]
         for k in range(3):
             f[1 + k] = frames.convert_component(wrench[i, int(frd[k, 0])], frd[k, 1], frd[k, 2] != 0.0)
-        for b in range(4):
-            payloads[base + off[1] + b] = fb[b]
-        for b in range(12):
-            payloads[base + off[2] + b] = fb[4 + b]
+        kernels.put_bytes(payloads, base + off[1], fb, 0, 4)
+        kernels.put_bytes(payloads, base + off[2], fb, 4, 12)
         payloads[base + off[3]] = target[i]
         payloads[base + off[4]] = 1
     sysid = np.empty(n, np.uint8)

@@ -22,14 +22,23 @@ from __future__ import annotations
 import time
 
 import numpy as np
+from numba import njit
 
-from gcs_formation.control.setpoints import attitude_targets
+from gcs_formation.control.outputs import N_OUT
+from gcs_formation.control.setpoints import RATES, target_rows
 from gcs_formation.scenario.model import Scenario
 from gcs_formation.station.links import GCS_COMPID, GCS_SYSID, VehicleLink
 from mavlink_dialect import fastcodec as fc
 from mavlink_dialect import mavlink
-from mavlink_dialect.frames import body_rates_flu_to_frd, euler_enu_to_ned, euler_to_quaternion, thrust_to_normalised
-from mavlink_dialect.kernels import pack_kernel
+from mavlink_dialect.frames import (
+    BODY_FLU_FRD,
+    EULER_ENU_NED,
+    column_map,
+    convert_component,
+    euler_to_quaternion,
+    thrust_to_normalised,
+)
+from mavlink_dialect.kernels import pack_kernel, put_bytes, put_uint
 from mavlink_dialect.px4_modes import MAIN_OFFBOARD, decode_custom_mode, mode_name
 
 OFFBOARD_RETRY_S = 1.0
@@ -41,14 +50,63 @@ OFFBOARD_GIVE_UP_S = 5.0
 HOVER_PARAM = "MPC_THR_HOVER"
 
 SAT = fc.MessageLayout.of(mavlink.MAVLink_set_attitude_target_message)
-IDENTITY = (1.0, 0.0, 0.0, 0.0)
+SAT_SIZE = SAT.dtype.itemsize
 _SAT_META = np.array([[SAT.dtype.itemsize, SAT.msgid, SAT.crc_extra]], np.int64)
 
-_RATES_IGNORED = (mavlink.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE
-                  | mavlink.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
-                  | mavlink.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE)
+RATES_IGNORED = (mavlink.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE
+                 | mavlink.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
+                 | mavlink.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE)
+ATTITUDE_IGNORE = mavlink.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE
 
 STREAMING, REQUESTED, OFFBOARD, RELEASED = "streaming", "requested", "offboard", "released"
+
+_EULER_NED = np.array(column_map(EULER_ENU_NED, 0, euler=True), np.float64)
+_RATES_FRD = np.array(column_map(BODY_FLU_FRD, 0), np.float64)
+_SAT_OFF = np.array([SAT.dtype.fields[f][1] for f in ("time_boot_ms", "q", "body_roll_rate", "thrust", "target_system",
+                                                       "target_component", "type_mask")], np.int64)
+"""Byte offsets in the payload; q and the three rates are contiguous float32s."""
+
+if (SAT.dtype.fields["q"][0] != np.dtype(("<f4", (4,))) or SAT.dtype.fields["body_yaw_rate"][1] != _SAT_OFF[2] + 8
+        or SAT.dtype.fields["time_boot_ms"][0] != np.dtype("<u4")):
+    raise TypeError("SET_ATTITUDE_TARGET: expected uint32 time_boot_ms, float q[4], float body rates")
+
+
+@njit(cache=True)
+def _payloads(euler: np.ndarray, rates_flu: np.ndarray, thrust: np.ndarray, use_att: bool, down: np.ndarray,
+              hover_norm: np.ndarray, believed_n: np.ndarray, stamps_us: np.ndarray, target: np.ndarray,
+              euler_ned: np.ndarray, rates_frd: np.ndarray, off: np.ndarray) -> np.ndarray:
+    """SET_ATTITUDE_TARGET payloads (one record per row, the wire's frames and units): the attitude as the
+    NED/FRD quaternion (rates ignored) or the FRD body rates (attitude ignored), the thrust normalised;
+    a row `down` is level with no thrust. The conversions are `mavlink_dialect.frames`' own."""
+    n = euler.shape[0]
+    size = SAT_SIZE
+    payloads = np.zeros(n * size, np.uint8)
+    f = np.empty(8, np.float32)  # q (4), body rates (3), thrust
+    fb = f.view(np.uint8)
+    for i in range(n):
+        base = i * size
+        f[:] = 0.0
+        f[0] = 1.0
+        mask = RATES_IGNORED
+        if not down[i]:
+            if use_att:
+                e = np.empty(3)
+                for k in range(3):
+                    e[k] = convert_component(euler[i, int(euler_ned[k, 0])], euler_ned[k, 1], euler_ned[k, 2] != 0.0)
+                q = euler_to_quaternion(e[0], e[1], e[2])
+                f[0], f[1], f[2], f[3] = q[0], q[1], q[2], q[3]
+            else:
+                mask = ATTITUDE_IGNORE
+                for k in range(3):
+                    f[4 + k] = convert_component(rates_flu[i, int(rates_frd[k, 0])], rates_frd[k, 1], False)
+            f[7] = thrust_to_normalised(thrust[i], hover_norm[i], believed_n[i])
+        put_uint(payloads, base + off[0], np.uint64(stamps_us[i] // 1000), 4)
+        put_bytes(payloads, base + off[1], fb, 0, 28)  # q, then the three body rates
+        put_bytes(payloads, base + off[3], fb, 28, 4)
+        payloads[base + off[4]] = target[i]
+        payloads[base + off[5]] = 1
+        payloads[base + off[6]] = mask
+    return payloads
 
 
 class OffboardControl:
@@ -61,6 +119,12 @@ class OffboardControl:
         self.state = {lk.sysid: STREAMING for lk in links if not lk.remote}
         self._asked: dict[int, tuple[float, float]] = {}
         """sysid -> (first request, latest request), wall (monotonic)."""
+        # Loaded (the first time: compiled) now, not in the first control period of a real-time flight.
+        z3, one = np.zeros((1, 3)), np.ones(1)
+        for rates in (False, True):
+            target_rows(np.zeros((1, N_OUT)), np.zeros((1, 12)), rates)
+            _payloads(z3, z3, one, not rates, np.zeros(1, np.bool_), one, one, np.zeros(1, np.int64),
+                      np.ones(1, np.uint8), _EULER_NED, _RATES_FRD, _SAT_OFF)
 
     def hover_norm(self, lk: VehicleLink) -> float:
         return float(lk.params[HOVER_PARAM])
@@ -69,36 +133,25 @@ class OffboardControl:
              stop: set[int]) -> None:
         """SET_ATTITUDE_TARGET to links[idx[j]] stamped stamps_us[j] (time_boot_ms: the frame's ms), from
         the controller's rows `out`; rows in `stop` (touched down) get zero thrust, level. Packed for all
-        unsigned links at once (`fastcodec`; a signed link packs its own). A vehicle not yet asked gets
-        its OFFBOARD request in the same datagram."""
+        unsigned links at once (`_payloads`, then the codec's kernel; a signed link packs its own). A
+        vehicle not yet asked gets its OFFBOARD request in the same datagram."""
         links = [self.links[i] for i in idx]
         n = len(idx)
-        tg = attitude_targets(out[idx], meas[idx], self.command)
-        rec = SAT.records(n)
-        rec["time_boot_ms"] = np.asarray(stamps_us, dtype=np.int64) // 1000
-        rec["target_system"] = [lk.sysid for lk in links]
-        rec["target_component"] = 1
-        down = np.array([i in stop for i in idx], dtype=bool)
-        if tg.euler_enu is None:
-            rec["q"] = IDENTITY
-            rec["type_mask"] = mavlink.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE
-            rates = body_rates_flu_to_frd(tg.rates_flu)
-            rec["body_roll_rate"], rec["body_pitch_rate"], rec["body_yaw_rate"] = rates.T
-        else:
-            rec["q"] = euler_to_quaternion(*euler_enu_to_ned(tg.euler_enu).T)
-            rec["type_mask"] = _RATES_IGNORED
-        rec["thrust"] = thrust_to_normalised(np.where(down, 0.0, tg.thrust_n), [self.hover_norm(lk) for lk in links],
-                                             [self.believed_hover_n[i] for i in idx])
-        rec["q"][down] = IDENTITY
-        rec["type_mask"][down] = _RATES_IGNORED
+        rates = self.command == RATES
+        euler, rates_flu, thrust = target_rows(np.ascontiguousarray(out[idx]), np.ascontiguousarray(meas[idx]), rates)
+        payloads = _payloads(euler, rates_flu, thrust, not rates, np.array([i in stop for i in idx], np.bool_),
+                             np.array([self.hover_norm(lk) for lk in links]),
+                             np.array([self.believed_hover_n[i] for i in idx]), np.asarray(stamps_us, np.int64),
+                             np.array([lk.sysid for lk in links], np.uint8), _EULER_NED, _RATES_FRD, _SAT_OFF)
+        rec = payloads.view(SAT.dtype)
         datas = [b""] * n
         fast = [j for j, lk in enumerate(links) if lk.signing is None]
         if fast:
             seq = np.array([links[j].mav.seq for j in fast], dtype=np.uint8)
             m = len(fast)
             # The codec's kernel itself (`fastcodec.pack_frames` without its checks: the records are ours).
-            packed, off = pack_kernel(rec[fast].view(np.uint8), _SAT_META, seq, np.full(m, GCS_SYSID, np.uint8),
-                                      np.full(m, GCS_COMPID, np.uint8))
+            packed, off = pack_kernel(payloads if m == n else rec[fast].view(np.uint8), _SAT_META, seq,
+                                      np.full(m, GCS_SYSID, np.uint8), np.full(m, GCS_COMPID, np.uint8))
             buf = packed.tobytes()
             for k, j in enumerate(fast):
                 links[j].mav.seq = int(seq[k])
