@@ -71,16 +71,12 @@ def _wrench_kernel(time_usec, wrench, target, seq, src_sys, src_comp, meta, off,
     fb = f.view(np.uint8)
     for i in range(n):
         base = i * size
-        t = np.uint64(time_usec[i])
-        for b in range(8):
-            payloads[base + off[0] + b] = (t >> np.uint64(8 * b)) & np.uint64(0xFF)
+        kernels.put_uint(payloads, base + off[0], np.uint64(time_usec[i]), 8)
         f[0] = wrench[i, 0]
         for k in range(3):
             f[1 + k] = frames.convert_component(wrench[i, int(frd[k, 0])], frd[k, 1], frd[k, 2] != 0.0)
-        for b in range(4):
-            payloads[base + off[1] + b] = fb[b]
-        for b in range(12):
-            payloads[base + off[2] + b] = fb[4 + b]
+        kernels.put_bytes(payloads, base + off[1], fb, 0, 4)
+        kernels.put_bytes(payloads, base + off[2], fb, 4, 12)
         payloads[base + off[3]] = target[i]
         payloads[base + off[4]] = 1
     sysid = np.empty(n, np.uint8)
@@ -304,12 +300,18 @@ class FleetIO:
         buf = out.tobytes()
         off_l = off.tolist()
         seq_l = seq.tolist()
+        for j, i in enumerate(sel):
+            links[i].mav.seq = seq_l[j]
+        self.send_packed(sel, [buf[off_l[j]:off_l[j + 1]] for j in range(len(sel))])
+
+    def send_packed(self, idx: list[int], datas: list[bytes]) -> None:
+        """Packed commands datas[j] to links[idx[j]], kept as each link's last command (the lockstep
+        duplicate); the shared socket's go out as one datagram per plant process."""
+        links = self.links
         batches: dict[tuple[str, int], list[bytes]] = {}
         route = self.route
-        for j, i in enumerate(sel):
+        for i, data in zip(idx, datas, strict=True):
             lk = links[i]
-            lk.mav.seq = seq_l[j]
-            data = buf[off_l[j]:off_l[j + 1]]
             lk._last_cmd = data
             if lk._shared and i in route:
                 batches.setdefault(route[i], []).append(data)  # one datagram per plant process

@@ -17,12 +17,15 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from gcs_formation.control.outputs import O_THRUST
+from gcs_formation.control.setpoints import WRENCH
 from gcs_formation.formation_controller import FormationController
 from gcs_formation.interrupts import whole
 from gcs_formation.log.metrics import formation_errors
-from gcs_formation.log.record import DEBUG, ERROR, INFO, WARNING, FlightRecord, Recorder, StepSink
+from gcs_formation.log.record import ERROR, INFO, WARNING, FlightRecord, Recorder, StepSink
 from gcs_formation.scenario.model import Scenario
 from gcs_formation.scenario.trajectory import WaypointTrajectory
+from gcs_formation.station.events import FlightEvents, at_rest, unflown
+from gcs_formation.station.external import ExternalLeaderLink
 from gcs_formation.station.fleet_io import FleetIO
 from gcs_formation.station.links import (
     ARM_RETRY_S,
@@ -30,8 +33,6 @@ from gcs_formation.station.links import (
     GCS_SYSID,
     JUMP_M,
     LEADER_HOLD_S,
-    LINK_TIMEOUT_S,
-    MODES,
     PROGRESS_EVERY,
     REMOTE_START_S,
     SPIN_S,
@@ -41,6 +42,7 @@ from gcs_formation.station.links import (
     param_table,
 )
 from gcs_formation.station.lost import LostLinks, first_jump
+from gcs_formation.station.offboard import HOVER_PARAM, OffboardControl
 from gcs_formation.station.pacing import FramePacing
 from gcs_formation.station.shard import LeaderFeed, LeaderPublisher, RemoteLeaderLink
 from gcs_formation.station.timing import DeadlineStats
@@ -50,14 +52,14 @@ if TYPE_CHECKING:
     from gcs_formation.station.ops import Operations
 
 
-class Station(FramePacing, LostLinks):
+class Station(FramePacing, LostLinks, FlightEvents):
     """Links to every vehicle of a scenario; `fly` runs the whole procedure."""
 
     def __init__(self, scenario: Scenario, addresses: dict[int, tuple[str, int]],
                  log: Callable[[str], None] = lambda s: None, sink: StepSink | None = None,
                  ops: Operations | None = None, spin_s: float = SPIN_S,
                  signing_keys: dict[int, bytes] | None = None, leader_feed: LeaderFeed | None = None,
-                 leader_pub: LeaderPublisher | None = None) -> None:
+                 leader_pub: LeaderPublisher | None = None, external_leader: tuple[str, int] | None = None) -> None:
         self.scenario = scenario
         self.spin_s = spin_s
         """Lockstep: how long to poll without blocking before sleeping (SPIN_S; 0 when the processes
@@ -78,9 +80,12 @@ class Station(FramePacing, LostLinks):
         keys = signing_keys or {}
         self.links: list[VehicleLink] = [
             RemoteLeaderLink(v.sysid, leader_feed) if leader_feed is not None and v.role == "leader"  # type: ignore[misc]
+            else ExternalLeaderLink(v.sysid, external_leader) if external_leader is not None and v.role == "leader"
             else VehicleLink(v.sysid, addresses[v.sysid], keys.get(v.sysid)) for v in scenario.vehicles]
         """One per vehicle, in the scenario's order. A shard that does not fly the leader has a
-        `shard.RemoteLeaderLink` in its place, fed by shard 0 over Zenoh."""
+        `shard.RemoteLeaderLink` in its place, fed by shard 0 over Zenoh; a leader flown by someone else
+        an `external.ExternalLeaderLink`, fed by its telemetry."""
+        self.external_leader = external_leader
         self.mav_links = [lk for lk in self.links if not lk.remote]
         """The links this station talks MAVLink to (connects, configures, arms, commands)."""
         self.leader_pub = leader_pub
@@ -100,6 +105,10 @@ class Station(FramePacing, LostLinks):
         self._lost_info: dict[int, LostVehicle] = {}
         self._back: list[int] = []
         """Lost vehicles whose telemetry came back, for `fly` to report."""
+        self.released: set[int] = set()
+        """Attitude-level flight: the system ids that refused OFFBOARD or left it (`offboard`): flown by
+        someone else from then on, so sent nothing (in lockstep only the setpoints its clock needs, which
+        it keeps but does not fly), and left out of the landing and the disarm."""
         self._next_heartbeat = 0.0
         self._tick: Callable[[], None] = lambda: None
         """The log's `tick` (closes its chunk on wall time), called every period and while waiting."""
@@ -173,6 +182,11 @@ class Station(FramePacing, LostLinks):
                     lk.param_set(name, value)
 
         self._wait(confirmed, timeout_s, "setting parameters", retry=resend, retry_s=0.5)
+        if self.scenario.command != WRENCH:  # the normalised thrust that hovers, as the vehicle reads it
+            for link in self.mav_links:
+                link.param_read(HOVER_PARAM)
+            self._wait(lambda lk: HOVER_PARAM in lk.params, timeout_s, f"reading {HOVER_PARAM}",
+                       retry=lambda lk: lk.param_read(HOVER_PARAM), retry_s=0.5)
         self._command_all(mavlink.MAV_CMD_SKEIN_SIM_RESET, timeout_s, "resetting the simulation",
                           float(self.scenario.seed))
         # A plant acknowledges a reset before it executes it, and a process hosting several vehicles
@@ -200,45 +214,23 @@ class Station(FramePacing, LostLinks):
             raise StationError(f"{what}: refused by system id {', '.join(map(str, refused))}")
 
     def wait_for_leader(self, timeout_s: float = REMOTE_START_S) -> None:
-        """A shard that does not fly the leader: wait for its first state from shard 0 (arm only then:
-        an armed vehicle left without commands would go into its failsafe)."""
+        """A shard that does not fly the leader, or a leader flown by someone else: wait for its first
+        state, from shard 0 or its telemetry (arm only then: an armed vehicle left without commands
+        would go into its failsafe)."""
         self.state = "waiting for the leader"
-        self._wait(lambda lk: lk.frame is not None, timeout_s, "waiting for the leader's state from shard 0",
+        self._wait(lambda lk: lk.frame is not None, timeout_s, "waiting for the leader's state from "
+                   + ("its telemetry" if self.external_leader is not None else "shard 0"),
                    links=[lk for lk in self.links if lk.remote])
 
     def arm(self, arm: bool = True, timeout_s: float = 5.0) -> None:
         """Arm or disarm every vehicle whose link is not lost."""
         self.state = "arming" if arm else "disarming"
-        live = [lk for lk in self.mav_links if lk.sysid not in self.lost]
+        live = [lk for lk in self.mav_links if lk.sysid not in self.lost | self.released]
         self._command_all(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, timeout_s, "arming" if arm else "disarming",
                           1.0 if arm else 0.0, links=live, retry_s=ARM_RETRY_S if arm else 0.5)
         for lk in live:  # accepted by every vehicle: known now, before their next heartbeat says so
             lk.armed = arm
         self.note("armed" if arm else "disarmed", echo=False)
-
-    # Status.
-    def status(self, meas: np.ndarray | None = None, controller: FormationController | None = None
-               ) -> dict[str, Any]:
-        """The `skein.status` body: the station's state and each vehicle's link, arming, mode, position
-        and formation error (followers, in flight)."""
-        now = time.monotonic()
-        err = None
-        if meas is not None and controller is not None:
-            err = formation_errors(meas, controller.leader, controller.L_d, controller.yaw_only)
-        vehicles = []
-        for i, (lk, v) in enumerate(zip(self.links, self.scenario.vehicles, strict=True)):
-            if meas is not None:
-                pos = meas[i, 0:3]
-            elif lk.frame is not None:
-                pos = lk.frame.meas[0:3]
-            else:
-                pos = np.asarray(v.initial.pos_enu_m, dtype=np.float64)
-            e = None if err is None or v.role == "leader" or not math.isfinite(err[i]) else float(err[i])
-            vehicles.append({"sysid": lk.sysid, "role": v.role,
-                             "link_ok": lk.heartbeat_wall > 0.0 and now - lk.heartbeat_wall < LINK_TIMEOUT_S,
-                             "armed": lk.armed, "mode": MODES.get(lk.system_status, f"state {lk.system_status}"),
-                             "pos_enu_m": [float(x) for x in pos], "formation_error_m": e})
-        return {"t_s": float(self.t_s), "state": self.state, "vehicles": vehicles}
 
     # Flight.
     def fly(self, controller: FormationController, lockstep: bool, duration_s: float,
@@ -258,8 +250,14 @@ class Station(FramePacing, LostLinks):
 
         In lockstep a silent vehicle still ends the flight, and so does one whose state jumped (a frame
         older than the flight, or a position jump no flight makes in one period): StationError
-        "system id N: state jumped (plant restarted?)"."""
+        "system id N: state jumped (plant restarted?)".
+
+        With an attitude or rate command (`offboard`), a vehicle that refuses OFFBOARD or leaves it is
+        named and released, and the scenario ends there; with an external leader (real time only), its
+        landing ends it."""
         sc = self.scenario
+        if lockstep and self.external_leader is not None:
+            raise StationError("a leader flown by someone else flies in real time only (not --lockstep)")
         n_ctrl = round(duration_s / sc.control_period_s)
         end_k = n_ctrl
         """The last recorded period: the scenario's end, or the period of the operator's land."""
@@ -281,16 +279,24 @@ class Station(FramePacing, LostLinks):
                 lk.keep = 1 << 20 if lockstep else 64
         self.restarted = set()
         self._lost_info, self._back = {}, []
+        self.released = set()
+        offboard = None if sc.command == WRENCH else OffboardControl(sc, self.links)
         self._tick = getattr(self.sink, "tick", None) or (lambda: None)
         reported: set[int] = set()
         lead_sysid = self.links[controller.leader].sysid
         remote_lead = next((lk for lk in self.links if lk.remote), None)
         """Shards 1..N-1: the leader's stand-in, whose states also say when shard 0 lands."""
+        lead_up = False
+        """An external leader has been in the air."""
         frozen_lead: np.ndarray | None = None
         """The leader lost: its last measured state, at rest, is the followers' formation reference."""
         self._rec = rec
         ops = self.ops
         deadlines = DeadlineStats()
+        if self.external_leader is not None:
+            host, port = self.external_leader
+            self.note(f"leader (system id {lead_sysid}) flown by someone else: its state from its telemetry on "
+                      f"{host}:{port}", INFO, rec)
         frames_it = step(frame_timeout_s, t0)
         update = whole(controller.update)  # compiled calls: an interrupt comes after them, never inside
         while True:
@@ -302,22 +308,27 @@ class Station(FramePacing, LostLinks):
                 self.note(str(exc), ERROR, rec, echo=False)  # the command line prints it
                 raise
             self.t_s = t_s
+            left = offboard.problems() if offboard is not None else []  # before the vehicles' texts are taken
             self._vehicle_events(rec, status)
             for sysid in sorted(self.lost - reported):
                 reported.add(sysid)
                 self.note(f"lost link: system id {sysid}", ERROR, rec)
                 if sysid == lead_sysid:
-                    frozen_lead = meas[controller.leader].copy()
-                    frozen_lead[3:6] = 0.0  # at rest, level, on its last position and yaw
-                    frozen_lead[6:8] = 0.0
-                    frozen_lead[9:12] = 0.0
-                    hold_k = k + round(LEADER_HOLD_S / sc.control_period_s)
-                    if hold_k < end_k:
-                        end_k = hold_k
+                    frozen_lead = at_rest(meas[controller.leader])
+                    end_k = min(end_k, k + round(LEADER_HOLD_S / sc.control_period_s))
                     self.note(f"leader lost: followers hold formation for {LEADER_HOLD_S:g} s, then land",
                               WARNING, rec)
+            for sysid, why in left:
+                # Flown by someone else from now on: the others land (the leader's last state, at rest, leads them).
+                self.released.add(sysid)
+                self.note(f"system id {sysid}: {why}; stopping: the others land", ERROR, rec)
+                end_k = min(end_k, k)
+                if sysid == lead_sysid and frozen_lead is None:
+                    frozen_lead = at_rest(meas[controller.leader])
             if self._lost_info:
                 self._service_lost(rec)
+            if self.external_leader is not None and k == end_k + 1 and frozen_lead is None:
+                frozen_lead = at_rest(meas[controller.leader])  # the followers land under where it is now
             if frozen_lead is not None:
                 meas[controller.leader] = frozen_lead
                 if landing is not None:  # a virtual leader on the landing path leads the followers down
@@ -331,6 +342,12 @@ class Station(FramePacing, LostLinks):
                     self.state = ops.state
             if remote_lead is not None and landing is None and 0 <= remote_lead.end_k < end_k:
                 end_k = max(remote_lead.end_k, k - 1)  # shard 0 lands (an operator's land): so does this one
+            if self.external_leader is not None and landing is None:  # its landing ends the formation's flight
+                lead_link = self.links[controller.leader]
+                lead_up = lead_up or not frames_k[controller.leader].on_ground
+                if lead_up and (frames_k[controller.leader].on_ground or lead_link.landing) and end_k > k:
+                    end_k = k
+                    self.note(f"the leader (system id {lead_sysid}) is landing: the followers land", INFO, rec)
             if self.leader_pub is not None:  # the other shards fly on the leader as flown here, and land with it
                 self.leader_pub.put(k, t_s, meas[controller.leader], end_k)
             if k == end_k + 1 and landing is None:
@@ -339,30 +356,37 @@ class Station(FramePacing, LostLinks):
                 self.state = "landing"
             out = update(t_s, meas)
             if k > end_k + 1 and (all(f.on_ground for lk, f in zip(self.links, frames_k, strict=True)
-                                      if lk.sysid not in self.lost) or k > end_k + land_s):
+                                      if lk.sysid not in self.lost | self.released) or k > end_k + land_s):
                 break
             if k == end_k + 1:
                 rec_wall = time.monotonic() - t0
             wrench = out[:, O_THRUST:O_THRUST + 4].copy()
-            to, stamps = [], []
+            to, stamps, down = [], [], set()
             for i, (link, f) in enumerate(zip(self.links, frames_k, strict=True)):
-                if link.sysid in self.lost or link.remote:
+                if link.sysid in self.lost or link.remote or (link.sysid in self.released and not lockstep):
                     continue  # nothing to a lost vehicle (its own failsafe has it), nor to another shard's
                 if landing is not None and f.meas[2] < 0.05:
                     wrench[i] = 0.0  # touch-down: stop the rotors
+                    down.add(i)
                     if link.sysid not in stopped:
                         stopped.add(link.sysid)
                         self.note(f"system id {link.sysid}: landed, rotors stopped", INFO, rec, echo=False)
                 to.append(i)
                 stamps.append(f.time_usec)
-            self._io.send_wrenches(to, stamps, wrench[to])
+            if offboard is None:
+                self._io.send_wrenches(to, stamps, wrench[to])
+            else:
+                offboard.send(self._io, to, stamps, out, meas, down)
             if not lockstep:
                 deadlines.add(self._io.sent_at, self._io.frame_rx[to], self.rt_fresh, sc.control_period_s)
             # The rest comes after the commands are out: in lockstep the plants step meanwhile (the
             # record and its log are a fifth of the station's work per period).
             if k <= end_k:
-                rec.append(t_s, meas, out, np.stack([f.true_accel for f in frames_k]),
-                           np.stack([f.wind_enu for f in frames_k]), controller.p_ref, controller.L_d)
+                # An external leader has no reference: its own position stands in (its error reads 0).
+                p_ref = controller.p_ref if self.external_leader is None else meas[controller.leader, 0:3]
+                rec.append(t_s, meas, out if self.external_leader is None else unflown(out, controller.leader),
+                           np.stack([f.true_accel for f in frames_k]), np.stack([f.wind_enu for f in frames_k]), p_ref,
+                           controller.L_d)
             if progress is not None and k % PROGRESS_EVERY == 0:
                 err = formation_errors(meas, controller.leader, controller.L_d, controller.yaw_only)
                 worst = float(np.nanmax(err)) if np.isfinite(err).any() else math.nan
@@ -381,31 +405,6 @@ class Station(FramePacing, LostLinks):
         if not lockstep:
             out_rec.meta["realtime"] = deadlines.summary()
         out_rec.meta["lost"] = sorted(self.lost)
+        if self.external_leader is not None:
+            out_rec.meta["external_leader"] = lead_sysid
         return out_rec
-
-    def _vehicle_events(self, rec: Recorder, status: dict[int, int]) -> None:
-        """What the vehicles said since the last frame: STATUSTEXT (failsafes, refusals) and state changes."""
-        for lk in self.links:
-            while lk.statustext:
-                severity, text = lk.statustext.pop(0)
-                # MAV_SEVERITY: 0-3 emergency..error, 4 warning, 5-6 notice/info, 7 debug.
-                level = ERROR if severity <= 3 else WARNING if severity == 4 else INFO if severity <= 6 else DEBUG
-                self.note(f"system id {lk.sysid}: {text}", level, rec, echo=False)
-            if lk.system_status != status[lk.sysid]:
-                status[lk.sysid] = lk.system_status
-                entry = mavlink.enums["MAV_STATE"].get(lk.system_status)
-                name = entry.name.removeprefix("MAV_STATE_") if entry is not None else str(lk.system_status)
-                level = WARNING if lk.system_status >= mavlink.MAV_STATE_CRITICAL else INFO
-                self.note(f"system id {lk.sysid}: state {name}", level, rec, echo=False)
-
-    def _landing_path(self, controller: FormationController, meas: np.ndarray, t_s: float,
-                      rec: Recorder | None = None) -> WaypointTrajectory:
-        """After the scenario: the leader descends at 0.5 m/s where it is; followers keep formation,
-        their targets lifted to the ground as they come down."""
-        p = meas[controller.leader, 0:3].copy()
-        ground = p.copy()
-        ground[2] = -0.3  # aim below the ground so that touch-down is firm
-        path = WaypointTrajectory([t_s, t_s + max(p[2] + 0.3, 0.1) / 0.5], [p, ground])
-        controller.set_trajectory(path)
-        self.note("scenario done: landing", INFO, rec)
-        return path

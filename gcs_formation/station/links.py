@@ -6,6 +6,7 @@ from __future__ import annotations
 import math
 import socket
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from typing import ClassVar
 
@@ -136,6 +137,9 @@ class VehicleLink:
     acks: dict[int, int] = field(default_factory=dict)
     statustext: list[tuple[int, str]] = field(default_factory=list)
     """(MAV_SEVERITY, text) of each STATUSTEXT not yet taken by the station."""
+    mode_events: list[tuple[str, int]] = field(default_factory=list)
+    """("mode", HEARTBEAT custom_mode) and ("ack", DO_SET_MODE result), in arrival order, for the station's
+    mode handling (`offboard`) to drain: the order tells a heartbeat sent before a mode change from one after."""
     _att: object = None
     _lpn: object = None
     _last_cmd: bytes | None = None
@@ -170,6 +174,10 @@ class VehicleLink:
     def send(self, msg: object) -> None:
         self._send_bytes(self._pack(msg))
 
+    def pack(self, msg: object) -> bytes:
+        """A message packed for this link (signed if it signs), its sequence number taken."""
+        return self._pack(msg)
+
     def _pack(self, msg: object) -> bytes:
         """Pack with the next sequence number (pymavlink's `pack` alone leaves it where it is)."""
         data = msg.pack(self.mav)
@@ -188,28 +196,13 @@ class VehicleLink:
 
     def poll(self) -> None:
         """Read and handle everything that has arrived."""
-        while True:
-            try:
-                data = self.sock.recv(65536)
-            except (BlockingIOError, ConnectionRefusedError):
-                return
-            try:
-                msgs = self.mav.parse_buffer(data) or []
-            except Exception:
-                continue
-            for m in msgs:
-                # Signing on: unsigned and forged frames come back as BAD_DATA, unknown ids unverified.
-                if self.signing is not None and not m.get_signed():
-                    continue
-                if m.get_srcSystem() == self.sysid:
-                    self._handle(m)
+        for m in received(self.sock, self.mav, self.sysid, self.signing is not None):
+            self._handle(m)
 
     def _handle(self, m: object) -> None:
         kind = m.get_type()
         if kind == "HEARTBEAT":
-            self.heartbeat_wall = time.monotonic()
-            self.armed = bool(m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
-            self.system_status = m.system_status
+            take_heartbeat(self, m)
         elif kind == "ATTITUDE":
             self._att = m
         elif kind == "LOCAL_POSITION_NED":
@@ -221,6 +214,8 @@ class VehicleLink:
             self.params[m.param_id] = m.param_value
         elif kind == "COMMAND_ACK":
             self.acks[m.command] = m.result
+            if m.command == mavlink.MAV_CMD_DO_SET_MODE:
+                self.mode_events.append(("ack", m.result))
             if m.command == mavlink.MAV_CMD_SKEIN_SIM_RESET:
                 # The plant acknowledges before it resets: every frame before this is from the old run.
                 self.frames.clear()
@@ -258,6 +253,10 @@ class VehicleLink:
             self.acks.pop(command, None)
         self.send(mavlink.MAVLink_command_long_message(self.sysid, 1, command, min(confirmation, 255), *p))
 
+    def param_read(self, name: str) -> None:
+        self.params.pop(name, None)
+        self.send(mavlink.MAVLink_param_request_read_message(self.sysid, 1, name.encode(), -1))
+
     def param_set(self, name: str, value: float) -> None:
         self.params.pop(name, None)
         self.send(mavlink.MAVLink_param_set_message(self.sysid, 1, name.encode(), float(value),
@@ -274,6 +273,32 @@ class VehicleLink:
         """Send the last command again: in lockstep, a duplicate asks the plant to repeat its frame."""
         if self._last_cmd is not None:
             self._send_bytes(self._last_cmd)
+
+
+def received(sock: socket.socket, mav: object, sysid: int, signed: bool = False) -> Iterator[object]:
+    """Every message waiting on `sock` from system `sysid`, decoded by `mav` (only signed ones if
+    `signed`: with signing on, unsigned and forged frames come back as BAD_DATA, unknown ids unverified)."""
+    while True:
+        try:
+            data = sock.recv(65536)
+        except (BlockingIOError, InterruptedError, ConnectionRefusedError):
+            return
+        try:
+            msgs = mav.parse_buffer(data) or []
+        except Exception:  # not MAVLink: dropped
+            continue
+        for m in msgs:
+            if (not signed or m.get_signed()) and m.get_srcSystem() == sysid:
+                yield m
+
+
+def take_heartbeat(link: VehicleLink | object, m: object) -> None:
+    """What a link keeps of a vehicle's HEARTBEAT: when, arming, state, and its mode as an event."""
+    link.heartbeat_wall = time.monotonic()
+    link.armed = bool(m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+    link.system_status = m.system_status
+    link.mode_events.append(("mode", m.custom_mode))
+    del link.mode_events[:-64]  # nobody drains them in a wrench flight
 
 
 def same_param(sent: float, value: float) -> bool:
