@@ -4,7 +4,8 @@
 
 For each module of the config: copy the project (its files, not .git or .venv) to a scratch
 directory, make a cosmic-ray session of that module's mutants, drop the ones out of scope (other
-functions, other operators; see the config), run the module's fast tests on each remaining mutant
+functions, other operators; see the config), run the module's fast tests (those of its test files
+not marked `slow`) on each remaining mutant
 with NUMBA_DISABLE_JIT=1 (cosmic-ray mutates the copy in place, one mutant at a time, and restores
 it), and report killed / non-equivalent mutants. The surviving mutants' diffs go to --json (and are
 printed), the listed equivalent ones are counted apart. Runs at low priority (nice 10), one mutant
@@ -72,13 +73,14 @@ def run_module(name: str, spec: dict, run_cfg: dict, equivalents: list[dict], wo
     src_lines = source.splitlines()
     scope = _scope_lines(source, spec.get("definitions"), spec.get("lines"))
     tests = " ".join(spec["tests"])
+    test_command = f"{sys.executable} -m pytest -x -q -p no:cacheprovider -m 'not slow' {tests}"
     cfg = work / f"mutation-{name}.toml"
     cfg.write_text(
         "[cosmic-ray]\n"
         f"module-path = {json.dumps(path)}\n"
         f"timeout = {float(run_cfg.get('timeout_s', 60.0))}\n"
         "excluded-modules = []\n"
-        f"test-command = {json.dumps(f'{sys.executable} -m pytest -x -q -p no:cacheprovider {tests}')}\n"
+        f"test-command = {json.dumps(test_command)}\n"
         "[cosmic-ray.distributor]\nname = \"local\"\n")
     session = work / f"mutation-{name}.sqlite"
     r = _cr("init", str(cfg), str(session), cwd=work, env=env)
