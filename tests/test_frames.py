@@ -90,6 +90,10 @@ def test_rejects_wrong_shape() -> None:
         fr.enu_to_ned([1.0, 2.0])
     with pytest.raises(ValueError):
         fr.euler_enu_to_ned(np.zeros((4, 2)))
+    with pytest.raises(ValueError):  # longer is as wrong as shorter
+        fr.flu_to_frd([1.0, 2.0, 3.0, 4.0])
+    with pytest.raises(ValueError):
+        fr.ned_to_enu(np.zeros((3, 5)))
 
 
 def test_climbing_vehicle_has_falling_z_ned() -> None:
@@ -232,3 +236,108 @@ def test_wrap_pi_arrays() -> None:
     np.testing.assert_allclose(k, np.round(k), atol=1e-9)
     np.testing.assert_array_equal(fr.wrap_pi(r), r)  # idempotent
     np.testing.assert_array_equal(fr.wrap_pi(a.reshape(-1, 5)), r.reshape(-1, 5))
+
+
+# --- geodetic <-> local: PX4's azimuthal equidistant projection on a sphere -------------------------
+# Its definition: the local point (n, e) is the geodetic point at great-circle distance hypot(n, e)
+# from the origin, at the bearing atan2(e, n) (clockwise from north). The references below are the
+# haversine distance and the initial course on the sphere, not the module's formulas.
+
+ORIGINS = [fr.GeoOrigin(47.397742, 8.545594, 488.0), fr.GeoOrigin(-33.9, 151.2, 3.0), fr.GeoOrigin(0.0, -179.9, 0.0),
+           fr.GeoOrigin(70.0, 20.0, -10.0),
+           fr.GeoOrigin(-12.0, 45.0, 100.0)]  # here sin^2 + cos^2 of the latitude rounds to 1 + 2^-52
+
+
+def _distance_and_bearing(origin: fr.GeoOrigin, lat_deg: float, lon_deg: float) -> tuple[float, float]:
+    lat0, lat = np.radians(origin.lat_deg), np.radians(lat_deg)
+    dlon = np.radians(lon_deg - origin.lon_deg)
+    hav = np.sin((lat - lat0) / 2) ** 2 + np.cos(lat0) * np.cos(lat) * np.sin(dlon / 2) ** 2
+    dist = 2.0 * fr.EARTH_RADIUS_M * np.arcsin(np.sqrt(hav))
+    bearing = np.arctan2(np.sin(dlon) * np.cos(lat),
+                         np.cos(lat0) * np.sin(lat) - np.sin(lat0) * np.cos(lat) * np.cos(dlon))
+    return float(dist), float(bearing)
+
+
+@pytest.mark.parametrize("origin", ORIGINS)
+def test_ned_to_geodetic_keeps_distance_and_bearing_from_the_origin(origin: fr.GeoOrigin) -> None:
+    rng = np.random.default_rng(11)
+    for r in (1.0, 850.0, 2.0e4, 3.0e6, 1.2e7):  # a metre to beyond a quarter of the way round
+        n, e = r * np.array([np.cos(b := rng.uniform(-PI, PI)), np.sin(b)])
+        d = rng.uniform(-100.0, 100.0)
+        lat, lon, alt = fr.ned_to_geodetic([n, e, d], origin)
+        dist, bearing = _distance_and_bearing(origin, lat, lon)
+        assert dist == pytest.approx(r, rel=1e-9, abs=1e-6)
+        assert float(fr.wrap_pi(bearing - b)) == pytest.approx(0.0, abs=1e-8)
+        assert alt == origin.alt_amsl_m - d  # down is below the origin's altitude
+
+
+@pytest.mark.parametrize("origin", ORIGINS)
+def test_geodetic_to_ned_keeps_distance_and_bearing_from_the_origin(origin: fr.GeoOrigin) -> None:
+    rng = np.random.default_rng(12)
+    for span in (1e-5, 0.01, 1.0, 60.0, 110.0):  # degrees of latitude and longitude
+        lat = float(np.clip(origin.lat_deg + rng.uniform(-span, span), -89.0, 89.0))
+        lon = origin.lon_deg + rng.uniform(-span, span)
+        alt = rng.uniform(-50.0, 500.0)
+        n, e, d = fr.geodetic_to_ned(lat, lon, alt, origin)
+        dist, bearing = _distance_and_bearing(origin, lat, lon)
+        assert float(np.hypot(n, e)) == pytest.approx(dist, rel=1e-9, abs=1e-6)
+        assert float(fr.wrap_pi(np.arctan2(e, n) - bearing)) == pytest.approx(0.0, abs=1e-7)
+        assert d == pytest.approx(origin.alt_amsl_m - alt, abs=1e-12)
+        np.testing.assert_allclose(fr.ned_to_geodetic([n, e, d], origin), (lat, lon, alt), rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize("origin", ORIGINS)
+def test_the_origin_is_local_zero(origin: fr.GeoOrigin) -> None:
+    np.testing.assert_array_equal(fr.geodetic_to_ned(origin.lat_deg, origin.lon_deg, origin.alt_amsl_m + 5.0, origin),
+                                  [0.0, 0.0, -5.0])
+    assert fr.ned_to_geodetic([0.0, 0.0, -5.0], origin) == (origin.lat_deg, origin.lon_deg, origin.alt_amsl_m + 5.0)
+
+
+@pytest.mark.parametrize("origin", ORIGINS)
+def test_a_centimetre_from_the_origin(origin: fr.GeoOrigin) -> None:
+    """So close that the central angle's cosine rounds to 1 (c = 0): still the right distance."""
+    lat = origin.lat_deg + np.degrees(0.01 / fr.EARTH_RADIUS_M)
+    n, e, d = fr.geodetic_to_ned(lat, origin.lon_deg, origin.alt_amsl_m, origin)
+    assert (n, e, d) == pytest.approx((0.01, 0.0, 0.0), abs=1e-9)
+
+
+def test_wrap_pi_folds_the_rounding_spill_at_odd_multiples_of_pi() -> None:
+    """Near (2k + 1) pi, x - 2 pi rint(x / 2 pi) can round to just past pi or to -pi: both fold inside."""
+    odd = (2 * np.arange(-3000, 3000) + 1) * PI
+    x = np.concatenate([odd, np.nextafter(odd, np.inf), np.nextafter(odd, -np.inf)])
+    r = fr.wrap_pi(x)
+    assert np.all((r > -PI) & (r <= PI))
+    k = (x - r) / (2 * PI)
+    np.testing.assert_allclose(k, np.round(k), rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize(("axes", "convert", "euler"), [
+    (fr.WORLD_ENU_NED, fr.enu_to_ned, False), (fr.BODY_FLU_FRD, fr.flu_to_frd, False),
+    (fr.EULER_ENU_NED, fr.euler_enu_to_ned, True)])
+def test_column_map_and_convert_component_are_the_conversions_to_the_bit(axes, convert, euler) -> None:
+    """A kernel's conversion of a 3-vector stored from column `first` of a row: per output component
+    (first + index, sign, wrapped only for an Euler yaw), each converted by convert_component."""
+    first = 5
+    cols = fr.column_map(axes, first, euler)
+    assert cols == [(first + i, s, euler and k == 2) for k, (i, s) in enumerate(zip(*axes, strict=True))]
+    rng = np.random.default_rng(13)
+    for _ in range(200):
+        row = rng.uniform(-2 * PI, 2 * PI, 12)
+        got = [fr.convert_component(row[c], s, w) for c, s, w in cols]
+        np.testing.assert_array_equal(got, convert(row[first:first + 3]))
+
+
+def test_column_map_wraps_nothing_unless_asked() -> None:
+    assert fr.column_map(fr.EULER_ENU_NED, 6) == [(6, 1.0, False), (7, -1.0, False), (8, -1.0, False)]
+    assert fr.column_map(fr.EULER_ENU_NED, 6, euler=True) == [(6, 1.0, False), (7, -1.0, False), (8, -1.0, True)]
+    assert fr.column_map(fr.WORLD_ENU_NED, 0) == [(1, 1.0, False), (0, 1.0, False), (2, -1.0, False)]
+
+
+def test_the_sphere_is_px4s() -> None:
+    """PX4's CONSTANTS_RADIUS_OF_EARTH, 6371000 m: a degree of arc is 6371000 pi / 180 m, both ways."""
+    origin = fr.GeoOrigin(0.0, 30.0, 0.0)
+    degree = 6371000.0 * PI / 180.0
+    np.testing.assert_allclose(fr.geodetic_to_ned(1.0, 30.0, 0.0, origin), [degree, 0.0, 0.0], rtol=1e-12, atol=1e-9)
+    np.testing.assert_allclose(fr.geodetic_to_ned(0.0, 29.0, 0.0, origin), [0.0, -degree, 0.0], rtol=1e-12,
+                               atol=1e-9)
+    np.testing.assert_allclose(fr.ned_to_geodetic([degree, 0.0, 0.0], origin), (1.0, 30.0, 0.0), rtol=0, atol=1e-12)

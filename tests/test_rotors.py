@@ -4,13 +4,24 @@ geometry, numbered as PX4 and ArduPilot number a quad-X: 1 front-right, 2 rear-l
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
 import pytest
 
 from sitl_plant.physics.params import VehicleParams, pack_params
-from sitl_plant.physics.rotors import SPIN_SIGN, allocate, mix, rotor_thrusts, wrench
+from sitl_plant.physics.rotors import (
+    SPIN_SIGN,
+    allocate,
+    mix,
+    mix_checked,
+    mix_fleet,
+    rotor_thrusts,
+    saturated_bits,
+    wrench,
+    wrench_fleet,
+)
 
 VP = VehicleParams().varied(1.05, 1.05)
 P = pack_params([VP])[0]
@@ -193,3 +204,51 @@ def test_allocate_is_continuous_across_the_reachable_boundary():
         t2, tau2 = wrench(mix(t, out, P), P)
         assert abs(t2 - t) < 1e-9 and np.allclose(tau2, out, atol=1e-9)
         assert abs(out[2]) <= abs(tz) + 1e-15
+
+
+# --- the fleet kernels: each row is the single-vehicle function with that vehicle's own parameters -----
+
+VP2 = dataclasses.replace(VehicleParams(), c_thrust=0.0052, c_rotor_drag=1.1e-4, arm_m=0.2, rotor_speed_max=33.0)
+P2 = pack_params([VP, VP2])
+F_MAX2 = np.array([F_MAX, VP2.c_thrust * VP2.rotor_speed_max**2])
+
+
+def test_wrench_fleet_and_mix_fleet_are_wrench_and_mix_per_vehicle():
+    rng = np.random.default_rng(6)
+    w = rng.uniform(0.0, 30.0, (2, 4))
+    rows = wrench_fleet(w, P2)
+    for i in range(2):
+        thrust, tau = wrench_spec(w[i]) if i == 0 else wrench(w[i], P2[1])
+        assert rows[i, 0] == pytest.approx(thrust, rel=1e-13)
+        np.testing.assert_allclose(rows[i, 1:4], tau, rtol=1e-12, atol=1e-15)
+    assert rows[1, 0] == pytest.approx(VP2.c_thrust * np.sum(w[1] ** 2), rel=1e-13)  # its own c_thrust
+    out = np.full((2, 4), np.nan)
+    mix_fleet(rows, P2, out)
+    for i in range(2):
+        np.testing.assert_array_equal(out[i], mix(rows[i, 0], rows[i, 1:4], P2[i]))
+    np.testing.assert_allclose(out, w, rtol=0, atol=1e-9)  # reachable: the speeds come back
+
+
+def test_saturated_bits_mark_rotors_at_zero_or_full_speed():
+    w_max = VP.rotor_speed_max
+    assert saturated_bits(np.array([10.0, 20.0, 30.0, 5.0]), P) == 0
+    assert saturated_bits(np.array([0.0, 20.0, w_max, 5.0]), P) == 0b0101  # bit k: rotor k + 1
+    assert saturated_bits(np.array([10.0, -1e-12, 20.0, w_max + 1.0]), P) == 0b1010
+    assert saturated_bits(np.array([0.0, 0.0, 0.0, 0.0]), P) == 0b1111
+    assert saturated_bits(np.array([1e-12, np.nextafter(w_max, 0.0), 1.0, 1.0]), P) == 0
+
+
+def test_mix_checked_flags_rotor_thrusts_beyond_the_range_with_a_relative_tolerance():
+    """Saturated: some rotor thrust below -1e-9 f_max or above f_max (1 + 1e-9), f_max of the command's
+    vehicle; w: what `mix` gives. Collective thrust alone puts a quarter on each rotor."""
+    vehicles = np.array([1, 0, 1, 0, 1, 0, 0])
+    thrust = np.array([4.0 * F_MAX2[1], 4.0 * F_MAX2[1] * (1 + 0.5e-9), 4.0 * F_MAX2[1] * (1 + 2e-9),
+                       -4.0 * 0.5e-9 * F_MAX, -4.0 * 2e-9 * F_MAX2[1], 4.0 * F_MAX2[1], 10.0])
+    torque = np.zeros((7, 3))
+    torque[6] = (0.0, 0.0, 0.5)  # a yaw demand far beyond reach at 10 N: rotors 1, 2 below zero
+    sat, w = mix_checked(thrust, torque, vehicles, P2, F_MAX2)
+    assert F_MAX2[1] < F_MAX  # so command 5 (4 f_max of vehicle 1 on vehicle 0) is within range
+    assert rotor_f(10.0, torque[6])[0] < 0.0
+    np.testing.assert_array_equal(sat, [False, False, True, False, True, False, True])
+    for j in range(7):
+        np.testing.assert_array_equal(w[j], mix(thrust[j], torque[j], P2[vehicles[j]]))

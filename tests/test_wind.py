@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 
+from sitl_plant.physics.turbulence import DrydenTurbulence
 from sitl_plant.physics.wind import NoWind, PaperWind, WindParams
 
 BETA0 = 7.0 * math.pi / 4.0
@@ -129,10 +130,45 @@ def test_no_wind_and_empty_fleets():
 
 
 @pytest.mark.parametrize("kwargs", [dict(speed_mps=-1.0), dict(noise_mps=-0.1), dict(noise_period_s=0.0),
-                                    dict(direction_rad=float("nan")), dict(omega_radps=float("inf"))])
+                                    dict(direction_rad=float("nan")), dict(omega_radps=float("inf")),
+                                    dict(turbulence_w20_mps=-0.5), dict(turbulence_altitude_m=0.0),
+                                    dict(noise_period_s=-0.01), dict(vertical_mps="1")])
 def test_wind_params_reject_bad_values(kwargs):
     with pytest.raises(ValueError):
         WindParams(**kwargs)
+
+
+def test_wind_params_accept_the_edge_values():
+    w = WindParams(speed_mps=0.0, noise_mps=0.0, turbulence_w20_mps=0.0, turbulence_altitude_m=1e-3,
+                   noise_period_s=1e-6, vertical_mps=-2, direction_rad=-7.0)
+    assert (w.speed_mps, w.noise_mps, w.turbulence_altitude_m, w.noise_period_s) == (0.0, 0.0, 1e-3, 1e-6)
+
+
+def test_turbulence_is_added_to_the_gusts_of_the_vehicles_that_ask_for_it():
+    """The gusts of SPEC 3 plus, where W20 > 0, the Dryden turbulence of that vehicle's W20, altitude
+    and mean-wind direction, seeded by the wind's seed and the vehicle's key."""
+    rough = WindParams(speed_mps=6.0, direction_rad=0.7, noise_mps=0.0, turbulence_w20_mps=4.0,
+                       turbulence_altitude_m=30.0)
+    calm = WindParams(speed_mps=3.0, direction_rad=-1.0, noise_mps=0.0)
+    wind = PaperWind([calm, rough], seed=9, keys=[4, 2])
+    dryden = DrydenTurbulence([0.0, 4.0], [10.0, 30.0], [-1.0, 0.7], 9, [4, 2])
+    for t in (0.0, 0.37, 2.5, 11.0):
+        gusts = np.array([mean_spec(t, calm), mean_spec(t, rough)])
+        got = wind.wind_enu(t, POS[:2])
+        np.testing.assert_allclose(got, dryden.add_to(t, gusts.copy()), rtol=0, atol=1e-12)
+        np.testing.assert_allclose(got[0], gusts[0], rtol=0, atol=1e-12)  # W20 = 0: the gusts alone
+        assert np.all(got[1] != gusts[1])
+
+
+def test_noise_bins_follow_each_vehicles_own_period():
+    """Noise periods 0.01 s and 0.003 s in one fleet: each vehicle's noise changes at multiples of its own."""
+    fast = WindParams(speed_mps=0.0, noise_mps=1.0, noise_period_s=0.003)
+    slow = WindParams(speed_mps=0.0, noise_mps=1.0, noise_period_s=0.01)
+    wind = PaperWind([slow, fast], seed=1)
+    vals = np.array([wind.wind_enu(k * 0.001, POS[:2])[:, 0] for k in range(7000)])  # past 2048 bins of 3 ms
+    for i, period_ms in ((0, 10), (1, 3)):
+        changes = [k for k in range(1, 7000) if vals[k, i] != vals[k - 1, i]]
+        assert changes == list(range(period_ms, 7000, period_ms)), i
 
 
 def test_noise_keys_follow_the_vehicle_not_its_index():
