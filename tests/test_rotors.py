@@ -38,11 +38,15 @@ def wrench_spec(w: np.ndarray) -> tuple[float, np.ndarray]:
     return float(f.sum()), tau
 
 
+def wrench_matrix() -> np.ndarray:
+    """(T, tau) = A f for rotor thrusts f, from the geometry: tau = sum r_i x (0, 0, f_i) + reaction."""
+    k = VP.c_rotor_drag / VP.c_thrust
+    return np.vstack([np.ones(4), ROTOR_POS[:, 1], -ROTOR_POS[:, 0], k * REACTION])
+
+
 def rotor_f(thrust: float, tau: np.ndarray) -> np.ndarray:
     """Per-rotor thrusts that the (unclamped) mixer must produce, solved from the geometry."""
-    k = VP.c_rotor_drag / VP.c_thrust
-    A = np.vstack([np.ones(4), ROTOR_POS[:, 1], -ROTOR_POS[:, 0], k * REACTION])
-    return np.linalg.solve(A, np.array([thrust, *tau]))
+    return np.linalg.solve(wrench_matrix(), np.array([thrust, *tau]))
 
 
 @pytest.mark.parametrize("i", range(4))
@@ -119,11 +123,12 @@ def _check_allocation(thrust: float, tau: np.ndarray) -> tuple[float, float]:
     return s_rp, s_y
 
 
-@pytest.mark.slow
-def test_allocate_keeps_thrust_and_is_reachable_for_random_large_demands():
-    rng = np.random.default_rng(3)
+def _check_random_demands(n: int, seed: int) -> tuple[int, int]:
+    """`_check_allocation` on n random large demands, and each cut one against the LP optimum;
+    returns how many had roll/pitch and how many had yaw cut."""
+    rng = np.random.default_rng(seed)
     n_cut_rp = n_cut_y = 0
-    for _ in range(300):
+    for _ in range(n):
         thrust = rng.uniform(-5.0, 40.0)
         tau = rng.normal(0.0, 2.0, 3) * (1.0, 1.0, 0.2)
         s_rp, s_y = _check_allocation(thrust, tau)
@@ -134,7 +139,31 @@ def test_allocate_keeps_thrust_and_is_reachable_for_random_large_demands():
             s_ref, u_ref = _lexicographic_scales(min(max(thrust, 0.0), 4.0 * F_MAX), tau)
             assert s_rp == pytest.approx(s_ref, abs=1e-9)
             assert s_y == pytest.approx(u_ref, abs=1e-7)
+    return n_cut_rp, n_cut_y
+
+
+@pytest.mark.slow
+def test_allocate_keeps_thrust_and_is_reachable_for_random_large_demands():
+    n_cut_rp, n_cut_y = _check_random_demands(300, seed=3)
     assert n_cut_rp > 50 and n_cut_y > 50  # the demands really were out of reach
+
+
+def test_allocate_cuts_no_more_than_needed_for_a_few_demands():
+    """The fast subset's share of the above: 30 demands, each checked, the cut ones against the LP."""
+    n_cut_rp, n_cut_y = _check_random_demands(30, seed=8)
+    assert n_cut_rp > 5 and n_cut_y > 5
+
+
+def test_allocate_checks_each_rotor_with_its_own_yaw_share():
+    """Roll/pitch push rotor 4 down, a negative yaw demand pushes it further: out of reach as asked,
+    although the same demand with the yaw's signs flipped would fit."""
+    a, y = 0.5, -0.8  # per-rotor thrusts of roll/pitch (0, 0, a, -a) and of yaw y (-1, -1, 1, 1)
+    f_rp, f_y = np.array([0.0, 0.0, a, -a]), y * np.array([-1.0, -1.0, 1.0, 1.0])
+    tau = (wrench_matrix() @ (f_rp + f_y))[1:]
+    assert np.all((1.0 + f_rp - f_y >= 0.0) & (1.0 + f_rp - f_y <= F_MAX))  # flipped: it fits
+    assert (1.0 + f_rp + f_y)[3] < 0.0
+    s_rp, s_y = _check_allocation(4.0, tau)
+    assert s_rp < 1.0 or s_y < 1.0
 
 
 def _lexicographic_scales(t: float, tau: np.ndarray) -> tuple[float, float]:
@@ -252,3 +281,20 @@ def test_mix_checked_flags_rotor_thrusts_beyond_the_range_with_a_relative_tolera
     np.testing.assert_array_equal(sat, [False, False, True, False, True, False, True])
     for j in range(7):
         np.testing.assert_array_equal(w[j], mix(thrust[j], torque[j], P2[vehicles[j]]))
+
+
+@pytest.mark.parametrize("rotor", range(4))
+def test_mix_checked_looks_at_every_rotor(rotor):
+    """One rotor alone beyond the range (the others at 3 N), above f_max or below 0, past the tolerance
+    or within it: only past it is the command saturated."""
+    cases = [(F_MAX * (1 + 2e-9), True), (F_MAX * (1 + 0.5e-9), False), (-2e-9 * F_MAX, True),
+             (-0.5e-9 * F_MAX, False), (F_MAX, False), (0.0, False)]
+    wrenches = []
+    for f_r, _ in cases:
+        f = np.full(4, 3.0)
+        f[rotor] = f_r
+        wrenches.append(wrench_matrix() @ f)
+    wrenches = np.array(wrenches)
+    sat, _ = mix_checked(wrenches[:, 0], wrenches[:, 1:4], np.zeros(len(cases), dtype=np.int64), P[None, :],
+                         np.array([F_MAX]))
+    np.testing.assert_array_equal(sat, [s for _, s in cases])
