@@ -123,22 +123,27 @@ def _check_allocation(thrust: float, tau: np.ndarray) -> tuple[float, float]:
     return s_rp, s_y
 
 
+def _check_optimal(thrust: float, tau: np.ndarray) -> tuple[float, float]:
+    """`_check_allocation`, and a cut demand cut no more than needed, in priority order: the 2-variable
+    LP optimum. Returns the roll/pitch and yaw scale factors."""
+    s_rp, s_y = _check_allocation(thrust, tau)
+    if s_rp < 1.0 or s_y < 1.0:
+        s_ref, u_ref = _lexicographic_scales(min(max(thrust, 0.0), 4.0 * F_MAX), tau)
+        assert s_rp == pytest.approx(s_ref, abs=1e-9)
+        assert s_y == pytest.approx(u_ref, abs=1e-7)
+    return s_rp, s_y
+
+
 def _check_random_demands(n: int, seed: int) -> tuple[int, int]:
-    """`_check_allocation` on n random large demands, and each cut one against the LP optimum;
-    returns how many had roll/pitch and how many had yaw cut."""
+    """`_check_optimal` on n random large demands; returns how many had roll/pitch and how many had yaw cut."""
     rng = np.random.default_rng(seed)
     n_cut_rp = n_cut_y = 0
     for _ in range(n):
         thrust = rng.uniform(-5.0, 40.0)
         tau = rng.normal(0.0, 2.0, 3) * (1.0, 1.0, 0.2)
-        s_rp, s_y = _check_allocation(thrust, tau)
+        s_rp, s_y = _check_optimal(thrust, tau)
         n_cut_rp += s_rp < 1.0
         n_cut_y += s_y < 1.0
-        if s_rp < 1.0 or s_y < 1.0:
-            # Cut no more than needed, in priority order: the 2-variable LP optimum.
-            s_ref, u_ref = _lexicographic_scales(min(max(thrust, 0.0), 4.0 * F_MAX), tau)
-            assert s_rp == pytest.approx(s_ref, abs=1e-9)
-            assert s_y == pytest.approx(u_ref, abs=1e-7)
     return n_cut_rp, n_cut_y
 
 
@@ -162,8 +167,26 @@ def test_allocate_checks_each_rotor_with_its_own_yaw_share():
     tau = (wrench_matrix() @ (f_rp + f_y))[1:]
     assert np.all((1.0 + f_rp - f_y >= 0.0) & (1.0 + f_rp - f_y <= F_MAX))  # flipped: it fits
     assert (1.0 + f_rp + f_y)[3] < 0.0
-    s_rp, s_y = _check_allocation(4.0, tau)
+    s_rp, s_y = _check_optimal(4.0, tau)
     assert s_rp < 1.0 or s_y < 1.0
+
+
+@pytest.mark.parametrize("yaw_sign", [1.0, -1.0])
+def test_allocate_counts_on_the_yaw_demand_of_either_sign(yaw_sign):
+    """Roll/pitch alone would take rotor 1 (or 3) below zero at more than half their scale; the yaw
+    demand lifts it, so the largest roll/pitch scale is 0.9 (1 - 2 s + 0.8 >= 0), not 0.5."""
+    f_rp = np.array([-2.0, 2.0, 0.0, 0.0]) if yaw_sign < 0 else np.array([0.0, 0.0, -2.0, 2.0])
+    f_y = 0.8 * yaw_sign * np.array([-1.0, -1.0, 1.0, 1.0])  # negative yaw: rotors 1, 2 up
+    tau = (wrench_matrix() @ (f_rp + f_y))[1:]
+    assert np.sign(tau[2]) == yaw_sign
+    s_rp, s_y = _check_optimal(4.0, tau)  # 1 N a rotor
+    assert s_rp == pytest.approx(0.9, abs=1e-12) and s_y == pytest.approx(1.0, abs=1e-12)
+
+
+def test_a_clamped_thrust_alone_is_a_cut():
+    for thrust, t in ((1e3, 4.0 * F_MAX), (-3.0, 0.0)):
+        assert allocate(thrust, np.zeros(3), P) == (pytest.approx(t), pytest.approx(np.zeros(3)), True)
+    assert allocate(4.0 * F_MAX, np.zeros(3), P)[2] is False
 
 
 def _lexicographic_scales(t: float, tau: np.ndarray) -> tuple[float, float]:
@@ -246,6 +269,7 @@ def test_wrench_fleet_and_mix_fleet_are_wrench_and_mix_per_vehicle():
     rng = np.random.default_rng(6)
     w = rng.uniform(0.0, 30.0, (2, 4))
     rows = wrench_fleet(w, P2)
+    assert rows.shape == (2, 4)  # thrust and the three torques
     for i in range(2):
         thrust, tau = wrench_spec(w[i]) if i == 0 else wrench(w[i], P2[1])
         assert rows[i, 0] == pytest.approx(thrust, rel=1e-13)
