@@ -132,7 +132,8 @@ def test_no_wind_and_empty_fleets():
 @pytest.mark.parametrize("kwargs", [dict(speed_mps=-1.0), dict(noise_mps=-0.1), dict(noise_period_s=0.0),
                                     dict(direction_rad=float("nan")), dict(omega_radps=float("inf")),
                                     dict(turbulence_w20_mps=-0.5), dict(turbulence_altitude_m=0.0),
-                                    dict(noise_period_s=-0.01), dict(vertical_mps="1")])
+                                    dict(noise_period_s=-0.01), dict(vertical_mps="1"),
+                                    dict(turbulence_altitude_m=-5.0)])
 def test_wind_params_reject_bad_values(kwargs):
     with pytest.raises(ValueError):
         WindParams(**kwargs)
@@ -147,17 +148,31 @@ def test_wind_params_accept_the_edge_values():
 def test_turbulence_is_added_to_the_gusts_of_the_vehicles_that_ask_for_it():
     """The gusts of SPEC 3 plus, where W20 > 0, the Dryden turbulence of that vehicle's W20, altitude
     and mean-wind direction, seeded by the wind's seed and the vehicle's key."""
-    rough = WindParams(speed_mps=6.0, direction_rad=0.7, noise_mps=0.0, turbulence_w20_mps=4.0,
+    rough = WindParams(speed_mps=6.0, direction_rad=0.7, noise_mps=0.0, turbulence_w20_mps=0.5,
                        turbulence_altitude_m=30.0)
     calm = WindParams(speed_mps=3.0, direction_rad=-1.0, noise_mps=0.0)
     wind = PaperWind([calm, rough], seed=9, keys=[4, 2])
-    dryden = DrydenTurbulence([0.0, 4.0], [10.0, 30.0], [-1.0, 0.7], 9, [4, 2])
+    dryden = DrydenTurbulence([0.0, 0.5], [10.0, 30.0], [-1.0, 0.7], 9, [4, 2])
     for t in (0.0, 0.37, 2.5, 11.0):
         gusts = np.array([mean_spec(t, calm), mean_spec(t, rough)])
         got = wind.wind_enu(t, POS[:2])
         np.testing.assert_allclose(got, dryden.add_to(t, gusts.copy()), rtol=0, atol=1e-12)
         np.testing.assert_allclose(got[0], gusts[0], rtol=0, atol=1e-12)  # W20 = 0: the gusts alone
         assert np.all(got[1] != gusts[1])
+
+
+def test_the_noise_is_the_documented_draw():
+    """N(t) = noise_mps * the draw of bin floor(t / period) from default_rng([seed, key]), uniform on
+    [-1, 1], (N_x, N_y) pairs drawn bin after bin; times before 0 are bin 0. First asked at the last bin
+    of a table block (2047), then further on."""
+    ws = [WindParams(speed_mps=0.0, noise_mps=0.5), WindParams(speed_mps=0.0, noise_mps=2.0, noise_period_s=0.02)]
+    wind = PaperWind(ws, seed=21, keys=[5, 8])
+    draws = [np.random.default_rng([21, key]).uniform(-1.0, 1.0, size=(3000, 2)) for key in (5, 8)]
+    for t in (2047 * 0.01 + 0.005, 0.0, 0.015, 25.0, 29.99):
+        got = wind.wind_enu(t, POS[:2])
+        for i, w in enumerate(ws):
+            np.testing.assert_array_equal(got[i, :2], w.noise_mps * draws[i][int(t / w.noise_period_s + 1e-9)])
+    np.testing.assert_array_equal(wind.wind_enu(-0.5, POS[:2])[:, :2], [0.5 * draws[0][0], 2.0 * draws[1][0]])
 
 
 def test_noise_bins_follow_each_vehicles_own_period():
