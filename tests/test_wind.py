@@ -159,6 +159,8 @@ def test_turbulence_is_added_to_the_gusts_of_the_vehicles_that_ask_for_it():
         np.testing.assert_allclose(got, dryden.add_to(t, gusts.copy()), rtol=0, atol=1e-12)
         np.testing.assert_allclose(got[0], gusts[0], rtol=0, atol=1e-12)  # W20 = 0: the gusts alone
         assert np.all(got[1] != gusts[1])
+    alone = PaperWind([rough], seed=9, keys=[2])  # every vehicle of the fleet asks for it
+    np.testing.assert_allclose(alone.wind_enu(2.5, POS[:1]), wind.wind_enu(2.5, POS[:2])[1:], rtol=0, atol=1e-12)
 
 
 def test_the_noise_is_the_documented_draw():
@@ -196,3 +198,7 @@ def test_noise_keys_follow_the_vehicle_not_its_index():
     assert not np.array_equal(alone.wind_enu(1.0, POS[:1])[0], by_index.wind_enu(1.0, POS[:2])[0])
     with pytest.raises(ValueError):
         PaperWind([LEADER, FOLLOWER], keys=[1])
+    with pytest.raises(ValueError):
+        PaperWind([LEADER], keys=[1, 2])
+    np.testing.assert_array_equal(PaperWind([LEADER]).wind_enu(0.3, POS[:1]),  # the default seed is 0
+                                  PaperWind([LEADER], seed=0).wind_enu(0.3, POS[:1]))
