@@ -111,7 +111,7 @@ def _check_allocation(thrust: float, tau: np.ndarray) -> tuple[float, float]:
     # Roll/pitch scaled together (direction kept), yaw on its own; never amplified or flipped.
     s_rp = math.hypot(out[0], out[1]) / math.hypot(tau[0], tau[1]) if math.hypot(tau[0], tau[1]) else 1.0
     s_y = out[2] / tau[2] if tau[2] else 1.0
-    assert -1e-12 <= s_rp <= 1.0 + 1e-12 and -1e-12 <= s_y <= 1.0 + 1e-12
+    assert 0.0 <= s_rp <= 1.0 + 1e-12 and 0.0 <= s_y <= 1.0 + 1e-12  # a torque is never flipped, not even by an ulp
     np.testing.assert_allclose(out[:2], s_rp * tau[:2], rtol=0, atol=1e-12)
     # Reachable: every rotor within [0, f_max], and the actuators produce exactly that.
     f = rotor_f(t, out)
@@ -157,6 +157,14 @@ def test_allocate_cuts_no_more_than_needed_for_a_few_demands():
     """The fast subset's share of the above: 30 demands, each checked, the cut ones against the LP."""
     n_cut_rp, n_cut_y = _check_random_demands(30, seed=8)
     assert n_cut_rp > 5 and n_cut_y > 5
+
+
+@pytest.mark.parametrize(("thrust", "tau"), [(19.93, (-2.06, -2.09, 0.11)), (17.26, (4.46, -1.53, 0.37)),
+                                             (1.55, (0.85, 0.74, 0.15))])
+def test_allocate_after_roll_pitch_leaves_a_rotor_at_the_edge(thrust, tau):
+    """Roll/pitch cut so that a rotor ends at 0 or f_max (up to rounding, either side): the yaw then
+    gets what is left of its share, no less (the LP), and never a negative one."""
+    _check_optimal(thrust, np.array(tau))
 
 
 def test_allocate_checks_each_rotor_with_its_own_yaw_share():
