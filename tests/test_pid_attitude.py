@@ -131,3 +131,10 @@ def test_attitude_setpoint_with_a_horizontal_thrust_axis_along_the_heading_norma
     np.testing.assert_array_equal(R[:, 0], [0.0, 0.0, 1.0])
     np.testing.assert_allclose(R[:, 1], np.cross(bz, [0.0, 0.0, 1.0]), atol=1e-15)
     np.testing.assert_array_equal(R[:, 2], bz)
+
+
+@pytest.mark.parametrize("v", [(1e-3, 1e-3, -1.0), (0.0, 1e-3, -1.0), (1e-3, 0.0, -1.0)])
+def test_between_nearly_opposite_directions_is_still_the_rotation_onto_v(v):
+    """|u x v| of 1e-3 (well above the 1e-5 of the opposite case), in any direction: not a half turn."""
+    q = _check_between(np.array([0.0, 0.0, 1.0]), np.array(v))
+    assert abs(q[0]) > 1e-4
