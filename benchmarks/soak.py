@@ -29,7 +29,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from gcs_formation.log.reader import read_log  # noqa: E402
+from gcs_formation.log.schemas import TOPIC_EVENTS, TOPIC_STEP  # noqa: E402
 from gcs_formation.run.ports import free_port  # noqa: E402
 from gcs_formation.scenario.parse import load_scenario  # noqa: E402
 
@@ -68,6 +68,22 @@ def rss_by_role(run_pid: int) -> dict[str, float]:
     return roles
 
 
+def log_counts(path: Path) -> tuple[int, int]:
+    """(control periods recorded, operator commands logged as done), streamed through the file: a
+    long swarm log does not fit `read_log`'s in-memory record comfortably."""
+    from mcap.reader import make_reader
+
+    periods = ops = 0
+    with path.open("rb") as f:
+        for _, channel, message in make_reader(f).iter_messages(topics=[TOPIC_STEP, TOPIC_EVENTS]):
+            if channel.topic == TOPIC_STEP:
+                periods += 1
+            else:
+                text = json.loads(message.data).get("message", "")
+                ops += text.startswith("operator: ") and ": ok" in text
+    return periods, ops
+
+
 def operator(args: list[str], bus: list[str], refused: list[str]) -> bool:
     """One operator command; its one-line refusal (or error) appended to `refused`."""
     r = subprocess.run([sys.executable, "-m", "gcs_formation.cli", *args, *bus], cwd=ROOT, capture_output=True,
@@ -91,7 +107,7 @@ def soak(minutes: float) -> dict[str, object]:
         run = subprocess.Popen([sys.executable, "-m", "gcs_formation.cli", "run", "--scenario", "swarm21",
                                 "--realtime", "--duration", repr(duration), "--vehicles-per-plant", "21",
                                 "--json", "--log", str(log), "--zenoh-listen", f"tcp/127.0.0.1:{port}",
-                                "--run-id", run_id, "--timeout", repr(duration + 120.0)],
+                                "--run-id", run_id, "--timeout", repr(1.5 * duration + 180.0)],
                                cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         sent = answered = 0
         refused: list[str] = []
@@ -135,10 +151,9 @@ def soak(minutes: float) -> dict[str, object]:
         if run.returncode != 0:
             raise SystemExit(f"soak: the run failed ({run.returncode}): {err[-2000:]}")
         summary = json.loads(out)
-        logged = read_log(log)
-        rec = logged.record
+        print(f"soak: the run's summary: {json.dumps(summary['realtime'])}", file=sys.stderr, flush=True)
+        recorded, ops_logged = log_counts(log)
         periods = round(summary["sim_time_s"] / scenario.control_period_s)
-        ops_logged = sum(1 for e in logged.events if e.text.startswith("operator: ") and ": ok" in e.text)
     rt = summary["realtime"]
     return {
         "minutes": minutes, "vehicles": len(scenario.vehicles),
@@ -148,8 +163,7 @@ def soak(minutes: float) -> dict[str, object]:
                       for role in sorted(set(mem_start) | set(mem_end))},
         "periods": rt["periods"], "deadlines_met": rt["deadlines_met"], "p99_latency_ms": rt["p99_latency_ms"],
         "operator_commands": {"sent": sent, "answered": answered, "in_log": ops_logged, "refused": refused},
-        "log": {"periods_recorded": len(rec.t_s), "periods_flown": periods,
-                "complete": abs(len(rec.t_s) - periods) <= 1},
+        "log": {"periods_recorded": recorded, "periods_flown": periods, "complete": abs(recorded - periods) <= 1},
     }
 
 
