@@ -97,6 +97,20 @@ def test_between_is_the_shortest_rotation_from_u_to_v():
     np.testing.assert_allclose(_check_between(np.array([0.0, 0.0, 2.0]), np.array([0.0, 0.0, 1.0])), [1, 0, 0, 0])
 
 
+@pytest.mark.parametrize(("u", "v"), [
+    ((1, 0, 0), (-0.6, 0.8, 0)),  # u x v along z only, more than a right angle apart
+    ((0, 0, 1), (-0.8, 0, -0.6)),  # u x v along -y only
+    ((1, 0, 0), (math.cos(1e-6), math.sin(1e-6), 0)),  # nearly the same direction: nearly no rotation
+])
+def test_between_directions_whose_cross_product_lies_on_one_axis(u, v):
+    """The opposite-directions test looks at the whole |u x v| and only at dt < 0: a rotation in a
+    coordinate plane, or a tiny one, is the ordinary shortest rotation."""
+    u, v = np.asarray(u, dtype=float), np.asarray(v, dtype=float)
+    q = _check_between(u, v)
+    angle = math.acos(max(-1.0, min(1.0, u @ v / (np.linalg.norm(u) * np.linalg.norm(v)))))
+    assert 2.0 * math.atan2(np.linalg.norm(q[1:]), abs(q[0])) == pytest.approx(angle, abs=1e-9)
+
+
 @pytest.mark.parametrize("u", [(1, 0, 0), (0, 1, 0), (0, 0, 1), (0.3, -2.0, 0.5), (-1, 0.2, -0.1), (0.1, 0.2, -3)])
 def test_between_opposite_directions_is_a_half_turn(u):
     u = np.asarray(u, dtype=float)
