@@ -123,13 +123,10 @@ def soak(minutes: float) -> dict[str, object]:
                     minute += 1
                     if not mem_start:
                         mem_start = rss_by_role(run.pid)
-                    steps = [["hold"], None, ["resume"]]
-                    for step in steps:
-                        if step is None:
-                            time.sleep(10.0)
-                            continue
-                        sent += 1
-                        answered += operator(step, bus, refused)
+                    answered += operator(["hold"], bus, refused)
+                    time.sleep(10.0)
+                    answered += operator(["resume"], bus, refused)
+                    sent += 2
                     shift = 0.3 if minute % 2 else 0.0
                     o = base[mover]
                     offsets.write_text(f"[[followers]]\nsysid = {mover}\n"

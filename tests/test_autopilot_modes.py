@@ -26,20 +26,11 @@ from sitl_plant.wire.endpoint import VehicleEndpoint
 from sitl_plant.wire.orders import Orders
 from sitl_plant.wire.reports import LinkStats
 from sitl_plant.wire.values import Message
+from tests.autopilot_helpers import Env
 
 DT = 0.004
 """Control period (s) of these flights: 4 physics steps each."""
 NAN3 = (math.nan, math.nan, math.nan)
-
-
-class Env:
-    seed = 0
-
-    def set_seed(self, seed: int) -> None:
-        self.seed = seed
-
-    def wind_changed(self) -> None:
-        pass
 
 
 class Sim:

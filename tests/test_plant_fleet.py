@@ -39,22 +39,13 @@ from sitl_plant.wire.link import Link
 from sitl_plant.wire.reports import LinkStats
 from sitl_plant.wire.server import Server
 from sitl_plant.wire.telemetry import fleet_frames
+from tests.autopilot_helpers import Env
 from tests.frame_reference import frame_payloads
 from tests.plant_wire_helpers import running
 
 P = VehicleParams()
 W = P.hover_thrust_n
 COMMAND_IDS = (mavlink.MAVLINK_MSG_ID_THRUST_TORQUE_TARGET, mavlink.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET)
-
-
-class Env:
-    seed = 0
-
-    def set_seed(self, seed: int) -> None:
-        self.seed = seed
-
-    def wind_changed(self) -> None:
-        pass
 
 
 def _fleet_plant(n: int, seed: int) -> Plant:
