@@ -4,7 +4,8 @@ tests/reference_runs.py): no test module imports from another."""
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+import os
+from collections.abc import Callable, Iterator
 from typing import TYPE_CHECKING
 
 import pytest
@@ -33,3 +34,117 @@ def fresh_zenoh_pair() -> Iterator[SessionPair]:
 
     with session_pair() as pair:
         yield pair
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    """Byte-compile the project once, up front: the tests start hundreds of processes, and where
+    PYTHONDONTWRITEBYTECODE is set (as on this project's machines) each would compile every module
+    it imports again, about 0.7 s of CPU a process."""
+    if hasattr(config, "workerinput"):
+        return  # the controller did it before the workers started
+    import compileall
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    for package in ("mavlink_dialect", "sitl_plant", "gcs_formation", "tests"):
+        compileall.compile_dir(root / package, quiet=2)
+
+
+# --- two workers on two cores (pytest-xdist, `-n 2`) ----------------------------------------------
+# Slow tests start processes. A `heavy` one is CPU-bound (lockstep runs of several processes) and
+# times nothing by the wall clock; any other slow test is real-time: it times things by the wall
+# clock, so its processes run at a higher priority (nice REALTIME_NICE, when root), and a heavy test
+# beside it takes only what it leaves, as a user's second job would on a machine that flies SITL.
+# An `alone` test (real-time, needing both cores) runs beside fast tests only. Each worker says in a
+# shared file what it runs; a worker waiting for a test that cannot pair says so too, and the other
+# then starts nothing that would keep it waiting (no starvation). Without xdist there is one
+# worker, and nothing to share.
+
+REALTIME_NICE = -10
+_CAN_PAIR = {("realtime", "realtime"), ("heavy", "heavy"), ("heavy", "realtime"), ("realtime", "heavy")}
+
+
+def _kind(item: pytest.Item) -> str | None:
+    if item.get_closest_marker("slow") is None:
+        return None
+    for kind in ("alone", "heavy"):
+        if item.get_closest_marker(kind) is not None:
+            return kind
+    return "realtime"
+
+
+class _Lanes:
+    """Two workers' kinds of test, in a file both lock while they read and write it."""
+
+    def __init__(self, run_id: str, worker: str) -> None:
+        import tempfile
+        from pathlib import Path
+
+        self.path = Path(tempfile.gettempdir()) / f"skein-tests-{run_id}.lanes"
+        self.path.touch()
+        self.me = worker
+
+    def _update(self, change: Callable[[dict[str, dict]], bool]) -> bool:
+        import fcntl
+        import json
+
+        with open(self.path, "r+") as f:
+            fcntl.flock(f, fcntl.LOCK_EX)
+            text = f.read()
+            state = json.loads(text) if text else {}
+            ok = change(state)
+            f.seek(0)
+            f.truncate()
+            f.write(json.dumps(state))
+            return ok
+
+    def enter(self, kind: str) -> None:
+        """Wait until the other worker runs nothing this test cannot run beside, nor waits (from
+        earlier than this one) for such a test; then say this one runs."""
+        import time
+
+        def claim(state: dict[str, dict]) -> bool:
+            mine = state.get(self.me, {})
+            since = mine.get("since", time.time())
+            for worker, other in state.items():
+                if worker == self.me or not other:
+                    continue
+                theirs = other.get("run") or other["wait"]
+                if (theirs, kind) in _CAN_PAIR:
+                    continue
+                if "run" in other or other["since"] <= since:
+                    state[self.me] = {"wait": kind, "since": since}
+                    return False
+            state[self.me] = {"run": kind}
+            return True
+
+        while not self._update(claim):
+            time.sleep(0.05)
+
+    def leave(self) -> None:
+        self._update(lambda state: state.update({self.me: {}}) is None)
+
+
+_LANES = pytest.StashKey[_Lanes]()
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_protocol(item: pytest.Item, nextitem: pytest.Item | None) -> Iterator[None]:
+    """The whole of a test, its fixtures' set-up and tear-down included, in its lane."""
+    worker, kind = getattr(item.config, "workerinput", None), _kind(item)
+    if worker is None or kind is None:
+        yield
+        return
+    if _LANES not in item.config.stash:
+        item.config.stash[_LANES] = _Lanes(worker["testrunuid"], worker["workerid"])
+    lanes = item.config.stash[_LANES]
+    lanes.enter(kind)
+    boost = kind != "heavy" and os.geteuid() == 0
+    if boost:
+        os.setpriority(os.PRIO_PROCESS, 0, REALTIME_NICE)  # the processes the test starts inherit it
+    try:
+        yield
+    finally:
+        if boost:
+            os.setpriority(os.PRIO_PROCESS, 0, 0)
+        lanes.leave()

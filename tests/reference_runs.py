@@ -26,10 +26,10 @@ SCENARIOS = ("paper", "paper-yaw", "paper-tuned", "swarm21")
 DURATION_S = {"paper": 20.0, "paper-yaw": 8.0, "paper-tuned": 8.0, "swarm21": 4.0}
 """Simulated seconds per run: the paper scenario whole; its variants and the swarm (21 vehicles) shorter, for
 the suite's time (the layout move was checked on 20 s of each)."""
-VEHICLES_PER_PLANT = {"swarm21": 21}
-"""Plant processes: `run`'s default layout (one per vehicle), but the swarm's 21 vehicles in one plant
-process, for the suite's time (layouts record the same arrays: tests/test_shard.py, and the swarm21
-fingerprint was the same in both layouts when this was set)."""
+VEHICLES_PER_PLANT = {"paper-yaw": 3, "paper-tuned": 3, "swarm21": 21}
+"""Plant processes: the paper scenario in `run`'s default layout (one per vehicle), its variants and the
+swarm with every vehicle in one plant process, for the suite's time (layouts record the same arrays:
+tests/test_shard.py; each fingerprint was the same in both layouts when this was set)."""
 
 
 def fingerprint(record: object) -> dict[str, str]:

@@ -184,6 +184,7 @@ def test_plants_take_wind_from_the_wind_service_only(authorities: tuple[Path, Pa
 
 
 @pytest.mark.slow
+@pytest.mark.heavy
 def test_secure_run_flies_as_simulate_and_shows_no_key(tmp_path: Path) -> None:
     import numpy as np
 

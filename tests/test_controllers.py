@@ -137,6 +137,7 @@ def test_simulate_cli_controller_option():
 
 
 @pytest.mark.slow
+@pytest.mark.heavy
 def test_sitl_lockstep_flies_the_scenarios_controller():
     s = load_scenario("paper").with_controller("pid")
     with plant_process([1, 2, 3]) as addresses:

@@ -26,6 +26,7 @@ SCENARIO = ROOT / "tests" / "data" / "external_leader.toml"
 
 
 @pytest.mark.slow
+@pytest.mark.alone
 def test_followers_hold_the_paper_formation_around_a_leader_flown_by_mavsdk(tmp_path: Path) -> None:
     pytest.importorskip("mavsdk")
     log = tmp_path / "external.mcap"

@@ -138,6 +138,7 @@ def _check_real_time(obs: Observed) -> None:
 
 
 @pytest.mark.slow
+@pytest.mark.alone
 def test_flood_from_the_station_at_ten_times_the_command_rate() -> None:
     with plant_subprocess(["--listen", "127.0.0.1:0", "--command-timeout", "5"]) as (proc, addrs, _):
         g = Gcs(addrs[1], 1)
@@ -164,6 +165,7 @@ def test_flood_from_the_station_at_ten_times_the_command_rate() -> None:
 
 
 @pytest.mark.slow
+@pytest.mark.alone
 def test_unsigned_flood_from_a_stranger_changes_nothing(tmp_path: Path) -> None:
     key_file = tmp_path / "v1.key"
     write_key_file(key_file)

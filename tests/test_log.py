@@ -267,6 +267,7 @@ def test_missing_foreign_and_non_skein_files_raise_one_line_errors(tmp_path):
 
 
 @pytest.mark.slow
+@pytest.mark.heavy
 def test_fly_streams_the_sitl_flight_and_its_events(tmp_path):
     """The station's path: the same Recorder hook, plus the events only the SITL has."""
     from gcs_formation.formation_controller import FormationController
@@ -362,6 +363,7 @@ KILL_AT_S = 3.0
 
 @pytest.mark.slow
 @pytest.mark.parametrize("lockstep", [True, False], ids=["lockstep", "realtime"])
+@pytest.mark.alone
 def test_a_fly_process_killed_mid_flight_loses_at_most_one_second(tmp_path, lockstep):
     """SIGKILL a real `gcs-formation fly` (the recorder) in flight: its log reads up to its last chunk,
     which reaches to within 1 s of the kill. The kill's simulated time is bounded by the station's own

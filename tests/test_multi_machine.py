@@ -110,6 +110,7 @@ class Procs:
 
 
 @pytest.mark.slow
+@pytest.mark.heavy
 def test_paper_lockstep_over_three_machines_records_the_loopback_runs_arrays(tmp_path: Path) -> None:
     if not _netns_ok():
         pytest.skip("needs root and ip netns")

@@ -30,6 +30,7 @@ def _fly(s, srv, duration_s: float, lockstep: bool = True):
 
 
 @pytest.mark.parametrize("command", ["attitude", "rates"])
+@pytest.mark.heavy
 def test_lockstep_attitude_command_agrees_with_in_process(command):
     s = load_scenario("paper").with_command(command)
     with running(config(3, lockstep=True)) as srv:
@@ -68,6 +69,7 @@ def test_a_vehicle_that_refuses_offboard_is_named_and_the_others_land(monkeypatc
 
 
 @pytest.mark.parametrize(("who", "lockstep"), [(1, True), (0, True), (1, False)])
+@pytest.mark.alone
 def test_a_vehicle_that_leaves_offboard_in_flight_is_named_and_the_others_land(monkeypatch, who, lockstep):
     """A follower (row 1) or the leader (row 0) is switched to LOITER at 2 s, as by its pilot; a leader
     that left is held where it was seen last, and the followers land under it. In real time too: the
@@ -89,7 +91,9 @@ def test_a_vehicle_that_leaves_offboard_in_flight_is_named_and_the_others_land(m
     sysid = who + 1
     said = [e for e in events if f"system id {sysid}: left OFFBOARD" in e]
     assert said and "left OFFBOARD (now LOITER); stopping: the others land" in said[0]
-    assert 2.0 < rec.t_s[-1] < 8.0  # the scenario ended when it was seen (heartbeats: 1 Hz of wall time)
+    # The scenario ended when it was seen (heartbeats: 1 Hz of wall time), on the station's clock: in real
+    # time it started a little after the plants', so it reads less than their 2 s at the switch.
+    assert 1.0 < rec.t_s[-1] < 8.0
     assert station.released == {sysid}
     others = [i for i in range(3) if i != who]
     assert [armed[i] for i in others] == [False, False] and armed[who]  # the others landed and were disarmed

@@ -125,6 +125,7 @@ def k_at(logged: LogContents, t_s: float) -> int:
     return int(np.searchsorted(logged.record.t_s, t_s - 1e-9))
 
 
+@pytest.mark.heavy
 def test_status_and_land_through_a_router(tmp_path):
     ep = loopback_endpoint()
     router = subprocess.Popen([PY, "-m", "gcs_formation.cli", "router", "--listen", ep], stderr=subprocess.PIPE,
@@ -163,6 +164,7 @@ def test_status_and_land_through_a_router(tmp_path):
         router.communicate(timeout=10)
 
 
+@pytest.mark.heavy
 def test_hold_then_resume_time_shifted(tmp_path):
     with flight(tmp_path) as f:
         f.wait(lambda s: s["state"] == "flying" and s["t_s"] > 4.0)
@@ -197,6 +199,7 @@ def test_hold_then_resume_time_shifted(tmp_path):
     assert np.abs(tracking_errors(rec)[end, 1:]).max() < 0.15
 
 
+@pytest.mark.heavy
 def test_trajectory_and_offsets_changed_in_flight_are_followed(tmp_path):
     with flight(tmp_path) as f:
         s = f.wait(lambda s: s["state"] == "flying" and s["t_s"] > 2.0)

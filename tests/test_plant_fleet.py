@@ -328,9 +328,12 @@ def _session(n: int, steps: int) -> tuple[list[list[tuple[int, bytes]]], list[di
             socks.append(s)
             mavs.append(mavlink.MAVLink(None, 255, 190))
 
+        sent = [0] * n
+
         def send(i: int, m: Any) -> None:
             socks[i].sendto(m.pack(mavs[i]), srv.endpoints[i].address)
             mavs[i].seq = (mavs[i].seq + 1) & 0xFF
+            sent[i] += 1
 
         def frame(i: int, t_us: int) -> None:
             while True:
@@ -375,9 +378,10 @@ def _session(n: int, steps: int) -> tuple[list[list[tuple[int, bytes]]], list[di
                                                              mavlink.MAVLINK_MSG_ID_SKEIN_LINK_STATS, 0, 0, 0, 0, 0,
                                                              0))
             for i in range(n):
+                # The reply to the request counts every frame sent (one sent earlier may still be queued).
                 end = time.monotonic() + 2.0
                 stats[i] = {}
-                while not stats[i] and time.monotonic() < end:
+                while stats[i].get("rx_frames", -1) < sent[i] and time.monotonic() < end:
                     for m in mavs[i].parse_buffer(socks[i].recv(65535)) or []:
                         if m.get_type() == "SKEIN_LINK_STATS":
                             stats[i] = {f: getattr(m, f) for f in m.fieldnames[1:]}

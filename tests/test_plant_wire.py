@@ -54,7 +54,8 @@ def test_heartbeat_and_telemetry_rates() -> None:
             assert not m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
             assert m.system_status == mavlink.MAV_STATE_STANDBY
         gaps = np.diff([t for t, _ in hb])
-        assert np.all((gaps > 0.7) & (gaps < 1.3)), gaps
+        # 1 Hz as this process reads them: a loaded machine delays a read by a few hundred ms, never by a beat.
+        assert np.all((gaps > 0.5) & (gaps < 1.5)), gaps
         window = [m for t, m in g.log if t0 + 0.5 <= t < t0 + 2.5]
         n_att = sum(m.get_type() == "ATTITUDE" for m in window) / 2.0
         n_gt = sum(m.get_type() == "SKEIN_GROUND_TRUTH" for m in window) / 2.0

@@ -20,6 +20,7 @@ def test_simulate_records_the_reference_arrays(scenario):
 
 @pytest.mark.slow
 @pytest.mark.parametrize("scenario", SCENARIOS)
+@pytest.mark.heavy
 def test_lockstep_run_records_the_reference_arrays(scenario):
     got = lockstep_fingerprint(scenario)
     differ = sorted(name for name in got if got[name] != REF[scenario]["lockstep"][name])

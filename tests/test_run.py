@@ -37,6 +37,7 @@ def gcs(*args: str, timeout: float = 120) -> subprocess.CompletedProcess:
 
 
 @pytest.mark.slow
+@pytest.mark.heavy
 def test_run_flies_logs_and_agrees_with_simulate(tmp_path):
     log = tmp_path / "run.mcap"
     ep = loopback_endpoint()
@@ -100,6 +101,7 @@ def assert_all_gone(kids: list[int], lines: dict[int, str]) -> None:
 
 
 @pytest.mark.slow
+@pytest.mark.heavy
 def test_ctrl_c_stops_every_process_and_closes_the_log(tmp_path):
     with long_run(tmp_path) as (proc, kids):
         lines = {k: cmdline(k) for k in kids}
@@ -114,6 +116,7 @@ def test_ctrl_c_stops_every_process_and_closes_the_log(tmp_path):
 
 
 @pytest.mark.slow
+@pytest.mark.heavy
 def test_a_child_that_dies_stops_the_run_which_names_it(tmp_path):
     with long_run(tmp_path, "--vehicles-per-plant", "2") as (proc, kids):
         lines = {k: cmdline(k) for k in kids}
@@ -163,6 +166,7 @@ def _keys(tmp_path: Path) -> dict[int, Path]:
 
 
 @pytest.mark.slow
+@pytest.mark.heavy
 def test_a_signed_run_flies_as_simulate_does_and_never_shows_a_key(tmp_path):
     from mavlink_dialect.signing import key_id, load_key
 
@@ -234,6 +238,7 @@ def test_fresh_keys_are_private_and_deleted(tmp_path, monkeypatch):
 
 
 @pytest.mark.slow
+@pytest.mark.heavy
 def test_run_sign_flies_with_fresh_keys_shows_their_ids_and_deletes_them(tmp_path):
     tmp = tmp_path / "tmp"
     tmp.mkdir()

@@ -131,6 +131,7 @@ def test_a_shard_still_arming_keeps_every_leader_frame_shard_0_flew() -> None:
     assert link.end_k == -1
 
 
+@pytest.mark.heavy
 def test_the_remote_leader_says_when_shard_0_lands() -> None:
     """Shard 0's newest end_k (its operator's `land`: the last period it records) is the other shards'."""
     states = [LeaderState(k, k * 0.002, np.zeros(12), end_k=5000 if k < 8 else 9) for k in range(12)]
@@ -149,6 +150,7 @@ def _run(*args: str) -> dict:
 
 
 @pytest.mark.slow
+@pytest.mark.heavy
 def test_a_sharded_lockstep_run_flies_exactly_as_the_unsharded_one() -> None:
     """Two ground-station processes, the followers split between them, the leader's state shared over
     Zenoh: in lockstep every vehicle's numbers are the one-station run's, to the bit."""
@@ -162,6 +164,7 @@ def test_a_sharded_lockstep_run_flies_exactly_as_the_unsharded_one() -> None:
 
 
 @pytest.mark.slow
+@pytest.mark.heavy
 def test_an_operator_land_lands_every_shard_after_the_same_period() -> None:
     """`land` reaches shard 0 (the operator bus); the other shards land after the very period it
     records last, as the leader's state tells them."""
@@ -180,7 +183,8 @@ def test_an_operator_land_lands_every_shard_after_the_same_period() -> None:
             if r.returncode == 0 and json.loads(r.stdout)["t_s"] > 2.0:
                 break
             assert time.monotonic() < deadline and proc.poll() is None, r.stderr
-        r = subprocess.run([*op[:3], "land", *op[3:], "--wait"], capture_output=True, text=True, timeout=90)
+        r = subprocess.run([*op[:3], "land", *op[3:], "--wait", "--timeout", "20"], capture_output=True, text=True,
+                           timeout=90)
         assert r.returncode == 0, r.stderr
         t_land = float(re.search(r"landing from t = ([\d.]+) s", r.stdout).group(1))
         out, err = proc.communicate(timeout=90)

@@ -15,6 +15,7 @@ from tests.sitl_helpers import fly_station, free_udp_ports, plant_process
 pytestmark = pytest.mark.slow  # every test runs sitl-plant (and gcs-formation) processes
 
 
+@pytest.mark.heavy
 def test_lockstep_sitl_agrees_with_in_process_within_1mm():
     s = load_scenario("paper")
     duration = 4.0
@@ -48,6 +49,7 @@ def test_fly_names_the_vehicles_that_do_not_answer():
     assert "system id 1, 3" in out.stderr and "Traceback" not in out.stderr
 
 
+@pytest.mark.heavy
 def test_fly_cli_json_short_flight():
     with plant_process([1, 2, 3]) as addresses:
         args = [sys.executable, "-m", "gcs_formation.cli", "fly", "--scenario", "paper", "--lockstep",

@@ -44,6 +44,7 @@ def _vehicles(addresses: dict[int, tuple[str, int]]) -> list[str]:
 
 
 @pytest.mark.slow
+@pytest.mark.heavy
 def test_signed_lockstep_flight_agrees_with_simulate_and_needs_the_key(tmp_path: Path) -> None:
     key_file = tmp_path / "fleet.key"
     write_key_file(key_file)
@@ -196,12 +197,14 @@ def _lost_report(events: list[tuple[float, str]], sysid: int, kill_t: float) -> 
     lost = [(t, text) for t, text in events if text.startswith("lost link")]
     assert [text for _, text in lost] == [f"lost link: system id {sysid}"], events  # once, by system id
     delay = lost[0][0] - kill_t
-    # Reported when the silence passes LOST_LINK_S (1 s): within a second of it, with scheduling margin.
-    assert LOST_LINK_S - 0.01 <= delay < LOST_LINK_S + 0.25, delay
+    # Reported when the silence passes LOST_LINK_S (1 s), with scheduling margin either way: the test
+    # notes the kill's time from the station's clock after it, and may note it late.
+    assert LOST_LINK_S - 0.05 <= delay < LOST_LINK_S + 0.25, delay
     return lost[0][0]
 
 
 @pytest.mark.slow
+@pytest.mark.alone
 def test_a_follower_lost_in_flight_is_reported_and_the_rest_fly_on() -> None:
     station, rec, events, kill_t = _fly_and_kill(victim=3, duration_s=8.0)
     _lost_report(events, 3, kill_t)
@@ -217,6 +220,7 @@ def test_a_follower_lost_in_flight_is_reported_and_the_rest_fly_on() -> None:
 
 
 @pytest.mark.slow
+@pytest.mark.alone
 def test_the_leader_lost_in_flight_followers_hold_then_land() -> None:
     station, rec, events, kill_t = _fly_and_kill(victim=1, duration_s=10.0)
     lost_t = _lost_report(events, 1, kill_t)
@@ -242,6 +246,7 @@ def test_the_leader_lost_in_flight_followers_hold_then_land() -> None:
 
 
 @pytest.mark.slow
+@pytest.mark.alone
 def test_a_restarted_plant_is_reported_given_its_parameters_and_kept_out() -> None:
     """Real time: follower 3's plant SIGKILLed in flight and at once started again on the same port."""
     station, rec, events, kill_t = _fly_and_kill(victim=3, duration_s=10.0, restart=True)
@@ -267,6 +272,7 @@ def test_a_restarted_plant_is_reported_given_its_parameters_and_kept_out() -> No
 
 
 @pytest.mark.slow
+@pytest.mark.heavy
 def test_lockstep_refuses_to_go_on_with_a_restarted_plant(tmp_path: Path) -> None:
     """Lockstep: a plant SIGKILLed and started again answers with a t = 0 frame; the flight stops, named."""
     s = load_scenario("paper")
@@ -351,6 +357,7 @@ LOSS_RMS_M = 0.15
 
 
 @pytest.mark.slow
+@pytest.mark.alone
 def test_the_formation_holds_with_10_percent_of_datagrams_lost_each_way() -> None:
     """Real time, one plant process per vehicle, each dropping 10 % of what it receives and of what it
     sends (`--loss-rate 0.1`): the station flies through (a lost frame: the newest one serves; a lost

@@ -54,6 +54,7 @@ def test_plan_draws_each_factor_from_its_own_stream():
 
 
 @pytest.mark.slow
+@pytest.mark.heavy
 def test_study_is_reproducible_bit_for_bit_from_its_seed(tmp_path, capsys):
     first = _study(capsys, tmp_path / "a")
     second = _study(capsys, tmp_path / "b")
@@ -77,6 +78,7 @@ def test_study_is_reproducible_bit_for_bit_from_its_seed(tmp_path, capsys):
 
 
 @pytest.mark.slow
+@pytest.mark.heavy
 def test_study_on_a_dask_cluster_gives_the_same_results(tmp_path, capsys):
     distributed = pytest.importorskip("distributed")
     local = _study(capsys, tmp_path / "local")

@@ -39,6 +39,7 @@ def test_mavsdk_flies_the_vehicle() -> None:
 
 
 @pytest.mark.slow
+@pytest.mark.alone
 def test_mavproxy_flies_the_vehicle() -> None:
     """MAVProxy with its default settings (console only): the parameter list within 3 s of seeing
     the vehicle, the true PX4 mode in its prompt, mode changes, `arm throttle`, `takeoff`, `wp load`

@@ -65,6 +65,7 @@ def test_paper_tuned_holds_the_formation_to_the_centimetre(frame):
 
 
 @pytest.mark.slow
+@pytest.mark.heavy
 def test_feedforward_on_and_off_both_fly():
     s = load_scenario("paper-tuned")
     worst = {}
@@ -77,6 +78,7 @@ def test_feedforward_on_and_off_both_fly():
 
 @pytest.mark.slow
 @pytest.mark.parametrize("frame", ["full", "yaw"])
+@pytest.mark.heavy
 def test_robustness_spread(frame):
     """True mass and inertia +-10 %, wind +-20 % (every corner of the spread): the same result within
     20 % of the nominal run, no follower at a limit, and no follower back on the ground (the floor

@@ -69,7 +69,7 @@ PARENT_GRACE_S = 3.0
 
 def cmd_fly(args: argparse.Namespace) -> int:
     from gcs_formation.formation_controller import FormationController
-    from gcs_formation.log.metrics import summarize
+    from gcs_formation.log.metrics import Summary, summarize
     from gcs_formation.station.flight import Station
     from sitl_plant.common.lifecycle import watch_parent
 
@@ -138,7 +138,7 @@ def cmd_fly(args: argparse.Namespace) -> int:
         # The controller first: once armed, a real-time vehicle's failsafe counts 0.5 s to the first command.
         ctrl = FormationController(scenario, estimation=not args.no_estimation)
         station.connect(args.connect_timeout)
-        station.configure()
+        station.configure(max(5.0, args.connect_timeout))  # a loaded or far plant may answer slowly
         station.wait_for_leader()
         if "leader_pub" in shard:  # shard 0 of several: a state put before a shard listens never reaches it
             from gcs_formation.station.links import REMOTE_START_S
@@ -149,10 +149,11 @@ def cmd_fly(args: argparse.Namespace) -> int:
         log("armed: flying " + ("in lockstep" if args.lockstep else "in real time"))
         wall0 = time.perf_counter()
         duration = scenario.duration_s if args.duration is None else args.duration
+        folded = Summary(scenario.metrics_from_s)  # a long flight's record is folded into it as it goes
         rec = station.fly(ctrl, lockstep=args.lockstep, duration_s=duration,
-                          progress=progress if args.progress else None)
+                          progress=progress if args.progress else None, summary=folded)
         wall = time.perf_counter() - wall0
-        summary = summarize(rec, scenario.name, wall, scenario.metrics_from_s)
+        summary = summarize(rec, scenario.name, wall, scenario.metrics_from_s, earlier=folded)
         if sink is not None:
             sink.finish(wall, summary)
     print_summary(summary, args.json)

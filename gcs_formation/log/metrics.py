@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import math
 
 import numpy as np
@@ -10,13 +11,14 @@ from gcs_formation.log.record import FlightRecord
 from mavlink_dialect.frames import rotation_body_to_world
 
 
-def tracking_errors(rec: FlightRecord) -> np.ndarray:
-    """(K, N, 3): the leader's tracking error P_L - P_ref (world) and each follower's formation
-    error e = L - L_d in the formation frame (the leader's full attitude, or its yaw alone)."""
-    K, N = len(rec.t_s), rec.n_vehicles
+def tracking_errors(rec: FlightRecord, lo: int = 0, hi: int | None = None) -> np.ndarray:
+    """(K, N, 3) for rows lo:hi: the leader's tracking error P_L - P_ref (world) and each follower's
+    formation error e = L - L_d in the formation frame (the leader's full attitude, or its yaw alone)."""
+    meas, p_ref, offsets = rec.meas[lo:hi], rec.p_ref[lo:hi], rec.offsets[lo:hi]
+    K, N = len(meas), rec.n_vehicles
     err = np.zeros((K, N, 3))
-    lead = rec.meas[:, rec.leader]
-    err[:, rec.leader] = lead[:, 0:3] - rec.p_ref
+    lead = meas[:, rec.leader]
+    err[:, rec.leader] = lead[:, 0:3] - p_ref
     zero = np.zeros(K)
     if rec.frame == "yaw":
         R = rotation_body_to_world(zero, zero, lead[:, 8])
@@ -24,7 +26,7 @@ def tracking_errors(rec: FlightRecord) -> np.ndarray:
         R = rotation_body_to_world(lead[:, 6], lead[:, 7], lead[:, 8])
     for i in range(N):
         if i != rec.leader:
-            err[:, i] = np.einsum("kji,kj->ki", R, lead[:, 0:3] - rec.meas[:, i, 0:3]) - rec.offsets[:, i]
+            err[:, i] = np.einsum("kji,kj->ki", R, lead[:, 0:3] - meas[:, i, 0:3]) - offsets[:, i]
     return err
 
 
@@ -39,45 +41,98 @@ def formation_errors(meas: np.ndarray, leader: int, L_d: np.ndarray, yaw_only: b
     return err
 
 
-def _rms(a: np.ndarray) -> list[float]:
-    return [float(x) for x in np.sqrt(np.mean(a**2, axis=0))] if len(a) else [math.nan] * a.shape[1]
+class Summary:
+    """The summary's running sums, fed a record's rows a slice at a time (`add`), so that a long
+    flight's record can be folded in as it is written and dropped (`record.Recorder`'s window): the
+    station's memory then stays flat however long it flies. `summarize` is one `add` of every row."""
 
+    def __init__(self, metrics_from_s: float = 3.0) -> None:
+        self.metrics_from_s = float(metrics_from_s)
+        self.rows = 0
+        """Rows folded so far (all of them, in the window or not)."""
+        self._n = 0
+        self._sq: np.ndarray | None = None  # (N, 3) sums of squared errors over the window
+        self._max: np.ndarray | None = None  # (N, 3) largest |error|
+        self._est_sq: np.ndarray | None = None  # (N, 3) sums of squared estimator errors (finite rows)
+        self._est_n: np.ndarray | None = None  # (N,) finite estimator rows
+        self._tilt: np.ndarray | None = None  # (N,) peak tilt (deg)
+        self._sat: np.ndarray | None = None  # (N,) saturated at any time in the window
+        self._last_err: np.ndarray | None = None  # (N, 3) the last row's error
+        self._last_t = 0.0
 
-def summarize(rec: FlightRecord, scenario: str, wall_time_s: float, metrics_from_s: float = 3.0) -> dict:
-    """The summary JSON object (issue 3's schema), over t >= metrics_from_s."""
-    err = tracking_errors(rec)
-    win = rec.t_s >= metrics_from_s - 1e-9
-    delta_err = rec.xi2[:, :, 0:3] - rec.true_delta[:, :, 0:3]
-    vehicles = []
-    for i in range(rec.n_vehicles):
-        e = err[win, i]
-        tilt = np.degrees(np.arccos(np.clip(np.cos(rec.meas[win, i, 6]) * np.cos(rec.meas[win, i, 7]), -1, 1)))
-        est = None
-        if rec.estimation:
-            de = delta_err[win, i]
+    def add(self, rec: FlightRecord, lo: int = 0, hi: int | None = None) -> None:
+        """Fold rows lo:hi of `rec` in (each row once, in time order)."""
+        hi = len(rec.t_s) if hi is None else hi
+        if hi <= lo:
+            return
+        N = rec.n_vehicles
+        if self._sq is None:
+            self._sq, self._max, self._est_sq = np.zeros((N, 3)), np.zeros((N, 3)), np.zeros((N, 3))
+            self._est_n, self._tilt, self._sat = np.zeros(N, int), np.full(N, -np.inf), np.zeros(N, bool)
+        err = tracking_errors(rec, lo, hi)
+        self.rows += hi - lo
+        self._last_err, self._last_t = err[-1].copy(), float(rec.t_s[hi - 1])
+        win = rec.t_s[lo:hi] >= self.metrics_from_s - 1e-9
+        n = int(win.sum())
+        if not n:
+            return
+        self._n += n
+        delta_err = rec.xi2[lo:hi][win, :, 0:3] - rec.true_delta[lo:hi][win, :, 0:3]
+        for i in range(N):
+            e = err[win, i]
+            self._sq[i] += np.sum(e**2, axis=0)
+            self._max[i] = np.maximum(self._max[i], np.max(np.abs(e), axis=0))
+            euler = rec.meas[lo:hi][win, i]
+            tilt = np.degrees(np.arccos(np.clip(np.cos(euler[:, 6]) * np.cos(euler[:, 7]), -1, 1)))
+            self._tilt[i] = max(self._tilt[i], float(tilt.max()))
+            self._sat[i] |= bool(rec.saturated[lo:hi][win, i].any())
+            de = delta_err[:, i]
             de = de[np.all(np.isfinite(de), axis=1)]
-            est = _rms(de) if len(de) else None
-        vehicles.append({
-            "sysid": int(rec.sysids[i]),
-            "role": rec.roles[i],
-            "rms_error_m": _rms(e),
-            "max_error_m": [float(x) for x in np.max(np.abs(e), axis=0)] if len(e) else [math.nan] * 3,
-            "final_error_m": [float(x) for x in err[-1, i]] if len(err) else [math.nan] * 3,
-            "estimator_rms_error": est,
-            "peak_tilt_deg": float(tilt.max()) if len(tilt) else math.nan,
-            "saturated": bool(rec.saturated[win, i].any()),
-        })
-    out = {
-        "scenario": scenario,
-        "estimation": bool(rec.estimation),
-        "sim_time_s": float(rec.t_s[-1]) if len(rec.t_s) else 0.0,
-        "wall_time_s": float(wall_time_s),
-        "metrics_from_s": float(metrics_from_s),
-        "vehicles": vehicles,
-    }
-    if "realtime" in rec.meta:  # a real-time SITL flight: how the station kept its periods (timing.py)
-        out["realtime"] = rec.meta["realtime"]
-    return out
+            self._est_sq[i] += np.sum(de**2, axis=0)
+            self._est_n[i] += len(de)
+
+    def result(self, rec: FlightRecord, scenario: str, wall_time_s: float) -> dict:
+        """The summary JSON object (issue 3's schema) of every row folded in; `rec` for its vehicles,
+        flags and metadata."""
+        nan3 = [math.nan] * 3
+        vehicles = []
+        for i in range(rec.n_vehicles):
+            est = None
+            if rec.estimation and self._est_n is not None and self._est_n[i]:
+                est = [float(x) for x in np.sqrt(self._est_sq[i] / self._est_n[i])]
+            full = self._n > 0 and self._sq is not None
+            vehicles.append({
+                "sysid": int(rec.sysids[i]),
+                "role": rec.roles[i],
+                "rms_error_m": [float(x) for x in np.sqrt(self._sq[i] / self._n)] if full else nan3,
+                "max_error_m": [float(x) for x in self._max[i]] if full else nan3,
+                "final_error_m": [float(x) for x in self._last_err[i]] if self._last_err is not None else nan3,
+                "estimator_rms_error": est,
+                "peak_tilt_deg": float(self._tilt[i]) if full else math.nan,
+                "saturated": bool(self._sat[i]) if full else False,
+            })
+        out = {
+            "scenario": scenario,
+            "estimation": bool(rec.estimation),
+            "sim_time_s": self._last_t if self.rows else 0.0,
+            "wall_time_s": float(wall_time_s),
+            "metrics_from_s": self.metrics_from_s,
+            "vehicles": vehicles,
+        }
+        if "realtime" in rec.meta:  # a real-time SITL flight: how the station kept its periods (timing.py)
+            out["realtime"] = rec.meta["realtime"]
+        return out
+
+
+def summarize(rec: FlightRecord, scenario: str, wall_time_s: float, metrics_from_s: float = 3.0,
+              earlier: Summary | None = None) -> dict:
+    """The summary JSON object (issue 3's schema), over t >= metrics_from_s: of `rec`'s rows, after
+    the rows `earlier` already folded in (a windowed record), if given."""
+    acc = Summary(metrics_from_s) if earlier is None else copy.deepcopy(earlier)  # `earlier` stays as it was
+    if acc.metrics_from_s != float(metrics_from_s):
+        raise ValueError(f"rows folded from {acc.metrics_from_s:g} s, summary asked from {metrics_from_s:g} s")
+    acc.add(rec)
+    return acc.result(rec, scenario, wall_time_s)
 
 
 def format_summary(summary: dict) -> str:

@@ -8,6 +8,7 @@ through the same code.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -21,6 +22,14 @@ DEBUG, INFO, WARNING, ERROR, FATAL = 1, 2, 3, 4, 5
 ARRAYS = ("t_s", "meas", "cmd", "xi1", "xi2", "f_bar", "true_accel", "wind_enu", "p_ref", "offsets", "sin_d",
           "v_d", "error", "saturated", "resting")
 """The per-step arrays of a FlightRecord, in one place for growing, trimming and logging them."""
+
+ROW_BYTES, VEHICLE_ROW_BYTES = 8 * (1 + 3), 8 * (12 + 4 + 6 + 6 + 6 + 6 + 3 + 3 + 2 + 3 + 3) + 2
+"""A record's bytes per row: t_s and p_ref, then the per-vehicle arrays (`Recorder` makes them)."""
+
+
+def window_rows(n_vehicles: int, budget_bytes: int) -> int:
+    """How many rows of an n-vehicle record fit in `budget_bytes` (at least 2)."""
+    return max(2, budget_bytes // (ROW_BYTES + n_vehicles * VEHICLE_ROW_BYTES))
 
 
 @dataclass(frozen=True)
@@ -66,6 +75,9 @@ class FlightRecord:
     saturated: np.ndarray
     resting: np.ndarray
     estimation: bool = True
+    first_k: int = 0
+    """The flight's control period of row 0: more than 0 in a window whose earlier rows were folded
+    away (`Recorder`'s `fold`)."""
     meta: dict = field(default_factory=dict)
     events: list[Event] = field(default_factory=list)
 
@@ -96,14 +108,20 @@ class StepSink(Protocol):
 
 
 class Recorder:
-    """Preallocated rows; `finish()` trims to what was written."""
+    """Preallocated rows; `finish()` trims to what was written.
+
+    With `fold`, the record is a window of `capacity` rows: when it is full, every row but the last
+    is handed to `fold(rec, 0, capacity - 1)` (e.g. `metrics.Summary.add`) and dropped, and the last
+    becomes row 0. A long flight's station then holds a bounded record (its log holds every row)."""
 
     def __init__(self, sysids: list[int], roles: list[str], leader: int, frame: str, capacity: int,
-                 estimation: bool, sink: StepSink | None = None) -> None:
+                 estimation: bool, sink: StepSink | None = None,
+                 fold: Callable[[FlightRecord, int, int], None] | None = None) -> None:
         n = len(sysids)
-        capacity = max(capacity, 1)
+        capacity = max(capacity, 2 if fold is not None else 1)
         self.k = 0
         self.sink = sink
+        self.fold = fold
         self._rec = FlightRecord(
             sysids=list(sysids), roles=list(roles), leader=leader, frame=frame,
             t_s=np.zeros(capacity), meas=np.zeros((capacity, n, 12)), cmd=np.zeros((capacity, n, 4)),
@@ -118,18 +136,19 @@ class Recorder:
                wind_enu: np.ndarray | None, p_ref: np.ndarray, offsets: np.ndarray) -> None:
         r, k = self._rec, self.k
         if k >= len(r.t_s):
-            self._grow()
-            r = self._rec
+            if self.fold is not None:
+                self._slide()
+            else:
+                self._grow()
+            r, k = self._rec, self.k
         r.t_s[k] = t_s
         r.meas[k] = meas
         r.cmd[k] = out[:, layout.O_THRUST:layout.O_THRUST + 4]
         r.xi1[k] = out[:, layout.O_XI1:layout.O_XI1 + 6]
         r.xi2[k] = out[:, layout.O_XI2:layout.O_XI2 + 6]
         r.f_bar[k] = out[:, layout.O_FBAR:layout.O_FBAR + 6]
-        if true_accel is not None:
-            r.true_accel[k] = true_accel
-        if wind_enu is not None:
-            r.wind_enu[k] = wind_enu
+        r.true_accel[k] = np.nan if true_accel is None else true_accel  # a window's rows are reused
+        r.wind_enu[k] = 0.0 if wind_enu is None else wind_enu
         r.p_ref[k] = p_ref
         r.offsets[k] = offsets
         r.sin_d[k] = out[:, layout.O_SIN_D:layout.O_SIN_D + 2]
@@ -156,6 +175,15 @@ class Recorder:
             a = getattr(r, name)
             fill = np.nan if name == "true_accel" else 0
             setattr(r, name, np.concatenate([a, np.full_like(a, fill)]))
+
+    def _slide(self) -> None:
+        r, last = self._rec, len(self._rec.t_s) - 1
+        self.fold(r, 0, last)
+        r.first_k += last
+        for name in ARRAYS:
+            a = getattr(r, name)
+            a[0] = a[last]  # kept: the next row's touch-down / lift-off is told against it
+        self.k = 1
 
     def finish(self) -> FlightRecord:
         r, k = self._rec, self.k

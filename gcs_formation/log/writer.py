@@ -160,15 +160,16 @@ class McapLogger:
                 "estimator": {"xi1": xi1[i], "xi2": xi2[i], "f_bar": f_bar[i]},
                 "truth": {"true_accel": acc[i], "wind_enu": wind[i]}, "saturated": sat[i], "resting": rest[i]})
         # One message per period for the whole formation: mcap's per-message cost dominates otherwise.
-        self._writer.add_message(self._ch_step, ns, orjson.dumps({"k": k, "t_s": t, "p_ref": rec.p_ref[k].tolist(),
-                                                                  "vehicles": vehicles}), ns, k)
-        if k % self.viz_every == 0:
+        period = rec.first_k + k  # the flight's period: row k of a window is period first_k + k
+        self._writer.add_message(self._ch_step, ns, orjson.dumps({"k": period, "t_s": t, "p_ref": rec.p_ref[k].tolist(),
+                                                                  "vehicles": vehicles}), ns, period)
+        if period % self.viz_every == 0:
             self._viz(rec, k, ns)
-        self._steps = k + 1
+        self._steps = period + 1
         self.last_t_s = t
         if self._open_since is None:
             self._open_since = time.monotonic()
-        if k + 1 - self._last_flush >= self._flush_every:
+        if period + 1 - self._last_flush >= self._flush_every:
             self._flush()  # a crash from here on loses at most flush_every_s of simulated time
         else:
             self.tick()  # ... or flush_wall_s of wall time, when the run is slower than real time

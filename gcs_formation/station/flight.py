@@ -20,8 +20,8 @@ from gcs_formation.control.outputs import O_THRUST
 from gcs_formation.control.setpoints import WRENCH
 from gcs_formation.formation_controller import FormationController
 from gcs_formation.interrupts import whole
-from gcs_formation.log.metrics import formation_errors
-from gcs_formation.log.record import ERROR, INFO, WARNING, FlightRecord, Recorder, StepSink
+from gcs_formation.log.metrics import Summary, formation_errors
+from gcs_formation.log.record import ERROR, INFO, WARNING, FlightRecord, Recorder, StepSink, window_rows
 from gcs_formation.scenario.model import Scenario
 from gcs_formation.scenario.trajectory import WaypointTrajectory
 from gcs_formation.station.events import FlightEvents, at_rest, unflown
@@ -50,6 +50,10 @@ from mavlink_dialect import mavlink
 
 if TYPE_CHECKING:
     from gcs_formation.station.ops import Operations
+
+RECORD_BUDGET_BYTES = 16 << 20
+"""The most a flight's record holds in memory when `fly` may fold it into a running summary: the
+whole paper scenario fits (3 vehicles, about 12,000 periods); 1 + 20 vehicles keep about 3.5 s."""
 
 
 class Station(FramePacing, LostLinks, FlightEvents):
@@ -234,10 +238,15 @@ class Station(FramePacing, LostLinks, FlightEvents):
 
     # Flight.
     def fly(self, controller: FormationController, lockstep: bool, duration_s: float,
-            progress: Callable[[dict[str, Any]], None] | None = None, frame_timeout_s: float = 3.0) -> FlightRecord:
+            progress: Callable[[dict[str, Any]], None] | None = None, frame_timeout_s: float = 3.0,
+            summary: Summary | None = None) -> FlightRecord:
         """Fly the scenario, then land every vehicle and disarm. Returns the record of the scenario part
         (up to the operator's `land` when it comes first). `progress` gets {t_s, state, worst_error_m}
         every PROGRESS_EVERY periods.
+
+        With `summary`, a flight whose record outgrows RECORD_BUDGET_BYTES keeps a window of it: the
+        rows it drops are folded into `summary` (their log has them all), so that memory stays flat
+        over a long flight; `metrics.summarize(rec, ..., earlier=summary)` then sums up the whole.
 
         In real time a vehicle silent for LOST_LINK_S is lost: reported once ("lost link: system id N"),
         sent nothing more, kept in the controller with its last measurement, left out of the landing and
@@ -261,8 +270,12 @@ class Station(FramePacing, LostLinks, FlightEvents):
         n_ctrl = round(duration_s / sc.control_period_s)
         end_k = n_ctrl
         """The last recorded period: the scenario's end, or the period of the operator's land."""
+        rows = n_ctrl + 1
+        if summary is not None and rows > window_rows(len(self.links), RECORD_BUDGET_BYTES):
+            rows = window_rows(len(self.links), RECORD_BUDGET_BYTES)
         rec = Recorder([lk.sysid for lk in self.links], [v.role for v in sc.vehicles], controller.leader,
-                       sc.frame, n_ctrl + 1, controller.estimation, self.sink)
+                       sc.frame, rows, controller.estimation, self.sink,
+                       fold=summary.add if rows < n_ctrl + 1 and summary is not None else None)
         status = {lk.sysid: lk.system_status for lk in self.links}
         stopped: set[int] = set()
         step = self._lockstep_frames if lockstep else self._realtime_frames

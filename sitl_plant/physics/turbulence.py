@@ -28,7 +28,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from numba import njit
-from scipy.linalg import cholesky, expm, solve_discrete_lyapunov
 
 FT_M = 0.3048
 SAMPLE_S = 0.01
@@ -74,6 +73,7 @@ def dryden_psd(axis: str, omega_radps: np.ndarray, scales: DrydenScales) -> np.n
 def _filters(scales: DrydenScales, dt: float) -> list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]:
     """Per axis (A_d, chol(Q_d), C, chol(stationary covariance)) of the 2-state filter sqrt(pi) H(s),
     driven by white noise of unit intensity: its output's variance is the integral of Phi."""
+    from scipy.linalg import cholesky, expm, solve_discrete_lyapunov  # here: 0.2 s off every process start
     out = []
     v = scales.speed_mps
     for axis, sigma, length in (("u", scales.sigma_u, scales.length_u_m), ("v", scales.sigma_v, scales.length_v_m),
