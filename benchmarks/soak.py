@@ -5,7 +5,9 @@
 One `gcs-formation run --scenario swarm21 --realtime` (the 21 vehicles in one plant process, with
 the wind service and the station: every part its own process, on loopback) flies for the given
 minutes. Every minute (a third of a shorter run) an operator sends `hold`, then `resume` 10 s
-later, then a new formation (follower 2 moved by 0.3 m, and back the next minute) over the bus. At the end it reports:
+later, then a new formation (follower 2 moved by 0.3 m, and back the next minute) over the bus:
+an operator script with one Zenoh session (`Operator`), making the calls the command line makes.
+At the end it reports:
 
 - the resident memory of each process (plant, wind service, station) one minute in and at the end,
   and its growth (target: under 20 MB);
@@ -29,6 +31,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from gcs_formation.bus.payloads import load_offsets  # noqa: E402
 from gcs_formation.log.schemas import TOPIC_EVENTS, TOPIC_STEP  # noqa: E402
 from gcs_formation.run.ports import free_port  # noqa: E402
 from gcs_formation.scenario.parse import load_scenario  # noqa: E402
@@ -84,13 +87,35 @@ def log_counts(path: Path) -> tuple[int, int]:
     return periods, ops
 
 
-def operator(args: list[str], bus: list[str], refused: list[str]) -> bool:
-    """One operator command; its one-line refusal (or error) appended to `refused`."""
-    r = subprocess.run([sys.executable, "-m", "gcs_formation.cli", *args, *bus], cwd=ROOT, capture_output=True,
-                       text=True, timeout=30)
-    if r.returncode != 0:
-        refused.append(f"{args[0]}: exit {r.returncode}: {r.stderr.strip()[-300:]}")
-    return r.returncode == 0
+class Operator:
+    """An operator script: one Zenoh session to the station, kept for the whole soak, sending what
+    `gcs-formation hold|resume|formation set` send (the same `bus.operator` calls). One process, not
+    one per command: a command-line start costs a core for a second, which is the harness's load,
+    not the system's."""
+
+    def __init__(self, endpoint: str, run_id: str) -> None:
+        from sitl_plant.bus.session import open_session, zenoh_config
+
+        self.run_id = run_id
+        self.session = open_session(zenoh_config(connect=[endpoint]))
+        self.refused: list[str] = []
+
+    def send(self, command: str, update: object = None) -> bool:
+        """One command; False (and its reason in `refused`) unless the station accepted it."""
+        from gcs_formation.bus.operator import send_command
+        from sitl_plant.bus.envelope import BusTimeoutError
+
+        try:
+            reply = send_command(self.run_id, command, update, timeout_s=10.0, session=self.session)
+        except BusTimeoutError as exc:
+            self.refused.append(f"{command}: no answer: {exc}")
+            return False
+        if not reply.ok:
+            self.refused.append(f"{command}: refused: {reply.reason}")
+        return reply.ok
+
+    def close(self) -> None:
+        self.session.close()
 
 
 def soak(minutes: float) -> dict[str, object]:
@@ -100,7 +125,6 @@ def soak(minutes: float) -> dict[str, object]:
     duration = minutes * 60.0
     port = free_port()
     run_id = f"soak{os.getpid()}"
-    bus = ["--zenoh-connect", f"tcp/127.0.0.1:{port}", "--run-id", run_id]
     with tempfile.TemporaryDirectory() as tmp:
         log = Path(tmp) / "soak.mcap"
         offsets = Path(tmp) / "offsets.toml"
@@ -110,9 +134,9 @@ def soak(minutes: float) -> dict[str, object]:
                                 "--run-id", run_id, "--timeout", repr(1.5 * duration + 180.0)],
                                cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         sent = answered = 0
-        refused: list[str] = []
         mem_start: dict[str, float] = {}
         mem_end: dict[str, float] = {}
+        op = Operator(f"tcp/127.0.0.1:{port}", run_id)
         try:
             t0 = time.monotonic()
             minute = 0
@@ -123,21 +147,22 @@ def soak(minutes: float) -> dict[str, object]:
                     minute += 1
                     if not mem_start:
                         mem_start = rss_by_role(run.pid)
-                    answered += operator(["hold"], bus, refused)
+                    answered += op.send("hold")
                     time.sleep(10.0)
-                    answered += operator(["resume"], bus, refused)
-                    sent += 2
+                    answered += op.send("resume")
                     shift = 0.3 if minute % 2 else 0.0
-                    o = base[mover]
+                    o = [float(x) for x in base[mover]]
                     offsets.write_text(f"[[followers]]\nsysid = {mover}\n"
                                        f"offset_m = [{o[0] + shift!r}, {o[1]!r}, {o[2]!r}]\n")
-                    sent += 1
-                    answered += operator(["formation", "set", str(offsets)], bus, refused)
+                    update = load_offsets(offsets)
+                    answered += op.send(update.KIND, update)
+                    sent += 3
                 if t > duration - 5.0 and not mem_end:
                     mem_end = rss_by_role(run.pid)
                 time.sleep(0.5)
             out, err = run.communicate(timeout=60)
         finally:
+            op.close()
             if run.poll() is None:
                 run.send_signal(signal.SIGINT)
                 try:
@@ -159,7 +184,7 @@ def soak(minutes: float) -> dict[str, object]:
                              "growth": round(mem_end.get(role, float("nan")) - mem_start.get(role, float("nan")), 1)}
                       for role in sorted(set(mem_start) | set(mem_end))},
         "periods": rt["periods"], "deadlines_met": rt["deadlines_met"], "p99_latency_ms": rt["p99_latency_ms"],
-        "operator_commands": {"sent": sent, "answered": answered, "in_log": ops_logged, "refused": refused},
+        "operator_commands": {"sent": sent, "answered": answered, "in_log": ops_logged, "refused": op.refused},
         "log": {"periods_recorded": recorded, "periods_flown": periods, "complete": abs(recorded - periods) <= 1},
     }
 
