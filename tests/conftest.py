@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import os
 from collections.abc import Callable, Iterator
+from pathlib import Path
 from typing import TYPE_CHECKING
 
 import pytest
@@ -37,17 +38,35 @@ def fresh_zenoh_pair() -> Iterator[SessionPair]:
 
 
 def pytest_configure(config: pytest.Config) -> None:
-    """Byte-compile the project once, up front: the tests start hundreds of processes, and where
-    PYTHONDONTWRITEBYTECODE is set (as on this project's machines) each would compile every module
-    it imports again, about 0.7 s of CPU a process."""
+    """Byte-compile the project and fill the kernel cache once, up front: the tests start hundreds of
+    processes, and where PYTHONDONTWRITEBYTECODE is set (as on this project's machines) each would
+    compile every module it imports again, about 0.7 s of CPU a process."""
     if hasattr(config, "workerinput"):
         return  # the controller did it before the workers started
     import compileall
-    from pathlib import Path
 
     root = Path(__file__).resolve().parents[1]
     for package in ("mavlink_dialect", "sitl_plant", "gcs_formation", "tests"):
         compileall.compile_dir(root / package, quiet=2)
+    if "not slow" not in (config.getoption("markexpr") or ""):  # the quick subset starts no process
+        _warm_the_kernel_cache(root)
+
+
+def _warm_the_kernel_cache(root: Path) -> None:
+    """Compile the numba kernels into their cache once, before the workers start: on a fresh clone
+    every process would otherwise compile them itself (about 20 s of CPU each, several at once),
+    and a real-time test beside them would not keep its rates. A short SITL run of each command
+    kind compiles what the plant, the wind service and the station use; a cached one takes seconds."""
+    import subprocess
+    import sys
+
+    from gcs_formation.run.ports import free_port
+
+    for command in ("wrench", "attitude"):
+        subprocess.run([sys.executable, "-m", "gcs_formation.cli", "run", "--scenario", "paper", "--command", command,
+                        "--duration", "0.2", "--no-log", "--vehicles-per-plant", "3", "--json",
+                        "--zenoh-listen", f"tcp/127.0.0.1:{free_port()}", "--run-id", f"warm{os.getpid()}{command}"],
+                       cwd=root, capture_output=True, timeout=900, check=False)
 
 
 # --- two workers on two cores (pytest-xdist, `-n 2`) ----------------------------------------------
