@@ -138,7 +138,9 @@ def test_failsafe_on_silence_lands_and_disarms() -> None:
         assert g.fresh_stats().refused_commands == before + 1
         assert g.command(mavlink.MAV_CMD_SKEIN_FAILSAFE_CLEAR).result == mavlink.MAV_RESULT_ACCEPTED
         g.log.clear()
-        g.fly_for(1.1, W)  # commands are accepted again: no refusals, ACTIVE
+        # Commands are accepted again: no refusals, ACTIVE; and a climb, so that the next silence starts in
+        # the air however far down the first failsafe got (a loaded machine gives it longer).
+        g.fly_for(1.1, 1.2 * W)
         assert g.of("SKEIN_LINK_STATS")[-1].refused_commands == before + 1
         assert {m.system_status for m in g.of("HEARTBEAT")} == {mavlink.MAV_STATE_ACTIVE}
         # Silence again: levels, descends at about 0.5 m/s, lands, disarms.
