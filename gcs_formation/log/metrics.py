@@ -78,14 +78,14 @@ class Summary:
             return
         self._n += n
         delta_err = rec.xi2[lo:hi][win, :, 0:3] - rec.true_delta[lo:hi][win, :, 0:3]
+        meas, saturated = rec.meas[lo:hi][win], rec.saturated[lo:hi][win]
         for i in range(N):
             e = err[win, i]
             self._sq[i] += np.sum(e**2, axis=0)
             self._max[i] = np.maximum(self._max[i], np.max(np.abs(e), axis=0))
-            euler = rec.meas[lo:hi][win, i]
-            tilt = np.degrees(np.arccos(np.clip(np.cos(euler[:, 6]) * np.cos(euler[:, 7]), -1, 1)))
+            tilt = np.degrees(np.arccos(np.clip(np.cos(meas[:, i, 6]) * np.cos(meas[:, i, 7]), -1, 1)))
             self._tilt[i] = max(self._tilt[i], float(tilt.max()))
-            self._sat[i] |= bool(rec.saturated[lo:hi][win, i].any())
+            self._sat[i] |= bool(saturated[:, i].any())
             de = delta_err[:, i]
             de = de[np.all(np.isfinite(de), axis=1)]
             self._est_sq[i] += np.sum(de**2, axis=0)
@@ -95,12 +95,12 @@ class Summary:
         """The summary JSON object (issue 3's schema) of every row folded in; `rec` for its vehicles,
         flags and metadata."""
         nan3 = [math.nan] * 3
+        full = self._n > 0  # rows in the window were folded (so the sums exist)
         vehicles = []
         for i in range(rec.n_vehicles):
             est = None
-            if rec.estimation and self._est_n is not None and self._est_n[i]:
+            if rec.estimation and full and self._est_n[i]:
                 est = [float(x) for x in np.sqrt(self._est_sq[i] / self._est_n[i])]
-            full = self._n > 0 and self._sq is not None
             vehicles.append({
                 "sysid": int(rec.sysids[i]),
                 "role": rec.roles[i],

@@ -19,17 +19,32 @@ from gcs_formation.control import outputs as layout
 # Event levels: the numbers of foxglove.Log, so that a log viewer shows them as such.
 DEBUG, INFO, WARNING, ERROR, FATAL = 1, 2, 3, 4, 5
 
-ARRAYS = ("t_s", "meas", "cmd", "xi1", "xi2", "f_bar", "true_accel", "wind_enu", "p_ref", "offsets", "sin_d",
-          "v_d", "error", "saturated", "resting")
+SHAPES: dict[str, tuple[int, ...]] = {
+    "t_s": (), "meas": (12,), "cmd": (4,), "xi1": (6,), "xi2": (6,), "f_bar": (6,), "true_accel": (6,),
+    "wind_enu": (3,), "p_ref": (3,), "offsets": (3,), "sin_d": (2,), "v_d": (3,), "error": (3,), "saturated": (),
+    "resting": ()}
+"""Each per-step array of a FlightRecord, by name: its shape after the row (and, but for t_s and
+p_ref, the vehicle) index; the one place that `Recorder` makes, grows and sizes them from."""
+
+ARRAYS = tuple(SHAPES)
 """The per-step arrays of a FlightRecord, in one place for growing, trimming and logging them."""
 
-ROW_BYTES, VEHICLE_ROW_BYTES = 8 * (1 + 3), 8 * (12 + 4 + 6 + 6 + 6 + 6 + 3 + 3 + 2 + 3 + 3) + 2
-"""A record's bytes per row: t_s and p_ref, then the per-vehicle arrays (`Recorder` makes them)."""
+_PER_ROW = {"t_s", "p_ref"}  # one per row, not one per vehicle
+_BOOL = {"saturated", "resting"}
+_FILL = {"true_accel": np.nan}  # unknown until a plant says; every other array starts at 0
+
+
+def _empty(name: str, rows: int, n_vehicles: int) -> np.ndarray:
+    """Array `name` of a record: `rows` rows of n vehicles, at its starting value."""
+    a = np.zeros((rows, *(() if name in _PER_ROW else (n_vehicles,)), *SHAPES[name]), bool if name in _BOOL else float)
+    if name in _FILL:
+        a.fill(_FILL[name])
+    return a
 
 
 def window_rows(n_vehicles: int, budget_bytes: int) -> int:
     """How many rows of an n-vehicle record fit in `budget_bytes` (at least 2)."""
-    return max(2, budget_bytes // (ROW_BYTES + n_vehicles * VEHICLE_ROW_BYTES))
+    return max(2, budget_bytes // sum(_empty(name, 1, n_vehicles).nbytes for name in ARRAYS))
 
 
 @dataclass(frozen=True)
@@ -122,15 +137,8 @@ class Recorder:
         self.k = 0
         self.sink = sink
         self.fold = fold
-        self._rec = FlightRecord(
-            sysids=list(sysids), roles=list(roles), leader=leader, frame=frame,
-            t_s=np.zeros(capacity), meas=np.zeros((capacity, n, 12)), cmd=np.zeros((capacity, n, 4)),
-            xi1=np.zeros((capacity, n, 6)), xi2=np.zeros((capacity, n, 6)), f_bar=np.zeros((capacity, n, 6)),
-            true_accel=np.full((capacity, n, 6), np.nan), wind_enu=np.zeros((capacity, n, 3)),
-            p_ref=np.zeros((capacity, 3)), offsets=np.zeros((capacity, n, 3)), sin_d=np.zeros((capacity, n, 2)),
-            v_d=np.zeros((capacity, n, 3)), error=np.zeros((capacity, n, 3)),
-            saturated=np.zeros((capacity, n), bool), resting=np.zeros((capacity, n), bool),
-            estimation=estimation)
+        self._rec = FlightRecord(sysids=list(sysids), roles=list(roles), leader=leader, frame=frame,
+                                 **{name: _empty(name, capacity, n) for name in ARRAYS}, estimation=estimation)
 
     def append(self, t_s: float, meas: np.ndarray, out: np.ndarray, true_accel: np.ndarray | None,
                wind_enu: np.ndarray | None, p_ref: np.ndarray, offsets: np.ndarray) -> None:
@@ -173,8 +181,7 @@ class Recorder:
         r = self._rec
         for name in ARRAYS:
             a = getattr(r, name)
-            fill = np.nan if name == "true_accel" else 0
-            setattr(r, name, np.concatenate([a, np.full_like(a, fill)]))
+            setattr(r, name, np.concatenate([a, _empty(name, len(a), r.n_vehicles)]))
 
     def _slide(self) -> None:
         r, last = self._rec, len(self._rec.t_s) - 1

@@ -270,12 +270,11 @@ class Station(FramePacing, LostLinks, FlightEvents):
         n_ctrl = round(duration_s / sc.control_period_s)
         end_k = n_ctrl
         """The last recorded period: the scenario's end, or the period of the operator's land."""
-        rows = n_ctrl + 1
-        if summary is not None and rows > window_rows(len(self.links), RECORD_BUDGET_BYTES):
-            rows = window_rows(len(self.links), RECORD_BUDGET_BYTES)
+        rows, fold = n_ctrl + 1, None
+        if summary is not None and rows > (window := window_rows(len(self.links), RECORD_BUDGET_BYTES)):
+            rows, fold = window, summary.add
         rec = Recorder([lk.sysid for lk in self.links], [v.role for v in sc.vehicles], controller.leader,
-                       sc.frame, rows, controller.estimation, self.sink,
-                       fold=summary.add if rows < n_ctrl + 1 and summary is not None else None)
+                       sc.frame, rows, controller.estimation, self.sink, fold=fold)
         status = {lk.sysid: lk.system_status for lk in self.links}
         stopped: set[int] = set()
         step = self._lockstep_frames if lockstep else self._realtime_frames
