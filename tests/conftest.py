@@ -37,36 +37,58 @@ def fresh_zenoh_pair() -> Iterator[SessionPair]:
         yield pair
 
 
+ROOT = Path(__file__).resolve().parents[1]
+SHARED_ENV = "SKEIN_TESTS_SHARED"
+"""The run's shared directory (the warm-up's and the workers' lanes' files), made by the controller
+before its workers start, which inherit the variable, and removed when it ends."""
+
+
 def pytest_configure(config: pytest.Config) -> None:
-    """Byte-compile the project and fill the kernel cache once, up front: the tests start hundreds of
-    processes, and where PYTHONDONTWRITEBYTECODE is set (as on this project's machines) each would
-    compile every module it imports again, about 0.7 s of CPU a process."""
+    """Byte-compile the project once, up front: the tests start hundreds of processes, and where
+    PYTHONDONTWRITEBYTECODE is set (as on this project's machines) each would compile every module
+    it imports again, about 0.7 s of CPU a process. And make the run's shared directory."""
     if hasattr(config, "workerinput"):
         return  # the controller did it before the workers started
     import compileall
+    import shutil
+    import tempfile
 
-    root = Path(__file__).resolve().parents[1]
     for package in ("mavlink_dialect", "sitl_plant", "gcs_formation", "tests"):
-        compileall.compile_dir(root / package, quiet=2)
-    if "not slow" not in (config.getoption("markexpr") or ""):  # the quick subset starts no process
-        _warm_the_kernel_cache(root)
+        compileall.compile_dir(ROOT / package, quiet=2)
+    shared = Path(tempfile.mkdtemp(prefix="skein-tests-"))
+    os.environ[SHARED_ENV] = str(shared)
+
+    def remove() -> None:
+        os.environ.pop(SHARED_ENV, None)
+        shutil.rmtree(shared, ignore_errors=True)
+
+    config.add_cleanup(remove)
 
 
-def _warm_the_kernel_cache(root: Path) -> None:
-    """Compile the numba kernels into their cache once, before the workers start: on a fresh clone
-    every process would otherwise compile them itself (about 20 s of CPU each, several at once),
-    and a real-time test beside them would not keep its rates. A short SITL run of each command
-    kind compiles what the plant, the wind service and the station use; a cached one takes seconds."""
+def _warm_the_kernel_cache(shared: Path) -> None:
+    """Compile the numba kernels into their cache once per run, before its first slow test (on any
+    worker: the others' first slow tests wait for it). On a fresh clone every process would
+    otherwise compile them itself (about 20 s of CPU each, several at once), and a real-time test
+    beside them would not keep its rates. A short SITL run of each command kind compiles what the
+    plant, the wind service and the station use; a cached one takes seconds."""
+    import fcntl
     import subprocess
     import sys
 
     from gcs_formation.run.ports import free_port
 
-    for command in ("wrench", "attitude"):
-        subprocess.run([sys.executable, "-m", "gcs_formation.cli", "run", "--scenario", "paper", "--command", command,
-                        "--duration", "0.2", "--no-log", "--vehicles-per-plant", "3", "--json",
-                        "--zenoh-listen", f"tcp/127.0.0.1:{free_port()}", "--run-id", f"warm{os.getpid()}{command}"],
-                       cwd=root, capture_output=True, timeout=900, check=False)
+    with open(shared / "warm.lock", "a") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        done = shared / "warm.done"
+        if done.exists():
+            return
+        for command in ("wrench", "attitude"):
+            subprocess.run([sys.executable, "-m", "gcs_formation.cli", "run", "--scenario", "paper", "--command",
+                            command, "--duration", "0.2", "--no-log", "--vehicles-per-plant", "3", "--json",
+                            "--zenoh-listen", f"tcp/127.0.0.1:{free_port()}",
+                            "--run-id", f"warm{os.getpid()}{command}"],
+                           cwd=ROOT, capture_output=True, timeout=900, check=False)
+        done.touch()
 
 
 # --- two workers on two cores (pytest-xdist, `-n 2`) ----------------------------------------------
@@ -80,7 +102,6 @@ def _warm_the_kernel_cache(root: Path) -> None:
 # worker, and nothing to share.
 
 REALTIME_NICE = -10
-_CAN_PAIR = {("realtime", "realtime"), ("heavy", "heavy"), ("heavy", "realtime"), ("realtime", "heavy")}
 
 
 def _kind(item: pytest.Item) -> str | None:
@@ -95,11 +116,8 @@ def _kind(item: pytest.Item) -> str | None:
 class _Lanes:
     """Two workers' kinds of test, in a file both lock while they read and write it."""
 
-    def __init__(self, run_id: str, worker: str) -> None:
-        import tempfile
-        from pathlib import Path
-
-        self.path = Path(tempfile.gettempdir()) / f"skein-tests-{run_id}.lanes"
+    def __init__(self, shared: Path, worker: str) -> None:
+        self.path = shared / "lanes"
         self.path.touch()
         self.me = worker
 
@@ -128,9 +146,8 @@ class _Lanes:
             for worker, other in state.items():
                 if worker == self.me or not other:
                     continue
-                theirs = other.get("run") or other["wait"]
-                if (theirs, kind) in _CAN_PAIR:
-                    continue
+                if "alone" not in (other.get("run") or other["wait"], kind):
+                    continue  # any two slow tests pair, but an alone one
                 if "run" in other or other["since"] <= since:
                     state[self.me] = {"wait": kind, "since": since}
                     return False
@@ -145,18 +162,28 @@ class _Lanes:
 
 
 _LANES = pytest.StashKey[_Lanes]()
+_WARM = pytest.StashKey[bool]()
 
 
 @pytest.hookimpl(hookwrapper=True)
 def pytest_runtest_protocol(item: pytest.Item, nextitem: pytest.Item | None) -> Iterator[None]:
-    """The whole of a test, its fixtures' set-up and tear-down included, in its lane."""
-    worker, kind = getattr(item.config, "workerinput", None), _kind(item)
-    if worker is None or kind is None:
+    """The whole of a slow test, its fixtures' set-up and tear-down included, after the kernel
+    cache's warm-up and in its lane."""
+    kind = _kind(item)
+    if kind is None:
         yield
         return
-    if _LANES not in item.config.stash:
-        item.config.stash[_LANES] = _Lanes(worker["testrunuid"], worker["workerid"])
-    lanes = item.config.stash[_LANES]
+    shared, stash = Path(os.environ[SHARED_ENV]), item.config.stash
+    if _WARM not in stash:
+        _warm_the_kernel_cache(shared)
+        stash[_WARM] = True
+    worker = getattr(item.config, "workerinput", None)
+    if worker is None:
+        yield
+        return
+    if _LANES not in stash:
+        stash[_LANES] = _Lanes(shared, worker["workerid"])
+    lanes = stash[_LANES]
     lanes.enter(kind)
     boost = kind != "heavy" and os.geteuid() == 0
     if boost:
