@@ -46,7 +46,8 @@ before its workers start, which inherit the variable, and removed when it ends."
 def pytest_configure(config: pytest.Config) -> None:
     """Byte-compile the project once, up front: the tests start hundreds of processes, and where
     PYTHONDONTWRITEBYTECODE is set (as on this project's machines) each would compile every module
-    it imports again, about 0.7 s of CPU a process. And make the run's shared directory."""
+    it imports again (0.44 s of CPU for a station's or a plant's imports: benchmarks/bench_startup.py).
+    And make the run's shared directory."""
     if hasattr(config, "workerinput"):
         return  # the controller did it before the workers started
     import compileall
