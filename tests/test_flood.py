@@ -120,10 +120,23 @@ def _flood_loop(station: Gcs, flooder: socket.socket, flood: list[bytes], statio
     return obs, sent
 
 
+def _sim_over_wall(frames: list[tuple[float, int]]) -> float:
+    """The plant's sim-time rate against this process's clock, from the least-delayed frame of the
+    flood's first second and of its last. A frame can only arrive late, never early, so the least
+    delayed is the best reading of the plant's clock; the first and last frames alone read this
+    process's own pauses (a frame queued while the test slept, read at once with later ones) as the
+    plant's rate."""
+    s_first, s_last = frames[0][1], frames[-1][1]
+    head = [f for f in frames if f[1] - s_first <= 1_000_000]
+    tail = [f for f in frames if s_last - f[1] <= 1_000_000]
+    (w0, s0), (w1, s1) = (min(part, key=lambda f: f[0] - f[1] / 1e6) for part in (head, tail))
+    return (s1 - s0) / 1e6 / (w1 - w0)
+
+
 def _check_real_time(obs: Observed) -> None:
-    (w0, s0), (w1, s1) = obs.frames[0], obs.frames[-1]
-    ratio = (s1 - s0) / 1e6 / (w1 - w0)
+    ratio = _sim_over_wall(obs.frames)
     assert abs(ratio - 1.0) < 0.02, ratio
+    s0, s1 = obs.frames[0][1], obs.frames[-1][1]
     # Frames keep coming: no stall, and few skipped. (A control period stepped late, in a catch-up batch,
     # sends only its newest frame; on this loaded 2-core VM that is ~5 % of frames even without a flood.)
     distinct = len({t for _, t in obs.frames})
@@ -135,6 +148,19 @@ def _check_real_time(obs: Observed) -> None:
     lat = obs.param_latency
     assert len(lat) >= FLOOD_S / PARAM_PERIOD_S - 2
     assert max(lat) < PARAM_BOUND_S and statistics.median(lat) < 0.02, (max(lat), statistics.median(lat))
+
+
+def test_rate_reading_sees_a_slow_plant_through_a_late_start() -> None:
+    # 5 s of frames at 500 Hz, each delayed 0.1 to 1 ms; the first 0.15 s queued and read at once.
+    def frames(rate: float) -> list[tuple[float, int]]:
+        out = []
+        for k in range(2500):
+            wall = k * 0.002 / rate + 0.0001 + 0.0009 * ((k * 7919) % 97) / 97
+            out.append((max(wall, 0.15), k * 2000))
+        return out
+
+    assert _sim_over_wall(frames(1.0)) == pytest.approx(1.0, abs=0.002)
+    assert _sim_over_wall(frames(0.97)) == pytest.approx(0.97, abs=0.002)
 
 
 @pytest.mark.slow
