@@ -478,3 +478,29 @@ def test_trajectory_and_offsets_broadcasts_and_status(zenoh_pair, tmp_path):
 
 def math_nan() -> float:
     return float("nan")
+
+
+def test_a_client_started_before_its_router_waits_for_it():
+    """`--zenoh-router`: a process (a plant, the wind service) started a moment before its router
+    connects when the router comes up, instead of exiting (with no router at all it gives up after
+    ROUTER_WAIT_MS)."""
+    import zenoh
+
+    from sitl_plant.bus.session import ROUTER_WAIT_MS, open_session, zenoh_config
+    from tests.zenoh_helpers import loopback_endpoint
+
+    ep = loopback_endpoint()
+    opened: list[zenoh.Session] = []
+    client = threading.Thread(target=lambda: opened.append(open_session(zenoh_config(router=ep))))
+    t0 = time.monotonic()
+    client.start()
+    time.sleep(1.0)
+    router = zenoh.open(zenoh_config(listen=[ep], mode="router"))
+    try:
+        client.join(timeout=ROUTER_WAIT_MS / 1000 + 5)
+        assert opened and not client.is_alive()
+        assert 1.0 <= time.monotonic() - t0 < ROUTER_WAIT_MS / 1000
+        opened[0].close()
+    finally:
+        router.close()
+    assert ROUTER_WAIT_MS <= 30_000  # bounded: nobody waits for ever

@@ -2,13 +2,16 @@
 
 from __future__ import annotations
 
+import contextlib
 import datetime as _dt
+import functools
 import json
 import time
+from collections.abc import Callable
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from types import TracebackType
-from typing import Any
+from typing import Any, Concatenate, ParamSpec, TypeVar
 
 import numpy as np
 import orjson
@@ -94,6 +97,27 @@ def open_log(path: str | Path, scenario: Scenario, estimation: bool, command: st
     return McapLogger(path, run_metadata(scenario, estimation, command, duration_s), **options)
 
 
+P = ParamSpec("P")
+R = TypeVar("R")
+
+
+def _on_disk(method: Callable[Concatenate[McapLogger, P], R]) -> Callable[Concatenate[McapLogger, P], R]:
+    """A write the disk refuses (full, gone) is a LogError naming the file, and the logger closes: the
+    run stops on it instead of flying on without its log, and later calls do nothing."""
+
+    @functools.wraps(method)
+    def call(self: McapLogger, *args: P.args, **kwargs: P.kwargs) -> R:
+        try:
+            return method(self, *args, **kwargs)
+        except OSError as exc:
+            self.closed = True
+            with contextlib.suppress(OSError):  # the buffer's own flush fails as the write did
+                self._file.close()
+            raise LogError(f"{self.path}: cannot write the log: {exc.strerror or exc}") from None
+
+    return call
+
+
 class McapLogger:
     """A `StepSink` that streams a run into one MCAP file. Use it as a context manager: leaving the
     block on an exception notes the error as an event and still closes the file properly, with the
@@ -134,10 +158,15 @@ class McapLogger:
         self._ch_tf = w.register_channel(TOPIC_TF, "json", ids["foxglove.FrameTransform"])
         self._ch_ref = w.register_channel(TOPIC_REF_POSE, "json", pose)
         self._ch_events = w.register_channel(TOPIC_EVENTS, "json", ids["foxglove.Log"])
-        self._file.flush()  # the run's metadata is on disk before the first step
+        self._head()  # the run's metadata is on disk before the first step
+
+    @_on_disk
+    def _head(self) -> None:
+        self._file.flush()
 
     # StepSink.
     @whole
+    @_on_disk
     def step(self, rec: FlightRecord, k: int) -> None:
         t = float(rec.t_s[k])
         ns = _ns(t, self._epoch_ns)
@@ -180,6 +209,7 @@ class McapLogger:
             self._flush()
 
     @whole
+    @_on_disk
     def _flush(self) -> None:
         if self.closed:
             return
@@ -214,6 +244,7 @@ class McapLogger:
             add(ch, ns, orjson.dumps({"timestamp": stamp, "frame_id": WORLD_FRAME, "pose": _pose(target, qf)}), ns)
 
     @whole
+    @_on_disk
     def event(self, t_s: float, text: str, level: int = INFO) -> None:
         if self.closed:
             return
@@ -229,6 +260,7 @@ class McapLogger:
             self.tick()
 
     @whole
+    @_on_disk
     def finish(self, wall_time_s: float | None = None, summary: dict | None = None, status: str = "ok") -> None:
         """Write the end record and close the file (once; later calls do nothing)."""
         if self.closed:

@@ -19,6 +19,8 @@ HANDSHAKE_LOOPBACK_MS = 1000
 """Zenoh's transport open/accept timeout when every endpoint is on loopback, ms."""
 HANDSHAKE_NETWORK_MS = 3000
 """The same when an endpoint is off loopback (several machines), ms."""
+ROUTER_WAIT_MS = 15000
+"""A router's client waits this long for its router at start (retrying), then says it cannot connect, ms."""
 
 
 def zenoh_config(listen: list[str] | None = None, connect: list[str] | None = None, router: str | None = None,
@@ -49,10 +51,16 @@ def zenoh_config(listen: list[str] | None = None, connect: list[str] | None = No
     elif exposed_endpoints(every) and not insecure_ok:
         raise BusConfigError(f"{exposed_endpoints(every)[0]} is off loopback and the bus is plain TCP: give "
                              "--bus-certs DIR, or --insecure-bus to accept it")
+    connect_cfg: dict[str, Any] = {
+        "endpoints": connect,
+        # Reconnect within about a second when a peer comes back (defaults back off to 4 s).
+        "retry": {"period_init_ms": 250, "period_max_ms": 1000, "period_increase_factor": 2}}
     if router is not None:
         if listen:
             raise BusConfigError("a client of a router does not listen: give --zenoh-router or --zenoh-listen")
         mode, connect = "client", [router, *connect]
+        # A client's default is one try: a process started a moment before its router would exit.
+        connect_cfg.update(endpoints=connect, timeout_ms=ROUTER_WAIT_MS)
     # Zenoh's default is 10 s; a handshake on loopback takes milliseconds, across machines (TLS) tens.
     handshake_ms = HANDSHAKE_LOOPBACK_MS if not exposed_endpoints(every) else HANDSHAKE_NETWORK_MS
     if mode not in ("peer", "client", "router"):
@@ -60,9 +68,7 @@ def zenoh_config(listen: list[str] | None = None, connect: list[str] | None = No
     cfg = {
         "mode": mode,
         "listen": {"endpoints": listen},
-        "connect": {"endpoints": connect,
-                    # Reconnect within about a second when a peer comes back (defaults back off to 4 s).
-                    "retry": {"period_init_ms": 250, "period_max_ms": 1000, "period_increase_factor": 2}},
+        "connect": connect_cfg,
         "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
         "transport": {"shared_memory": {"enabled": False},
                       # Bounds how long `Session.close` can block (docs/reliability.md, "the close hang"):

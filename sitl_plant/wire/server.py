@@ -185,9 +185,16 @@ class Server:
         for ap in self.autopilots:
             ap.reset()
         self._rebuild_wind()
-        if self.broadcast_wind is not None and self.cfg.lockstep:
-            # Lockstep must fly the broadcast model from t = 0, not whatever arrives mid-run.
-            self.broadcast_wind.wait_for_models(BROADCAST_WAIT_S)
+        # Lockstep must fly the broadcast model from t = 0, not whatever arrives mid-run.
+        if (self.broadcast_wind is not None and self.cfg.lockstep
+                and not self.broadcast_wind.wait_for_models(BROADCAST_WAIT_S)):
+            missing = self.broadcast_wind.missing()
+            # Not silent: this run's flight is not the scenario's (no wind service, or one that failed).
+            print(f"sitl-plant: warning: no wind broadcast for system ids {missing} after "
+                  f"{BROADCAST_WAIT_S:g} s: they fly the configured wind", file=sys.stderr, flush=True)
+            for ep in self.endpoints:
+                if ep.sysid in missing:
+                    ep.notify(SEV_WARNING, "no wind broadcast: flying the configured wind")
         self.plant.wind_now = self.plant.wind.wind_enu(0.0, self.plant.state[:, 0:3])
         self.periods = 0
         for ep in self.endpoints:
