@@ -4,6 +4,12 @@
     python benchmarks/scale.py             # the targets and the scaling table (1 to 200 vehicles),
                                            # and its plot, docs/figures/scale.png
     python benchmarks/scale.py --realtime-only | --table-only
+    python benchmarks/scale.py --busy 1 --json   # each target quiet, then beside 1 busy loop (issue 16)
+
+`--busy N` starts N busy loops (`python -c "while True: pass"`, what a user's editor, browser or
+second job looks like), measures every target beside them, stops them, and gives the quiet and the
+busy figures in one JSON object. Each figure is the median of `--repeats` runs (3 by default), each
+in a fresh process.
 
 Targets:
 
@@ -12,7 +18,9 @@ Targets:
   process: share of control periods met, p99 telemetry-to-command latency, and whether the formation
   held (every follower within 10 cm RMS and 30 cm of its slot after take-off, no link lost);
 - lockstep, 1 leader + 20 followers (`swarm21`, 500 Hz control): simulated s per wall s;
-- lockstep, the paper scenario, plant and ground station in separate processes: simulated s per wall s.
+- lockstep, the paper scenario, plant and ground station in separate processes: simulated s per wall s;
+- lockstep, 1 leader + 100 followers, 500 Hz, one plant process: simulated s per wall s;
+- real time, 1 leader + 200 followers at 100 Hz in one plant process (as the first target).
 
 The scaling table gives the cost of one control period against the number of vehicles, in-process
 (physics and controller) and over MAVLink in lockstep (one plant process + the station), with the
@@ -27,9 +35,11 @@ import contextlib
 import json
 import math
 import os
+import statistics
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
 from dataclasses import replace
 from pathlib import Path
 
@@ -101,8 +111,8 @@ def cpu_s(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
-def realtime_target(duration_s: float = 10.0) -> dict:
-    s = swarm(101, control_hz=100.0)
+def realtime_target(duration_s: float = 10.0, n_vehicles: int = 101) -> dict:
+    s = swarm(n_vehicles, control_hz=100.0)
     rec, summary = fly_sitl(s, duration_s, lockstep=False)
     rt = rec.meta.get("realtime", {})
     followers = [v for v in summary["vehicles"] if v["role"] == "follower"]
@@ -130,20 +140,54 @@ TARGETS = {
     "realtime": realtime_target,
     "lockstep_21_rtf": lambda: lockstep_rtf(swarm(21), 6.0),
     "lockstep_paper_rtf": lambda: lockstep_rtf(load_scenario("paper"), 20.0),
+    "lockstep_101_rtf": lambda: lockstep_rtf(swarm(101), 2.0),
+    "realtime_201": lambda: realtime_target(n_vehicles=201),
 }
+JSON_KEYS = ("realtime", "lockstep_21_rtf", "lockstep_paper_rtf", "lockstep_101_rtf", "realtime_201")
 
 
-def targets() -> dict:
-    """Each target in a fresh process of its own: measured after a 101-vehicle flight in the same
-    process, the lockstep rates came out a third lower (its garbage and memory stay behind)."""
+def median_of(runs: list) -> object:
+    """The median run of a figure: a number's median; for a real-time target, each number's median
+    and `stable` only if every run held the formation."""
+    if not isinstance(runs[0], dict):
+        return statistics.median(runs)
+    out = {k: statistics.median([r[k] for r in runs]) for k, v in runs[0].items()
+           if isinstance(v, int | float) and not isinstance(v, bool)}
+    out["stable"] = all(r["stable"] for r in runs)
+    out["runs"] = len(runs)
+    return out
+
+
+def targets(repeats: int = 1) -> dict:
+    """Each target in a fresh process of its own, `repeats` times, the median: measured after a
+    101-vehicle flight in the same process, the lockstep rates came out a third lower (its garbage
+    and memory stay behind)."""
     out = {}
     for name in TARGETS:
-        r = subprocess.run([sys.executable, __file__, "--target", name], capture_output=True, text=True,
-                           timeout=240)
-        if r.returncode != 0:
-            raise SystemExit(f"scale.py: target {name} failed: {r.stderr.strip().splitlines()[-1:]}")
-        out[name] = json.loads(r.stdout)
+        runs = []
+        for _ in range(repeats):
+            r = subprocess.run([sys.executable, __file__, "--target", name], capture_output=True, text=True,
+                               timeout=300)
+            if r.returncode != 0:
+                raise SystemExit(f"scale.py: target {name} failed: {r.stderr.strip().splitlines()[-1:]}")
+            runs.append(json.loads(r.stdout))
+        out[name] = median_of(runs)
+        print(f"  {name}: {out[name]}", file=sys.stderr)
     return out
+
+
+@contextlib.contextmanager
+def busy_loops(n: int) -> Iterator[list[int]]:
+    """`n` processes that each keep a core busy, stopped (by their pid) however the block ends."""
+    procs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(n)]
+    try:
+        time.sleep(0.5)  # running, not starting
+        yield [p.pid for p in procs]
+    finally:
+        for p in procs:
+            p.kill()
+        for p in procs:
+            p.wait(timeout=10)
 
 
 def scaling_rows(counts: tuple[int, ...]) -> list[dict]:
@@ -190,6 +234,9 @@ def main() -> None:
     ap.add_argument("--table-only", action="store_true")
     ap.add_argument("--counts", default="1,5,10,21,50,101,200")
     ap.add_argument("--plot", default=str(ROOT / "docs" / "figures" / "scale.png"))
+    ap.add_argument("--busy", type=int, default=0, metavar="N",
+                    help="also measure the targets beside N busy loops (with --json: quiet and busy)")
+    ap.add_argument("--repeats", type=int, default=3, help="runs per target figure, the median (default 3)")
     ap.add_argument("--target", choices=tuple(TARGETS), help=argparse.SUPPRESS)  # one target, for targets()
     args = ap.parse_args()
     t0 = time.monotonic()
@@ -199,9 +246,18 @@ def main() -> None:
     if args.realtime_only:
         print(json.dumps(realtime_target(), indent=None if args.json else 2))
         return
-    result = None if args.table_only else targets()
+    if args.repeats < 1 or args.busy < 0:
+        ap.error("--repeats must be at least 1 and --busy at least 0")
+    result = None if args.table_only else targets(args.repeats)
     if args.json:
-        print(json.dumps({k: result[k] for k in ("realtime", "lockstep_21_rtf", "lockstep_paper_rtf")}))
+        quiet = {k: result[k] for k in JSON_KEYS}
+        if args.busy:
+            with busy_loops(args.busy):
+                busy = targets(args.repeats)
+            print(json.dumps({"quiet": quiet, "busy": {k: busy[k] for k in JSON_KEYS}, "busy_loops": args.busy,
+                              "repeats": args.repeats}))
+        else:
+            print(json.dumps(quiet))
         print(f"measured in {time.monotonic() - t0:.0f} s", file=sys.stderr)
         return
     if result is not None:

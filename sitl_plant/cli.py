@@ -194,7 +194,8 @@ def main(argv: list[str] | None = None) -> int:
             print(f"sitl-plant: error: {exc}", file=sys.stderr)
             return 2
     try:
-        server = Server(cfg, broadcast_wind=wind)
+        server = Server(cfg, broadcast_wind=wind, report=lambda msg: print(f"sitl-plant: {msg}", file=sys.stderr,
+                                                                           flush=True))
     except OSError as exc:
         print(f"sitl-plant: error: {exc.strerror or exc}", file=sys.stderr)
         if wind is not None:

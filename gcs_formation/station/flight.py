@@ -166,7 +166,25 @@ class Station(FramePacing, LostLinks, FlightEvents):
             # Ask for its heartbeat now rather than wait up to a second for its 1 Hz one.
             lk.command_long(mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_HEARTBEAT)
 
-        self._wait(lambda lk: lk.heartbeat_wall > 0.0, timeout_s, "waiting for heartbeats", retry=hello, retry_s=0.5)
+        booting: set[int] = set()
+
+        def up(lk: VehicleLink) -> bool:
+            """Heard, and not booting (a plant compiling its kernels says MAV_STATE_BOOT meanwhile)."""
+            if lk.heartbeat_wall > 0.0 and lk.system_status == mavlink.MAV_STATE_BOOT:
+                if lk.sysid not in booting:
+                    booting.add(lk.sysid)
+                    self.note(f"system id {lk.sysid} is booting: waiting for it")
+                return False
+            return lk.heartbeat_wall > 0.0
+
+        try:
+            self._wait(up, timeout_s, "waiting for heartbeats", retry=hello, retry_s=0.5)
+        except StationError as exc:
+            still = [lk.sysid for lk in self.mav_links if lk.system_status == mavlink.MAV_STATE_BOOT]
+            if still:
+                raise StationError(f"{exc}: system id {', '.join(map(str, still))} still booting (a first start "
+                                   "compiles its kernels: give a longer --connect-timeout)") from None
+            raise
         self.note(f"connected to system ids {', '.join(str(lk.sysid) for lk in self.links)}")
 
     def configure(self, timeout_s: float = 5.0) -> None:

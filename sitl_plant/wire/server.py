@@ -58,6 +58,7 @@ import sys
 import threading
 import time
 import traceback
+from collections.abc import Callable
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -67,6 +68,7 @@ from sitl_plant.autopilot.status import SEV_WARNING
 from sitl_plant.config import PlantConfig
 from sitl_plant.physics.plant import Plant
 from sitl_plant.physics.wind import NoWind, PaperWind
+from sitl_plant.wire.boot import BootBeacon
 from sitl_plant.wire.commands import FastCommand, decode_commands
 from sitl_plant.wire.endpoint import VehicleEndpoint
 from sitl_plant.wire.housekeeping import Housekeeping
@@ -102,7 +104,9 @@ class Server:
     """Hosts the plant and its vehicles' endpoints; `run` until `stop` is set. Also the vehicles'
     shared `Environment` (wind source and seed)."""
 
-    def __init__(self, cfg: PlantConfig, broadcast_wind: ZenohWind | None = None) -> None:
+    def __init__(self, cfg: PlantConfig, broadcast_wind: ZenohWind | None = None,
+                 report: Callable[[str], None] | None = None) -> None:
+        """`report`: one line for the operator (a compilation that takes a while)."""
         self.cfg = cfg
         self._seed = cfg.seed
         self.broadcast_wind = broadcast_wind
@@ -143,7 +147,8 @@ class Server:
         self.periods = 0
         """Control periods since the last reset."""
         self._codec_traced = False
-        warm_up(self.plant.params[0], self.cfg, self)
+        with BootBeacon([ep.link for ep in self.endpoints], report):  # heartbeats while the kernels compile
+            warm_up(self.plant.params[0], self.cfg, self)
 
     # --- Environment ------------------------------------------------------------------------------
 
