@@ -47,6 +47,7 @@ from gcs_formation.station.pacing import FramePacing
 from gcs_formation.station.shard import LeaderFeed, LeaderPublisher, RemoteLeaderLink
 from gcs_formation.station.timing import DeadlineStats
 from mavlink_dialect import mavlink
+from sitl_plant.common.spin import SpinBudget
 
 if TYPE_CHECKING:
     from gcs_formation.station.ops import Operations
@@ -65,9 +66,10 @@ class Station(FramePacing, LostLinks, FlightEvents):
                  signing_keys: dict[int, bytes] | None = None, leader_feed: LeaderFeed | None = None,
                  leader_pub: LeaderPublisher | None = None, external_leader: tuple[str, int] | None = None) -> None:
         self.scenario = scenario
-        self.spin_s = spin_s
+        self.spin = SpinBudget(spin_s)
         """Lockstep: how long to poll without blocking before sleeping (SPIN_S; 0 when the processes
-        outnumber the cores, where spinning takes the CPU from the work)."""
+        outnumber the cores, where spinning takes the CPU from the work; none while the machine has
+        more runnable tasks than cores, `SpinBudget`)."""
         self.log = log
         self.sink = sink
         """Gets every recorded period and every event (the run's log), if given."""

@@ -23,6 +23,7 @@ from gcs_formation.station.links import (
     StationError,
     VehicleLink,
 )
+from sitl_plant.common.spin import SpinBudget
 
 
 class FramePacing:
@@ -30,7 +31,7 @@ class FramePacing:
 
     scenario: Scenario
     links: list[VehicleLink]
-    spin_s: float
+    spin: SpinBudget
     rt_fresh: bool
     lost: set[int]
     _io: FleetIO
@@ -50,10 +51,12 @@ class FramePacing:
         last_cmd_wall = time.monotonic()
         previous: np.ndarray | None = None
         """The positions of the previous period."""
+        budget = self.spin
         while True:
             usec = k * h_us
             spin_from = time.monotonic()
             deadline = spin_from + timeout_s
+            spin_until = spin_from + budget.spin_s()
             while True:
                 self._io.poll(0.0)
                 missing = [lk for lk in self.links if usec not in lk.frames
@@ -75,7 +78,7 @@ class FramePacing:
                     for lk in missing:
                         lk.resend_last()
                     last_cmd_wall = now
-                if now - spin_from > self.spin_s:
+                if now > spin_until:
                     self._tick()
                     self._io.poll(0.05)
             frames_k = [lk.frames.pop(usec) if usec in lk.frames or not lk.remote else lk.frame

@@ -65,6 +65,7 @@ import numpy as np
 
 from sitl_plant.autopilot.fleet import Fleet
 from sitl_plant.autopilot.status import SEV_WARNING
+from sitl_plant.common.spin import SpinBudget
 from sitl_plant.config import PlantConfig
 from sitl_plant.physics.plant import Plant
 from sitl_plant.physics.wind import NoWind, PaperWind
@@ -146,6 +147,8 @@ class Server:
             self._selector.register(ep.fileno(), selectors.EVENT_READ, ep)
         self.periods = 0
         """Control periods since the last reset."""
+        self.spin = SpinBudget(cfg.lockstep_spin_s)
+        """Lockstep: how long to poll for the commands before sleeping (none on a busy machine)."""
         self._codec_traced = False
         with BootBeacon([ep.link for ep in self.endpoints], report):  # heartbeats while the kernels compile
             warm_up(self.plant.params[0], self.cfg, self)
@@ -367,7 +370,7 @@ class Server:
         """Lockstep: poll without sleeping for up to spin_s, so an answer that comes quickly is read
         at once (a sleeping process wakes up tens of microseconds later, with cold caches). True if
         every vehicle then has its command."""
-        end = now + self.cfg.lockstep_spin_s
+        end = now + self.spin.spin_s()
         eps = self.endpoints
         select = self._selector.select
         routing = self._routing
