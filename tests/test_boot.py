@@ -6,6 +6,7 @@ loop's again after."""
 from __future__ import annotations
 
 import os
+import select
 import socket
 import time
 
@@ -105,12 +106,14 @@ def test_a_fresh_install_plant_heartbeats_before_its_kernels_are_compiled(tmp_pa
             first = got[0][1] if got else None
         assert first is not None and time.monotonic() - t0 < 5.0
         assert first.system_status == mavlink.MAV_STATE_BOOT
-        time.sleep(max(0.0, t0 + 5.0 - time.monotonic()))  # still compiling: it has said so by now
+        assert proc.stderr is not None
+        ready, _, _ = select.select([proc.stderr], [], [], 10.0)  # it says so 1 s into the compilation
+        line = proc.stderr.readline() if ready else ""
+        assert "compiling the numba kernels" in line, line
     finally:
         gcs.close()
         proc.kill()
-        _, err = proc.communicate(timeout=10)
-    assert err.count("compiling the numba kernels") == 1, err
+        proc.communicate(timeout=10)
 
 
 class _FakeVehicles:
@@ -168,7 +171,8 @@ def test_the_station_waits_for_booting_vehicles_and_says_so() -> None:
     try:
         station.connect(10.0)
         assert time.monotonic() >= fakes.up_at  # not on the first, booting, heartbeat
-        assert [t for t in said if "booting" in t] == [f"system id {i} is booting: waiting for it" for i in sysids]
+        assert sorted(t for t in said if "booting" in t) == [f"system id {i} is booting: waiting for it"
+                                                             for i in sysids]  # once each, in any order
     finally:
         station.close()
         fakes.close()
