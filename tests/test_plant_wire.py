@@ -120,21 +120,20 @@ def test_failsafe_on_silence_lands_and_disarms() -> None:
         assert g.arm() == mavlink.MAV_RESULT_ACCEPTED
         g.fly_for(0.5, 1.3 * W)
         g.fly_for(0.2, W)
-        # The last command, told apart by its thrust: the frames show the sim time at which the plant
-        # flew the command before it (W), and the first one flown by the failsafe. Timed on that clock
-        # (control periods), not on this process's wall clock, which a loaded machine stretches while
-        # the plant keeps time. (A plant that fell behind flies a catch-up batch and sends only its
-        # newest frame: the last command's own frames may all be missing, never the one before.)
+        # Timed on the plant's clock (its frames' sim time), not on this process's wall clock, which a
+        # loaded machine stretches while the plant keeps time: from the newest frame before the last
+        # command was sent (the plant took it later) to the first frame the failsafe flew, told apart
+        # by its thrust. (A plant that fell behind flies a catch-up batch and sends only its newest
+        # frame: any one command's frames may all be missing.)
+        sent_after_us = g.wait("SKEIN_GROUND_TRUTH", timeout=5.0).time_usec
         last = 0.99 * W
         g.wrench(last)
         g.wait("STATUSTEXT", lambda m: "failsafe" in m.text, timeout=5.0)
         g.pump(0.05)  # the failsafe's first frame may come just after its text
-        gts = g.of("SKEIN_GROUND_TRUTH")
-        flew = [m.thrust_applied == pytest.approx(W, rel=1e-5) for m in gts]
-        mine = [f or m.thrust_applied == pytest.approx(last, rel=1e-5) for f, m in zip(flew, gts, strict=True)]
-        fired = next(i for i in range(flew.index(True), len(gts)) if not mine[i])
-        before = max(i for i in range(fired) if flew[i])
-        assert (gts[fired].time_usec - gts[before].time_usec) / 1e6 < 0.6
+        commanded = (1.3 * W, W, last)
+        fired = next(m for m in g.of("SKEIN_GROUND_TRUTH") if m.time_usec > sent_after_us
+                     and not any(m.thrust_applied == pytest.approx(c, rel=1e-5) for c in commanded))
+        assert (fired.time_usec - sent_after_us) / 1e6 < 0.6
         g.wait("HEARTBEAT", lambda m: m.system_status == mavlink.MAV_STATE_CRITICAL, timeout=1.5)
         # Commands are refused until cleared; then accepted again.
         before = g.fresh_stats().refused_commands

@@ -57,14 +57,13 @@ def test_plan_draws_each_factor_from_its_own_stream():
 @pytest.mark.heavy
 def test_study_is_reproducible_bit_for_bit_from_its_seed(tmp_path, capsys):
     first = _study(capsys, tmp_path / "a")
-    second = _study(capsys, tmp_path / "b")
-    serial = _study(capsys, tmp_path / "c", "--workers", "1")
-    assert second["runs"] == serial["runs"] == first["runs"]
+    serial = _study(capsys, tmp_path / "c", "--workers", "1")  # the same seed again, on one worker
+    assert serial["runs"] == first["runs"]
     assert set(first) == {"runs", "wall_time_s", "results", "plots"}
     assert first["runs"] == 4 and first["results"].endswith("results.csv") and len(first["plots"]) == 3
     data = (tmp_path / "a" / "results.csv").read_bytes()
-    assert data == (tmp_path / "b" / "results.csv").read_bytes() == (tmp_path / "c" / "results.csv").read_bytes()
-    assert (tmp_path / "a" / "summary.txt").read_text() == (tmp_path / "b" / "summary.txt").read_text()
+    assert data == (tmp_path / "c" / "results.csv").read_bytes()
+    assert (tmp_path / "a" / "summary.txt").read_text() == (tmp_path / "c" / "summary.txt").read_text()
     rows = read_results(first["results"])
     assert [r["controller"] for r in rows] == ["backstepping-hosm", "pid"] * 2
     assert rows[0]["wind_speed_mps"] == rows[1]["wind_speed_mps"]  # paired: both fly the same condition

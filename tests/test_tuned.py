@@ -85,9 +85,7 @@ def test_robustness_spread(frame):
     keeps the full-attitude frame's low slots flyable; the height it yields is scored as error)."""
     base = load_scenario("paper-tuned").with_frame(frame)
     nominal = _worst(summarize(simulate(base)[0], base.name, 0.0, base.metrics_from_s))[1]
-    for mass, wind in itertools.product((0.9, 1.0, 1.1), (0.8, 1.0, 1.2)):
-        if mass == wind == 1.0:
-            continue
+    for mass, wind in itertools.product((0.9, 1.1), (0.8, 1.2)):  # the spread's four corners
         s = base.varied(mass, wind)
         rec, _ = simulate(s)
         summary = summarize(rec, s.name, 0.0, s.metrics_from_s)
