@@ -171,7 +171,7 @@ def test_an_operator_land_lands_every_shard_after_the_same_period() -> None:
     ep = loopback_endpoint()
     run_id = f"shland{os.getpid()}"
     proc = subprocess.Popen([sys.executable, "-m", "gcs_formation.cli", "run", "--scenario", "swarm21", "--followers",
-                             "4", "--vehicles-per-plant", "5", "--duration", "20", "--json", "--no-log", "--gcs-shards",
+                             "4", "--vehicles-per-plant", "5", "--duration", "60", "--json", "--no-log", "--gcs-shards",
                              "2", "--zenoh-listen", ep, "--run-id", run_id], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
     try:
@@ -194,7 +194,8 @@ def test_an_operator_land_lands_every_shard_after_the_same_period() -> None:
             proc.kill()
             proc.communicate(timeout=30)
     summary = json.loads(out)
-    assert t_land < 19.0 and summary["sim_time_s"] == pytest.approx(t_land, abs=1e-9)
+    # 60 s, so that the run is still flying when `land` comes however fast lockstep goes (it ends it).
+    assert t_land < 59.0 and summary["sim_time_s"] == pytest.approx(t_land, abs=1e-9)
     assert [s["sim_time_s"] for s in summary["shards"]] == [summary["sim_time_s"]] * 2
 
 
