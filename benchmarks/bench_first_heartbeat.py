@@ -26,18 +26,13 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from mavlink_dialect import mavlink  # noqa: E402
+from tests.sitl_helpers import free_udp_ports  # noqa: E402
 
 TIMEOUT_S = 120.0
 
 
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def start_once(cache_dir: Path) -> dict:
-    port = free_udp_port()
+    port = free_udp_ports(1)[0]
     env = {**os.environ, "NUMBA_CACHE_DIR": str(cache_dir)}
     gcs = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     gcs.bind(("127.0.0.1", 0))

@@ -52,7 +52,6 @@ def zenoh_config(listen: list[str] | None = None, connect: list[str] | None = No
         raise BusConfigError(f"{exposed_endpoints(every)[0]} is off loopback and the bus is plain TCP: give "
                              "--bus-certs DIR, or --insecure-bus to accept it")
     connect_cfg: dict[str, Any] = {
-        "endpoints": connect,
         # Reconnect within about a second when a peer comes back (defaults back off to 4 s).
         "retry": {"period_init_ms": 250, "period_max_ms": 1000, "period_increase_factor": 2}}
     if router is not None:
@@ -60,7 +59,8 @@ def zenoh_config(listen: list[str] | None = None, connect: list[str] | None = No
             raise BusConfigError("a client of a router does not listen: give --zenoh-router or --zenoh-listen")
         mode, connect = "client", [router, *connect]
         # A client's default is one try: a process started a moment before its router would exit.
-        connect_cfg.update(endpoints=connect, timeout_ms=ROUTER_WAIT_MS)
+        connect_cfg["timeout_ms"] = ROUTER_WAIT_MS
+    connect_cfg["endpoints"] = connect
     # Zenoh's default is 10 s; a handshake on loopback takes milliseconds, across machines (TLS) tens.
     handshake_ms = HANDSHAKE_LOOPBACK_MS if not exposed_endpoints(every) else HANDSHAKE_NETWORK_MS
     if mode not in ("peer", "client", "router"):

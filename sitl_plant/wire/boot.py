@@ -1,6 +1,6 @@
 """A plant's vehicles while its process compiles its kernels: MAVLink vehicles that are booting.
 
-The first start after an install or an upgrade compiles the numba kernels, about 20 s on 2 cores
+The first start after an install or an upgrade compiles the numba kernels, about 30 s on 2 cores
 (`python benchmarks/bench_first_heartbeat.py`); later starts load them from numba's cache in about
 a second. Meanwhile each vehicle sends HEARTBEAT at 1 Hz with MAV_STATE_BOOT, as an autopilot does
 while it boots, to its configured `out` and to whoever has spoken to it (answering a ground
@@ -19,7 +19,7 @@ from collections.abc import Callable
 from types import TracebackType
 
 from mavlink_dialect import mavlink
-from sitl_plant.wire.link import Link
+from sitl_plant.wire.link import Link, answerable
 
 BEAT_S = 1.0
 """The heartbeat period, s (MAVLink's 1 Hz)."""
@@ -75,13 +75,12 @@ class BootBeacon:
                     said = True
                     assert self.say is not None
                     self.say("compiling the numba kernels (the first start after an install or an upgrade: "
-                             "about 20 s; cached for the next starts); the vehicles report MAV_STATE_BOOT meanwhile")
+                             "about 30 s; cached for the next starts); the vehicles report MAV_STATE_BOOT meanwhile")
                 for key, _ in sel.select(min(0.05, max(next_beat - now, 0.0))):
                     link = key.data
                     for addr, data in link.read(16):
                         msgs, _ = link.decode(data)
-                        # As the running loop: a sender of a checkable message is the one to answer.
-                        if any(not isinstance(m, mavlink.MAVLink_unknown) for m in msgs):
+                        if answerable(msgs):  # as the running loop's `VehicleEndpoint.datagram`
                             first = link.peer is None
                             link.peer = addr
                             if first:

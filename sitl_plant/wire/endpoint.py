@@ -20,7 +20,7 @@ from sitl_plant.autopilot.vehicle import Autopilot
 from sitl_plant.config import GpsConfig, VehicleConfig
 from sitl_plant.wire import services, status
 from sitl_plant.wire.commands import TTT_ID, FastCommand
-from sitl_plant.wire.link import Link
+from sitl_plant.wire.link import Link, answerable
 from sitl_plant.wire.missions import MissionServer
 from sitl_plant.wire.orders import Orders
 from sitl_plant.wire.parameters import ParamServer
@@ -134,8 +134,7 @@ class VehicleEndpoint:
             self.refusals.add(verdict, m)
         if not msgs:
             return False
-        # Unknown ids carry no checkable CRC: garbage could look like one. Not a sender to answer.
-        new_peer = addr != link.peer and any(not isinstance(m, mavlink.MAVLink_unknown) for m in msgs)
+        new_peer = addr != link.peer and answerable(msgs)
         if new_peer:
             link.peer = addr
         self._deliver(addr, msgs, now, VehicleEndpoint.handle)

@@ -235,6 +235,12 @@ class Link:
             self._sendto(b"".join(parts), dest)
 
 
+def answerable(msgs: list[Message]) -> bool:
+    """Messages whose sender is one to answer: any of a checkable type. Unknown ids carry no
+    checkable CRC, so garbage could look like one."""
+    return any(not isinstance(m, mavlink.MAVLink_unknown) for m in msgs)
+
+
 def send_batched(groups: dict[tuple[Address, ...], list[tuple[Link, bytes | memoryview]]]) -> None:
     """Per destination set, the frames of its links (in order) as one datagram, from the first link's
     socket (its loss injector: a lost datagram loses the batch), split only where it would pass
