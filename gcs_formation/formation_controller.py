@@ -24,15 +24,20 @@ from sitl_plant.physics.params import pack_params
 
 class FormationController:
     def __init__(self, scenario: Scenario, estimation: bool = True, feedforward: bool | None = None,
-                 controller: str | None = None) -> None:
+                 controller: str | None = None, runs: int = 1) -> None:
         """controller: a `registry.CONTROLLERS` name (default: the scenario's); estimation False flies its
-        variant without an estimator (backstepping-hosm -> backstepping)."""
+        variant without an estimator (backstepping-hosm -> backstepping). runs: fly that many copies of
+        the scenario's formation side by side (a batched study): rows r * n_run to (r + 1) * n_run are
+        run r's vehicles, each run on its own measurements, all on the same reference."""
+        if runs < 1:
+            raise ValueError(f"runs must be >= 1, got {runs}")
         self.scenario = scenario
         self.spec = resolve_controller(scenario.controller if controller is None else controller, estimation)
         self.controller = self.spec.name
         self.estimation = self.spec.estimates
         law = pid if self.spec.law == LAW_PID else backstepping
         self._step = law.formation_step
+        self._steps = law.formation_steps
         self._n_mem = pid.N_MEM if self.spec.law == LAW_PID else N_MEM  # pid's memory extends the shared layout
         self.feedforward = scenario.feedforward if feedforward is None else feedforward
         self.assembly_s = scenario.assembly_s
@@ -40,12 +45,14 @@ class FormationController:
         self.h = scenario.control_period_s
         self.yaw_only = scenario.frame == "yaw"
         vs = scenario.vehicles
-        self.n = len(vs)
-        self._G = np.stack([pack_gains(v.gains, v.role == "leader") for v in vs])
-        self._P = pack_params([v.nominal_params for v in vs])
-        self._C = np.stack([pack_controller_gains(self.spec, scenario.pid, scenario.eso) for _ in vs])
+        self.runs = runs
+        self.n_run = len(vs)
+        """Vehicles per run: the scenario's."""
+        self.n = runs * len(vs)
+        self._P = np.tile(pack_params([v.nominal_params for v in vs]), (runs, 1))
+        self._C = np.stack([pack_controller_gains(self.spec, scenario.pid, scenario.eso) for _ in range(self.n)])
         self.trajectory: WaypointTrajectory = scenario.trajectory
-        self.offsets: list[WaypointTrajectory | None] = [v.offsets for v in vs]
+        self.offsets: list[WaypointTrajectory | None] = [v.offsets for v in vs] * runs
         self._timed = [i for i, off in enumerate(self.offsets) if off is not None and len(off.times_s) > 1]
         """Followers whose L_d changes in time: the constant ones are set once (a hundred followers'
         per-period sampling was a tenth of the station's time)."""
@@ -53,7 +60,8 @@ class FormationController:
         self.reset()
 
     def reset(self) -> None:
-        self._G = np.stack([pack_gains(v.gains, v.role == "leader") for v in self.scenario.vehicles])
+        self._G = np.tile(np.stack([pack_gains(v.gains, v.role == "leader") for v in self.scenario.vehicles]),
+                          (self.runs, 1))
         self._clearance = self._G[:, G_CLEAR].copy()
         self.mem = np.zeros((self.n, self._n_mem))
         self.out = np.zeros((self.n, N_OUT))
@@ -101,10 +109,11 @@ class FormationController:
         self._off_ff[:] = 0.0
         if self.assembly_s <= 0.0 or meas is None:
             return
-        lead = meas[self.leader]
-        R, w = leader_frame(lead[6:9], lead[9:12], self.yaw_only)
         for i in range(self.n):
-            if i == self.leader:
+            if i % self.n_run == 0:  # a run's first row: its leader (every run in a batch has its own)
+                lead = meas[i + self.leader]
+                R, w = leader_frame(lead[6:9], lead[9:12], self.yaw_only)
+            if i % self.n_run == self.leader:
                 continue
             if i not in self._assembly:
                 # Each follower's assembly starts when it leaves the ground, from where it is then.
@@ -140,9 +149,14 @@ class FormationController:
         """One control period: meas rows are pos_enu, vel_enu, euler, omega_flu per vehicle."""
         meas = np.ascontiguousarray(meas, dtype=np.float64)
         self.references(t_s, meas)
-        self._step(meas, self.leader, self.p_ref, self.v_ref, self.a_ref, self.yaw_ref_rad, 0.0, self._L_cmd,
-                   self._dL_cmd, self._off_ff, self.yaw_only, self.spec.estimator, self.feedforward, self.mem,
-                   self._G, self._C, self._P, self.h, self.out)
+        if self.runs == 1:
+            self._step(meas, self.leader, self.p_ref, self.v_ref, self.a_ref, self.yaw_ref_rad, 0.0, self._L_cmd,
+                       self._dL_cmd, self._off_ff, self.yaw_only, self.spec.estimator, self.feedforward, self.mem,
+                       self._G, self._C, self._P, self.h, self.out)
+        else:
+            self._steps(meas, self.n_run, self.leader, self.p_ref, self.v_ref, self.a_ref, self.yaw_ref_rad, 0.0,
+                        self._L_cmd, self._dL_cmd, self._off_ff, self.yaw_only, self.spec.estimator, self.feedforward,
+                        self.mem, self._G, self._C, self._P, self.h, self.out)
         self._updated = True
         return self.out
 

@@ -8,6 +8,8 @@ the vehicles' own inner loop is the SITL vehicle's onboard attitude controller (
 from __future__ import annotations
 
 import time
+from collections.abc import Sequence
+from dataclasses import replace
 
 import numpy as np
 
@@ -15,7 +17,7 @@ from gcs_formation.control.outputs import O_THRUST
 from gcs_formation.control.setpoints import WRENCH, attitude_targets
 from gcs_formation.formation_controller import FormationController
 from gcs_formation.interrupts import whole
-from gcs_formation.log.record import FlightRecord, Recorder, StepSink
+from gcs_formation.log.record import Event, FlightRecord, Recorder, StepSink, split_runs
 from gcs_formation.scenario.model import Scenario
 from mavlink_dialect.frames import normalised_to_thrust, thrust_to_normalised
 from sitl_plant.autopilot.attitude import AttitudeGains, fleet_setpoint_wrenches, gain_rows
@@ -65,25 +67,18 @@ class OnboardAttitude:
                                        np.ascontiguousarray(tg.rates_flu), thrust, self.p_rows, *self._gains)
 
 
-def simulate(scenario: Scenario, estimation: bool = True, duration_s: float | None = None,
-             controller: FormationController | None = None, sink: StepSink | None = None,
-             onboard: OnboardAttitude | None = None) -> tuple[FlightRecord, float]:
-    """Fly the scenario in-process; returns the record and the wall time (s). Each recorded period
-    and event also goes to `sink` (e.g. a `log.McapLogger`), as it happens. `onboard`: the vehicles'
-    own inner loop for an attitude or rate command (default: the SITL vehicle's, `OnboardAttitude`)."""
-    duration = scenario.duration_s if duration_s is None else duration_s
-    plant = build_plant(scenario)
-    ctrl = controller or FormationController(scenario, estimation)
-    n_ctrl = round(duration / scenario.control_period_s)
+def _opening(scenario: Scenario, ctrl: FormationController, duration_s: float) -> str:
+    """The first event of an in-process flight."""
+    return (f"in-process simulation: {len(scenario.vehicles)} vehicles, {duration_s:g} s, "
+            f"estimation {'on' if ctrl.estimation else 'off'}"
+            + ("" if ctrl.controller in ("backstepping-hosm", "backstepping") else f", {ctrl.controller}")
+            + ("" if scenario.command == WRENCH else f", {scenario.command} command"))
+
+
+def _fly(scenario: Scenario, plant: Plant, ctrl: FormationController, rec: Recorder,
+         onboard: OnboardAttitude | None, n_ctrl: int) -> float:
+    """The control loop of every in-process flight; returns its wall time (s)."""
     sub = scenario.steps_per_control
-    rec = Recorder([v.sysid for v in scenario.vehicles], [v.role for v in scenario.vehicles],
-                   ctrl.leader, scenario.frame, n_ctrl + 1, ctrl.estimation, sink)
-    rec.event(0.0, f"in-process simulation: {len(scenario.vehicles)} vehicles, {duration:g} s, "
-                   f"estimation {'on' if ctrl.estimation else 'off'}"
-                   + ("" if ctrl.controller in ("backstepping-hosm", "backstepping") else f", {ctrl.controller}")
-                   + ("" if scenario.command == WRENCH else f", {scenario.command} command"))
-    if onboard is None and scenario.command != WRENCH:
-        onboard = OnboardAttitude(scenario, scenario.command)
     true_accel = np.empty((plant.n, 6))
     update = whole(ctrl.update)  # compiled calls: an interrupt comes after them, never as a SystemError out of one
     wall0 = time.perf_counter()
@@ -102,4 +97,69 @@ def simulate(scenario: Scenario, estimation: bool = True, duration_s: float | No
         else:
             plant.set_commands(onboard.wrenches(plant.state, out, meas))
         plant.step(sub)
-    return rec.finish(), time.perf_counter() - wall0
+    return time.perf_counter() - wall0
+
+
+def simulate(scenario: Scenario, estimation: bool = True, duration_s: float | None = None,
+             controller: FormationController | None = None, sink: StepSink | None = None,
+             onboard: OnboardAttitude | None = None) -> tuple[FlightRecord, float]:
+    """Fly the scenario in-process; returns the record and the wall time (s). Each recorded period
+    and event also goes to `sink` (e.g. a `log.McapLogger`), as it happens. `onboard`: the vehicles'
+    own inner loop for an attitude or rate command (default: the SITL vehicle's, `OnboardAttitude`)."""
+    duration = scenario.duration_s if duration_s is None else duration_s
+    plant = build_plant(scenario)
+    ctrl = controller or FormationController(scenario, estimation)
+    n_ctrl = round(duration / scenario.control_period_s)
+    rec = Recorder([v.sysid for v in scenario.vehicles], [v.role for v in scenario.vehicles],
+                   ctrl.leader, scenario.frame, n_ctrl + 1, ctrl.estimation, sink)
+    rec.event(0.0, _opening(scenario, ctrl, duration))
+    if onboard is None and scenario.command != WRENCH:
+        onboard = OnboardAttitude(scenario, scenario.command)
+    wall = _fly(scenario, plant, ctrl, rec, onboard, n_ctrl)
+    return rec.finish(), wall
+
+
+def batch_mismatch(scenarios: Sequence[Scenario]) -> str | None:
+    """Why these scenarios cannot fly as one batch (None if they can): a batch shares everything but
+    each run's seed, true parameters, initial state and wind."""
+    if not scenarios:
+        return "no scenarios"
+    first = scenarios[0]
+
+    def ground(s: Scenario) -> tuple:  # what the controller sees of a scenario: one for the whole batch
+        return (replace(s, name="", seed=0, source="", vehicles=()),
+                tuple((v.role, v.nominal_params, v.gains, v.offsets) for v in s.vehicles))
+
+    key = ground(first)
+    for i, s in enumerate(scenarios[1:], 1):
+        if ground(s) != key:
+            return f"run {i} differs from run 0 in more than its seed, true parameters, initial state and wind"
+    return None
+
+
+def simulate_batch(scenarios: Sequence[Scenario], duration_s: float | None = None) -> tuple[list[FlightRecord], float]:
+    """Fly runs side by side as one fleet: one plant and one controller whose rows are every run's
+    vehicles, so that a period costs a few compiled calls for the whole batch instead of a loop of
+    Python per run. Each run's record equals `simulate(scenario)`'s, bit for bit (its own seed, true
+    parameters and wind; `tests/test_batch.py`). The scenarios must agree on everything else
+    (`batch_mismatch`). Returns the records, in order, and the wall time (s)."""
+    why = batch_mismatch(scenarios)
+    if why is not None:
+        raise ValueError(f"cannot batch these runs: {why}")
+    first = scenarios[0]
+    duration = first.duration_s if duration_s is None else duration_s
+    vs = [v for s in scenarios for v in s.vehicles]
+    plant = Plant([v.true_params for v in vs], [v.initial for v in vs],
+                  PaperWind([v.wind for v in vs], seed=[s.seed for s in scenarios for _ in s.vehicles],
+                            keys=[v.sysid for v in vs]),
+                  physics_dt_s=first.physics_dt_s)
+    ctrl = FormationController(first, runs=len(scenarios))
+    n_ctrl = round(duration / first.control_period_s)
+    rec = Recorder([v.sysid for v in vs], [v.role for v in vs], ctrl.leader, first.frame, n_ctrl + 1,
+                   ctrl.estimation)
+    onboard = None if first.command == WRENCH else OnboardAttitude(replace(first, vehicles=tuple(vs)), first.command)
+    wall = _fly(first, plant, ctrl, rec, onboard, n_ctrl)
+    opening = [Event(0.0, _opening(s, ctrl, duration)) for s in scenarios]
+    runs = [([v.sysid for v in s.vehicles], [v.role for v in s.vehicles], [e]) for s, e in zip(scenarios, opening,
+                                                                                              strict=True)]
+    return split_runs(rec.finish(), runs), wall

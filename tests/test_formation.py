@@ -74,3 +74,24 @@ def test_lift_above_ground_keeps_the_law_exact():
     assert abs(v_point[2]) < 1e-12
     L3, _, lifted_high = lift_above_ground(p_l + np.array([0.0, 0.0, 2.0]), v_l, R, w, L_d, dL_d)
     assert not lifted_high and np.allclose(L3, L_d)
+
+
+def test_the_compiled_products_give_the_bits_of_the_blas_products_they_replaced():
+    """mat_vec / mat_t_vec / cross (no BLAS call, no copies) equal numba's `@` and np.cross bit for bit,
+    so that replacing them changed no recorded array."""
+    from numba import njit
+
+    from gcs_formation.control.kernels import cross, mat_t_vec, mat_vec
+
+    @njit
+    def blas(R, v, w):
+        return R @ v, R.T @ v, np.cross(v, w)
+
+    rng = np.random.default_rng(5)
+    for _ in range(2000):
+        R = rotation_zyx(*rng.uniform(-3.2, 3.2, 3)) * rng.choice([1.0, 7.3])
+        v, w = rng.standard_normal(3) * 10.0 ** rng.integers(-3, 3), rng.standard_normal(3)
+        a, b, c = blas(R, v, w)
+        assert np.array_equal(mat_vec(R, v), a) and np.array_equal(mat_t_vec(R, v), b)
+        assert np.array_equal(cross(v, w), c)
+    assert not np.array_equal(mat_vec(R, v), R.T @ v)  # not a transpose mix-up

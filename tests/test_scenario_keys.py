@@ -122,7 +122,7 @@ def test_unknown_key_lists_the_allowed_ones():
     msg = _fails(_set(["vehicles", 0, "initial", "bogus"], 1.0), "vehicles[0].initial.bogus")
     assert msg.endswith("(known: pos_enu_m, vel_enu_mps, yaw_rad)")
     msg = _fails(_set(["defaults", "bogus"], 1.0), "defaults.bogus")
-    assert msg.endswith("(known: inertia_variation, mass_variation, nominal, params, wind)")
+    assert msg.endswith("(known: inertia_variation, mass_variation, nominal, params, sensors, wind)")
 
 
 RANGE = [

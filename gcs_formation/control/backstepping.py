@@ -124,11 +124,11 @@ def leader_position_loop(meas: np.ndarray, p_ref: np.ndarray, v_ref: np.ndarray,
 
 
 @njit(cache=True)
-def follower_position_loop(meas: np.ndarray, leader: np.ndarray, L_d: np.ndarray, dL_d: np.ndarray,
-                           yaw_only: bool, mem: np.ndarray, g: np.ndarray, h: float,
+def follower_position_loop(meas: np.ndarray, leader: np.ndarray, R_L: np.ndarray, w_L: np.ndarray,
+                           L_d: np.ndarray, dL_d: np.ndarray, mem: np.ndarray, g: np.ndarray, h: float,
                            out: np.ndarray) -> np.ndarray:
-    """e = L - L_d in the leader frame; V_F,d = V_L + R_L (K e + K0 I_e - dL_d - w_L x L)."""
-    R_L, w_L = leader_frame(leader[6:9], leader[9:12], yaw_only)
+    """e = L - L_d in the leader frame; V_F,d = V_L + R_L (K e + K0 I_e - dL_d - w_L x L). R_L, w_L: the
+    formation frame (`formation.leader_frame`), the same for every follower of a run."""
     L_d2, dL_d2, _ = lift_above_ground(leader[0:3], leader[3:6], R_L, w_L, L_d, dL_d, max(g[G_CLEAR], g[G_FLOOR]))
     L = formation_distance(leader[0:3], R_L, meas[0:3])
     e = L - L_d2
@@ -316,10 +316,10 @@ def inner_loops(meas: np.ndarray, V_d: np.ndarray, v_base: np.ndarray, a_base: n
 
 
 @njit(cache=True)
-def position_setpoint(meas: np.ndarray, i: int, leader: int, dpsi_L: float, p_ref: np.ndarray, v_ref: np.ndarray,
-                      psi_ref: float, dpsi_ref: float, L_d: np.ndarray, dL_d: np.ndarray, v_off: np.ndarray,
-                      yaw_only: bool, feedforward: bool, mem: np.ndarray, g: np.ndarray, h: float,
-                      out: np.ndarray) -> tuple[np.ndarray, np.ndarray, float, float]:
+def position_setpoint(meas: np.ndarray, i: int, leader: int, dpsi_L: float, R_L: np.ndarray, w_L: np.ndarray,
+                      p_ref: np.ndarray, v_ref: np.ndarray, psi_ref: float, dpsi_ref: float, L_d: np.ndarray,
+                      dL_d: np.ndarray, v_off: np.ndarray, feedforward: bool, mem: np.ndarray, g: np.ndarray,
+                      h: float, out: np.ndarray) -> tuple[np.ndarray, np.ndarray, float, float]:
     """The formation law for vehicle i, shared by every controller: its desired velocity V_d (leader:
     track P_ref; follower: the exact V_F,d law), the velocity v_base its dV_d/dt filter leaves out,
     and the yaw it follows (psi_d, dpsi_d). v_off: the part of the commanded offset's world velocity
@@ -328,7 +328,7 @@ def position_setpoint(meas: np.ndarray, i: int, leader: int, dpsi_L: float, p_re
     if i == leader:
         V_d = leader_position_loop(meas[i], p_ref, v_ref, mem, g, h, out)
         return V_d, v_ref if feedforward else np.zeros(3), psi_ref, dpsi_ref
-    V_d = follower_position_loop(meas[i], lead, L_d, dL_d, yaw_only, mem, g, h, out)
+    V_d = follower_position_loop(meas[i], lead, R_L, w_L, L_d, dL_d, mem, g, h, out)
     return V_d, (lead[3:6] if feedforward else np.zeros(3)) - v_off, lead[8], dpsi_L
 
 
@@ -347,9 +347,24 @@ def formation_step(meas: np.ndarray, leader: int, p_ref: np.ndarray, v_ref: np.n
     sign. Zeros (the paper) change nothing."""
     lead = meas[leader]
     dpsi_L = euler_rates(lead[6:9], lead[9:12])[2]
+    R_L, w_L = leader_frame(lead[6:9], lead[9:12], yaw_only)
     for i in range(meas.shape[0]):
-        V_d, v_base, psi_d, dpsi_d = position_setpoint(meas, i, leader, dpsi_L, p_ref, v_ref, psi_ref, dpsi_ref,
-                                                       L_d[i], dL_d[i], off_ff[i, 0:3], yaw_only, feedforward,
+        V_d, v_base, psi_d, dpsi_d = position_setpoint(meas, i, leader, dpsi_L, R_L, w_L, p_ref, v_ref, psi_ref,
+                                                       dpsi_ref, L_d[i], dL_d[i], off_ff[i, 0:3], feedforward,
                                                        mem[i], G[i], h, out[i])
         a_base = (a_ref if feedforward else np.zeros(3)) - off_ff[i, 3:6]
         inner_loops(meas[i], V_d, v_base, a_base, psi_d, dpsi_d, estimator, mem[i], G[i], C[i], P[i], h, out[i])
+
+
+@njit(cache=True)
+def formation_steps(meas: np.ndarray, n_run: int, leader: int, p_ref: np.ndarray, v_ref: np.ndarray,
+                    a_ref: np.ndarray, psi_ref: float, dpsi_ref: float, L_d: np.ndarray, dL_d: np.ndarray,
+                    off_ff: np.ndarray, yaw_only: bool, estimator: int, feedforward: bool, mem: np.ndarray,
+                    G: np.ndarray, C: np.ndarray, P: np.ndarray, h: float, out: np.ndarray) -> None:
+    """`formation_step` for runs flown side by side (a batched study): rows r * n_run to (r + 1) * n_run
+    are run r's formation, `leader` its index within the run; the same reference for every run."""
+    for r0 in range(0, meas.shape[0], n_run):
+        r1 = r0 + n_run
+        formation_step(meas[r0:r1], leader, p_ref, v_ref, a_ref, psi_ref, dpsi_ref, L_d[r0:r1], dL_d[r0:r1],
+                       off_ff[r0:r1], yaw_only, estimator, feedforward, mem[r0:r1], G[r0:r1], C[r0:r1], P[r0:r1],
+                       h, out[r0:r1])

@@ -12,6 +12,7 @@ import math
 import numpy as np
 from numba import njit
 
+from gcs_formation.control.kernels import cross, mat_t_vec, mat_vec
 from mavlink_dialect.frames import rotation_zyx
 
 
@@ -36,7 +37,7 @@ def leader_frame(eta_L: np.ndarray, omega_L_flu: np.ndarray, yaw_only: bool) -> 
 @njit(cache=True)
 def formation_distance(pos_L: np.ndarray, R_L: np.ndarray, pos_F: np.ndarray) -> np.ndarray:
     """L = R_L^T (P_L - P_F)."""
-    return R_L.T @ (pos_L - pos_F)
+    return mat_t_vec(R_L, pos_L - pos_F)
 
 
 @njit(cache=True)
@@ -45,14 +46,14 @@ def lift_above_ground(pos_L: np.ndarray, vel_L: np.ndarray, R_L: np.ndarray, w_L
     """Replace a desired point below floor_m (the ground, z = 0, by default) by its projection on
     z = floor_m, with the L_d and dL_d/dt that describe the lifted point, so that the V_F,d law keeps
     its exact form (SPEC 5a)."""
-    pos_d = pos_L - R_L @ L_d
+    pos_d = pos_L - mat_vec(R_L, L_d)
     if pos_d[2] >= floor_m:
         return L_d, dL_d, False
-    vel_d = vel_L - R_L @ (np.cross(w_L, L_d) + dL_d)
+    vel_d = vel_L - mat_vec(R_L, cross(w_L, L_d) + dL_d)
     pos_d[2] = floor_m
     vel_d[2] = 0.0
-    L_new = R_L.T @ (pos_L - pos_d)
-    dL_new = -np.cross(w_L, L_new) + R_L.T @ (vel_L - vel_d)
+    L_new = mat_t_vec(R_L, pos_L - pos_d)
+    dL_new = -cross(w_L, L_new) + mat_t_vec(R_L, vel_L - vel_d)
     return L_new, dL_new, True
 
 
@@ -61,7 +62,7 @@ def follower_desired_velocity(vel_L: np.ndarray, R_L: np.ndarray, w_L: np.ndarra
                               correction: np.ndarray, dL_d: np.ndarray) -> np.ndarray:
     """V_F,d = V_L + R_L (K e + K0 I_e - dL_d/dt - w_L x L), with correction = K e + K0 I_e
     (already limited) in the leader frame: then de/dt = -K e - K0 I_e exactly."""
-    return vel_L + R_L @ (correction - dL_d - np.cross(w_L, L))
+    return vel_L + mat_vec(R_L, correction - dL_d - cross(w_L, L))
 
 
 def desired_follower_position(pos_L: np.ndarray, eta_L: np.ndarray, L_d: np.ndarray,

@@ -1,11 +1,13 @@
-"""Small compiled helpers the controllers share: integrators with hold, clamps and norm limits."""
+"""Small compiled helpers the controllers share: integrators with hold, clamps and norm limits, and the
+3-vector products of the formation law without a BLAS call."""
 
 from __future__ import annotations
 
 import math
 
 import numpy as np
-from numba import njit
+from numba import njit, types
+from numba.extending import intrinsic
 
 from gcs_formation.control.outputs import M_CUT, M_THRSAT, M_TILTSAT
 
@@ -37,3 +39,44 @@ def clamp(x: float, lo: float, hi: float) -> tuple[float, bool]:
 @njit(cache=True)
 def saturated_before(mem: np.ndarray) -> bool:
     return mem[M_CUT] > 0.5 or mem[M_TILTSAT] > 0.5 or mem[M_THRSAT] > 0.5
+
+
+@intrinsic
+def fma(typingctx, a, b, c):  # type: ignore[no-untyped-def]  # numba's typing protocol
+    """a * b + c rounded once (LLVM's fma): compiled code only."""
+    sig = types.float64(types.float64, types.float64, types.float64)
+
+    def codegen(context, builder, signature, args):  # type: ignore[no-untyped-def]
+        return builder.fma(*args)
+
+    return sig, codegen
+
+
+@njit(cache=True)
+def mat_vec(R: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """R @ v for a 3 x 3 R, with the roundings of the BLAS product (OpenBLAS's dgemv) that numba called
+    for it before: fma(r2, v2, fma(r0, v0, r1 v1)) per row, the same bits without the call and its
+    copies (`tests/test_formation.py` holds it to `@`)."""
+    out = np.empty(3)
+    for i in range(3):
+        out[i] = fma(R[i, 2], v[2], fma(R[i, 0], v[0], R[i, 1] * v[1]))
+    return out
+
+
+@njit(cache=True)
+def mat_t_vec(R: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """R^T @ v for a 3 x 3 R, summed in order, as numba's product of the transposed view sums it."""
+    out = np.empty(3)
+    for i in range(3):
+        out[i] = R[0, i] * v[0] + R[1, i] * v[1] + R[2, i] * v[2]
+    return out
+
+
+@njit(cache=True)
+def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a x b of two 3-vectors (numba's np.cross, without its general-shape machinery)."""
+    out = np.empty(3)
+    out[0] = a[1] * b[2] - a[2] * b[1]
+    out[1] = a[2] * b[0] - a[0] * b[2]
+    out[2] = a[0] * b[1] - a[1] * b[0]
+    return out

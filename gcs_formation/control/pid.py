@@ -34,7 +34,7 @@ from gcs_formation.control.backstepping import (
     position_setpoint,
 )
 from gcs_formation.control.filters import filter2_reset, filter2_step
-from gcs_formation.control.formation import euler_rates
+from gcs_formation.control.formation import euler_rates, leader_frame
 from gcs_formation.control.gains import G_AMAX, G_FZMIN, G_RAMP, G_TILT, G_TMAX, G_TMIN, G_VD_W
 from gcs_formation.control.kernels import clamp as _clamp
 from gcs_formation.control.kernels import integrate as _integrate
@@ -285,9 +285,23 @@ def formation_step(meas: np.ndarray, leader: int, p_ref: np.ndarray, v_ref: np.n
     """`backstepping.formation_step` with the PID cascade below the same formation law (estimator unused)."""
     lead = meas[leader]
     dpsi_L = euler_rates(lead[6:9], lead[9:12])[2]
+    R_L, w_L = leader_frame(lead[6:9], lead[9:12], yaw_only)
     for i in range(meas.shape[0]):
-        V_d, v_base, psi_d, dpsi_d = position_setpoint(meas, i, leader, dpsi_L, p_ref, v_ref, psi_ref, dpsi_ref,
-                                                       L_d[i], dL_d[i], off_ff[i, 0:3], yaw_only, feedforward,
+        V_d, v_base, psi_d, dpsi_d = position_setpoint(meas, i, leader, dpsi_L, R_L, w_L, p_ref, v_ref, psi_ref,
+                                                       dpsi_ref, L_d[i], dL_d[i], off_ff[i, 0:3], feedforward,
                                                        mem[i], G[i], h, out[i])
         a_base = (a_ref if feedforward else np.zeros(3)) - off_ff[i, 3:6]
         pid_inner_loops(meas[i], V_d, v_base, a_base, psi_d, dpsi_d, mem[i], G[i], C[i], P[i], h, out[i])
+
+
+@njit(cache=True)
+def formation_steps(meas: np.ndarray, n_run: int, leader: int, p_ref: np.ndarray, v_ref: np.ndarray,
+                    a_ref: np.ndarray, psi_ref: float, dpsi_ref: float, L_d: np.ndarray, dL_d: np.ndarray,
+                    off_ff: np.ndarray, yaw_only: bool, estimator: int, feedforward: bool, mem: np.ndarray,
+                    G: np.ndarray, C: np.ndarray, P: np.ndarray, h: float, out: np.ndarray) -> None:
+    """`backstepping.formation_steps` for this law."""
+    for r0 in range(0, meas.shape[0], n_run):
+        r1 = r0 + n_run
+        formation_step(meas[r0:r1], leader, p_ref, v_ref, a_ref, psi_ref, dpsi_ref, L_d[r0:r1], dL_d[r0:r1],
+                       off_ff[r0:r1], yaw_only, estimator, feedforward, mem[r0:r1], G[r0:r1], C[r0:r1], P[r0:r1],
+                       h, out[r0:r1])

@@ -197,3 +197,23 @@ class Recorder:
         for name in ARRAYS:
             setattr(r, name, getattr(r, name)[:k])
         return r
+
+
+def split_runs(rec: FlightRecord, runs: list[tuple[list[int], list[str], list[Event]]]) -> list[FlightRecord]:
+    """The records of runs flown side by side in one (a batched study, `simulate.simulate_batch`): run r
+    is vehicles r * n to (r + 1) * n, given as (its system ids, its roles, its opening events). Each
+    gets the touch-down and lift-off events `Recorder` would have noted flying it alone, in the same
+    order (by period, then vehicle). The arrays are views of the batch's."""
+    n = len(runs[0][0])
+    out = []
+    for r, (sysids, roles, opening) in enumerate(runs):
+        cols = slice(r * n, (r + 1) * n)
+        arrays = {name: getattr(rec, name) if name in _PER_ROW else getattr(rec, name)[:, cols] for name in ARRAYS}
+        events = list(opening)
+        resting = arrays["resting"]
+        for k, i in zip(*np.nonzero(resting[1:] != resting[:-1]), strict=True):
+            events.append(Event(float(rec.t_s[k + 1]), f"system id {sysids[i]}: "
+                                f"{'touch-down' if resting[k + 1, i] else 'lift-off'}", INFO))
+        out.append(FlightRecord(sysids=list(sysids), roles=list(roles), leader=rec.leader, frame=rec.frame,
+                                **arrays, estimation=rec.estimation, first_k=rec.first_k, events=events))
+    return out

@@ -20,6 +20,7 @@ from gcs_formation.scenario.shapes import ShapeError, formation_offsets
 from gcs_formation.scenario.trajectory import WaypointTrajectory
 from sitl_plant.common.validate import Checks
 from sitl_plant.physics.params import InitialState, VehicleParams
+from sitl_plant.physics.sensors import SensorParams
 from sitl_plant.physics.wind import WindParams
 
 BUILTIN = ("paper", "paper-yaw", "paper-tuned", "swarm21")
@@ -58,6 +59,8 @@ class VehicleSpec:
     """Followers: the desired distance L_d (leader frame) against time; None for the leader."""
     address: str | None = None
     """host:port of the vehicle's MAVLink endpoint, for `fly`."""
+    sensors: SensorParams = field(default_factory=SensorParams)
+    """What the station's measurements of this vehicle add to the truth (`physics.sensors`); off by default."""
 
 
 @dataclass(frozen=True)

@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import math
 import tomllib
+from dataclasses import fields
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -27,6 +28,7 @@ from gcs_formation.scenario.model import BUILTIN, CHECK, Scenario, ScenarioError
 from gcs_formation.scenario.shapes import SHAPES
 from gcs_formation.scenario.trajectory import WaypointTrajectory
 from sitl_plant.physics.params import InitialState, VehicleParams
+from sitl_plant.physics.sensors import SensorParams
 from sitl_plant.physics.wind import WindParams
 
 
@@ -37,6 +39,16 @@ def _wind(table: Any, path: str) -> WindParams:
             raise CHECK.fail(f"{path}.direction_deg", "give direction_rad or direction_deg, not both")
         table["direction_rad"] = math.radians(CHECK.number(table.pop("direction_deg"), f"{path}.direction_deg"))
     return CHECK.fields(WindParams, WindParams(), table, path)
+
+
+_SENSOR_KEYS = tuple(f.name for f in fields(SensorParams))
+
+
+def _sensors(table: Any, path: str) -> SensorParams:
+    """A `sensors` table: any field of `SensorParams`, each a number >= 0 (drop_prob also <= 1)."""
+    table = CHECK.keys(table, path, optional=_SENSOR_KEYS)
+    return SensorParams(**{k: CHECK.number(x, f"{path}.{k}", lo=0.0, hi=1.0 if k == "drop_prob" else None)
+                           for k, x in table.items()})
 
 
 def parse_waypoints(items: Any, key: str, path: str, blend_s: float = 0.0) -> WaypointTrajectory:
@@ -58,7 +70,7 @@ def parse_waypoints(items: Any, key: str, path: str, blend_s: float = 0.0) -> Wa
 
 
 _VEHICLE_KEYS = {"sysid", "role", "initial", "params", "nominal", "mass_variation", "inertia_variation", "wind",
-                 "gains", "offset_m", "offsets", "address"}
+                 "gains", "offset_m", "offsets", "address", "sensors"}
 
 _TOP_KEYS = {"name", "duration_s", "seed", "frame", "metrics_from_s", "rates", "trajectory", "defaults",
              "gains", "vehicles", "feedforward", "assembly_s", "controller", "pid", "eso",
@@ -70,7 +82,7 @@ def _vehicle(v: Any, i: int, defaults: dict, gains_default: Gains) -> VehicleSpe
     v = CHECK.table(v, path)
     CHECK.keys(v, path, optional=_VEHICLE_KEYS)
     merged = {**defaults, **v}
-    for key in ("params", "nominal", "wind"):  # tables merge key by key, the vehicle's keys winning
+    for key in ("params", "nominal", "wind", "sensors"):  # tables merge key by key, the vehicle's keys winning
         if isinstance(defaults.get(key), dict) and isinstance(v.get(key), dict):
             merged[key] = {**defaults[key], **v[key]}
     sysid = v.get("sysid")
@@ -93,6 +105,7 @@ def _vehicle(v: Any, i: int, defaults: dict, gains_default: Gains) -> VehicleSpe
     iv = CHECK.number(merged.get("inertia_variation", 1.0), f"{path}.inertia_variation", lo=0.0, strict_lo=True)
     true = CHECK.fields(VehicleParams, nominal.varied(mv, iv), merged.get("params", {}), f"{path}.params")
     wind = _wind(merged.get("wind", {}), f"{path}.wind")
+    sensors = _sensors(merged.get("sensors", {}), f"{path}.sensors")
     gains = CHECK.fields(Gains, gains_default, v.get("gains", {}), f"{path}.gains")
     offsets = None
     if role == "follower":
@@ -110,7 +123,7 @@ def _vehicle(v: Any, i: int, defaults: dict, gains_default: Gains) -> VehicleSpe
     if address is not None:
         CHECK.address(address, f"{path}.address")
     return VehicleSpec(sysid=sysid, role=role, initial=initial, true_params=true, nominal_params=nominal,
-                       wind=wind, gains=gains, offsets=offsets, address=address)
+                       wind=wind, gains=gains, offsets=offsets, address=address, sensors=sensors)
 
 
 def parse_scenario(text: str, name: str = "scenario") -> Scenario:
@@ -135,7 +148,8 @@ def parse_scenario(text: str, name: str = "scenario") -> Scenario:
     trajectory = parse_waypoints(traj_t.get("waypoints"), "p", "trajectory.waypoints", blend)
     gains = CHECK.fields(Gains, Gains(), doc.get("gains", {}), "gains")
     defaults = CHECK.table(doc.get("defaults", {}), "defaults")
-    CHECK.keys(defaults, "defaults", optional={"params", "nominal", "mass_variation", "inertia_variation", "wind"})
+    CHECK.keys(defaults, "defaults",
+               optional={"params", "nominal", "mass_variation", "inertia_variation", "wind", "sensors"})
     vs = doc.get("vehicles")
     if not isinstance(vs, list) or not vs:
         raise CHECK.fail("vehicles", "needs at least one [[vehicles]] table")

@@ -37,15 +37,16 @@ from sitl_plant.physics.params import (
     P_RHO,
     P_TAU_M,
 )
-from sitl_plant.physics.rotors import SPIN_SIGN, saturated_bits, wrench
+from sitl_plant.physics.rotors import SPIN_SIGN, saturated_bits, wrench, wrench_scalars
 
 N_STATE = 16
 POS, VEL, EUL, OMG, ROT = 0, 3, 6, 9, 12
 
 
 @njit(cache=True)
-def aero_force_torque(x: np.ndarray, wind_enu: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Drag on the apparent wind (SPEC 3): force in world ENU (N), torque r_c x F in body FLU (N.m).
+def aero_scalars(x: np.ndarray, wind_enu: np.ndarray, p: np.ndarray) -> tuple[float, float, float, float, float, float]:
+    """Drag on the apparent wind (SPEC 3): force in world ENU (N) and torque r_c x F in body FLU (N.m),
+    as six numbers (no array: the integrator calls it four times a step per vehicle).
 
     The horizontal drag is computed in the yaw-only frame, as the paper does; the vertical one only
     when the vehicle has a vertical drag area (off in the paper)."""
@@ -61,30 +62,34 @@ def aero_force_torque(x: np.ndarray, wind_enu: np.ndarray, p: np.ndarray) -> tup
     # The paper has no vertical drag (area_z 0); air that moves vertically meets the vehicle's top view.
     area_z = p[P_AZW] if p[P_AZ] <= 0.0 and wind_enu[2] != 0.0 else p[P_AZ]
     fz = -q * area_z * az * abs(az)
-    force_enu = np.array([c * fx - s * fy, s * fx + c * fy, fz])
     rx, ry, rz = p[P_RCX], p[P_RCY], p[P_RCZ]
-    torque_flu = np.array([ry * fz - rz * fy, rz * fx - rx * fz, rx * fy - ry * fx])
-    return force_enu, torque_flu
+    return (c * fx - s * fy, s * fx + c * fy, fz, ry * fz - rz * fy, rz * fx - rx * fz, rx * fy - ry * fx)
 
 
 @njit(cache=True)
-def derivatives(x: np.ndarray, w_cmd: np.ndarray, wind_enu: np.ndarray, p: np.ndarray) -> np.ndarray:
-    """dx/dt of the full model (Eq. 3) for rotor-speed command w_cmd."""
-    dx = np.empty(N_STATE)
+def aero_force_torque(x: np.ndarray, wind_enu: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """`aero_scalars` as (force ENU, torque FLU) arrays."""
+    f0, f1, f2, t0, t1, t2 = aero_scalars(x, wind_enu, p)
+    return np.array([f0, f1, f2]), np.array([t0, t1, t2])
+
+
+@njit(cache=True)
+def derivatives_into(x: np.ndarray, w_cmd: np.ndarray, wind_enu: np.ndarray, p: np.ndarray, dx: np.ndarray) -> None:
+    """dx/dt of the full model (Eq. 3) for rotor-speed command w_cmd, written into dx (N_STATE)."""
     phi, th, psi = x[EUL], x[EUL + 1], x[EUL + 2]
     pr, qr, rr = x[OMG], x[OMG + 1], x[OMG + 2]
     w = x[ROT:ROT + 4]
-    thrust, tau = wrench(w, p)
-    f_aero, t_aero = aero_force_torque(x, wind_enu, p)
+    thrust, tau0, tau1, tau2 = wrench_scalars(w, p)
+    fa0, fa1, fa2, ta0, ta1, ta2 = aero_scalars(x, wind_enu, p)
     cph, sph = math.cos(phi), math.sin(phi)
     cth, sth = math.cos(th), math.sin(th)
     cps, sps = math.cos(psi), math.sin(psi)
     m = p[P_MASS]
     # Third column of R(eta): the body's up axis in the world.
     dx[POS:POS + 3] = x[VEL:VEL + 3]
-    dx[VEL] = (cps * sth * cph + sps * sph) * thrust / m + f_aero[0] / m
-    dx[VEL + 1] = (sps * sth * cph - cps * sph) * thrust / m + f_aero[1] / m
-    dx[VEL + 2] = cth * cph * thrust / m - p[P_G] + f_aero[2] / m
+    dx[VEL] = (cps * sth * cph + sps * sph) * thrust / m + fa0 / m
+    dx[VEL + 1] = (sps * sth * cph - cps * sph) * thrust / m + fa1 / m
+    dx[VEL + 2] = cth * cph * thrust / m - p[P_G] + fa2 / m
     # Euler rates, W(eta) omega (Eq. 2).
     tth = sth / cth
     dx[EUL] = pr + sph * tth * qr + cph * tth * rr
@@ -96,21 +101,38 @@ def derivatives(x: np.ndarray, w_cmd: np.ndarray, wind_enu: np.ndarray, p: np.nd
     for i in range(4):
         omega_r += SPIN_SIGN[i] * w[i]
     ir = p[P_IR]
-    dx[OMG] = ((iyy - izz) * qr * rr + tau[0] - ir * qr * omega_r + t_aero[0]) / ixx
-    dx[OMG + 1] = ((izz - ixx) * pr * rr + tau[1] + ir * pr * omega_r + t_aero[1]) / iyy
-    dx[OMG + 2] = ((ixx - iyy) * pr * qr + tau[2] + t_aero[2]) / izz
+    dx[OMG] = ((iyy - izz) * qr * rr + tau0 - ir * qr * omega_r + ta0) / ixx
+    dx[OMG + 1] = ((izz - ixx) * pr * rr + tau1 + ir * pr * omega_r + ta1) / iyy
+    dx[OMG + 2] = ((ixx - iyy) * pr * qr + tau2 + ta2) / izz
     tau_m = p[P_TAU_M]
     for i in range(4):
         dx[ROT + i] = (w_cmd[i] - w[i]) / tau_m if tau_m > 0.0 else 0.0
+
+
+@njit(cache=True)
+def derivatives(x: np.ndarray, w_cmd: np.ndarray, wind_enu: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """dx/dt of the full model (Eq. 3) for rotor-speed command w_cmd (`derivatives_into`)."""
+    dx = np.empty(N_STATE)
+    derivatives_into(x, w_cmd, wind_enu, p, dx)
     return dx
 
 
 @njit(cache=True)
-def resting(x: np.ndarray, w_cmd: np.ndarray, wind_enu: np.ndarray, p: np.ndarray) -> bool:
-    """On the ground and not pushed up: the ground's reaction holds the vehicle still."""
+def resting_into(x: np.ndarray, w_cmd: np.ndarray, wind_enu: np.ndarray, p: np.ndarray, scratch: np.ndarray) -> bool:
+    """On the ground and not pushed up: the ground's reaction holds the vehicle still (scratch: N_STATE
+    numbers it may overwrite)."""
     if x[POS + 2] > 1e-9 or x[VEL + 2] > 1e-9:
         return False
-    return derivatives(x, w_cmd, wind_enu, p)[VEL + 2] <= 0.0
+    derivatives_into(x, w_cmd, wind_enu, p, scratch)
+    return scratch[VEL + 2] <= 0.0
+
+
+@njit(cache=True)
+def resting(x: np.ndarray, w_cmd: np.ndarray, wind_enu: np.ndarray, p: np.ndarray) -> bool:
+    """`resting_into` with its own scratch."""
+    if x[POS + 2] > 1e-9 or x[VEL + 2] > 1e-9:
+        return False
+    return resting_into(x, w_cmd, wind_enu, p, np.empty(N_STATE))
 
 
 @njit(cache=True)
@@ -132,28 +154,49 @@ def _settle_on_ground(x: np.ndarray) -> None:
 
 
 @njit(cache=True)
-def rk4_stages(x: np.ndarray, w_cmd: np.ndarray, wind0: np.ndarray, wind_mid: np.ndarray, wind1: np.ndarray,
-               p: np.ndarray, h: float) -> np.ndarray:
-    """One fixed RK4 step of length h (s), ground contact included, with the wind of each stage: wind0 at
-    the step's start, wind_mid at its middle (stages 2 and 3), wind1 at its end, so that a wind that
-    varies in time is integrated to the method's order. Returns the new state."""
+def rk4_inplace(x: np.ndarray, w_cmd: np.ndarray, wind0: np.ndarray, wind_mid: np.ndarray, wind1: np.ndarray,
+                p: np.ndarray, h: float, work: np.ndarray) -> None:
+    """One fixed RK4 step of length h (s) of the state x, in place, ground contact included, with the
+    wind of each stage: wind0 at the step's start, wind_mid at its middle (stages 2 and 3), wind1 at
+    its end, so that a wind that varies in time is integrated to the method's order. work: (5, N_STATE)
+    scratch, so that a step allocates nothing (the fleet's integrator runs it 1000 times a second
+    per vehicle)."""
     if p[P_TAU_M] <= 0.0:
-        x = x.copy()
         x[ROT:ROT + 4] = w_cmd  # no motor lag: the rotors are at their command
-    if resting(x, w_cmd, wind0, p):
-        out = x.copy()
-        _settle_on_ground(out)
+    k1, k2, k3, k4, xs = work[0], work[1], work[2], work[3], work[4]
+    if resting_into(x, w_cmd, wind0, p, k1):
+        # Settled: the rotors (lagging) move on from where they were.
         if p[P_TAU_M] > 0.0:
             k = h / p[P_TAU_M]
-            out[ROT:ROT + 4] += (w_cmd - x[ROT:ROT + 4]) * (1.0 - math.exp(-k))
-        return out
-    k1 = derivatives(x, w_cmd, wind0, p)
-    k2 = derivatives(x + 0.5 * h * k1, w_cmd, wind_mid, p)
-    k3 = derivatives(x + 0.5 * h * k2, w_cmd, wind_mid, p)
-    k4 = derivatives(x + h * k3, w_cmd, wind1, p)
-    out = x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-    if out[POS + 2] < 0.0:
-        _settle_on_ground(out)
+            lag = 1.0 - math.exp(-k)
+            for j in range(4):
+                x[ROT + j] += (w_cmd[j] - x[ROT + j]) * lag
+        _settle_on_ground(x)
+        return
+    hh = 0.5 * h
+    derivatives_into(x, w_cmd, wind0, p, k1)
+    for j in range(N_STATE):
+        xs[j] = x[j] + hh * k1[j]
+    derivatives_into(xs, w_cmd, wind_mid, p, k2)
+    for j in range(N_STATE):
+        xs[j] = x[j] + hh * k2[j]
+    derivatives_into(xs, w_cmd, wind_mid, p, k3)
+    for j in range(N_STATE):
+        xs[j] = x[j] + h * k3[j]
+    derivatives_into(xs, w_cmd, wind1, p, k4)
+    h6 = h / 6.0
+    for j in range(N_STATE):
+        x[j] = x[j] + h6 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
+    if x[POS + 2] < 0.0:
+        _settle_on_ground(x)
+
+
+@njit(cache=True)
+def rk4_stages(x: np.ndarray, w_cmd: np.ndarray, wind0: np.ndarray, wind_mid: np.ndarray, wind1: np.ndarray,
+               p: np.ndarray, h: float) -> np.ndarray:
+    """`rk4_inplace` on a copy of x: returns the new state."""
+    out = x.copy()
+    rk4_inplace(out, w_cmd, wind0, wind_mid, wind1, p, h, np.empty((5, N_STATE)))
     return out
 
 
@@ -167,11 +210,10 @@ def rk4_step(x: np.ndarray, w_cmd: np.ndarray, wind_enu: np.ndarray, p: np.ndarr
 def step_fleet(X: np.ndarray, W_cmd: np.ndarray, wind_enu: np.ndarray, P: np.ndarray, h: float,
                n_steps: int) -> None:
     """Advance every vehicle (rows of X, in place) by n_steps RK4 steps of h seconds."""
+    work = np.empty((5, N_STATE))
     for i in range(X.shape[0]):
-        xi = X[i]
         for _ in range(n_steps):
-            xi = rk4_step(xi, W_cmd[i], wind_enu[i], P[i], h)
-        X[i] = xi
+            rk4_inplace(X[i], W_cmd[i], wind_enu[i], wind_enu[i], wind_enu[i], P[i], h, work)
 
 
 @njit(cache=True)
@@ -179,22 +221,25 @@ def step_fleet_stages(X: np.ndarray, W_cmd: np.ndarray, wind0: np.ndarray, wind_
                       wind1: np.ndarray, P: np.ndarray, h: float) -> None:
     """Advance every vehicle (rows of X, in place) by one RK4 step, the wind given at the step's start,
     middle and end (rows per vehicle)."""
+    work = np.empty((5, N_STATE))
     for i in range(X.shape[0]):
-        X[i] = rk4_stages(X[i], W_cmd[i], wind0[i], wind_mid[i], wind1[i], P[i], h)
+        rk4_inplace(X[i], W_cmd[i], wind0[i], wind_mid[i], wind1[i], P[i], h, work)
 
 
 @njit(cache=True)
-def _true_row(x: np.ndarray, w_cmd: np.ndarray, wind_enu: np.ndarray, p: np.ndarray, out: np.ndarray) -> bool:
-    """One row of `true_outputs` into out (zeroed); returns whether the vehicle is resting."""
-    f, t = aero_force_torque(x, wind_enu, p)
-    thrust, _ = wrench(x[ROT:ROT + 4], p)
-    rest = resting(x, w_cmd, wind_enu, p)
+def _true_row(x: np.ndarray, w_cmd: np.ndarray, wind_enu: np.ndarray, p: np.ndarray, out: np.ndarray,
+              scratch: np.ndarray) -> bool:
+    """One row of `true_outputs` into out (zeroed); returns whether the vehicle is resting. scratch:
+    N_STATE numbers it may overwrite."""
+    f0, f1, f2, t0, t1, t2 = aero_scalars(x, wind_enu, p)
+    thrust, _, _, _ = wrench_scalars(x[ROT:ROT + 4], p)
+    rest = resting_into(x, w_cmd, wind_enu, p, scratch)
     if not rest:
-        dx = derivatives(x, w_cmd, wind_enu, p)
-        out[0:3] = dx[VEL:VEL + 3]
-        out[3:6] = euler_accel(x, dx)
-    out[6:9] = f
-    out[9:12] = t
+        derivatives_into(x, w_cmd, wind_enu, p, scratch)
+        out[0:3] = scratch[VEL:VEL + 3]
+        euler_accel_into(x, scratch, out[3:6])
+    out[6], out[7], out[8] = f0, f1, f2
+    out[9], out[10], out[11] = t0, t1, t2
     out[12] = thrust
     return rest
 
@@ -205,8 +250,9 @@ def true_outputs(X: np.ndarray, W_cmd: np.ndarray, wind_enu: np.ndarray, P: np.n
     aero force ENU (3), aero torque FLU (3), thrust (1), then 3 unused. Zero accelerations on the
     ground when resting."""
     out = np.zeros((X.shape[0], 16))
+    scratch = np.empty(N_STATE)
     for i in range(X.shape[0]):
-        _true_row(X[i], W_cmd[i], wind_enu[i], P[i], out[i])
+        _true_row(X[i], W_cmd[i], wind_enu[i], P[i], out[i], scratch)
     return out
 
 
@@ -221,8 +267,9 @@ def frame_outputs(X: np.ndarray, W_cmd: np.ndarray, wind_enu: np.ndarray, P: np.
     applied = np.empty((n, 4))
     saturated = np.empty(n, dtype=np.int64)
     rest = np.empty(n, dtype=np.bool_)
+    scratch = np.empty(N_STATE)
     for i in range(n):
-        rest[i] = _true_row(X[i], W_cmd[i], wind_enu[i], P[i], truth[i])
+        rest[i] = _true_row(X[i], W_cmd[i], wind_enu[i], P[i], truth[i], scratch)
         thrust, tau = wrench(W_cmd[i], P[i])
         applied[i, 0] = thrust
         applied[i, 1:4] = tau
@@ -231,8 +278,9 @@ def frame_outputs(X: np.ndarray, W_cmd: np.ndarray, wind_enu: np.ndarray, P: np.
 
 
 @njit(cache=True)
-def euler_accel(x: np.ndarray, dx: np.ndarray) -> np.ndarray:
-    """Second derivative of the Euler angles, d/dt (W(eta) omega), from the state and its rate."""
+def euler_accel_into(x: np.ndarray, dx: np.ndarray, out: np.ndarray) -> None:
+    """Second derivative of the Euler angles, d/dt (W(eta) omega), from the state and its rate, into
+    out (3)."""
     phi, th = x[EUL], x[EUL + 1]
     dphi, dth = dx[EUL], dx[EUL + 1]
     q, r = x[OMG + 1], x[OMG + 2]
@@ -241,10 +289,16 @@ def euler_accel(x: np.ndarray, dx: np.ndarray) -> np.ndarray:
     sth, cth = math.sin(th), math.cos(th)
     tth = sth / cth
     sec2 = 1.0 / (cth * cth)
-    out = np.empty(3)
     out[0] = (dp + (cph * dphi * tth + sph * sec2 * dth) * q + sph * tth * dq
               + (-sph * dphi * tth + cph * sec2 * dth) * r + cph * tth * dr)
     out[1] = -sph * dphi * q + cph * dq - cph * dphi * r - sph * dr
     out[2] = ((cph * dphi * q + sph * dq - sph * dphi * r + cph * dr) * cth
               + (sph * q + cph * r) * sth * dth) / (cth * cth)
+
+
+@njit(cache=True)
+def euler_accel(x: np.ndarray, dx: np.ndarray) -> np.ndarray:
+    """`euler_accel_into` into a new array."""
+    out = np.empty(3)
+    euler_accel_into(x, dx, out)
     return out

@@ -34,40 +34,54 @@ SPIN_SIGN = np.array([1.0, 1.0, -1.0, -1.0])
 
 
 @njit(cache=True)
+def _rotor_thrust(i: int, thrust_n: float, torque_flu: np.ndarray, d: float, k: float) -> float:
+    """Rotor i's thrust (N) for a wrench, unclamped; d = l / sqrt(2), k = c_rotor_drag / c_thrust."""
+    return 0.25 * (thrust_n + ROLL_SIGN[i] * torque_flu[0] / d + PITCH_SIGN[i] * torque_flu[1] / d
+                   + YAW_SIGN[i] * torque_flu[2] / k)
+
+
+@njit(cache=True)
 def rotor_thrusts(thrust_n: float, torque_flu: np.ndarray, p: np.ndarray) -> np.ndarray:
     """Inverse of the wrench map: per-rotor thrusts (N) for a wrench, unclamped."""
     d = p[P_ARM] / math.sqrt(2.0)
     k = p[P_CD] / p[P_CT]
     out = np.empty(4)
     for i in range(4):
-        out[i] = 0.25 * (thrust_n + ROLL_SIGN[i] * torque_flu[0] / d + PITCH_SIGN[i] * torque_flu[1] / d
-                         + YAW_SIGN[i] * torque_flu[2] / k)
+        out[i] = _rotor_thrust(i, thrust_n, torque_flu, d, k)
     return out
 
 
 @njit(cache=True)
 def mix(thrust_n: float, torque_flu: np.ndarray, p: np.ndarray) -> np.ndarray:
     """What the actuators do: rotor speeds for a wrench, each clamped to [0, w_max]."""
-    f = rotor_thrusts(thrust_n, torque_flu, p)
+    d = p[P_ARM] / math.sqrt(2.0)
+    k = p[P_CD] / p[P_CT]
     w = np.empty(4)
     for i in range(4):
-        w[i] = min(math.sqrt(max(f[i], 0.0) / p[P_CT]), p[P_WMAX])
+        w[i] = min(math.sqrt(max(_rotor_thrust(i, thrust_n, torque_flu, d, k), 0.0) / p[P_CT]), p[P_WMAX])
     return w
 
 
 @njit(cache=True)
-def wrench(w: np.ndarray, p: np.ndarray) -> tuple[float, np.ndarray]:
-    """Thrust (N) and body torque (N.m, FLU) that rotor speeds w produce."""
+def wrench_scalars(w: np.ndarray, p: np.ndarray) -> tuple[float, float, float, float]:
+    """Thrust (N) and body torque (N.m, FLU: x, y, z) that rotor speeds w produce, as four numbers."""
     d = p[P_ARM] / math.sqrt(2.0)
     thrust = 0.0
-    tau = np.zeros(3)
+    tau0, tau1, tau2 = 0.0, 0.0, 0.0
     for i in range(4):
         f = p[P_CT] * w[i] * w[i]
         thrust += f
-        tau[0] += d * ROLL_SIGN[i] * f
-        tau[1] += d * PITCH_SIGN[i] * f
-        tau[2] += YAW_SIGN[i] * p[P_CD] * w[i] * w[i]
-    return thrust, tau
+        tau0 += d * ROLL_SIGN[i] * f
+        tau1 += d * PITCH_SIGN[i] * f
+        tau2 += YAW_SIGN[i] * p[P_CD] * w[i] * w[i]
+    return thrust, tau0, tau1, tau2
+
+
+@njit(cache=True)
+def wrench(w: np.ndarray, p: np.ndarray) -> tuple[float, np.ndarray]:
+    """Thrust (N) and body torque (N.m, FLU) that rotor speeds w produce (`wrench_scalars`)."""
+    thrust, tau0, tau1, tau2 = wrench_scalars(w, p)
+    return thrust, np.array([tau0, tau1, tau2])
 
 
 @njit(cache=True)
@@ -156,17 +170,20 @@ def allocate(thrust_n: float, torque_flu: np.ndarray, p: np.ndarray) -> tuple[fl
     cut = t != thrust_n
     d = p[P_ARM] / math.sqrt(2.0)
     k = p[P_CD] / p[P_CT]
-    base = np.full(4, 0.25 * t)
+    b = 0.25 * t
+    fits = True
+    for i in range(4):  # the usual case first, without arrays: every period of every vehicle comes here
+        rp_i = 0.25 * (ROLL_SIGN[i] * torque_flu[0] + PITCH_SIGN[i] * torque_flu[1]) / d
+        yw_i = 0.25 * YAW_SIGN[i] * torque_flu[2] / k
+        fits = fits and 0.0 <= b + rp_i + yw_i <= f_max
+    if fits:  # reachable as asked: unchanged
+        return t, torque_flu.copy(), cut
+    base = np.full(4, b)
     rp = np.empty(4)
     yw = np.empty(4)
     for i in range(4):
         rp[i] = 0.25 * (ROLL_SIGN[i] * torque_flu[0] + PITCH_SIGN[i] * torque_flu[1]) / d
         yw[i] = 0.25 * YAW_SIGN[i] * torque_flu[2] / k
-    fits = True
-    for i in range(4):
-        fits = fits and 0.0 <= base[i] + rp[i] + yw[i] <= f_max
-    if fits:  # reachable as asked: unchanged
-        return t, torque_flu.copy(), cut
     # Roll/pitch first, counting on whatever part of the yaw demand helps them, then yaw.
     s_rp = _largest_scale(base, rp, f_max) if torque_flu[2] == 0.0 else \
         _largest_scale_with_yaw(base, rp, yw, f_max)

@@ -24,6 +24,7 @@ the same air (lockstep runs stay reproducible, the in-process path and the SITL 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -132,17 +133,18 @@ def _interpolate(table: np.ndarray, directions: np.ndarray, t: float, dt: float,
 
 class DrydenTurbulence:
     """Turbulence for a fleet: per vehicle W20 (m/s, 0 for none), altitude (m) and mean-wind direction
-    (rad, ENU from east), seeded per vehicle key."""
+    (rad, ENU from east), seeded per vehicle key (and per vehicle seed, if a list is given)."""
 
     _BLOCK = 4096
 
-    def __init__(self, w20_mps: list[float], altitude_m: list[float], direction_rad: list[float], seed: int,
-                 keys: list[int], dt: float = SAMPLE_S) -> None:
+    def __init__(self, w20_mps: list[float], altitude_m: list[float], direction_rad: list[float],
+                 seed: int | Sequence[int], keys: list[int], dt: float = SAMPLE_S) -> None:
         self.dt = float(dt)
         self.scales = [dryden_scales(w, h) for w, h in zip(w20_mps, altitude_m, strict=True)]
         self._on = [w > 0.0 for w in w20_mps]
         self._filters = [_filters(s, self.dt) if on else None for s, on in zip(self.scales, self._on, strict=True)]
-        self._rngs = [np.random.default_rng([int(seed), int(k), 0xD7]) for k in keys]
+        seeds = [int(seed)] * len(keys) if np.ndim(seed) == 0 else list(seed)  # type: ignore[arg-type]
+        self._rngs = [np.random.default_rng([int(sd), int(k), 0xD7]) for sd, k in zip(seeds, keys, strict=True)]
         self._directions = np.asarray(direction_rad, dtype=np.float64)
         self._state = []
         for f, rng in zip(self._filters, self._rngs, strict=True):  # stationary start: no transient

@@ -8,6 +8,7 @@ lockstep runs are deterministic whatever feeds the wind (a config, a Zenoh broad
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
@@ -103,27 +104,32 @@ class PaperWind:
     The noise is a pure function of (seed, vehicle key, time bin): a table drawn in order and
     extended on demand, so any query order gives the same wind. The key defaults to the vehicle's
     index; give the system ids as keys so that a vehicle gets the same gusts whichever process
-    hosts it (the in-process path and the SITL then fly the same air).
+    hosts it (the in-process path and the SITL then fly the same air). The seed may also be given
+    per vehicle: a batch of runs flown as one fleet (`simulate.simulate_batch`) then gives each run's
+    vehicles the air they fly alone.
     """
 
     _BLOCK = 2048
 
-    def __init__(self, params: list[WindParams], seed: int = 0, keys: list[int] | None = None) -> None:
+    def __init__(self, params: list[WindParams], seed: int | Sequence[int] = 0,
+                 keys: list[int] | None = None) -> None:
         self.params = list(params)
-        self.seed = int(seed)
+        self.seeds = [int(seed)] * len(self.params) if np.ndim(seed) == 0 else [int(x) for x in seed]  # type: ignore[union-attr]
         self.keys = list(keys) if keys is not None else list(range(len(self.params)))
         if len(self.keys) != len(self.params):
             raise ValueError("one noise key per vehicle")
+        if len(self.seeds) != len(self.params):
+            raise ValueError("one seed, or one seed per vehicle")
         self._table = np.array([(w.speed_mps, w.direction_rad, w.omega_radps, w.speed_variation,
                                  w.direction_variation, w.noise_mps, w.noise_period_s, w.vertical_mps,
                                  float(w.constant_direction)) for w in self.params]).reshape(-1, 9)
         self._shortest = float(self._table[:, 6].min()) if len(self.params) else 1.0
         """The shortest noise period: the latest bin (`_noise_bin` is monotonic in the period)."""
-        self._rngs = [np.random.default_rng([self.seed, k]) for k in self.keys]
+        self._rngs = [np.random.default_rng([sd, k]) for sd, k in zip(self.seeds, self.keys, strict=True)]
         self._noise = np.zeros((len(self.params), 0, 2))
         self._turbulence = (DrydenTurbulence([w.turbulence_w20_mps for w in self.params],
                                              [w.turbulence_altitude_m for w in self.params],
-                                             [w.direction_rad for w in self.params], self.seed, self.keys)
+                                             [w.direction_rad for w in self.params], self.seeds, self.keys)
                             if any(w.turbulence_w20_mps > 0.0 for w in self.params) else None)
         """Dryden turbulence on top of the gusts, where a vehicle asks for it (none in the paper)."""
 

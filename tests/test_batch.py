@@ -1,0 +1,68 @@
+"""Batched in-process flights (`simulate.simulate_batch`): runs flown side by side as one fleet record
+exactly what each records flown alone, for every controller, and a batch refuses runs that differ in
+more than a run may."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from gcs_formation.control.registry import CONTROLLERS
+from gcs_formation.log.record import ARRAYS
+from gcs_formation.scenario.parse import load_scenario
+from gcs_formation.simulate import batch_mismatch, simulate, simulate_batch
+from gcs_formation.study.config import StudyConfig, apply_condition, parse_dist, plan
+
+PAPER = load_scenario("paper")
+
+
+def _runs(scenario, controller: str, n: int):
+    config = StudyConfig((controller,), n, seed=2024, wind_speed=parse_dist("0:15", "w"),
+                         wind_dir_deg=parse_dist("0:360", "d"), mass=parse_dist("0.9:1.2", "m"),
+                         inertia=parse_dist("0.9:1.2", "i"))
+    return [apply_condition(scenario, c, controller) for c in plan(config, scenario)]
+
+
+def _assert_same(alone, batched) -> None:
+    differ = [name for name in ARRAYS
+              if not np.array_equal(getattr(alone, name), getattr(batched, name), equal_nan=True)]
+    assert not differ, f"arrays differ: {differ}"
+    assert alone.sysids == batched.sysids and alone.roles == batched.roles and alone.leader == batched.leader
+    assert alone.events == batched.events
+
+
+@pytest.mark.parametrize("controller", list(CONTROLLERS))
+def test_a_batch_records_what_each_run_records_alone(controller):
+    runs = _runs(PAPER, controller, 3)
+    assert len({s.seed for s in runs}) == 3  # each run its own seed, vehicles and wind
+    batched, _ = simulate_batch(runs, duration_s=2.5)
+    for s, rec in zip(runs, batched, strict=True):
+        _assert_same(simulate(s, duration_s=2.5)[0], rec)
+
+
+@pytest.mark.parametrize("variant", ["assembly", "leader-last", "attitude"])
+def test_a_batch_is_exact_for_the_assembly_a_leader_not_first_and_an_attitude_command(variant):
+    base = {"assembly": load_scenario("paper-tuned"),
+            "leader-last": replace(PAPER, vehicles=PAPER.vehicles[::-1]),
+            "attitude": replace(PAPER, command="attitude")}[variant]
+    runs = _runs(base, "backstepping-hosm", 2)
+    batched, _ = simulate_batch(runs, duration_s=3.0)
+    for s, rec in zip(runs, batched, strict=True):
+        _assert_same(simulate(s, duration_s=3.0)[0], rec)
+        assert rec.resting[-1].sum() == 0  # airborne: the comparison covered a flight, not a wait
+
+
+def test_runs_that_differ_in_more_than_seed_vehicles_and_wind_are_refused():
+    runs = _runs(PAPER, "backstepping-hosm", 2)
+    assert batch_mismatch(runs) is None
+    assert batch_mismatch([]) == "no scenarios"
+    for other in (replace(runs[1], controller="pid"), replace(runs[1], duration_s=5.0),
+                  replace(runs[1], vehicles=runs[1].vehicles[:2]),
+                  replace(runs[1], vehicles=(replace(runs[1].vehicles[0], gains=replace(runs[1].vehicles[0].gains,
+                                                                                        vel_k=(9.0, 9.0, 9.0))),
+                                             *runs[1].vehicles[1:]))):
+        assert "run 1 differs" in batch_mismatch([runs[0], other])
+        with pytest.raises(ValueError, match="cannot batch"):
+            simulate_batch([runs[0], other], duration_s=0.1)
