@@ -66,3 +66,18 @@ def test_runs_that_differ_in_more_than_seed_vehicles_and_wind_are_refused():
         assert "run 1 differs" in batch_mismatch([runs[0], other])
         with pytest.raises(ValueError, match="cannot batch"):
             simulate_batch([runs[0], other], duration_s=0.1)
+
+
+def test_a_batched_studys_rows_are_the_rows_of_its_runs_flown_alone():
+    from gcs_formation.study.config import Task
+    from gcs_formation.study.runner import batches, fly_batch, fly_task
+
+    config = StudyConfig(tuple(CONTROLLERS), 2, seed=11, wind_speed=parse_dist("0:12", "w"),
+                         mass=parse_dist("0.9:1.2", "m"))
+    tasks = [Task(k * 4 + j, c, cond, PAPER, 3.0, config.fail_error_m, config.fail_saturation)
+             for k, cond in enumerate(plan(config, PAPER)) for j, c in enumerate(config.controllers)]
+    work = batches(tasks, 1)
+    assert [len(b) for b in work] == [2] * 4 and all(len({t.controller for t in b}) == 1 for b in work)
+    for batch in work:
+        rows = fly_batch(batch)
+        assert rows == [fly_task(t) for t in batch]

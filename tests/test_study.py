@@ -80,13 +80,17 @@ def test_study_is_reproducible_bit_for_bit_from_its_seed(tmp_path, capsys):
 @pytest.mark.heavy
 def test_study_on_a_dask_cluster_gives_the_same_results(tmp_path, capsys):
     distributed = pytest.importorskip("distributed")
-    local = _study(capsys, tmp_path / "local")
-    # Loopback only, no dashboard; worker threads in this process (the code ships to them as to any worker).
-    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=False, protocol="tcp",
+    local = _study(capsys, tmp_path / "local", "--runs", "4")
+    # Loopback only, no dashboard; a real scheduler here and two worker processes (stopped with it).
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, protocol="tcp",
                                   host="127.0.0.1", dashboard_address=None) as cluster:
         assert cluster.scheduler_address.startswith("tcp://127.0.0.1:")
-        remote = _study(capsys, tmp_path / "dask", "--scheduler", cluster.scheduler_address)
-    assert remote["runs"] == local["runs"]
+        remote = _study(capsys, tmp_path / "dask", "--runs", "4", "--scheduler", cluster.scheduler_address)
+        # Batched: a Dask task is a batch of two runs of one controller (8 runs on 2 workers: 4 tasks).
+        prefixes = cluster.scheduler.task_prefixes
+        assert "fly_batch" in prefixes and "fly_task" not in prefixes
+        assert prefixes["fly_batch"].state_counts["memory"] == 4  # each task came to memory once
+    assert remote["runs"] == local["runs"] == 8
     assert (tmp_path / "dask" / "results.csv").read_bytes() == (tmp_path / "local" / "results.csv").read_bytes()
 
 

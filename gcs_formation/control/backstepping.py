@@ -31,7 +31,6 @@ from gcs_formation.control.formation import (
     formation_distance,
     leader_frame,
     lift_above_ground,
-    rotation_zyx,
 )
 from gcs_formation.control.gains import (
     G_AMAX,
@@ -95,7 +94,7 @@ from gcs_formation.control.outputs import (
 )
 from gcs_formation.control.registry import C_ESO_W, EST_HOSM, EST_NONE
 from sitl_plant.physics.params import P_CT, P_G, P_IR, P_IXX, P_IYY, P_IZZ, P_MASS, P_WMAX
-from sitl_plant.physics.rotors import SPIN_SIGN, allocate, mix
+from sitl_plant.physics.rotors import allocate, net_rotor_speed
 
 RESTING_ALT_M = 0.01
 """Below this altitude, and not climbing, a vehicle is taken to rest on the ground."""
@@ -149,12 +148,15 @@ def nominal_accel(meas: np.ndarray, deta: np.ndarray, thrust: float, tau: np.nda
                   p: np.ndarray) -> np.ndarray:
     """f_bar: the small-angle nominal model's accelerations (Eq. 4) for the six HOSM channels,
     world-frame linear (x, y, z) and Euler-angle (roll, pitch, yaw), under the applied input."""
-    R = rotation_zyx(meas[6], meas[7], meas[8])
+    # The third column of rotation_zyx(roll, pitch, yaw), its own expressions: the body's up axis.
+    cf, sf = math.cos(meas[6]), math.sin(meas[6])
+    ct, st = math.cos(meas[7]), math.sin(meas[7])
+    cp, sp = math.cos(meas[8]), math.sin(meas[8])
     m, ixx, iyy, izz, ir = p[P_MASS], p[P_IXX], p[P_IYY], p[P_IZZ], p[P_IR]
     f = np.empty(6)
-    f[0] = R[0, 2] * thrust / m
-    f[1] = R[1, 2] * thrust / m
-    f[2] = R[2, 2] * thrust / m - p[P_G]
+    f[0] = (cp * st * cf + sp * sf) * thrust / m
+    f[1] = (sp * st * cf - cp * sf) * thrust / m
+    f[2] = (ct * cf) * thrust / m - p[P_G]
     f[3] = (deta[1] * deta[2] * (iyy - izz) - ir * deta[1] * omega_r + tau[0]) / ixx
     f[4] = (deta[0] * deta[2] * (izz - ixx) + ir * deta[0] * omega_r + tau[1]) / iyy
     f[5] = (deta[0] * deta[1] * (ixx - iyy) + tau[2]) / izz
@@ -177,10 +179,7 @@ def apply_wrench(u1: float, tau: np.ndarray, resting: bool, mem: np.ndarray, p: 
     the applied wrench and net rotor speed (for the next f_bar and gyroscopic term), the cut flag
     (anti-windup), and the command in the output row. Returns whether anything was cut."""
     thrust, tau_a, cut = allocate(u1, tau, p)
-    w = mix(thrust, tau_a, p)
-    om = 0.0
-    for k in range(4):
-        om += SPIN_SIGN[k] * w[k]
+    om = net_rotor_speed(thrust, tau_a, p)
     mem[M_CUT] = 1.0 if cut and not resting else 0.0
     mem[M_THRUST] = thrust
     mem[M_TAU:M_TAU + 3] = tau_a

@@ -12,7 +12,7 @@ import math
 import numpy as np
 from numba import njit
 
-from gcs_formation.control.kernels import cross, mat_t_vec, mat_vec
+from gcs_formation.control.kernels import cross, fma, mat_t_vec, mat_vec
 from mavlink_dialect.frames import rotation_zyx
 
 
@@ -37,7 +37,11 @@ def leader_frame(eta_L: np.ndarray, omega_L_flu: np.ndarray, yaw_only: bool) -> 
 @njit(cache=True)
 def formation_distance(pos_L: np.ndarray, R_L: np.ndarray, pos_F: np.ndarray) -> np.ndarray:
     """L = R_L^T (P_L - P_F)."""
-    return mat_t_vec(R_L, pos_L - pos_F)
+    out = np.empty(3)
+    d0, d1, d2 = pos_L[0] - pos_F[0], pos_L[1] - pos_F[1], pos_L[2] - pos_F[2]
+    for i in range(3):
+        out[i] = R_L[0, i] * d0 + R_L[1, i] * d1 + R_L[2, i] * d2  # mat_t_vec's sum, without the difference's array
+    return out
 
 
 @njit(cache=True)
@@ -46,9 +50,11 @@ def lift_above_ground(pos_L: np.ndarray, vel_L: np.ndarray, R_L: np.ndarray, w_L
     """Replace a desired point below floor_m (the ground, z = 0, by default) by its projection on
     z = floor_m, with the L_d and dL_d/dt that describe the lifted point, so that the V_F,d law keeps
     its exact form (SPEC 5a)."""
-    pos_d = pos_L - mat_vec(R_L, L_d)
-    if pos_d[2] >= floor_m:
+    # The height first, as mat_vec's row 2 rounds it: a point above the floor (every period but near
+    # the ground) costs no array.
+    if pos_L[2] - fma(R_L[2, 2], L_d[2], fma(R_L[2, 0], L_d[0], R_L[2, 1] * L_d[1])) >= floor_m:
         return L_d, dL_d, False
+    pos_d = pos_L - mat_vec(R_L, L_d)
     vel_d = vel_L - mat_vec(R_L, cross(w_L, L_d) + dL_d)
     pos_d[2] = floor_m
     vel_d[2] = 0.0
@@ -62,7 +68,14 @@ def follower_desired_velocity(vel_L: np.ndarray, R_L: np.ndarray, w_L: np.ndarra
                               correction: np.ndarray, dL_d: np.ndarray) -> np.ndarray:
     """V_F,d = V_L + R_L (K e + K0 I_e - dL_d/dt - w_L x L), with correction = K e + K0 I_e
     (already limited) in the leader frame: then de/dt = -K e - K0 I_e exactly."""
-    return vel_L + mat_vec(R_L, correction - dL_d - cross(w_L, L))
+    # mat_vec(R_L, correction - dL_d - cross(w_L, L)) added to vel_L, with the same roundings, in place.
+    c0 = correction[0] - dL_d[0] - (w_L[1] * L[2] - w_L[2] * L[1])
+    c1 = correction[1] - dL_d[1] - (w_L[2] * L[0] - w_L[0] * L[2])
+    c2 = correction[2] - dL_d[2] - (w_L[0] * L[1] - w_L[1] * L[0])
+    out = np.empty(3)
+    for i in range(3):
+        out[i] = vel_L[i] + fma(R_L[i, 2], c2, fma(R_L[i, 0], c0, R_L[i, 1] * c1))
+    return out
 
 
 def desired_follower_position(pos_L: np.ndarray, eta_L: np.ndarray, L_d: np.ndarray,

@@ -13,8 +13,10 @@ from dataclasses import dataclass, field
 from typing import Protocol
 
 import numpy as np
+from numba import njit
 
 from gcs_formation.control import outputs as layout
+from gcs_formation.control.outputs import O_E, O_FBAR, O_REST, O_SAT, O_SIN_D, O_THRUST, O_VD, O_XI1, O_XI2
 
 # Event levels: the numbers of foxglove.Log, so that a log viewer shows them as such.
 DEBUG, INFO, WARNING, ERROR, FATAL = 1, 2, 3, 4, 5
@@ -122,6 +124,38 @@ class StepSink(Protocol):
     def close(self) -> None: ...
 
 
+@njit(cache=True)
+def _write_row(k: int, t_s: float, meas: np.ndarray, out: np.ndarray, true_accel: np.ndarray, wind_enu: np.ndarray,
+               p_ref: np.ndarray, offsets: np.ndarray, T: np.ndarray, MEAS: np.ndarray, CMD: np.ndarray,
+               XI1: np.ndarray, XI2: np.ndarray, FBAR: np.ndarray, TRUE: np.ndarray, WIND: np.ndarray,
+               PREF: np.ndarray, OFF: np.ndarray, SIND: np.ndarray, VD: np.ndarray, ERR: np.ndarray,
+               SAT: np.ndarray, REST: np.ndarray) -> None:
+    """Row k of a record (`Recorder._write`'s copies, compiled, element by element: numba's slice copies
+    cost more than numpy's): the same values."""
+    T[k] = t_s
+    for j in range(3):
+        PREF[k, j] = p_ref[j]
+    for i in range(meas.shape[0]):
+        for j in range(12):
+            MEAS[k, i, j] = meas[i, j]
+        for j in range(4):
+            CMD[k, i, j] = out[i, O_THRUST + j]
+        for j in range(6):
+            XI1[k, i, j] = out[i, O_XI1 + j]
+            XI2[k, i, j] = out[i, O_XI2 + j]
+            FBAR[k, i, j] = out[i, O_FBAR + j]
+            TRUE[k, i, j] = true_accel[i, j]
+        for j in range(3):
+            WIND[k, i, j] = wind_enu[i, j]
+            OFF[k, i, j] = offsets[i, j]
+            VD[k, i, j] = out[i, O_VD + j]
+            ERR[k, i, j] = out[i, O_E + j]
+        SIND[k, i, 0] = out[i, O_SIN_D]
+        SIND[k, i, 1] = out[i, O_SIN_D + 1]
+        SAT[k, i] = out[i, O_SAT] > 0.5
+        REST[k, i] = out[i, O_REST] > 0.5
+
+
 class Recorder:
     """Preallocated rows; `finish()` trims to what was written.
 
@@ -149,6 +183,23 @@ class Recorder:
             else:
                 self._grow()
             r, k = self._rec, self.k
+        if true_accel is not None and wind_enu is not None and meas.dtype == np.float64 and out.dtype == np.float64:
+            # The in-process paths' row, in one compiled call (a batch of 32 runs spent an eighth of its time here).
+            _write_row(k, t_s, meas, out, true_accel, wind_enu, p_ref, offsets, r.t_s, r.meas, r.cmd, r.xi1, r.xi2,
+                       r.f_bar, r.true_accel, r.wind_enu, r.p_ref, r.offsets, r.sin_d, r.v_d, r.error, r.saturated,
+                       r.resting)
+        else:
+            self._write(r, k, t_s, meas, out, true_accel, wind_enu, p_ref, offsets)
+        self.k += 1
+        if self.sink is not None:
+            self.sink.step(r, k)
+        if k > 0 and (r.resting[k] != r.resting[k - 1]).any():
+            for i in np.flatnonzero(r.resting[k] != r.resting[k - 1]):
+                self.event(t_s, f"system id {r.sysids[i]}: {'touch-down' if r.resting[k, i] else 'lift-off'}")
+
+    @staticmethod
+    def _write(r: FlightRecord, k: int, t_s: float, meas: np.ndarray, out: np.ndarray, true_accel: np.ndarray | None,
+               wind_enu: np.ndarray | None, p_ref: np.ndarray, offsets: np.ndarray) -> None:
         r.t_s[k] = t_s
         r.meas[k] = meas
         r.cmd[k] = out[:, layout.O_THRUST:layout.O_THRUST + 4]
@@ -164,12 +215,6 @@ class Recorder:
         r.error[k] = out[:, layout.O_E:layout.O_E + 3]
         r.saturated[k] = out[:, layout.O_SAT] > 0.5
         r.resting[k] = out[:, layout.O_REST] > 0.5
-        self.k += 1
-        if self.sink is not None:
-            self.sink.step(r, k)
-        if k > 0 and (r.resting[k] != r.resting[k - 1]).any():
-            for i in np.flatnonzero(r.resting[k] != r.resting[k - 1]):
-                self.event(t_s, f"system id {r.sysids[i]}: {'touch-down' if r.resting[k, i] else 'lift-off'}")
 
     def event(self, t_s: float, text: str, level: int = INFO) -> None:
         """Note an event in the record and pass it to the sink."""

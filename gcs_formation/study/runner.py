@@ -1,4 +1,5 @@
-"""Flying a study: each task in-process (`simulate`), on local cores or on a Dask cluster, into rows."""
+"""Flying a study: its tasks in batches flown in-process (`simulate_batch`), on local cores or on a Dask
+cluster, into rows."""
 
 from __future__ import annotations
 
@@ -13,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from gcs_formation.log.record import FlightRecord
 from gcs_formation.scenario.model import Scenario
 from gcs_formation.study.config import (
     FINAL_WINDOW_S,
@@ -26,14 +28,36 @@ from gcs_formation.study.config import (
 )
 from gcs_formation.study.report import summary_text, write_plots, write_results
 
+BATCH_RUNS = 32
+"""The most runs one batch flies side by side (`simulate.simulate_batch`): large enough that a period's
+Python is shared by many runs, small enough that a batch's records (about 13 MB a paper run) stay a
+few hundred MB per worker."""
+
 
 def fly_task(task: Task) -> Row:
     """Fly one run in-process and turn it into a results row (no wall time: rows are reproducible)."""
-    from gcs_formation.log.metrics import summarize, tracking_errors
-    from gcs_formation.simulate import simulate
+    return fly_batch([task])[0]
 
-    s = apply_condition(task.scenario, task.condition, task.controller)
-    rec, _ = simulate(s, duration_s=task.duration_s)
+
+def fly_batch(tasks: list[Task]) -> list[Row]:
+    """Fly runs in-process side by side (one batch, `simulate_batch`) and turn each into its results
+    row: the rows `fly_task` gives each alone, bit for bit. Runs that cannot share a batch (other
+    controllers, durations or formations) fly alone."""
+    from gcs_formation.simulate import batch_mismatch, simulate, simulate_batch
+
+
+    scenarios = [apply_condition(t.scenario, t.condition, t.controller) for t in tasks]
+    if len(tasks) > 1 and len({t.duration_s for t in tasks}) == 1 and batch_mismatch(scenarios) is None:
+        recs, _ = simulate_batch(scenarios, duration_s=tasks[0].duration_s)
+    else:
+        recs = [simulate(s, duration_s=t.duration_s)[0] for s, t in zip(scenarios, tasks, strict=True)]
+    return [_row(t, s, rec) for t, s, rec in zip(tasks, scenarios, recs, strict=True)]
+
+
+def _row(task: Task, s: Scenario, rec: FlightRecord) -> Row:
+    """The results row of one flown run."""
+    from gcs_formation.log.metrics import summarize, tracking_errors
+
     summary = summarize(rec, s.name, 0.0, s.metrics_from_s)
     win = rec.t_s >= s.metrics_from_s - 1e-9
     lead = s.leader_index
@@ -93,25 +117,40 @@ Progress = Callable[[int, int], None]
 
 def _warm(scenario: Scenario, controllers: Iterable[str]) -> None:
     """Load (or compile) every compiled kernel once here, so that forked workers inherit them."""
-    from gcs_formation.simulate import simulate
+    from gcs_formation.simulate import simulate_batch
 
     for c in controllers:
-        simulate(replace(scenario, controller=c), duration_s=0.01)
+        s = replace(scenario, controller=c)
+        simulate_batch([s, s], duration_s=0.01)
+
+
+def batches(tasks: list[Task], workers: int) -> list[list[Task]]:
+    """The tasks in batches of one controller each, of at most BATCH_RUNS runs, and at least two
+    batches per worker where there are enough runs (so that no core waits on the last long one)."""
+    by_controller: dict[str, list[Task]] = {}
+    for t in tasks:
+        by_controller.setdefault(t.controller, []).append(t)
+    out = []
+    for group in by_controller.values():
+        size = max(1, min(BATCH_RUNS, math.ceil(len(tasks) / (2 * max(workers, 1)))))
+        size = math.ceil(len(group) / math.ceil(len(group) / size))  # even batches: 100 runs as 4 x 25
+        out.extend(group[k:k + size] for k in range(0, len(group), size))
+    return out
 
 
 def _run_local(tasks: list[Task], workers: int, progress: Progress) -> list[Row]:
+    rows: list[Row] = []
     if workers <= 1:
-        rows = []
-        for k, t in enumerate(tasks):
-            rows.append(fly_task(t))
-            progress(k + 1, len(tasks))
+        for batch in batches(tasks, 1):
+            rows.extend(fly_batch(batch))
+            progress(len(rows), len(tasks))
         return rows
     # fork: the workers inherit the loaded kernels (no second numba start-up per worker).
     ctx = multiprocessing.get_context("fork") if "fork" in multiprocessing.get_all_start_methods() else None
-    rows = []
-    with ProcessPoolExecutor(min(workers, len(tasks)), mp_context=ctx) as pool:
-        for fut in as_completed([pool.submit(fly_task, t) for t in tasks]):
-            rows.append(fut.result())
+    work = batches(tasks, workers)
+    with ProcessPoolExecutor(min(workers, len(work)), mp_context=ctx) as pool:
+        for fut in as_completed([pool.submit(fly_batch, b) for b in work]):
+            rows.extend(fut.result())
             progress(len(rows), len(tasks))
     return rows
 
@@ -128,9 +167,10 @@ def _run_dask(tasks: list[Task], address: str, progress: Progress) -> list[Row]:
         raise StudyError(f"--scheduler {address}: cannot connect: {exc}") from None
     rows = []
     with client, client.as_current():  # as_completed finds the client in this context, not a global default
-        futures = client.map(fly_task, tasks, pure=False)
+        workers = max(len(client.scheduler_info().get("workers", {})), 1)
+        futures = client.map(fly_batch, batches(tasks, workers), pure=False)  # a Dask task is a batch
         for fut in dask_completed(futures):
-            rows.append(fut.result())
+            rows.extend(fut.result())
             progress(len(rows), len(tasks))
     return rows
 

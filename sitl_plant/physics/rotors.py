@@ -63,6 +63,17 @@ def mix(thrust_n: float, torque_flu: np.ndarray, p: np.ndarray) -> np.ndarray:
 
 
 @njit(cache=True)
+def net_rotor_speed(thrust_n: float, torque_flu: np.ndarray, p: np.ndarray) -> float:
+    """Omega_r of the rotor speeds `mix` gives for a wrench (summed in rotor order), without their array."""
+    d = p[P_ARM] / math.sqrt(2.0)
+    k = p[P_CD] / p[P_CT]
+    om = 0.0
+    for i in range(4):
+        om += SPIN_SIGN[i] * min(math.sqrt(max(_rotor_thrust(i, thrust_n, torque_flu, d, k), 0.0) / p[P_CT]), p[P_WMAX])
+    return om
+
+
+@njit(cache=True)
 def wrench_scalars(w: np.ndarray, p: np.ndarray) -> tuple[float, float, float, float]:
     """Thrust (N) and body torque (N.m, FLU: x, y, z) that rotor speeds w produce, as four numbers."""
     d = p[P_ARM] / math.sqrt(2.0)
