@@ -1,7 +1,9 @@
 """The in-process path: the plant and the controller in one process, as fast as the machine allows.
 
 It runs the very same `Plant` and `FormationController` objects as the SITL path; only the wire
-(float32 rounding, MAVLink framing) is missing. With an attitude or rate command (`scenario.command`)
+(float32 rounding, MAVLink framing) is missing. Where a scenario gives its vehicles sensor errors
+(`sitl_plant.physics.sensors`), the controller flies on the measured state and the record keeps the
+true one beside it. With an attitude or rate command (`scenario.command`)
 the vehicles' own inner loop is the SITL vehicle's onboard attitude controller (`OnboardAttitude`).
 """
 
@@ -23,6 +25,7 @@ from mavlink_dialect.frames import normalised_to_thrust, thrust_to_normalised
 from sitl_plant.autopilot.attitude import AttitudeGains, fleet_setpoint_wrenches, gain_rows
 from sitl_plant.physics.params import pack_params
 from sitl_plant.physics.plant import T_ACCEL, T_EULER_ACCEL, Plant
+from sitl_plant.physics.sensors import Sensors
 from sitl_plant.physics.wind import PaperWind
 
 
@@ -75,21 +78,33 @@ def _opening(scenario: Scenario, ctrl: FormationController, duration_s: float) -
             + ("" if scenario.command == WRENCH else f", {scenario.command} command"))
 
 
+def build_sensors(scenarios: Sequence[Scenario]) -> Sensors | None:
+    """The sensors between the plant and the controller of these runs' vehicles (seeded per run and
+    vehicle, `sitl_plant.physics.sensors`), None where every one is perfect (the built-in scenarios)."""
+    vs = [(s.seed, v) for s in scenarios for v in s.vehicles]
+    sensors = Sensors([v.sensors for _, v in vs], seed=[seed for seed, _ in vs], keys=[v.sysid for _, v in vs],
+                      period_s=scenarios[0].control_period_s)
+    return sensors if sensors.active else None
+
+
 def _fly(scenario: Scenario, plant: Plant, ctrl: FormationController, rec: Recorder,
-         onboard: OnboardAttitude | None, n_ctrl: int) -> float:
-    """The control loop of every in-process flight; returns its wall time (s)."""
+         onboard: OnboardAttitude | None, n_ctrl: int, sensors: Sensors | None = None) -> float:
+    """The control loop of every in-process flight; returns its wall time (s). The controller sees
+    what the sensors measure of the state (the state itself without them); the record keeps both."""
     sub = scenario.steps_per_control
     true_accel = np.empty((plant.n, 6))
     update = whole(ctrl.update)  # compiled calls: an interrupt comes after them, never as a SystemError out of one
+    same = np.full((plant.n, 12), np.nan)  # the record's true state: NaN where it is the measured one
     wall0 = time.perf_counter()
     for k in range(n_ctrl + 1):
         t = k * scenario.control_period_s
-        meas = plant.state[:, :12]
+        state = plant.state[:, :12]
+        meas, true_state = (state, same) if sensors is None else (sensors.measure(t, state), state)
         truth = plant.truth()
         true_accel[:, 0:3] = truth[:, T_ACCEL:T_ACCEL + 3]
         true_accel[:, 3:6] = truth[:, T_EULER_ACCEL:T_EULER_ACCEL + 3]
         out = update(t, meas)
-        rec.append(t, meas, out, true_accel, plant.wind_now, ctrl.p_ref, ctrl.L_d)
+        rec.append(t, meas, out, true_accel, plant.wind_now, ctrl.p_ref, ctrl.L_d, true_state)
         if k == n_ctrl:
             break
         if onboard is None:
@@ -115,7 +130,7 @@ def simulate(scenario: Scenario, estimation: bool = True, duration_s: float | No
     rec.event(0.0, _opening(scenario, ctrl, duration))
     if onboard is None and scenario.command != WRENCH:
         onboard = OnboardAttitude(scenario, scenario.command)
-    wall = _fly(scenario, plant, ctrl, rec, onboard, n_ctrl)
+    wall = _fly(scenario, plant, ctrl, rec, onboard, n_ctrl, build_sensors([scenario]))
     return rec.finish(), wall
 
 
@@ -158,8 +173,12 @@ def simulate_batch(scenarios: Sequence[Scenario], duration_s: float | None = Non
     rec = Recorder([v.sysid for v in vs], [v.role for v in vs], ctrl.leader, first.frame, n_ctrl + 1,
                    ctrl.estimation)
     onboard = None if first.command == WRENCH else OnboardAttitude(replace(first, vehicles=tuple(vs)), first.command)
-    wall = _fly(first, plant, ctrl, rec, onboard, n_ctrl)
+    wall = _fly(first, plant, ctrl, rec, onboard, n_ctrl, build_sensors(scenarios))
     opening = [Event(0.0, _opening(s, ctrl, duration)) for s in scenarios]
     runs = [([v.sysid for v in s.vehicles], [v.role for v in s.vehicles], [e]) for s, e in zip(scenarios, opening,
                                                                                               strict=True)]
-    return split_runs(rec.finish(), runs), wall
+    records = split_runs(rec.finish(), runs)
+    for s, r in zip(scenarios, records, strict=True):
+        if all(v.sensors.off for v in s.vehicles):  # as flown alone: no second state beside the measured one
+            r.true_state[...] = np.nan
+    return records, wall

@@ -81,6 +81,8 @@ def cmd_study(args: argparse.Namespace) -> int:
         wind_vertical=dist(args.wind_vertical, "--wind-vertical", lo=-20.0, hi=20.0),  # type: ignore[arg-type]
         mass=dist(args.mass, "--mass", lo=0.0, hi=10.0, strict_lo=True),  # type: ignore[arg-type]
         inertia=dist(args.inertia, "--inertia", lo=0.0, hi=10.0, strict_lo=True),  # type: ignore[arg-type]
+        sensor_noise=dist(args.sensor_noise, "--sensor-noise", lo=0.0, hi=100.0),  # type: ignore[arg-type]
+        turbulence=dist(args.turbulence, "--turbulence", lo=0.0, hi=60.0),  # type: ignore[arg-type]
         sweep=sweep,
         noise_seed=None if args.noise_seed is None else _int(args.noise_seed, "--noise-seed"),
         duration_s=args.duration,
@@ -131,6 +133,10 @@ def add_commands(sub: argparse._SubParsersAction, common: Callable[[argparse.Arg
     p.add_argument("--wind-vertical", metavar="DIST", help="vertical wind (m/s); off by default")
     p.add_argument("--mass", metavar="DIST", help="true/nominal mass factor, drawn per vehicle")
     p.add_argument("--inertia", metavar="DIST", help="true/nominal inertia factor, drawn per vehicle")
+    p.add_argument("--sensor-noise", metavar="DIST", help="sensor noise level, a factor on the reference "
+                   "sensors (1: 5 cm, 5 cm/s, 0.5 deg, 0.01 rad/s white noise); off by default")
+    p.add_argument("--turbulence", metavar="DIST", help="Dryden turbulence: the wind speed at 6 m, W20 (m/s); "
+                   "off by default")
     p.add_argument("--noise-seed", metavar="N", help="one wind-noise seed for every run (default: one drawn per "
                    "condition; a sweep keeps the scenario's)")
     p.add_argument("--frame", choices=("full", "yaw"), help="override the scenario's formation frame")

@@ -13,8 +13,9 @@ from mavlink_dialect.frames import rotation_body_to_world
 
 def tracking_errors(rec: FlightRecord, lo: int = 0, hi: int | None = None) -> np.ndarray:
     """(K, N, 3) for rows lo:hi: the leader's tracking error P_L - P_ref (world) and each follower's
-    formation error e = L - L_d in the formation frame (the leader's full attitude, or its yaw alone)."""
-    meas, p_ref, offsets = rec.meas[lo:hi], rec.p_ref[lo:hi], rec.offsets[lo:hi]
+    formation error e = L - L_d in the formation frame (the leader's full attitude, or its yaw alone),
+    of the state flown (`FlightRecord.flown`: the true one where sensors stood between)."""
+    meas, p_ref, offsets = rec.flown[lo:hi], rec.p_ref[lo:hi], rec.offsets[lo:hi]
     K, N = len(meas), rec.n_vehicles
     err = np.zeros((K, N, 3))
     lead = meas[:, rec.leader]
@@ -78,7 +79,7 @@ class Summary:
             return
         self._n += n
         delta_err = rec.xi2[lo:hi][win, :, 0:3] - rec.true_delta[lo:hi][win, :, 0:3]
-        meas, saturated = rec.meas[lo:hi][win], rec.saturated[lo:hi][win]
+        meas, saturated = rec.flown[lo:hi][win], rec.saturated[lo:hi][win]
         for i in range(N):
             e = err[win, i]
             self._sq[i] += np.sum(e**2, axis=0)

@@ -149,7 +149,7 @@ def read_log(path: str | Path) -> LogContents:
 
 
 _COLUMNS = (("meas", 12), ("cmd", 4), ("xi1", 6), ("xi2", 6), ("f_bar", 6), ("true_accel", 6), ("wind_enu", 3),
-            ("offsets", 3), ("sin_d", 2), ("v_d", 3), ("error", 3))
+            ("offsets", 3), ("sin_d", 2), ("v_d", 3), ("error", 3), ("true_state", 12))
 """The float arrays of a vehicle's row, in the order `_rebuild` flattens them."""
 
 
@@ -164,6 +164,7 @@ def _rebuild(run: dict[str, str], steps: list[bytes]) -> FlightRecord:
     t_s: list[float] = []
     p_ref: list[list[float]] = []
     zero = [0.0, 0.0, 0.0]
+    nan12 = [None] * 12  # no true state beside the telemetry: NaN, as the record that wrote it
     for j, data in enumerate(steps):
         d = orjson.loads(data)
         if d["k"] != j:
@@ -175,10 +176,11 @@ def _rebuild(run: dict[str, str], steps: list[bytes]) -> FlightRecord:
         p_ref.append(d["p_ref"])
         for i, v in enumerate(vs):
             tel, c, est, ref, tru = v["telemetry"], v["command"], v["estimator"], v["reference"], v["truth"]
-            flat.append(tel["pos_enu"] + tel["vel_enu"] + tel["euler"] + tel["omega_flu"] + [c["thrust_n"]]
+            measured = tel["pos_enu"] + tel["vel_enu"] + tel["euler"] + tel["omega_flu"]
+            flat.append(measured + [c["thrust_n"]]
                         + c["torque_flu"] + est["xi1"] + est["xi2"] + est["f_bar"] + tru["true_accel"]
                         + tru["wind_enu"] + (zero if i == leader else ref["L_d"]) + ref["sin_d"] + ref["v_d"]
-                        + v["error"])
+                        + v["error"] + tru.get("state", nan12))
             flags.append([v["saturated"], v["resting"]])
     width = sum(w for _, w in _COLUMNS)
     values = np.array(flat, dtype=np.float64).reshape(K, n, width)  # null -> NaN

@@ -24,7 +24,7 @@ DEBUG, INFO, WARNING, ERROR, FATAL = 1, 2, 3, 4, 5
 SHAPES: dict[str, tuple[int, ...]] = {
     "t_s": (), "meas": (12,), "cmd": (4,), "xi1": (6,), "xi2": (6,), "f_bar": (6,), "true_accel": (6,),
     "wind_enu": (3,), "p_ref": (3,), "offsets": (3,), "sin_d": (2,), "v_d": (3,), "error": (3,), "saturated": (),
-    "resting": ()}
+    "resting": (), "true_state": (12,)}
 """Each per-step array of a FlightRecord, by name: its shape after the row (and, but for t_s and
 p_ref, the vehicle) index; the one place that `Recorder` makes, grows and sizes them from."""
 
@@ -33,7 +33,7 @@ ARRAYS = tuple(SHAPES)
 
 _PER_ROW = {"t_s", "p_ref"}  # one per row, not one per vehicle
 _BOOL = {"saturated", "resting"}
-_FILL = {"true_accel": np.nan}  # unknown until a plant says; every other array starts at 0
+_FILL = {"true_accel": np.nan, "true_state": np.nan}  # unknown until a plant says; every other array starts at 0
 
 
 def _empty(name: str, rows: int, n_vehicles: int) -> np.ndarray:
@@ -91,6 +91,10 @@ class FlightRecord:
     L_d lifted above the ground, so it differs from `metrics.tracking_errors` near the ground)."""
     saturated: np.ndarray
     resting: np.ndarray
+    true_state: np.ndarray
+    """(K, N, 12): the true state in `meas`'s layout, where sensors between the plant and the controller
+    (`sitl_plant.physics.sensors`) made `meas` differ from it; NaN where `meas` is the state itself (no
+    sensor model) or the truth is not known (a SITL vehicle's telemetry)."""
     estimation: bool = True
     first_k: int = 0
     """The flight's control period of row 0: more than 0 in a window whose earlier rows were folded
@@ -106,6 +110,12 @@ class FlightRecord:
     def true_delta(self) -> np.ndarray:
         """True delta: the plant's acceleration minus the nominal model's (SPEC 6)."""
         return self.true_accel - self.f_bar
+
+    @property
+    def flown(self) -> np.ndarray:
+        """(K, N, 12): the state the vehicles really flew, where known (`true_state`), else what the
+        controller measured: what the formation's errors are scored on."""
+        return self.meas if np.isnan(self.true_state[:, :, 0]).any() else self.true_state  # all rows, or none
 
 
 class StepSink(Protocol):
@@ -129,7 +139,7 @@ def _write_row(k: int, t_s: float, meas: np.ndarray, out: np.ndarray, true_accel
                p_ref: np.ndarray, offsets: np.ndarray, T: np.ndarray, MEAS: np.ndarray, CMD: np.ndarray,
                XI1: np.ndarray, XI2: np.ndarray, FBAR: np.ndarray, TRUE: np.ndarray, WIND: np.ndarray,
                PREF: np.ndarray, OFF: np.ndarray, SIND: np.ndarray, VD: np.ndarray, ERR: np.ndarray,
-               SAT: np.ndarray, REST: np.ndarray) -> None:
+               SAT: np.ndarray, REST: np.ndarray, true_state: np.ndarray, TS: np.ndarray) -> None:
     """Row k of a record (`Recorder._write`'s copies, compiled, element by element: numba's slice copies
     cost more than numpy's): the same values."""
     T[k] = t_s
@@ -138,6 +148,7 @@ def _write_row(k: int, t_s: float, meas: np.ndarray, out: np.ndarray, true_accel
     for i in range(meas.shape[0]):
         for j in range(12):
             MEAS[k, i, j] = meas[i, j]
+            TS[k, i, j] = true_state[i, j]
         for j in range(4):
             CMD[k, i, j] = out[i, O_THRUST + j]
         for j in range(6):
@@ -175,7 +186,8 @@ class Recorder:
                                  **{name: _empty(name, capacity, n) for name in ARRAYS}, estimation=estimation)
 
     def append(self, t_s: float, meas: np.ndarray, out: np.ndarray, true_accel: np.ndarray | None,
-               wind_enu: np.ndarray | None, p_ref: np.ndarray, offsets: np.ndarray) -> None:
+               wind_enu: np.ndarray | None, p_ref: np.ndarray, offsets: np.ndarray,
+               true_state: np.ndarray | None = None) -> None:
         r, k = self._rec, self.k
         if k >= len(r.t_s):
             if self.fold is not None:
@@ -183,13 +195,14 @@ class Recorder:
             else:
                 self._grow()
             r, k = self._rec, self.k
-        if true_accel is not None and wind_enu is not None and meas.dtype == np.float64 and out.dtype == np.float64:
+        if (true_accel is not None and wind_enu is not None and true_state is not None and meas.dtype == np.float64
+                and out.dtype == np.float64):
             # The in-process paths' row, in one compiled call (a batch of 32 runs spent an eighth of its time here).
             _write_row(k, t_s, meas, out, true_accel, wind_enu, p_ref, offsets, r.t_s, r.meas, r.cmd, r.xi1, r.xi2,
                        r.f_bar, r.true_accel, r.wind_enu, r.p_ref, r.offsets, r.sin_d, r.v_d, r.error, r.saturated,
-                       r.resting)
+                       r.resting, true_state, r.true_state)
         else:
-            self._write(r, k, t_s, meas, out, true_accel, wind_enu, p_ref, offsets)
+            self._write(r, k, t_s, meas, out, true_accel, wind_enu, p_ref, offsets, true_state)
         self.k += 1
         if self.sink is not None:
             self.sink.step(r, k)
@@ -199,8 +212,10 @@ class Recorder:
 
     @staticmethod
     def _write(r: FlightRecord, k: int, t_s: float, meas: np.ndarray, out: np.ndarray, true_accel: np.ndarray | None,
-               wind_enu: np.ndarray | None, p_ref: np.ndarray, offsets: np.ndarray) -> None:
+               wind_enu: np.ndarray | None, p_ref: np.ndarray, offsets: np.ndarray,
+               true_state: np.ndarray | None) -> None:
         r.t_s[k] = t_s
+        r.true_state[k] = np.nan if true_state is None else true_state
         r.meas[k] = meas
         r.cmd[k] = out[:, layout.O_THRUST:layout.O_THRUST + 4]
         r.xi1[k] = out[:, layout.O_XI1:layout.O_XI1 + 6]

@@ -108,7 +108,10 @@ _VEHICLE_STEP = _obj({
                        "xi2": _vec(6, "HOSM xi2: estimated delta (m/s^2, rad/s^2)"),
                        "f_bar": _vec(6, "nominal model's accelerations")}),
     "truth": _obj({"true_accel": _vec(6, "plant's true accelerations (true delta = true_accel - f_bar)"),
-                   "wind_enu": _vec(3, "m/s")}, "what the plant knows and the controller does not"),
+                   "wind_enu": _vec(3, "m/s"),
+                   "state": _vec(12, "the true state in the telemetry's layout, where a sensor model stood "
+                                     "between (absent: the telemetry is the state)")},
+                  "what the plant knows and the controller does not", required=["true_accel", "wind_enu"]),
     "saturated": {"type": "boolean"},
     "resting": {"type": "boolean"},
 }, "One vehicle, one control period.", title="skein.VehicleStep")

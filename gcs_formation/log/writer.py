@@ -176,6 +176,9 @@ class McapLogger:
         off, v_d, sin_d = rec.offsets[k].tolist(), rec.v_d[k].tolist(), rec.sin_d[k].tolist()
         err = rec.error[k].tolist()
         sat, rest = rec.saturated[k].tolist(), rec.resting[k].tolist()
+        # The true state only where a sensor model stood between (absent: the telemetry is the state).
+        sensed = np.isfinite(rec.true_state[k, :, 0])
+        true_state = rec.true_state[k].tolist() if sensed.any() else None
         vehicles = []
         for i, sysid in enumerate(rec.sysids):
             m, c = meas[i], cmd[i]
@@ -188,6 +191,8 @@ class McapLogger:
                 "command": {"thrust_n": c[0], "torque_flu": c[1:4]}, "reference": ref, "error": err[i],
                 "estimator": {"xi1": xi1[i], "xi2": xi2[i], "f_bar": f_bar[i]},
                 "truth": {"true_accel": acc[i], "wind_enu": wind[i]}, "saturated": sat[i], "resting": rest[i]})
+            if true_state is not None and sensed[i]:
+                vehicles[-1]["truth"]["state"] = true_state[i]
         # One message per period for the whole formation: mcap's per-message cost dominates otherwise.
         period = rec.first_k + k  # the flight's period: row k of a window is period first_k + k
         self._writer.add_message(self._ch_step, ns, orjson.dumps({"k": period, "t_s": t, "p_ref": rec.p_ref[k].tolist(),

@@ -26,18 +26,19 @@ estimator error, the disturbance rate, the saturated time fraction and a status:
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, fields, replace
 from typing import Any
 
 import numpy as np
 
 from gcs_formation.control.registry import CONTROLLERS, UnknownControllerError, get_controller
 from gcs_formation.scenario.model import Scenario, ScenarioError
+from sitl_plant.physics.sensors import SensorParams
 
 Row = dict[str, Any]
 
 # Factor ids of the independent sampling streams: adding a factor never changes another's draws.
-_F_SPEED, _F_DIR, _F_VERT, _F_MASS, _F_INERTIA, _F_SEED = range(1, 7)
+_F_SPEED, _F_DIR, _F_VERT, _F_MASS, _F_INERTIA, _F_SEED, _F_SENSOR, _F_TURB = range(1, 9)
 
 STATUSES = ("ok", "saturated", "lost", "diverged")
 
@@ -157,6 +158,11 @@ class StudyConfig:
     """True/nominal mass factor, drawn per vehicle (heterogeneous formations)."""
     inertia: Dist | None = None
     """True/nominal inertia factor (all three axes), drawn per vehicle."""
+    sensor_noise: Dist | None = None
+    """Sensor noise level: a factor on `REFERENCE_SENSORS` (0: perfect sensors), the same for every
+    vehicle of a run."""
+    turbulence: Dist | None = None
+    """Dryden turbulence: the wind speed at 6 m, W20 (m/s; 0: none), every vehicle of a run."""
     sweep: str | None = None
     """"wind": the wind speed on an even grid of `runs` points over its range (default 0:15)."""
     noise_seed: int | None = None
@@ -203,6 +209,19 @@ class Condition:
     wind_vertical: float | None
     mass: tuple[float, ...] | None
     inertia: tuple[float, ...] | None
+    sensor_noise: float | None = None
+    turbulence: float | None = None
+
+
+REFERENCE_SENSORS = SensorParams(pos_std_m=0.05, vel_std_mps=0.05, att_std_rad=0.0087, rate_std_radps=0.01,
+                                 accel_std_mps2=0.1)
+"""Sensor noise level 1 (`--sensor-noise 1`): white noise of a good outdoor navigation filter's output
+per control period: 5 cm, 5 cm/s, 0.5 deg, 0.01 rad/s (and 0.1 m/s^2 on the logged acceleration)."""
+
+
+def sensors_at(level: float) -> SensorParams:
+    """`REFERENCE_SENSORS` scaled by `level` (0: perfect)."""
+    return SensorParams(**{f.name: getattr(REFERENCE_SENSORS, f.name) * level for f in fields(SensorParams)})
 
 
 @dataclass(frozen=True)
@@ -236,6 +255,8 @@ def plan(config: StudyConfig, scenario: Scenario) -> list[Condition]:
     vert = config.wind_vertical.sample(stream(_F_VERT), n) if config.wind_vertical else None
     mass = config.mass.sample(stream(_F_MASS), n * n_v).reshape(n, n_v) if config.mass else None
     inertia = config.inertia.sample(stream(_F_INERTIA), n * n_v).reshape(n, n_v) if config.inertia else None
+    sensor = config.sensor_noise.sample(stream(_F_SENSOR), n) if config.sensor_noise else None
+    turb = config.turbulence.sample(stream(_F_TURB), n) if config.turbulence else None
     if config.noise_seed is not None or config.sweep == "wind":
         seeds = [config.noise_seed] * n  # a sweep keeps one air (the scenario's seed unless given)
     else:
@@ -246,7 +267,9 @@ def plan(config: StudyConfig, scenario: Scenario) -> list[Condition]:
 
     return [Condition(k, seeds[k], opt(speeds, k), opt(dirs, k), opt(vert, k),
                       None if mass is None else tuple(float(x) for x in np.clip(mass[k], 1e-3, None)),
-                      None if inertia is None else tuple(float(x) for x in np.clip(inertia[k], 1e-3, None)))
+                      None if inertia is None else tuple(float(x) for x in np.clip(inertia[k], 1e-3, None)),
+                      None if sensor is None else max(float(sensor[k]), 0.0),
+                      None if turb is None else max(float(turb[k]), 0.0))
             for k in range(n)]
 
 
@@ -261,13 +284,16 @@ def apply_condition(scenario: Scenario, cond: Condition, controller: str) -> Sce
             wind = replace(wind, direction_rad=math.radians(cond.wind_dir_deg))
         if cond.wind_vertical is not None:
             wind = replace(wind, vertical_mps=cond.wind_vertical)
+        if cond.turbulence is not None:
+            wind = replace(wind, turbulence_w20_mps=cond.turbulence)
         true, nom = v.true_params, v.nominal_params
         if cond.mass is not None:
             true = replace(true, mass_kg=nom.mass_kg * cond.mass[i])
         if cond.inertia is not None:
             f = cond.inertia[i]
             true = replace(true, ixx_kgm2=nom.ixx_kgm2 * f, iyy_kgm2=nom.iyy_kgm2 * f, izz_kgm2=nom.izz_kgm2 * f)
-        vs.append(replace(v, wind=wind, true_params=true))
+        sensors = v.sensors if cond.sensor_noise is None else sensors_at(cond.sensor_noise)
+        vs.append(replace(v, wind=wind, true_params=true, sensors=sensors))
     out = replace(scenario, vehicles=tuple(vs), controller=controller)
     return out if cond.noise_seed is None else replace(out, seed=cond.noise_seed)
 

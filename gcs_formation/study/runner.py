@@ -65,7 +65,9 @@ def _row(task: Task, s: Scenario, rec: FlightRecord) -> Row:
     row: Row = {"run": task.run, "condition": c.index, "controller": task.controller, "noise_seed": s.seed,
                 "wind_speed_mps": s.vehicles[lead].wind.speed_mps,
                 "wind_dir_deg": math.degrees(s.vehicles[lead].wind.direction_rad),
-                "wind_vertical_mps": s.vehicles[lead].wind.vertical_mps}
+                "wind_vertical_mps": s.vehicles[lead].wind.vertical_mps,
+                "turbulence_w20_mps": s.vehicles[lead].wind.turbulence_w20_mps,
+                "sensor_noise": c.sensor_noise if c.sensor_noise is not None else 0.0}
     for v in s.vehicles:
         row[f"mass_factor_{v.sysid}"] = v.true_params.mass_kg / v.nominal_params.mass_kg
         row[f"inertia_factor_{v.sysid}"] = v.true_params.ixx_kgm2 / v.nominal_params.ixx_kgm2
@@ -80,6 +82,7 @@ def _row(task: Task, s: Scenario, rec: FlightRecord) -> Row:
     rate = np.linalg.norm(np.diff(d, axis=0), axis=2) / s.control_period_s if len(d) > 1 else np.zeros((0, 1))
     rate = rate[np.all(np.isfinite(rate), axis=1)]
     est = [max(v["estimator_rms_error"]) for v in vehicles if v["estimator_rms_error"] is not None]
+    cmd = rec.cmd[win]
     followers = [v for v in vehicles if v["role"] == "follower"]
     if not finite or not math.isfinite(final) or final > task.fail_error_m:
         status = "diverged"
@@ -98,6 +101,11 @@ def _row(task: Task, s: Scenario, rec: FlightRecord) -> Row:
         "estimator_rms": max(est) if est else None,
         "disturbance_rate": float(np.sqrt(np.mean(rate**2, axis=0)).max()) if len(rate) else math.nan,
         "saturated_frac": max(sat_frac),
+        # Control effort over the window, worst vehicle: thrust RMS about its mean (N), torque RMS norm (N.m).
+        "thrust_rms_n": float(np.sqrt(np.mean((cmd[:, :, 0] - cmd[:, :, 0].mean(axis=0)) ** 2, axis=0)).max())
+        if len(cmd) else math.nan,
+        "torque_rms_nm": float(np.sqrt(np.mean(np.sum(cmd[:, :, 1:4] ** 2, axis=2), axis=0)).max())
+        if len(cmd) else math.nan,
     })
     for v, frac in zip(vehicles, sat_frac, strict=True):
         p = f"v{v['sysid']}_"
