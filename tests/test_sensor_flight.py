@@ -82,3 +82,15 @@ def test_the_log_keeps_the_true_state_beside_the_telemetry(tmp_path):
     back = read_log(path).record
     assert np.array_equal(back.true_state, rec.true_state) and np.array_equal(back.meas, rec.meas)
     assert not np.array_equal(back.meas, back.true_state)
+
+
+def test_review_shows_the_true_state_beside_the_measured_one(tmp_path):
+    from gcs_formation.log.review import csv_columns
+
+    rec, _ = simulate(_with(sensors_at(1.0)), duration_s=1.0)
+    names, data = csv_columns(rec, 1)
+    assert "true_pos_enu_x" in names and "pos_enu_x" in names
+    np.testing.assert_array_equal(data[:, names.index("true_pos_enu_x")], rec.true_state[:, 1, 0])
+    np.testing.assert_array_equal(data[:, names.index("pos_enu_x")], rec.meas[:, 1, 0])
+    plain, _ = simulate(PAPER, duration_s=0.2)
+    assert "true_pos_enu_x" not in csv_columns(plain, 1)[0]

@@ -114,6 +114,10 @@ def csv_columns(rec: FlightRecord, i: int) -> tuple[list[str], np.ndarray]:
         ([f"wind_enu_{a}" for a in AXES], rec.wind_enu[:, i]),
         (["saturated", "resting"], np.stack([rec.saturated[:, i], rec.resting[:, i]], axis=1).astype(float)),
     ]
+    if rec.flown is rec.true_state:  # a sensor model stood between: the true state beside the measured one
+        groups.append(([f"true_{n}" for n in (*(f"pos_enu_{a}" for a in AXES), *(f"vel_enu_{a}" for a in AXES),
+                                               "roll", "pitch", "yaw", *(f"omega_flu_{a}" for a in AXES))],
+                       rec.true_state[:, i]))
     names = [n for g, _ in groups for n in g]
     return names, np.hstack([a for _, a in groups])
 
@@ -199,13 +203,17 @@ def fig_paths(runs: list[Run], path: Path) -> Path:
 
 
 def fig_positions(runs: list[Run], path: Path) -> Path:
-    fig, axs = _figure(3, 1, "Fig. 4: positions against time (thin dotted: desired)", sharex=True)
+    sensed = any(run.rec.flown is run.rec.true_state for run in runs)
+    fig, axs = _figure(3, 1, "Fig. 4: positions against time (thin dotted: desired"
+                       + ("; faint: measured, where sensors stood between)" if sensed else ")"), sharex=True)
     for r, run in enumerate(runs):
         rec, des = run.rec, desired_positions(run.rec)
         for a in range(3):
             ax = axs[a, 0]
             for i in range(rec.n_vehicles):
-                ax.plot(rec.t_s, rec.meas[:, i, a], color=f"C{i}", ls=STYLES[r % 4], lw=1.2,
+                if rec.flown is rec.true_state:
+                    ax.plot(rec.t_s, rec.meas[:, i, a], color=f"C{i}", ls=STYLES[r % 4], lw=0.6, alpha=0.35)
+                ax.plot(rec.t_s, rec.flown[:, i, a], color=f"C{i}", ls=STYLES[r % 4], lw=1.2,
                         label=f"{_vehicle_name(rec, i)}, {run.label}")
                 if r == 0:
                     ax.plot(rec.t_s, des[:, i, a], color=f"C{i}", ls=":", lw=0.8)
