@@ -88,7 +88,7 @@ def build_sensors(scenarios: Sequence[Scenario]) -> Sensors | None:
 
 
 def _fly(scenario: Scenario, plant: Plant, ctrl: FormationController, rec: Recorder,
-         onboard: OnboardAttitude | None, n_ctrl: int, sensors: Sensors | None = None) -> float:
+         onboard: OnboardAttitude | None, n_ctrl: int) -> float:
     """The control loop of every in-process flight; returns its wall time (s). The controller sees
     what the sensors measure of the state (the state itself without them); the record keeps both."""
     sub = scenario.steps_per_control
@@ -99,7 +99,7 @@ def _fly(scenario: Scenario, plant: Plant, ctrl: FormationController, rec: Recor
     for k in range(n_ctrl + 1):
         t = k * scenario.control_period_s
         state = plant.state[:, :12]
-        meas, true_state = (state, same) if sensors is None else (sensors.measure(t, state), state)
+        meas, true_state = (state, same) if plant.sensors is None else (plant.measured(), state)
         truth = plant.truth()
         true_accel[:, 0:3] = truth[:, T_ACCEL:T_ACCEL + 3]
         true_accel[:, 3:6] = truth[:, T_EULER_ACCEL:T_EULER_ACCEL + 3]
@@ -130,7 +130,8 @@ def simulate(scenario: Scenario, estimation: bool = True, duration_s: float | No
     rec.event(0.0, _opening(scenario, ctrl, duration))
     if onboard is None and scenario.command != WRENCH:
         onboard = OnboardAttitude(scenario, scenario.command)
-    wall = _fly(scenario, plant, ctrl, rec, onboard, n_ctrl, build_sensors([scenario]))
+    plant.sensors = build_sensors([scenario])
+    wall = _fly(scenario, plant, ctrl, rec, onboard, n_ctrl)
     return rec.finish(), wall
 
 
@@ -173,7 +174,8 @@ def simulate_batch(scenarios: Sequence[Scenario], duration_s: float | None = Non
     rec = Recorder([v.sysid for v in vs], [v.role for v in vs], ctrl.leader, first.frame, n_ctrl + 1,
                    ctrl.estimation)
     onboard = None if first.command == WRENCH else OnboardAttitude(replace(first, vehicles=tuple(vs)), first.command)
-    wall = _fly(first, plant, ctrl, rec, onboard, n_ctrl, build_sensors(scenarios))
+    plant.sensors = build_sensors(scenarios)
+    wall = _fly(first, plant, ctrl, rec, onboard, n_ctrl)
     opening = [Event(0.0, _opening(s, ctrl, duration)) for s in scenarios]
     runs = [([v.sysid for v in s.vehicles], [v.role for v in s.vehicles], [e]) for s, e in zip(scenarios, opening,
                                                                                               strict=True)]

@@ -70,11 +70,14 @@ def test_run_flies_logs_and_agrees_with_simulate(tmp_path):
 
 @contextmanager
 def long_run(tmp_path: Path, *extra: str) -> Iterator[tuple[subprocess.Popen, list[int]]]:
-    """A 20 s `run` in the background, flying; yields it and its children's pids. Always reaped."""
+    """A 60 s `run` in the background, flying; yields it and its children's pids. Always reaped. (The
+    tests stop it early; 60 s, not the scenario's 20, so that a loaded machine's slow status watch
+    still finds it flying: a CI run once sent its SIGINT to a run that had already ended.)"""
     ep = loopback_endpoint()
     run_id = f"t{os.getpid()}-{time.monotonic_ns()}"
-    proc = subprocess.Popen([sys.executable, "-m", "gcs_formation.cli", "run", "--scenario", "paper", "--log",
-                             str(tmp_path / "long.mcap"), "--zenoh-listen", ep, "--run-id", run_id, *extra],
+    proc = subprocess.Popen([sys.executable, "-m", "gcs_formation.cli", "run", "--scenario", "paper",
+                             "--duration", "60", "--log", str(tmp_path / "long.mcap"), "--zenoh-listen", ep,
+                             "--run-id", run_id, *extra],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         # Flying: the station's status says so (then every child is up).

@@ -5,6 +5,7 @@ scored on the true state."""
 from __future__ import annotations
 
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -94,3 +95,57 @@ def test_review_shows_the_true_state_beside_the_measured_one(tmp_path):
     np.testing.assert_array_equal(data[:, names.index("pos_enu_x")], rec.meas[:, 1, 0])
     plain, _ = simulate(PAPER, duration_s=0.2)
     assert "true_pos_enu_x" not in csv_columns(plain, 1)[0]
+
+
+PAPER_TOML = Path(__file__).resolve().parents[1] / "gcs_formation" / "scenario" / "builtin" / "paper.toml"
+NOISY_TOML = PAPER_TOML.read_text().replace(
+    "[defaults]\n", "[defaults]\nsensors = { pos_std_m = 0.02, rate_std_radps = 0.005 }\n", 1)
+
+
+@pytest.mark.slow
+@pytest.mark.heavy
+def test_a_sitl_vehicle_reports_what_its_sensors_measure_as_in_process(tmp_path):
+    """On the wire as in-process: the station sets SIM_SNS_*, the plant's telemetry is the measured state
+    (the same draws: seed and system id), and the lockstep run flies as `simulate` does to float32."""
+    import json
+    import subprocess
+    import sys
+
+    from gcs_formation.log.metrics import tracking_errors
+    from gcs_formation.log.reader import read_log
+    from gcs_formation.scenario.parse import parse_scenario
+    from tests.zenoh_helpers import loopback_endpoint
+
+    path = tmp_path / "noisy.toml"
+    path.write_text(NOISY_TOML)
+    s = parse_scenario(NOISY_TOML, "noisy")
+    assert s.vehicles[1].sensors.pos_std_m == 0.02
+    log = tmp_path / "run.mcap"
+    r = subprocess.run([sys.executable, "-m", "gcs_formation.cli", "run", "--scenario", str(path), "--lockstep",
+                        "--duration", "3", "--json", "--log", str(log), "--zenoh-listen", loopback_endpoint(),
+                        "--run-id", f"sns{tmp_path.name[-6:]}"], capture_output=True, text=True, timeout=180)
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout)["sim_time_s"] == 3.0
+    wire = read_log(log).record
+    sim, _ = simulate(s, duration_s=3.0)
+    assert len(wire.t_s) == len(sim.t_s)
+    # The same draws on both paths: until the state first moves (the same on both while every vehicle
+    # rests; in flight the noisy loop soon magnifies the float32 wire's differences) the telemetry is the
+    # in-process measurement to float32, noisy by the configured 2 cm; the noise is not the wind's.
+    k0 = int(np.argmax(np.any(sim.true_state != sim.true_state[0], axis=(1, 2))))
+    assert k0 >= 3, k0
+    assert np.abs(wire.meas[:k0] - sim.meas[:k0]).max() < 1e-6
+    noise = wire.meas[:k0, :, 0:3] - sim.true_state[:k0, :, 0:3]
+    assert 0.005 < np.std(noise) < 0.04 and np.abs(noise).max() < 0.1  # a few samples of 2 cm noise
+    assert np.array_equal(np.isnan(wire.true_state), np.ones_like(wire.true_state, bool))  # truth unknown there
+    assert np.abs(tracking_errors(wire)[-500:]).max() < 0.5  # and it flew the formation, on noisy telemetry
+
+
+def test_a_sensor_error_the_wire_does_not_carry_is_refused_by_name():
+    from gcs_formation.station.links import StationError, param_table
+
+    noisy = _with(SensorParams(pos_std_m=0.01, vel_bias_mps=0.1))
+    with pytest.raises(StationError, match=r"system id 1: sensors.vel_bias_mps is flown in-process only"):
+        param_table(noisy.vehicles[0], 0)
+    assert "SIM_SNS_POS" not in param_table(PAPER.vehicles[0], 0)  # perfect sensors: no sensor parameter sent
+    assert param_table(_with(SensorParams(pos_std_m=0.01)).vehicles[0], 0)["SIM_SNS_POS"] == 0.01

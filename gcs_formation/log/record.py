@@ -91,7 +91,7 @@ class FlightRecord:
     L_d lifted above the ground, so it differs from `metrics.tracking_errors` near the ground)."""
     saturated: np.ndarray
     resting: np.ndarray
-    true_state: np.ndarray
+    true_state: np.ndarray = None  # type: ignore[assignment]  # NaN of meas's shape when not given
     """(K, N, 12): the true state in `meas`'s layout, where sensors between the plant and the controller
     (`sitl_plant.physics.sensors`) made `meas` differ from it; NaN where `meas` is the state itself (no
     sensor model) or the truth is not known (a SITL vehicle's telemetry)."""
@@ -101,6 +101,10 @@ class FlightRecord:
     away (`Recorder`'s `fold`)."""
     meta: dict = field(default_factory=dict)
     events: list[Event] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        if self.true_state is None:
+            self.true_state = np.full(self.meas.shape, np.nan)
 
     @property
     def n_vehicles(self) -> int:

@@ -306,7 +306,8 @@ def same_param(sent: float, value: float) -> bool:
 
 
 def param_table(v: VehicleSpec, seed: int) -> dict[str, float]:
-    """The plant parameters that make a vehicle the scenario's: true physics, initial state, wind."""
+    """The plant parameters that make a vehicle the scenario's: true physics, initial state, wind, and
+    its sensors where it has any."""
     p, w, init = v.true_params, v.wind, v.initial
     ned = frames.enu_to_ned(init.pos_enu_m)
     return {
@@ -321,4 +322,23 @@ def param_table(v: VehicleSpec, seed: int) -> dict[str, float]:
         "SIM_WIND_SPD": w.speed_mps, "SIM_WIND_DIR": w.direction_rad, "SIM_WIND_OMG": w.omega_radps,
         "SIM_WIND_VZ": w.vertical_mps, "SIM_WIND_NOISE": w.noise_mps, "SIM_WIND_SEED": float(seed),
         "SIM_AZW": p.area_z_wind_m2, "SIM_TURB_W20": w.turbulence_w20_mps, "SIM_TURB_ALT": w.turbulence_altitude_m,
+        **sensor_params(v),
     }
+
+
+WIRE_SENSORS = {"SIM_SNS_POS": "pos_std_m", "SIM_SNS_VEL": "vel_std_mps", "SIM_SNS_ATT": "att_std_rad",
+                "SIM_SNS_RATE": "rate_std_radps", "SIM_SNS_DELAY": "delay_s", "SIM_SNS_DROP": "drop_prob"}
+"""The sensor errors a SITL vehicle takes as parameters (`sitl_plant.autopilot.params`)."""
+
+
+def sensor_params(v: VehicleSpec) -> dict[str, float]:
+    """A vehicle's sensors as SIM_SNS_* parameters: none for perfect sensors (so that any autopilot
+    takes the table); a sensor error the wire does not carry is refused, not silently dropped."""
+    if v.sensors.off:
+        return {}
+    other = [f for f in type(v.sensors).__dataclass_fields__ if f not in WIRE_SENSORS.values()
+             and getattr(v.sensors, f) != 0.0]
+    if other:
+        raise StationError(f"system id {v.sysid}: sensors.{other[0]} is flown in-process only (simulate, study); "
+                           f"a SITL vehicle takes {', '.join(WIRE_SENSORS.values())}")
+    return {name: float(getattr(v.sensors, key)) for name, key in WIRE_SENSORS.items()}

@@ -1,5 +1,5 @@
 """The parameters of one vehicle read and set by name (`ParamAccess`, a part of `Autopilot`): the
-physical ones through the plant, the initial state, the wind, the seed, the navigator's and the
+physical ones through the plant, the initial state, the wind, the sensors, the seed, the navigator's and the
 command timeout. Each set is checked first (finite, in range, allowed now) and refused whole."""
 
 from __future__ import annotations
@@ -17,6 +17,7 @@ from sitl_plant.autopilot.params import PARAM_INDEX, PARAMS, ParamRefusal
 from sitl_plant.autopilot.status import Environment
 from sitl_plant.physics.params import InitialState, VehicleParams
 from sitl_plant.physics.plant import Plant
+from sitl_plant.physics.sensors import SensorParams
 from sitl_plant.physics.wind import WindParams
 
 
@@ -30,6 +31,7 @@ class ParamAccess:
     gains: AttitudeGains
     nav: Navigator
     wind: WindParams
+    sensors: SensorParams
     command_timeout_s: float
     armed: bool
     airborne: bool
@@ -61,6 +63,8 @@ class ParamAccess:
             return float(enu_to_ned(init.pos_enu_m)["ned".index(d.key)])
         if d.kind == "wind":
             return float(getattr(self.wind, d.key))
+        if d.kind == "sens":
+            return float(getattr(self.sensors, d.key))
         if d.kind == "seed":
             return float(self.env.seed)
         if d.kind == "nav":
@@ -114,6 +118,12 @@ class ParamAccess:
             except ValueError as exc:
                 return ParamRefusal(f"{name}: {exc}", True)
             self.env.wind_changed()
+        elif d.kind == "sens":
+            try:
+                self.sensors = replace(self.sensors, **{d.key: value})
+            except ValueError as exc:
+                return ParamRefusal(f"{name}: {exc}", True)
+            self.env.sensors_changed()
         elif d.kind == "seed":
             if value != int(value):
                 return ParamRefusal(f"{name}: must be a whole number", True)

@@ -18,8 +18,8 @@ class ParamRefusal:
 class ParamDef:
     name: str
     kind: str
-    """'phys' (VehicleParams field), 'init' (NED initial state), 'wind' (WindParams field), 'seed', 'fs',
-    'nav' (NavParams field: PX4's names and meanings)."""
+    """'phys' (VehicleParams field), 'init' (NED initial state), 'wind' (WindParams field), 'sens'
+    (SensorParams field), 'seed', 'fs', 'nav' (NavParams field: PX4's names and meanings)."""
     key: str
     lo: float
     hi: float
@@ -60,6 +60,12 @@ PARAMS: tuple[ParamDef, ...] = (
     ParamDef("SIM_AZW", "phys", "area_z_wind_m2", 0.0, 10.0, "vertical area under vertical air motion, m^2"),
     ParamDef("SIM_TURB_W20", "wind", "turbulence_w20_mps", 0.0, 50.0, "Dryden turbulence: wind at 6 m, m/s"),
     ParamDef("SIM_TURB_ALT", "wind", "turbulence_altitude_m", 0.1, 1000.0, "Dryden turbulence: altitude, m"),
+    ParamDef("SIM_SNS_POS", "sens", "pos_std_m", 0.0, 10.0, "sensors: position white noise std, m"),
+    ParamDef("SIM_SNS_VEL", "sens", "vel_std_mps", 0.0, 10.0, "sensors: velocity white noise std, m/s"),
+    ParamDef("SIM_SNS_ATT", "sens", "att_std_rad", 0.0, 1.0, "sensors: attitude white noise std, rad"),
+    ParamDef("SIM_SNS_RATE", "sens", "rate_std_radps", 0.0, 10.0, "sensors: body rate white noise std, rad/s"),
+    ParamDef("SIM_SNS_DELAY", "sens", "delay_s", 0.0, 1.0, "sensors: delay, s (whole control periods, up)"),
+    ParamDef("SIM_SNS_DROP", "sens", "drop_prob", 0.0, 1.0, "sensors: probability a sample is dropped"),
     ParamDef("MIS_TAKEOFF_ALT", "nav", "takeoff_alt_m", 0.5, 100.0, "takeoff altitude above home, m"),
     ParamDef("MPC_TKO_SPEED", "nav", "takeoff_speed_mps", 0.2, 3.0, "takeoff climb speed, m/s"),
     ParamDef("MPC_LAND_SPEED", "nav", "land_speed_mps", 0.2, 1.5, "landing descent speed, m/s"),

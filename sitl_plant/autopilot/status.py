@@ -36,7 +36,7 @@ class ControlSource(Enum):
 
 
 class Environment(Protocol):
-    """What a vehicle shares with the others of its process: the wind source and its seed."""
+    """What a vehicle shares with the others of its process: the wind source, the sensors and their seed."""
 
     @property
     def seed(self) -> int: ...
@@ -44,3 +44,5 @@ class Environment(Protocol):
     def set_seed(self, seed: int) -> None: ...
 
     def wind_changed(self) -> None: ...
+
+    def sensors_changed(self) -> None: ...

@@ -45,6 +45,7 @@ from sitl_plant.physics.dynamics import EUL, OMG, POS, VEL, resting
 from sitl_plant.physics.params import pack_params
 from sitl_plant.physics.plant import Plant
 from sitl_plant.physics.rotors import allocate, rotor_thrusts
+from sitl_plant.physics.sensors import SensorParams
 from sitl_plant.physics.wind import WindParams
 
 
@@ -68,6 +69,8 @@ class Autopilot(ParamAccess):
         self.board.airborne_m[index] = self.gains.airborne_m
         self.control_period_s = control_period_s
         self.wind: WindParams = cfg.wind
+        self.sensors = SensorParams()
+        """What its sensors add to the state it reports (SIM_SNS_*; none by default)."""
         self.command_timeout_s = cfg.command_timeout_s
         """FS_TIMEOUT (s)."""
         self.nav = Navigator(origin, NavParams(hover_thrust_norm=round(cfg.params.hover_thrust_n

@@ -1,7 +1,8 @@
 """The plant as a system: N vehicles, their held commands, the wind, and simulated time.
 
 Input: per vehicle a wrench command (thrust N, torque N.m body FLU), turned into rotor speeds by
-the mixer and held until the next one. Output: the state rows of `dynamics` and the ground truth.
+the mixer and held until the next one. Output: the state rows of `dynamics`, the ground truth, and
+what the vehicles' sensors measure of the state (`measured`).
 The very same object runs in-process (a ground side's simulation) and behind MAVLink (`sitl_plant.wire.server`).
 """
 
@@ -23,6 +24,7 @@ from sitl_plant.physics.dynamics import (
 )
 from sitl_plant.physics.params import InitialState, VehicleParams, pack_params
 from sitl_plant.physics.rotors import mix, mix_fleet, saturated_bits, wrench, wrench_fleet
+from sitl_plant.physics.sensors import Sensors
 from sitl_plant.physics.wind import NoWind, WindSource
 
 # Columns of `Plant.truth()`.
@@ -45,6 +47,7 @@ class Plant:
         self._wind: WindSource = wind if wind is not None else NoWind()
         self.physics_dt_s = physics_dt_s
         self._P = pack_params(self.params)
+        self._sensors: Sensors | None = None
         self.reset()
 
     @property
@@ -70,8 +73,31 @@ class Plant:
         self._wind = source
         self._wind_end_step = -1  # the next step samples its start from the new source
 
+    @property
+    def sensors(self) -> Sensors | None:
+        """What the vehicles' sensors make of the state (`measured`); None: the state itself."""
+        return self._sensors
+
+    @sensors.setter
+    def sensors(self, sensors: Sensors | None) -> None:
+        self._sensors = sensors if sensors is not None and sensors.active else None
+        self._measured_step = -1
+
+    def measured(self) -> np.ndarray:
+        """(N, 12): the state's first 12 columns as the vehicles' sensors measure them now, one sample
+        per simulated instant however often it is asked for (the state itself without sensors)."""
+        if self._sensors is None:
+            return self.state[:, :12]
+        if self._measured_step != self.steps:
+            self._measured = self._sensors.measure(self.t_s, self.state[:, :12])
+            self._measured_step = self.steps
+        return self._measured
+
     def reset(self) -> None:
-        """Back to the initial states, rotors stopped, time zero."""
+        """Back to the initial states, rotors stopped, time zero (the sensors' draws from their start)."""
+        if self._sensors is not None:
+            self._sensors.reset()
+        self._measured_step = -1
         self.steps = 0
         self.state = np.zeros((self.n, N_STATE))
         for i, init in enumerate(self.initial):

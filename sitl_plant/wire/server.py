@@ -68,6 +68,7 @@ from sitl_plant.autopilot.status import SEV_WARNING
 from sitl_plant.common.spin import SpinBudget
 from sitl_plant.config import PlantConfig
 from sitl_plant.physics.plant import Plant
+from sitl_plant.physics.sensors import Sensors
 from sitl_plant.physics.wind import NoWind, PaperWind
 from sitl_plant.wire.boot import BootBeacon
 from sitl_plant.wire.commands import FastCommand, decode_commands
@@ -117,6 +118,7 @@ class Server:
         self.fleet = Fleet(self.plant, cfg.vehicles, self, cfg.control_period_s, origin=cfg.origin)
         self.autopilots = self.fleet.autopilots
         self._rebuild_wind()
+        self._rebuild_sensors()
         self.endpoints: list[VehicleEndpoint] = []
         for v, ap in zip(cfg.vehicles, self.autopilots, strict=True):
             try:
@@ -162,9 +164,19 @@ class Server:
     def set_seed(self, seed: int) -> None:
         self._seed = seed
         self._rebuild_wind()
+        self._rebuild_sensors()
 
     def wind_changed(self) -> None:
         self._rebuild_wind()
+
+    def sensors_changed(self) -> None:
+        self._rebuild_sensors()
+
+    def _rebuild_sensors(self) -> None:
+        """The vehicles' sensors (SIM_SNS_*), seeded as the in-process path seeds them (the run's seed,
+        the system id), one sample per control period: the telemetry is what they measure."""
+        self.plant.sensors = Sensors([ap.sensors for ap in self.autopilots], self._seed,
+                                     [v.sysid for v in self.cfg.vehicles], self.cfg.control_period_s)
 
     def _rebuild_wind(self) -> None:
         winds = [ap.wind for ap in self.autopilots]
@@ -189,6 +201,7 @@ class Server:
         self._reset_request = (False, None)
         if seed is not None:
             self._seed = seed
+        self._rebuild_sensors()
         self.plant.reset()
         for ap in self.autopilots:
             ap.reset()

@@ -161,5 +161,9 @@ def fleet_frames(plant: Plant) -> FleetFrames:
     the whole fleet's values are clamped). `tests/frame_reference.py` packs the same bytes value by
     value. This is the lockstep hot path: one call costs what a few numpy calls do."""
     t_us = round(plant.steps * plant.physics_dt_s * 1e6)
-    block = _frames_kernel(plant.state, plant.rotor_cmd, plant._wind_c(), plant.packed_params, t_us, _COLUMNS)
+    state = plant.state
+    if plant.sensors is not None:  # the vehicles report what their sensors measure (`Plant.measured`)
+        state = state.copy()
+        state[:, :12] = plant.measured()
+    block = _frames_kernel(state, plant.rotor_cmd, plant._wind_c(), plant.packed_params, t_us, _COLUMNS)
     return FleetFrames(t_us, block, plant.n)
