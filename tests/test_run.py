@@ -68,6 +68,12 @@ def test_run_flies_logs_and_agrees_with_simulate(tmp_path):
     assert json.loads(rv.stdout) == printed
 
 
+def _sigint_ignored() -> None:
+    """Started with SIGINT ignored, as a non-interactive shell starts a background job (and as a test
+    worker once left it): `run` must stop on Ctrl-C all the same."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
 @contextmanager
 def long_run(tmp_path: Path, *extra: str) -> Iterator[tuple[subprocess.Popen, list[int]]]:
     """A 60 s `run` in the background, flying; yields it and its children's pids. Always reaped. (The
@@ -78,7 +84,7 @@ def long_run(tmp_path: Path, *extra: str) -> Iterator[tuple[subprocess.Popen, li
     proc = subprocess.Popen([sys.executable, "-m", "gcs_formation.cli", "run", "--scenario", "paper",
                              "--duration", "60", "--log", str(tmp_path / "long.mcap"), "--zenoh-listen", ep,
                              "--run-id", run_id, *extra],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=_sigint_ignored)
     try:
         # Flying: the station's status says so (then every child is up).
         seen = operator.watch_status(run_id, config=session.zenoh_config(connect=[ep]), idle_timeout_s=40.0)

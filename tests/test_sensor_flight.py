@@ -99,7 +99,7 @@ def test_review_shows_the_true_state_beside_the_measured_one(tmp_path):
 
 PAPER_TOML = Path(__file__).resolve().parents[1] / "gcs_formation" / "scenario" / "builtin" / "paper.toml"
 NOISY_TOML = PAPER_TOML.read_text().replace(
-    "[defaults]\n", "[defaults]\nsensors = { pos_std_m = 0.02, rate_std_radps = 0.005 }\n", 1)
+    "[defaults]\n", "[defaults]\nsensors = { pos_std_m = 0.02, rate_std_radps = 0.005, delay_s = 0.004 }\n", 1)
 
 
 @pytest.mark.slow
@@ -147,5 +147,8 @@ def test_a_sensor_error_the_wire_does_not_carry_is_refused_by_name():
     noisy = _with(SensorParams(pos_std_m=0.01, vel_bias_mps=0.1))
     with pytest.raises(StationError, match=r"system id 1: sensors.vel_bias_mps is flown in-process only"):
         param_table(noisy.vehicles[0], 0)
+    from sitl_plant.physics.sensors import delay_samples
+
+    assert int(delay_samples(float(np.float32(0.004)), 0.002)) == 2  # the wire's float32 keeps whole periods
     assert "SIM_SNS_POS" not in param_table(PAPER.vehicles[0], 0)  # perfect sensors: no sensor parameter sent
     assert param_table(_with(SensorParams(pos_std_m=0.01)).vehicles[0], 0)["SIM_SNS_POS"] == 0.01

@@ -41,8 +41,11 @@ def _raise_interrupt(signum: int, frame: object) -> None:
 
 
 def _on_sigterm_interrupt() -> None:
-    """SIGTERM unwinds like Ctrl-C (so that clean-up code runs)."""
+    """SIGTERM unwinds like Ctrl-C (so that clean-up code runs), and Ctrl-C is Ctrl-C even in a process
+    that inherited SIGINT ignored (Python then keeps ignoring it: two CI runs' `run` under a test worker
+    never stopped on its SIGINT)."""
     if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGINT, signal.default_int_handler)
         signal.signal(signal.SIGTERM, _raise_interrupt)
 
 

@@ -112,18 +112,13 @@ class ParamAccess:
                 self.board.last_good[self.i] = self.plant.state[self.i]
                 self.set_home()
                 self.airborne = new_init.pos_enu_m[2] > self.gains.airborne_m
-        elif d.kind == "wind":
+        elif d.kind in ("wind", "sens"):  # a field of the vehicle's wind or sensors, which the process rebuilds
+            attr = "wind" if d.kind == "wind" else "sensors"
             try:
-                self.wind = replace(self.wind, **{d.key: value})
+                setattr(self, attr, replace(getattr(self, attr), **{d.key: value}))
             except ValueError as exc:
                 return ParamRefusal(f"{name}: {exc}", True)
-            self.env.wind_changed()
-        elif d.kind == "sens":
-            try:
-                self.sensors = replace(self.sensors, **{d.key: value})
-            except ValueError as exc:
-                return ParamRefusal(f"{name}: {exc}", True)
-            self.env.sensors_changed()
+            (self.env.wind_changed if d.kind == "wind" else self.env.sensors_changed)()
         elif d.kind == "seed":
             if value != int(value):
                 return ParamRefusal(f"{name}: must be a whole number", True)

@@ -40,8 +40,9 @@ QUANTITIES = ("pos", "vel", "att", "rate", "accel")
 """The five 3-channel quantities, in column order."""
 _SEED_TAG = 0x5E
 """Third seed word: the sensors' streams differ from the wind's ([seed, key]) of the same vehicle."""
-_EPS = 1e-9
-"""Slack on delay / period: a delay of exactly k periods must be k samples despite float rounding."""
+_EPS = 1e-5
+"""Slack on delay / period: a delay of exactly k periods must be k samples despite rounding, float32's
+too (a SITL vehicle's SIM_SNS_DELAY of 0.004 s arrives as 0.0040000002 s: 2.0000001 periods)."""
 
 
 @dataclass(frozen=True)
