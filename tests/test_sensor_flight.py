@@ -141,12 +141,16 @@ def test_a_sitl_vehicle_reports_what_its_sensors_measure_as_in_process(tmp_path)
     assert np.abs(tracking_errors(wire)[-500:]).max() < 0.5  # and it flew the formation, on noisy telemetry
 
 
-def test_a_sensor_error_the_wire_does_not_carry_is_refused_by_name():
+def test_every_sensor_error_but_the_accelerations_goes_on_the_wire_and_that_one_is_refused_by_name():
     from gcs_formation.station.links import StationError, param_table
 
-    noisy = _with(SensorParams(pos_std_m=0.01, vel_bias_mps=0.1))
-    with pytest.raises(StationError, match=r"system id 1: sensors.vel_bias_mps is flown in-process only"):
+    noisy = _with(SensorParams(pos_std_m=0.01, accel_std_mps2=0.1))
+    with pytest.raises(StationError, match=r"system id 1: sensors.accel_std_mps2 is flown in-process only"):
         param_table(noisy.vehicles[0], 0)
+    every = param_table(_with(SensorParams(vel_bias_mps=0.1, att_walk_rad_per_sqrt_s=0.01, rate_quant_radps=0.001,
+                                           delay_jitter_s=0.004)).vehicles[0], 0)
+    assert (every["SIM_SNS_VEL_B"], every["SIM_SNS_ATT_W"], every["SIM_SNS_RATE_Q"], every["SIM_SNS_JITTER"]) == (
+        0.1, 0.01, 0.001, 0.004)
     from sitl_plant.physics.sensors import delay_samples
 
     assert int(delay_samples(float(np.float32(0.004)), 0.002)) == 2  # the wire's float32 keeps whole periods

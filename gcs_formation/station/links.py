@@ -16,6 +16,7 @@ from gcs_formation.scenario.model import VehicleSpec
 from gcs_formation.station.telemetry import split_enu, telemetry_enu
 from mavlink_dialect import frames, mavlink
 from mavlink_dialect.signing import LinkSigning
+from sitl_plant.autopilot.params import PARAMS
 from sitl_plant.common.validate import is_loopback
 
 SPIN_S = 0.0005
@@ -326,9 +327,9 @@ def param_table(v: VehicleSpec, seed: int) -> dict[str, float]:
     }
 
 
-WIRE_SENSORS = {"SIM_SNS_POS": "pos_std_m", "SIM_SNS_VEL": "vel_std_mps", "SIM_SNS_ATT": "att_std_rad",
-                "SIM_SNS_RATE": "rate_std_radps", "SIM_SNS_DELAY": "delay_s", "SIM_SNS_DROP": "drop_prob"}
-"""The sensor errors a SITL vehicle takes as parameters (`sitl_plant.autopilot.params`)."""
+WIRE_SENSORS = {d.name: d.key for d in PARAMS if d.kind == "sens"}
+"""The sensor errors a SITL vehicle takes as parameters (`sitl_plant.autopilot.params`): all but the
+acceleration's, which is not telemetry (the log's only)."""
 
 
 def sensor_params(v: VehicleSpec) -> dict[str, float]:
@@ -339,6 +340,6 @@ def sensor_params(v: VehicleSpec) -> dict[str, float]:
     other = [f for f in type(v.sensors).__dataclass_fields__ if f not in WIRE_SENSORS.values()
              and getattr(v.sensors, f) != 0.0]
     if other:
-        raise StationError(f"system id {v.sysid}: sensors.{other[0]} is flown in-process only (simulate, study); "
-                           f"a SITL vehicle takes {', '.join(WIRE_SENSORS.values())}")
+        raise StationError(f"system id {v.sysid}: sensors.{other[0]} is flown in-process only (simulate, study): "
+                           "a SITL vehicle's telemetry has no acceleration")
     return {name: float(getattr(v.sensors, key)) for name, key in WIRE_SENSORS.items()}

@@ -65,7 +65,13 @@ PARAMS: tuple[ParamDef, ...] = (
     ParamDef("SIM_SNS_ATT", "sens", "att_std_rad", 0.0, 1.0, "sensors: attitude white noise std, rad"),
     ParamDef("SIM_SNS_RATE", "sens", "rate_std_radps", 0.0, 10.0, "sensors: body rate white noise std, rad/s"),
     ParamDef("SIM_SNS_DELAY", "sens", "delay_s", 0.0, 1.0, "sensors: delay, s (whole control periods, up)"),
+    ParamDef("SIM_SNS_JITTER", "sens", "delay_jitter_s", 0.0, 1.0, "sensors: random extra delay, up to s"),
     ParamDef("SIM_SNS_DROP", "sens", "drop_prob", 0.0, 1.0, "sensors: probability a sample is dropped"),
+    *(ParamDef(f"SIM_SNS_{q.upper()}_{code}", "sens", f"{q}_{field}_{unit}{tail}", 0.0, hi, f"sensors: {q} {what}")
+      for q, unit, hi in (("pos", "m", 10.0), ("vel", "mps", 10.0), ("att", "rad", 1.0), ("rate", "radps", 10.0))
+      for code, field, tail, what in (("B", "bias", "", "bias std (drawn once per run)"),
+                                      ("W", "walk", "_per_sqrt_s", "bias random walk, per sqrt(s)"),
+                                      ("Q", "quant", "", "quantisation step (0: none)"))),
     ParamDef("MIS_TAKEOFF_ALT", "nav", "takeoff_alt_m", 0.5, 100.0, "takeoff altitude above home, m"),
     ParamDef("MPC_TKO_SPEED", "nav", "takeoff_speed_mps", 0.2, 3.0, "takeoff climb speed, m/s"),
     ParamDef("MPC_LAND_SPEED", "nav", "land_speed_mps", 0.2, 1.5, "landing descent speed, m/s"),
