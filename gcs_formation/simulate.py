@@ -29,11 +29,14 @@ from sitl_plant.physics.sensors import Sensors
 from sitl_plant.physics.wind import PaperWind
 
 
-def build_plant(scenario: Scenario) -> Plant:
-    vs = scenario.vehicles
+def build_plant(*scenarios: Scenario) -> Plant:
+    """The plant of these runs' vehicles, in order, each run's air seeded by its own seed (one run: its
+    scenario; several: a batch flown as one fleet, `simulate_batch`)."""
+    vs = [v for s in scenarios for v in s.vehicles]
     return Plant([v.true_params for v in vs], [v.initial for v in vs],
-                 PaperWind([v.wind for v in vs], seed=scenario.seed, keys=[v.sysid for v in vs]),
-                 physics_dt_s=scenario.physics_dt_s)
+                 PaperWind([v.wind for v in vs], seed=[s.seed for s in scenarios for _ in s.vehicles],
+                           keys=[v.sysid for v in vs]),
+                 physics_dt_s=scenarios[0].physics_dt_s)
 
 
 class OnboardAttitude:
@@ -165,10 +168,7 @@ def simulate_batch(scenarios: Sequence[Scenario], duration_s: float | None = Non
     first = scenarios[0]
     duration = first.duration_s if duration_s is None else duration_s
     vs = [v for s in scenarios for v in s.vehicles]
-    plant = Plant([v.true_params for v in vs], [v.initial for v in vs],
-                  PaperWind([v.wind for v in vs], seed=[s.seed for s in scenarios for _ in s.vehicles],
-                            keys=[v.sysid for v in vs]),
-                  physics_dt_s=first.physics_dt_s)
+    plant = build_plant(*scenarios)
     ctrl = FormationController(first, runs=len(scenarios))
     n_ctrl = round(duration / first.control_period_s)
     rec = Recorder([v.sysid for v in vs], [v.role for v in vs], ctrl.leader, first.frame, n_ctrl + 1,

@@ -45,7 +45,6 @@ def fly_batch(tasks: list[Task]) -> list[Row]:
     controllers, durations or formations) fly alone."""
     from gcs_formation.simulate import batch_mismatch, simulate, simulate_batch
 
-
     scenarios = [apply_condition(t.scenario, t.condition, t.controller) for t in tasks]
     if len(tasks) > 1 and len({t.duration_s for t in tasks}) == 1 and batch_mismatch(scenarios) is None:
         recs, _ = simulate_batch(scenarios, duration_s=tasks[0].duration_s)
@@ -138,10 +137,10 @@ def batches(tasks: list[Task], workers: int) -> list[list[Task]]:
     by_controller: dict[str, list[Task]] = {}
     for t in tasks:
         by_controller.setdefault(t.controller, []).append(t)
+    most = max(1, min(BATCH_RUNS, math.ceil(len(tasks) / (2 * max(workers, 1)))))
     out = []
     for group in by_controller.values():
-        size = max(1, min(BATCH_RUNS, math.ceil(len(tasks) / (2 * max(workers, 1)))))
-        size = math.ceil(len(group) / math.ceil(len(group) / size))  # even batches: 100 runs as 4 x 25
+        size = math.ceil(len(group) / math.ceil(len(group) / most))  # even batches: 100 runs as 4 x 25
         out.extend(group[k:k + size] for k in range(0, len(group), size))
     return out
 

@@ -7,6 +7,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field, fields, replace
 
 import numpy as np
@@ -124,3 +125,13 @@ class InitialState:
             raise ValueError(f"initial state must be finite numbers, got {vals}")
         if self.pos_enu_m[2] < 0.0:
             raise ValueError(f"initial altitude must be >= 0 (ground is z = 0), got {self.pos_enu_m[2]}")
+
+
+def vehicle_seeds(seed: int | Sequence[int], n: int) -> list[int]:
+    """A fleet's seeds, one per vehicle: one seed for all of them, or one each (a batch of runs flown as
+    one fleet, each run's vehicles with its seed). The rule of every seeded model here (wind,
+    turbulence, sensors)."""
+    seeds = [int(seed)] * n if np.ndim(seed) == 0 else [int(x) for x in seed]  # type: ignore[union-attr]
+    if len(seeds) != n:
+        raise ValueError(f"one seed, or one per vehicle: {n} vehicles, {len(seeds)} seeds")
+    return seeds

@@ -29,6 +29,7 @@ from dataclasses import dataclass, fields
 import numpy as np
 
 from mavlink_dialect.frames import wrap_pi_core
+from sitl_plant.physics.params import vehicle_seeds
 
 N_MEAS = 12
 """Columns of a measurement row (the controller's layout)."""
@@ -142,13 +143,10 @@ class Sensors:
         """seed: one for the fleet, or one per vehicle (a batch of runs flown as one fleet, as `PaperWind`
         takes it); keys: one per vehicle, its system id, so that its noise does not depend on its host."""
         self.params = tuple(params)
-        self.seeds = ((int(seed),) * len(self.params) if np.ndim(seed) == 0  # type: ignore[arg-type]
-                      else tuple(int(x) for x in seed))  # type: ignore[union-attr]
+        self.seeds = tuple(vehicle_seeds(seed, len(self.params)))
         self.keys = tuple(int(k) for k in keys)
         if len(self.keys) != len(self.params):
             raise ValueError(f"one key per vehicle: {len(self.params)} params, {len(self.keys)} keys")
-        if len(self.seeds) != len(self.params):
-            raise ValueError(f"one seed, or one per vehicle: {len(self.params)} params, {len(self.seeds)} seeds")
         if not math.isfinite(period_s) or period_s <= 0.0:
             raise ValueError(f"period_s: must be a finite number > 0, got {period_s!r}")
         self.period_s = float(period_s)

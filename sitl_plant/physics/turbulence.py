@@ -30,6 +30,8 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from sitl_plant.physics.params import vehicle_seeds
+
 FT_M = 0.3048
 SAMPLE_S = 0.01
 """Turbulence sample period (s): its spectrum is exact up to 50 Hz, far above what a vehicle feels."""
@@ -143,8 +145,8 @@ class DrydenTurbulence:
         self.scales = [dryden_scales(w, h) for w, h in zip(w20_mps, altitude_m, strict=True)]
         self._on = [w > 0.0 for w in w20_mps]
         self._filters = [_filters(s, self.dt) if on else None for s, on in zip(self.scales, self._on, strict=True)]
-        seeds = [int(seed)] * len(keys) if np.ndim(seed) == 0 else list(seed)  # type: ignore[arg-type]
-        self._rngs = [np.random.default_rng([int(sd), int(k), 0xD7]) for sd, k in zip(seeds, keys, strict=True)]
+        self._rngs = [np.random.default_rng([sd, int(k), 0xD7])
+                      for sd, k in zip(vehicle_seeds(seed, len(keys)), keys, strict=True)]
         self._directions = np.asarray(direction_rad, dtype=np.float64)
         self._state = []
         for f, rng in zip(self._filters, self._rngs, strict=True):  # stationary start: no transient

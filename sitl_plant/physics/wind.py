@@ -15,6 +15,7 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 from numba import njit
 
+from sitl_plant.physics.params import vehicle_seeds
 from sitl_plant.physics.turbulence import DrydenTurbulence
 
 
@@ -114,12 +115,10 @@ class PaperWind:
     def __init__(self, params: list[WindParams], seed: int | Sequence[int] = 0,
                  keys: list[int] | None = None) -> None:
         self.params = list(params)
-        self.seeds = [int(seed)] * len(self.params) if np.ndim(seed) == 0 else [int(x) for x in seed]  # type: ignore[union-attr]
+        self.seeds = vehicle_seeds(seed, len(self.params))
         self.keys = list(keys) if keys is not None else list(range(len(self.params)))
         if len(self.keys) != len(self.params):
             raise ValueError("one noise key per vehicle")
-        if len(self.seeds) != len(self.params):
-            raise ValueError("one seed, or one seed per vehicle")
         self._table = np.array([(w.speed_mps, w.direction_rad, w.omega_radps, w.speed_variation,
                                  w.direction_variation, w.noise_mps, w.noise_period_s, w.vertical_mps,
                                  float(w.constant_direction)) for w in self.params]).reshape(-1, 9)
