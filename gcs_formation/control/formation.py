@@ -12,7 +12,7 @@ import math
 import numpy as np
 from numba import njit
 
-from gcs_formation.control.kernels import cross, fma, mat_t_vec, mat_vec
+from gcs_formation.control.kernels import cross, mat_t_vec, mat_t_vec_row, mat_vec, mat_vec_row
 from mavlink_dialect.frames import rotation_zyx
 
 
@@ -40,7 +40,7 @@ def formation_distance(pos_L: np.ndarray, R_L: np.ndarray, pos_F: np.ndarray) ->
     out = np.empty(3)
     d0, d1, d2 = pos_L[0] - pos_F[0], pos_L[1] - pos_F[1], pos_L[2] - pos_F[2]
     for i in range(3):
-        out[i] = R_L[0, i] * d0 + R_L[1, i] * d1 + R_L[2, i] * d2  # mat_t_vec's sum, without the difference's array
+        out[i] = mat_t_vec_row(R_L, i, d0, d1, d2)  # without the difference's array
     return out
 
 
@@ -52,7 +52,7 @@ def lift_above_ground(pos_L: np.ndarray, vel_L: np.ndarray, R_L: np.ndarray, w_L
     its exact form (SPEC 5a)."""
     # The height first, as mat_vec's row 2 rounds it: a point above the floor (every period but near
     # the ground) costs no array.
-    if pos_L[2] - fma(R_L[2, 2], L_d[2], fma(R_L[2, 0], L_d[0], R_L[2, 1] * L_d[1])) >= floor_m:
+    if pos_L[2] - mat_vec_row(R_L, 2, L_d[0], L_d[1], L_d[2]) >= floor_m:
         return L_d, dL_d, False
     pos_d = pos_L - mat_vec(R_L, L_d)
     vel_d = vel_L - mat_vec(R_L, cross(w_L, L_d) + dL_d)
@@ -74,7 +74,7 @@ def follower_desired_velocity(vel_L: np.ndarray, R_L: np.ndarray, w_L: np.ndarra
     c2 = correction[2] - dL_d[2] - (w_L[0] * L[1] - w_L[1] * L[0])
     out = np.empty(3)
     for i in range(3):
-        out[i] = vel_L[i] + fma(R_L[i, 2], c2, fma(R_L[i, 0], c0, R_L[i, 1] * c1))
+        out[i] = vel_L[i] + mat_vec_row(R_L, i, c0, c1, c2)
     return out
 
 

@@ -53,22 +53,34 @@ def fma(typingctx, a, b, c):  # type: ignore[no-untyped-def]  # numba's typing p
 
 
 @njit(cache=True)
+def mat_vec_row(R: np.ndarray, i: int, v0: float, v1: float, v2: float) -> float:
+    """Row i of R @ v for a 3 x 3 R, with the roundings of the BLAS product (OpenBLAS's dgemv) that
+    numba called for it before: fma(r2, v2, fma(r0, v0, r1 v1)), the same bits without the call and
+    its copies (`tests/test_formation.py` holds `mat_vec` to `@`)."""
+    return fma(R[i, 2], v2, fma(R[i, 0], v0, R[i, 1] * v1))
+
+
+@njit(cache=True)
 def mat_vec(R: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """R @ v for a 3 x 3 R, with the roundings of the BLAS product (OpenBLAS's dgemv) that numba called
-    for it before: fma(r2, v2, fma(r0, v0, r1 v1)) per row, the same bits without the call and its
-    copies (`tests/test_formation.py` holds it to `@`)."""
+    """R @ v for a 3 x 3 R (`mat_vec_row`)."""
     out = np.empty(3)
     for i in range(3):
-        out[i] = fma(R[i, 2], v[2], fma(R[i, 0], v[0], R[i, 1] * v[1]))
+        out[i] = mat_vec_row(R, i, v[0], v[1], v[2])
     return out
 
 
 @njit(cache=True)
+def mat_t_vec_row(R: np.ndarray, i: int, v0: float, v1: float, v2: float) -> float:
+    """Row i of R^T @ v for a 3 x 3 R, summed in order, as numba's product of the transposed view sums it."""
+    return R[0, i] * v0 + R[1, i] * v1 + R[2, i] * v2
+
+
+@njit(cache=True)
 def mat_t_vec(R: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """R^T @ v for a 3 x 3 R, summed in order, as numba's product of the transposed view sums it."""
+    """R^T @ v for a 3 x 3 R (`mat_t_vec_row`)."""
     out = np.empty(3)
     for i in range(3):
-        out[i] = R[0, i] * v[0] + R[1, i] * v[1] + R[2, i] * v[2]
+        out[i] = mat_t_vec_row(R, i, v[0], v[1], v[2])
     return out
 
 

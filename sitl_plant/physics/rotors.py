@@ -41,6 +41,12 @@ def _rotor_thrust(i: int, thrust_n: float, torque_flu: np.ndarray, d: float, k: 
 
 
 @njit(cache=True)
+def _rotor_speed(i: int, thrust_n: float, torque_flu: np.ndarray, p: np.ndarray, d: float, k: float) -> float:
+    """Rotor i's speed for a wrench, clamped to [0, w_max] (what `mix` gives it)."""
+    return min(math.sqrt(max(_rotor_thrust(i, thrust_n, torque_flu, d, k), 0.0) / p[P_CT]), p[P_WMAX])
+
+
+@njit(cache=True)
 def rotor_thrusts(thrust_n: float, torque_flu: np.ndarray, p: np.ndarray) -> np.ndarray:
     """Inverse of the wrench map: per-rotor thrusts (N) for a wrench, unclamped."""
     d = p[P_ARM] / math.sqrt(2.0)
@@ -58,7 +64,7 @@ def mix(thrust_n: float, torque_flu: np.ndarray, p: np.ndarray) -> np.ndarray:
     k = p[P_CD] / p[P_CT]
     w = np.empty(4)
     for i in range(4):
-        w[i] = min(math.sqrt(max(_rotor_thrust(i, thrust_n, torque_flu, d, k), 0.0) / p[P_CT]), p[P_WMAX])
+        w[i] = _rotor_speed(i, thrust_n, torque_flu, p, d, k)
     return w
 
 
@@ -69,7 +75,7 @@ def net_rotor_speed(thrust_n: float, torque_flu: np.ndarray, p: np.ndarray) -> f
     k = p[P_CD] / p[P_CT]
     om = 0.0
     for i in range(4):
-        om += SPIN_SIGN[i] * min(math.sqrt(max(_rotor_thrust(i, thrust_n, torque_flu, d, k), 0.0) / p[P_CT]), p[P_WMAX])
+        om += SPIN_SIGN[i] * _rotor_speed(i, thrust_n, torque_flu, p, d, k)
     return om
 
 
