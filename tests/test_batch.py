@@ -38,6 +38,9 @@ def test_a_batch_records_what_each_run_records_alone(controller):
     runs = _runs(PAPER, controller, 3)
     assert len({s.seed for s in runs}) == 3  # each run its own seed, vehicles and wind
     batched, _ = simulate_batch(runs, duration_s=2.5)
+    # Flown as one fleet: the runs' records are parts of one record, not flights of their own.
+    whole = batched[0].meas.base
+    assert whole is not None and all(rec.meas.base is whole for rec in batched[1:])
     for s, rec in zip(runs, batched, strict=True):
         _assert_same(simulate(s, duration_s=2.5)[0], rec)
 
