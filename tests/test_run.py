@@ -24,6 +24,7 @@ from gcs_formation.log.reader import read_log
 from gcs_formation.scenario.parse import load_scenario
 from gcs_formation.simulate import simulate
 from sitl_plant.bus import session
+from sitl_plant.bus.envelope import BusTimeoutError
 from tests.log_helpers import all_log_bytes
 from tests.sitl_helpers import alive, child_pids, cmdline
 from tests.zenoh_helpers import loopback_endpoint
@@ -86,12 +87,7 @@ def long_run(tmp_path: Path, *extra: str) -> Iterator[tuple[subprocess.Popen, li
                              "--run-id", run_id, *extra],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=_sigint_ignored)
     try:
-        # Flying: the station's status says so (then every child is up).
-        seen = operator.watch_status(run_id, config=session.zenoh_config(connect=[ep]), idle_timeout_s=40.0)
-        for status in seen:
-            if status["state"] == "flying" and status["t_s"] > 0.2:
-                break
-        seen.close()
+        _wait_flying(proc, run_id, ep)
         kids = child_pids(proc.pid)
         assert len(kids) >= 3, kids
         yield proc, kids
@@ -99,6 +95,26 @@ def long_run(tmp_path: Path, *extra: str) -> Iterator[tuple[subprocess.Popen, li
         if proc.poll() is None:
             proc.kill()  # the test failed: the children die with it (PR_SET_PDEATHSIG)
         proc.communicate(timeout=30)
+
+
+def _wait_flying(proc: subprocess.Popen, run_id: str, ep: str, within_s: float = 240.0) -> None:
+    """Until the station's status says it flies (then every child is up). A run that ends first fails
+    the test at once, with its stderr; a live one is waited for up to `within_s`, not a fixed idle
+    time: beside a real-time test (a higher priority) five processes starting may get a tenth of a
+    core, and a CI run once took over 40 s to its first status."""
+    deadline = time.monotonic() + within_s
+    with session.open_session(session.zenoh_config(connect=[ep])) as s:
+        while True:
+            try:
+                for status in operator.watch_status(run_id, session=s, idle_timeout_s=2.0):
+                    if status["state"] == "flying" and status["t_s"] > 0.2:
+                        return
+            except BusTimeoutError:
+                pass
+            if proc.poll() is not None:
+                pytest.fail(f"the run ended (exit {proc.returncode}) before it flew: {proc.communicate()[1]}")
+            if time.monotonic() > deadline:
+                pytest.fail(f"the run was not flying within {within_s:g} s")
 
 
 def assert_all_gone(kids: list[int], lines: dict[int, str]) -> None:
