@@ -16,7 +16,7 @@ from sitl_plant.physics.dynamics import N_STATE, POS, ROT, VEL, rk4_stages
 from sitl_plant.physics.params import VehicleParams, pack_params
 from sitl_plant.physics.plant import Plant
 from sitl_plant.physics.turbulence import FT_M, SAMPLE_S, DrydenTurbulence, dryden_psd, dryden_scales
-from sitl_plant.physics.wind import PaperWind, WindParams
+from sitl_plant.physics.wind import PaperWind, PureWind, WindParams
 
 PAPER = load_scenario("paper")
 
@@ -154,3 +154,34 @@ def test_the_wind_is_sampled_at_each_rk4_stage():
     err_held = np.abs(held[VEL:VEL + 3] - ref[VEL:VEL + 3]).max()
     assert err_held > 1e-6 and err_staged < 1e-3 * err_held, (err_staged, err_held)
     assert N_STATE > ROT
+
+
+def test_a_pure_winds_stretch_of_steps_in_one_call_gives_the_bits_of_one_step_at_a_time():
+    # PaperWind (gusts, noise and turbulence) is a function of time alone: the plant asks it for every
+    # stage of n steps at once and integrates them in one call; the steps' own wind, one at a time, as
+    # a source that is not pure makes the plant do, gives the same state and wind bit for bit.
+    winds = [WindParams(speed_mps=s, direction_rad=d, turbulence_w20_mps=w) for s, d, w in
+             ((6.0, 0.3, 4.0), (0.0, 0.0, 0.0), (12.0, -2.0, 8.0))]
+    made = PaperWind(winds, seed=[7, 8, 9], keys=[1, 2, 3])
+    assert isinstance(made, PureWind)
+    times = np.array([0.0, 0.0005, 0.001, 0.7, 19.9995])
+    alone = PaperWind(winds, seed=[7, 8, 9], keys=[1, 2, 3])
+    np.testing.assert_array_equal(made.winds_at(times), np.stack([alone.wind_enu(t, np.zeros((3, 3))) for t in times]))
+
+    class Impure:  # the same air behind a source without winds_at
+        def __init__(self) -> None:
+            self.inner = PaperWind(winds, seed=[7, 8, 9], keys=[1, 2, 3])
+
+        def wind_enu(self, t_s: float, pos_enu: np.ndarray) -> np.ndarray:
+            return self.inner.wind_enu(t_s, pos_enu)
+
+    plants = [Plant([VehicleParams()] * 3, wind=w, physics_dt_s=0.001) for w in (made, Impure())]
+    assert not isinstance(plants[1].wind, PureWind)
+    for plant in plants:
+        plant.state[:, POS + 2] = [5.0, 0.0, 3.0]
+        plant.rotor_cmd[:] = [[20.0, 21.0, 20.0, 19.0], [0.0] * 4, [25.0] * 4]
+        for n in (2, 5, 1, 3):
+            plant.step(n)
+    np.testing.assert_array_equal(plants[0].state, plants[1].state)
+    np.testing.assert_array_equal(plants[0].wind_now, plants[1].wind_now)
+    assert plants[0].t_s == plants[1].t_s == 0.011

@@ -227,6 +227,16 @@ def step_fleet_stages(X: np.ndarray, W_cmd: np.ndarray, wind0: np.ndarray, wind_
 
 
 @njit(cache=True)
+def step_fleet_winds(X: np.ndarray, W_cmd: np.ndarray, winds: np.ndarray, P: np.ndarray, h: float) -> None:
+    """`step_fleet_stages` for n steps in one call: winds (2n + 1, N, 3) holds the wind at the steps'
+    starts and middles, in time order (step j: rows 2j, 2j + 1 and 2j + 2)."""
+    work = np.empty((5, N_STATE))
+    for i in range(X.shape[0]):
+        for j in range(winds.shape[0] // 2):
+            rk4_inplace(X[i], W_cmd[i], winds[2 * j, i], winds[2 * j + 1, i], winds[2 * j + 2, i], P[i], h, work)
+
+
+@njit(cache=True)
 def _true_row(x: np.ndarray, w_cmd: np.ndarray, wind_enu: np.ndarray, p: np.ndarray, out: np.ndarray,
               scratch: np.ndarray) -> bool:
     """One row of `true_outputs` into out (zeroed); returns whether the vehicle is resting. scratch:

@@ -20,12 +20,13 @@ from sitl_plant.physics.dynamics import (
     resting_fleet,
     step_fleet,
     step_fleet_stages,
+    step_fleet_winds,
     true_outputs,
 )
 from sitl_plant.physics.params import InitialState, VehicleParams, pack_params
 from sitl_plant.physics.rotors import mix, mix_fleet, saturated_bits, wrench, wrench_fleet
 from sitl_plant.physics.sensors import Sensors
-from sitl_plant.physics.wind import NoWind, WindSource
+from sitl_plant.physics.wind import NoWind, PureWind, WindSource
 
 # Columns of `Plant.truth()`.
 T_ACCEL, T_EULER_ACCEL, T_FORCE_AERO, T_TORQUE_AERO, T_THRUST = 0, 3, 6, 9, 12
@@ -45,6 +46,7 @@ class Plant:
         if len(self.initial) != len(self.params):
             raise ValueError("one initial state per vehicle")
         self._wind: WindSource = wind if wind is not None else NoWind()
+        self._pure = isinstance(self._wind, PureWind)
         self.physics_dt_s = physics_dt_s
         self._P = pack_params(self.params)
         self._sensors: Sensors | None = None
@@ -71,6 +73,7 @@ class Plant:
     @wind.setter
     def wind(self, source: WindSource) -> None:
         self._wind = source
+        self._pure = isinstance(source, PureWind)
         self._wind_end_step = -1  # the next step samples its start from the new source
 
     @property
@@ -168,6 +171,18 @@ class Plant:
             self.steps += n_steps
             return
         h = self.physics_dt_s
+        if self._pure and n_steps > 1:
+            # A wind of time alone: every stage's wind in one call, then the steps in one (same bits).
+            ends = np.arange(self.steps, self.steps + n_steps + 1) * h
+            times = np.empty(2 * n_steps + 1)
+            times[0::2] = ends
+            times[1::2] = ends[:-1] + 0.5 * h
+            winds = self.wind.winds_at(times)
+            step_fleet_winds(self.state, self.rotor_cmd, winds, self._P, h)
+            self.wind_now = winds[-3]
+            self._wind_end, self._wind_end_step = winds[-1], self.steps + n_steps
+            self.steps += n_steps
+            return
         for _ in range(n_steps):
             pos = self.state[:, POS:POS + 3]
             t = self.t_s

@@ -133,6 +133,13 @@ def _interpolate(table: np.ndarray, directions: np.ndarray, t: float, dt: float,
         out[i, 2] += w
 
 
+@njit(cache=True)
+def _interpolate_each(table: np.ndarray, directions: np.ndarray, times: np.ndarray, dt: float,
+                      out: np.ndarray) -> None:
+    for j in range(times.shape[0]):
+        _interpolate(table, directions, times[j], dt, out[j])
+
+
 class DrydenTurbulence:
     """Turbulence for a fleet: per vehicle W20 (m/s, 0 for none), altitude (m) and mean-wind direction
     (rad, ENU from east), seeded per vehicle key (and per vehicle seed, if a list is given)."""
@@ -168,10 +175,22 @@ class DrydenTurbulence:
                 _run_filter(Ad, Lq, C, self._state[i][axis], xi[axis], new[i, :, axis])
         self._table = np.concatenate([self._table, new], axis=1)
 
-    def add_to(self, t_s: float, wind_enu: np.ndarray) -> np.ndarray:
-        """wind_enu (N, 3) plus each vehicle's turbulence at t_s (in place; returned)."""
+    def _cover(self, t_s: float) -> None:
+        """Draw the samples up to the one after time t_s."""
         need = math.floor(max(t_s, 0.0) / self.dt + 1e-9) + 2
         if need > self._table.shape[1]:
             self._extend(need)
+
+    def add_to(self, t_s: float, wind_enu: np.ndarray) -> np.ndarray:
+        """wind_enu (N, 3) plus each vehicle's turbulence at t_s (in place; returned)."""
+        self._cover(float(t_s))
         _interpolate(self._table, self._directions, float(t_s), self.dt, wind_enu)
         return wind_enu
+
+    def add_to_each(self, times_s: np.ndarray, winds_enu: np.ndarray) -> np.ndarray:
+        """`add_to` at each time: winds_enu (T, N, 3), in place; returned."""
+        if len(times_s):
+            self._cover(float(np.max(times_s)))
+            _interpolate_each(self._table, self._directions, np.ascontiguousarray(times_s, dtype=np.float64),
+                              self.dt, winds_enu)
+        return winds_enu

@@ -68,6 +68,16 @@ class WindParams:
             raise ValueError("wind noise_period_s must be > 0")
 
 
+@runtime_checkable
+class PureWind(WindSource, Protocol):
+    """A wind source that is a pure function of time (not of position, nor of the order of queries): the
+    plant may then ask it for a whole stretch of steps at once, in one compiled call."""
+
+    def winds_at(self, times_s: np.ndarray) -> np.ndarray:
+        """(T, N, 3): `wind_enu(t)` at each of the times, bit for bit."""
+        ...
+
+
 class NoWind:
     """Still air."""
 
@@ -96,6 +106,14 @@ def _paper_wind(t: float, table: np.ndarray, noise: np.ndarray) -> np.ndarray:
         out[i, 0] = speed * math.cos(beta) + amp * noise[i, b, 0]
         out[i, 1] = speed * math.sin(beta) + amp * noise[i, b, 1]
         out[i, 2] = vz
+    return out
+
+
+@njit(cache=True)
+def _paper_winds(times: np.ndarray, table: np.ndarray, noise: np.ndarray) -> np.ndarray:
+    out = np.empty((times.shape[0], table.shape[0], 3))
+    for j in range(times.shape[0]):
+        out[j] = _paper_wind(times[j], table, noise)
     return out
 
 
@@ -139,11 +157,24 @@ class PaperWind:
         new = np.stack([rng.uniform(-1.0, 1.0, size=(n - self._noise.shape[1], 2)) for rng in self._rngs])
         self._noise = np.concatenate([self._noise, new], axis=1)
 
+    def _cover(self, t_s: float) -> None:
+        """Draw the noise up to time t_s's bin."""
+        last = _noise_bin(t_s, self._shortest)
+        if last >= self._noise.shape[1]:
+            self._extend(last + 1)
+
     def wind_enu(self, t_s: float, pos_enu: np.ndarray) -> np.ndarray:
         if not len(self.params):
             return np.zeros((0, 3))
-        last = _noise_bin(float(t_s), self._shortest)
-        if last >= self._noise.shape[1]:
-            self._extend(last + 1)
+        self._cover(float(t_s))
         out = _paper_wind(float(t_s), self._table, self._noise)
         return out if self._turbulence is None else self._turbulence.add_to(float(t_s), out)
+
+    def winds_at(self, times_s: np.ndarray) -> np.ndarray:
+        """`wind_enu` at each of these times (the plant's steps' stage times), one compiled call."""
+        times = np.ascontiguousarray(times_s, dtype=np.float64)
+        if not len(self.params) or not len(times):
+            return np.zeros((len(times), len(self.params), 3))
+        self._cover(float(times.max()))
+        out = _paper_winds(times, self._table, self._noise)
+        return out if self._turbulence is None else self._turbulence.add_to_each(times, out)
