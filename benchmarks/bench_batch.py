@@ -19,8 +19,9 @@ from gcs_formation.scenario.parse import load_scenario
 from gcs_formation.study.config import StudyConfig, Task, parse_dist, plan
 from gcs_formation.study.runner import fly_batch, fly_task
 
-PARTS = {"controller": ("formation_steps",), "physics": ("step_fleet_stages",), "record": ("_write_row", "append"),
-         "truth": ("true_outputs",), "wind": ("_paper_wind", "wind_enu"), "rows": ("_row",)}
+PARTS = {"controller": ("formation_steps",), "physics": ("step_fleet_stages", "step_fleet_winds"),
+         "record": ("_write_row", "append"), "truth": ("true_outputs",),
+         "wind": ("_paper_wind", "wind_enu", "_paper_winds", "winds_at"), "rows": ("_row",)}
 """Profile entries (function names) of each part; the rest is the control loop's own Python."""
 
 

@@ -78,19 +78,22 @@ class Summary:
         if not n:
             return
         self._n += n
-        delta_err = rec.xi2[lo:hi][win, :, 0:3] - rec.true_delta[lo:hi][win, :, 0:3]
-        meas, saturated = rec.flown[lo:hi][win], rec.saturated[lo:hi][win]
-        for i in range(N):
-            e = err[win, i]
-            self._sq[i] += np.sum(e**2, axis=0)
-            self._max[i] = np.maximum(self._max[i], np.max(np.abs(e), axis=0))
-            tilt = np.degrees(np.arccos(np.clip(np.cos(meas[:, i, 6]) * np.cos(meas[:, i, 7]), -1, 1)))
-            self._tilt[i] = max(self._tilt[i], float(tilt.max()))
-            self._sat[i] |= bool(saturated[:, i].any())
-            de = delta_err[:, i]
-            de = de[np.all(np.isfinite(de), axis=1)]
-            self._est_sq[i] += np.sum(de**2, axis=0)
-            self._est_n[i] += len(de)
+        # The window's rows, every vehicle at once: a slice where they are the last ones (time runs forward).
+        first = int(np.argmax(win))
+        rows = slice(lo + first, hi) if n == hi - lo - first else lo + np.flatnonzero(win)
+        e = err[first:] if isinstance(rows, slice) else err[win]
+        meas, saturated = rec.flown[rows], rec.saturated[rows]
+        # Sums and extremes over the rows, each vehicle's in row order (the bits of one vehicle at a time).
+        self._sq += np.sum(e**2, axis=0)
+        self._max = np.maximum(self._max, np.max(np.abs(e), axis=0))
+        tilt = np.degrees(np.arccos(np.clip(np.cos(meas[:, :, 6]) * np.cos(meas[:, :, 7]), -1, 1)))
+        self._tilt = np.fmax(self._tilt, tilt.max(axis=0))  # a NaN row leaves the peak as it was
+        self._sat |= saturated.any(axis=0)
+        delta_err = rec.xi2[rows][:, :, 0:3] - (rec.true_accel[rows][:, :, 0:3] - rec.f_bar[rows][:, :, 0:3])
+        finite = np.all(np.isfinite(delta_err), axis=2)
+        # Rows with a non-finite estimate add nothing (a 0 in their place leaves every partial sum as it was).
+        self._est_sq += np.sum(np.where(finite[:, :, None], delta_err, 0.0) ** 2, axis=0)
+        self._est_n += finite.sum(axis=0)
 
     def result(self, rec: FlightRecord, scenario: str, wall_time_s: float) -> dict:
         """The summary JSON object (issue 3's schema) of every row folded in; `rec` for its vehicles,
