@@ -66,19 +66,15 @@ def pytest_configure(config: pytest.Config) -> None:
     config.add_cleanup(remove)
 
 
-WARM_COMMANDS = ("wrench", "attitude")
-"""The command kinds whose short SITL runs compile what the plant, the wind service and the station use."""
-
-
-def _start_warm_up(shared: Path, config: pytest.Config) -> None:
-    """Compile the numba kernels into their cache in the background, once per test run (the first
-    worker to collect a slow test starts it; the first slow tests wait for it, `_wait_for_warm_up`).
-    On a fresh clone every process would otherwise compile them itself (about 20 s of CPU each,
-    several at once), and a real-time test beside them would not keep its rates. It runs while the
-    fast tests do (they come first, `pytest_collection_modifyitems`); a cached compile takes seconds.
-    Stopped, with every process it started, when the worker that started it ends."""
+def _warm_the_kernel_cache(shared: Path) -> None:
+    """Compile the numba kernels into their cache once per run, before its first slow test (on any
+    worker: the others' first slow tests wait for it). On a fresh clone every process would
+    otherwise compile them itself (about 20 s of CPU each, several at once), and a real-time test
+    beside them would not keep its rates. A short SITL run of each command kind compiles what the
+    plant, the wind service and the station use; a cached one takes seconds. (Started in the
+    background from the collection instead, beside the fast modules compiling their own kernels,
+    the suite took 4 % to 12 % longer, and a real-time test beside a lockstep one missed its rates.)"""
     import fcntl
-    import signal
     import subprocess
     import sys
 
@@ -86,35 +82,16 @@ def _start_warm_up(shared: Path, config: pytest.Config) -> None:
 
     with open(shared / "warm.lock", "a") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
-        if (shared / "warm.pid").exists():
+        done = shared / "warm.done"
+        if done.exists():
             return
-        runs = [[sys.executable, "-m", "gcs_formation.cli", "run", "--scenario", "paper", "--command", command,
-                 "--duration", "0.2", "--no-log", "--vehicles-per-plant", "3", "--json",
-                 "--zenoh-listen", f"tcp/127.0.0.1:{free_port()}", "--run-id", f"warm{os.getpid()}{command}"]
-                for command in WARM_COMMANDS]
-        script = " && ".join(" ".join(f"'{a}'" for a in run) for run in runs)
-        proc = subprocess.Popen(["sh", "-c", f"{script}; touch '{shared / 'warm.done'}'"], cwd=ROOT,
-                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
-        (shared / "warm.pid").write_text(str(proc.pid))
-
-    def stop() -> None:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)  # its own session: the runs and their children
-        proc.wait(timeout=10)
-
-    config.add_cleanup(stop)
-
-
-def _wait_for_warm_up(shared: Path, timeout_s: float = 900.0) -> None:
-    """Until the background warm-up is done, or gone (then each process compiles what it needs)."""
-    import time
-
-    deadline = time.monotonic() + timeout_s
-    pid_file, done = shared / "warm.pid", shared / "warm.done"
-    while not done.exists() and time.monotonic() < deadline:
-        if pid_file.exists() and not Path(f"/proc/{pid_file.read_text()}").exists():
-            return
-        time.sleep(0.1)
+        for command in ("wrench", "attitude"):
+            subprocess.run([sys.executable, "-m", "gcs_formation.cli", "run", "--scenario", "paper", "--command",
+                            command, "--duration", "0.2", "--no-log", "--vehicles-per-plant", "3", "--json",
+                            "--zenoh-listen", f"tcp/127.0.0.1:{free_port()}",
+                            "--run-id", f"warm{os.getpid()}{command}"],
+                           cwd=ROOT, capture_output=True, timeout=900, check=False)
+        done.touch()
 
 
 LONG_FILES = ("test_station_faults", "test_third_party_clients", "test_external_leader", "test_reference_runs",
@@ -125,8 +102,9 @@ LONG_FILES = ("test_station_faults", "test_third_party_clients", "test_external_
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
     """The modules in the order two workers finish soonest in (each module goes to one worker whole,
-    `--dist loadfile`, in this order): those without a slow test first, while the kernels' warm-up
-    runs; then the longest ones, so that no worker is left with a long module at the end."""
+    `--dist loadfile --no-loadscope-reorder`, in this order): those without a slow test first (they
+    compile the kernels they use in-process); then the longest ones, so that no worker is left with
+    a long module at the end."""
     slow = {item.path for item in items if _kind(item) is not None}
 
     def key(item: pytest.Item) -> tuple[int, int]:
@@ -136,11 +114,6 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
         return (1, rank)
 
     items.sort(key=key)  # stable: a module's tests keep their order
-
-
-def pytest_collection_finish(session: pytest.Session) -> None:
-    if not session.config.option.collectonly and any(_kind(item) is not None for item in session.items):
-        _start_warm_up(Path(os.environ[SHARED_ENV]), session.config)
 
 
 # --- two workers on two cores (pytest-xdist, `-n 2`) ----------------------------------------------
@@ -227,7 +200,7 @@ def pytest_runtest_protocol(item: pytest.Item, nextitem: pytest.Item | None) -> 
         return
     shared, stash = Path(os.environ[SHARED_ENV]), item.config.stash
     if _WARM not in stash:
-        _wait_for_warm_up(shared)
+        _warm_the_kernel_cache(shared)
         stash[_WARM] = True
     worker = getattr(item.config, "workerinput", None)
     if worker is None:
