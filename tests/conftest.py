@@ -73,7 +73,7 @@ def _warm_the_kernel_cache(shared: Path) -> None:
     beside them would not keep its rates. A short SITL run of each command kind compiles what the
     plant, the wind service and the station use; a cached one takes seconds. (Started in the
     background from the collection instead, beside the fast modules compiling their own kernels,
-    the suite took 4 % to 12 % longer, and a real-time test beside a lockstep one missed its rates.)"""
+    the suite took 4 % to 12 % longer.)"""
     import fcntl
     import subprocess
     import sys
@@ -92,28 +92,6 @@ def _warm_the_kernel_cache(shared: Path) -> None:
                             "--run-id", f"warm{os.getpid()}{command}"],
                            cwd=ROOT, capture_output=True, timeout=900, check=False)
         done.touch()
-
-
-LONG_FILES = ("test_station_faults", "test_third_party_clients", "test_external_leader", "test_reference_runs",
-              "test_plant_wire", "test_ops", "test_run", "test_flood", "test_fuzz", "test_stock_clients",
-              "test_study", "test_shard", "test_bus_close", "test_bus_security")
-"""The modules whose slow tests take longest (20 to 66 s each on a fresh clone), longest first."""
-
-
-def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
-    """The modules in the order two workers finish soonest in (each module goes to one worker whole,
-    `--dist loadfile --no-loadscope-reorder`, in this order): those without a slow test first (they
-    compile the kernels they use in-process); then the longest ones, so that no worker is left with
-    a long module at the end."""
-    slow = {item.path for item in items if _kind(item) is not None}
-
-    def key(item: pytest.Item) -> tuple[int, int]:
-        if item.path not in slow:
-            return (0, 0)
-        rank = LONG_FILES.index(item.path.stem) if item.path.stem in LONG_FILES else len(LONG_FILES)
-        return (1, rank)
-
-    items.sort(key=key)  # stable: a module's tests keep their order
 
 
 # --- two workers on two cores (pytest-xdist, `-n 2`) ----------------------------------------------
