@@ -139,14 +139,19 @@ def test_failsafe_on_silence_lands_and_disarms() -> None:
         before = g.fresh_stats().refused_commands
         g.wrench(W)
         assert g.fresh_stats().refused_commands == before + 1
+        # A longer timeout while the commands flow again: this process reads every telemetry message, and
+        # on a loaded machine it read the clear's answer more than 0.2 s after the plant cleared it, so
+        # the plant, rightly, fired again before the first new command came.
+        assert g.param_set("FS_TIMEOUT", 1.0) == pytest.approx(1.0)
         assert g.command(mavlink.MAV_CMD_SKEIN_FAILSAFE_CLEAR).result == mavlink.MAV_RESULT_ACCEPTED
         g.log.clear()
         # Commands are accepted again: no refusals, ACTIVE; and a climb, so that the next silence starts in
         # the air however far down the first failsafe got (a loaded machine gives it longer).
         g.fly_for(1.1, 1.2 * W)
         assert g.of("SKEIN_LINK_STATS")[-1].refused_commands == before + 1
-        assert {m.system_status for m in g.of("HEARTBEAT")} == {mavlink.MAV_STATE_ACTIVE}
+        assert {m.system_status for m in g.of("HEARTBEAT")} == {mavlink.MAV_STATE_ACTIVE}, g.texts()
         # Silence again: levels, descends at about 0.5 m/s, lands, disarms.
+        assert g.param_set("FS_TIMEOUT", 0.2) == pytest.approx(0.2)
         g.log.clear()
         g.wait("STATUSTEXT", lambda m: "failsafe landing complete" in m.text, timeout=8.0)
         g.wait("HEARTBEAT", lambda m: m.system_status == mavlink.MAV_STATE_STANDBY
