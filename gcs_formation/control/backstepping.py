@@ -27,8 +27,9 @@ from gcs_formation.control.eso import eso_step
 from gcs_formation.control.filters import filter2_reset, filter2_step
 from gcs_formation.control.formation import (
     euler_rates,
-    follower_desired_velocity,
-    formation_distance,
+    euler_rates_into,
+    follower_desired_velocity_into,
+    formation_distance_into,
     leader_frame,
     lift_above_ground,
 )
@@ -60,7 +61,7 @@ from gcs_formation.control.gains import (
     G_WINDUP,
 )
 from gcs_formation.control.hosm import hosm_step
-from gcs_formation.control.kernels import clamp, integrate, limit_norm, saturated_before
+from gcs_formation.control.kernels import clamp, integrate, limit_norm_inplace, saturated_before
 from gcs_formation.control.outputs import (
     M_CUT,
     M_FRATE,
@@ -94,7 +95,7 @@ from gcs_formation.control.outputs import (
 )
 from gcs_formation.control.registry import C_ESO_W, EST_HOSM, EST_NONE
 from sitl_plant.physics.params import P_CT, P_G, P_IR, P_IXX, P_IYY, P_IZZ, P_MASS, P_WMAX
-from sitl_plant.physics.rotors import allocate, net_rotor_speed
+from sitl_plant.physics.rotors import allocate_into, net_rotor_speed
 
 RESTING_ALT_M = 0.01
 """Below this altitude, and not climbing, a vehicle is taken to rest on the ground."""
@@ -107,40 +108,45 @@ def is_resting(meas: np.ndarray) -> bool:
 
 @njit(cache=True)
 def leader_position_loop(meas: np.ndarray, p_ref: np.ndarray, v_ref: np.ndarray, mem: np.ndarray,
-                         g: np.ndarray, h: float, out: np.ndarray) -> np.ndarray:
-    """V_d = dP_ref/dt - K e - K0 I_e, e = P - P_ref (world), correction limited."""
-    e = meas[0:3] - p_ref
+                         g: np.ndarray, h: float, out: np.ndarray, V_d: np.ndarray, tmp: np.ndarray) -> None:
+    """V_d = dP_ref/dt - K e - K0 I_e, e = P - P_ref (world), correction limited. V_d: the output (3);
+    tmp: 6 numbers of scratch."""
+    e, corr = tmp[0:3], tmp[3:6]
+    for a in range(3):
+        e[a] = meas[a] - p_ref[a]
     hold = (is_resting(meas) or saturated_before(mem) or mem[M_VCSAT] > 0.5
             or math.sqrt(e[0] ** 2 + e[1] ** 2 + e[2] ** 2) > g[G_WINDUP])
-    corr = np.empty(3)
     for a in range(3):
         ie = integrate(mem, M_IPOS + a, e[a], h, hold)
         corr[a] = -g[G_POS_K + a] * e[a] - g[G_POS_K0 + a] * ie
-    corr, sat = limit_norm(corr, g[G_VCORR])
+    sat = limit_norm_inplace(corr, g[G_VCORR])
     mem[M_VCSAT] = 1.0 if sat else 0.0
     out[O_E:O_E + 3] = e
-    return v_ref + corr
+    for a in range(3):
+        V_d[a] = v_ref[a] + corr[a]
 
 
 @njit(cache=True)
 def follower_position_loop(meas: np.ndarray, leader: np.ndarray, R_L: np.ndarray, w_L: np.ndarray,
                            L_d: np.ndarray, dL_d: np.ndarray, mem: np.ndarray, g: np.ndarray, h: float,
-                           out: np.ndarray) -> np.ndarray:
+                           out: np.ndarray, V_d: np.ndarray, tmp: np.ndarray) -> None:
     """e = L - L_d in the leader frame; V_F,d = V_L + R_L (K e + K0 I_e - dL_d - w_L x L). R_L, w_L: the
-    formation frame (`formation.leader_frame`), the same for every follower of a run."""
+    formation frame (`formation.leader_frame`), the same for every follower of a run. V_d: the output
+    (3); tmp: 9 numbers of scratch."""
     L_d2, dL_d2, _ = lift_above_ground(leader[0:3], leader[3:6], R_L, w_L, L_d, dL_d, max(g[G_CLEAR], g[G_FLOOR]))
-    L = formation_distance(leader[0:3], R_L, meas[0:3])
-    e = L - L_d2
+    L, e, corr = tmp[0:3], tmp[3:6], tmp[6:9]
+    formation_distance_into(leader[0:3], R_L, meas[0:3], L)
+    for a in range(3):
+        e[a] = L[a] - L_d2[a]
     hold = (is_resting(meas) or saturated_before(mem) or mem[M_VCSAT] > 0.5 or g[G_HOLD] > 0.5
             or math.sqrt(e[0] ** 2 + e[1] ** 2 + e[2] ** 2) > g[G_WINDUP])
-    corr = np.empty(3)
     for a in range(3):
         ie = integrate(mem, M_IPOS + a, e[a], h, hold)
         corr[a] = g[G_POS_K + a] * e[a] + g[G_POS_K0 + a] * ie
-    corr, sat = limit_norm(corr, g[G_VCORR])
+    sat = limit_norm_inplace(corr, g[G_VCORR])
     mem[M_VCSAT] = 1.0 if sat else 0.0
     out[O_E:O_E + 3] = e
-    return follower_desired_velocity(leader[3:6], R_L, w_L, L, corr, dL_d2)
+    follower_desired_velocity_into(leader[3:6], R_L, w_L, L, corr, dL_d2, V_d)
 
 
 @njit(cache=True)
@@ -148,19 +154,26 @@ def nominal_accel(meas: np.ndarray, deta: np.ndarray, thrust: float, tau: np.nda
                   p: np.ndarray) -> np.ndarray:
     """f_bar: the small-angle nominal model's accelerations (Eq. 4) for the six HOSM channels,
     world-frame linear (x, y, z) and Euler-angle (roll, pitch, yaw), under the applied input."""
+    f = np.empty(6)
+    nominal_accel_into(meas, deta, thrust, tau, omega_r, p, f)
+    return f
+
+
+@njit(cache=True)
+def nominal_accel_into(meas: np.ndarray, deta: np.ndarray, thrust: float, tau: np.ndarray, omega_r: float,
+                       p: np.ndarray, f: np.ndarray) -> None:
+    """`nominal_accel` into f (6)."""
     # The third column of rotation_zyx(roll, pitch, yaw), its own expressions: the body's up axis.
     cf, sf = math.cos(meas[6]), math.sin(meas[6])
     ct, st = math.cos(meas[7]), math.sin(meas[7])
     cp, sp = math.cos(meas[8]), math.sin(meas[8])
     m, ixx, iyy, izz, ir = p[P_MASS], p[P_IXX], p[P_IYY], p[P_IZZ], p[P_IR]
-    f = np.empty(6)
     f[0] = (cp * st * cf + sp * sf) * thrust / m
     f[1] = (sp * st * cf - cp * sf) * thrust / m
     f[2] = (ct * cf) * thrust / m - p[P_G]
     f[3] = (deta[1] * deta[2] * (iyy - izz) - ir * deta[1] * omega_r + tau[0]) / ixx
     f[4] = (deta[0] * deta[2] * (izz - ixx) + ir * deta[0] * omega_r + tau[1]) / iyy
     f[5] = (deta[0] * deta[1] * (ixx - iyy) + tau[2]) / izz
-    return f
 
 
 @njit(cache=True)
@@ -178,11 +191,11 @@ def apply_wrench(u1: float, tau: np.ndarray, resting: bool, mem: np.ndarray, p: 
     """Prioritised allocation of the demanded wrench, and the bookkeeping every controller shares:
     the applied wrench and net rotor speed (for the next f_bar and gyroscopic term), the cut flag
     (anti-windup), and the command in the output row. Returns whether anything was cut."""
-    thrust, tau_a, cut = allocate(u1, tau, p)
+    tau_a = mem[M_TAU:M_TAU + 3]  # the applied torque, straight into the memory
+    thrust, cut = allocate_into(u1, tau, p, tau_a)
     om = net_rotor_speed(thrust, tau_a, p)
     mem[M_CUT] = 1.0 if cut and not resting else 0.0
     mem[M_THRUST] = thrust
-    mem[M_TAU:M_TAU + 3] = tau_a
     mem[M_OMR] = om
     out[O_THRUST] = thrust
     out[O_TAU:O_TAU + 3] = tau_a
@@ -203,9 +216,14 @@ def inner_loops(meas: np.ndarray, V_d: np.ndarray, v_base: np.ndarray, a_base: n
     only differentiates the smooth correction; without it both are zero (the paper's numerical
     derivative of the whole V_d)."""
     vel, eta = meas[3:6], meas[6:9]
-    deta = euler_rates(eta, meas[9:12])
+    # One scratch array for the loops' small vectors (a heap array costs 20 to 40 ns; this runs per
+    # vehicle and update): s (0:6), a_d (6:9), rates_d (9:12), dd (12:15), tau (15:18), deta (18:21),
+    # f_bar (21:27).
+    work = np.empty(27)
+    deta = work[18:21]
+    euler_rates_into(eta, meas[9:12], deta)
     resting = is_resting(meas)
-    s = np.empty(6)
+    s = work[0:6]
     s[0:3] = vel
     s[3:6] = deta
     if mem[M_INIT] < 0.5:
@@ -217,7 +235,8 @@ def inner_loops(meas: np.ndarray, V_d: np.ndarray, v_base: np.ndarray, a_base: n
         mem[M_INIT] = 1.0
     xi = mem[M_XI:M_XI + 12]
     # f_bar at the new state under the input held since the last update: implicit in the state.
-    f_bar = nominal_accel(meas, deta, mem[M_THRUST], mem[M_TAU:M_TAU + 3], mem[M_OMR], p)
+    f_bar = work[21:27]
+    nominal_accel_into(meas, deta, mem[M_THRUST], mem[M_TAU:M_TAU + 3], mem[M_OMR], p, f_bar)
     # Thrust ramp on the ground (ground_ramp > 0, the tuned mode): while resting and asked to climb,
     # the demanded vertical acceleration rises at ground_ramp m/s^3 until lift-off. With an estimator
     # the ramp is its vertical estimate (the vehicle is heavier than believed until it lifts off),
@@ -241,7 +260,7 @@ def inner_loops(meas: np.ndarray, V_d: np.ndarray, v_base: np.ndarray, a_base: n
 
     # Velocity loop.
     grav = p[P_G]
-    a_d = np.empty(3)
+    a_d = work[6:9]
     for a in range(3):
         dvd = a_base[a] + filter2_step(mem, M_FVD + 2 * a, V_d[a] - v_base[a], g[G_VD_W], h)
         ev = vel[a] - V_d[a]
@@ -272,7 +291,7 @@ def inner_loops(meas: np.ndarray, V_d: np.ndarray, v_base: np.ndarray, a_base: n
 
     # Attitude loop with sine errors.
     hold_att = resting or mem[M_CUT] > 0.5 or mem[M_RATESAT] > 0.5
-    rates_d = np.empty(3)
+    rates_d = work[9:12]
     rate_sat = False
     for a, sd in ((0, sphi_d), (1, sth_d)):
         dsd = filter2_step(mem, M_FSIN + 2 * a, sd, g[G_SIN_W], h)
@@ -290,13 +309,13 @@ def inner_loops(meas: np.ndarray, V_d: np.ndarray, v_base: np.ndarray, a_base: n
     # Rate loop: invert the nominal rotational model (Eq. 42-47).
     ixx, iyy, izz, ir = p[P_IXX], p[P_IYY], p[P_IZZ], p[P_IR]
     om_r = mem[M_OMR]
-    dd = np.empty(3)
+    dd = work[12:15]
     for a in range(3):
         dd_d = filter2_step(mem, M_FRATE + 2 * a, rates_d[a], g[G_RATE_W], h)
         er = deta[a] - rates_d[a]
         ier = integrate(mem, M_IRATE + a, er, h, resting or mem[M_CUT] > 0.5)
         dd[a] = dd_d - g[G_RATE_K + a] * er - g[G_RATE_K0 + a] * ier - dhat[3 + a]
-    tau = np.empty(3)
+    tau = work[15:18]
     tau[0] = ixx * dd[0] - deta[1] * deta[2] * (iyy - izz) + ir * deta[1] * om_r
     tau[1] = iyy * dd[1] - deta[0] * deta[2] * (izz - ixx) - ir * deta[0] * om_r
     tau[2] = izz * dd[2] - deta[0] * deta[1] * (ixx - iyy)
@@ -314,21 +333,42 @@ def inner_loops(meas: np.ndarray, V_d: np.ndarray, v_base: np.ndarray, a_base: n
     out[O_REST] = 1.0 if resting else 0.0
 
 
+N_WORK = 18
+"""Scratch numbers per vehicle of `position_setpoint` and `formation_step` (heap arrays cost 20 to 40 ns
+each, and these run per vehicle and update)."""
+
+
 @njit(cache=True)
 def position_setpoint(meas: np.ndarray, i: int, leader: int, dpsi_L: float, R_L: np.ndarray, w_L: np.ndarray,
                       p_ref: np.ndarray, v_ref: np.ndarray, psi_ref: float, dpsi_ref: float, L_d: np.ndarray,
                       dL_d: np.ndarray, v_off: np.ndarray, feedforward: bool, mem: np.ndarray, g: np.ndarray,
-                      h: float, out: np.ndarray) -> tuple[np.ndarray, np.ndarray, float, float]:
+                      h: float, out: np.ndarray, work: np.ndarray) -> tuple[np.ndarray, np.ndarray, float, float]:
     """The formation law for vehicle i, shared by every controller: its desired velocity V_d (leader:
     track P_ref; follower: the exact V_F,d law), the velocity v_base its dV_d/dt filter leaves out,
     and the yaw it follows (psi_d, dpsi_d). v_off: the part of the commanded offset's world velocity
-    whose derivative is fed forward (see `formation_step`); the filter leaves it out too."""
+    whose derivative is fed forward (see `formation_step`); the filter leaves it out too. V_d and
+    v_base are work[0:3] and work[3:6] (work: at least 15 numbers, overwritten)."""
     lead = meas[leader]
+    V_d, v_base, tmp = work[0:3], work[3:6], work[6:15]
     if i == leader:
-        V_d = leader_position_loop(meas[i], p_ref, v_ref, mem, g, h, out)
-        return V_d, v_ref if feedforward else np.zeros(3), psi_ref, dpsi_ref
-    V_d = follower_position_loop(meas[i], lead, R_L, w_L, L_d, dL_d, mem, g, h, out)
-    return V_d, (lead[3:6] if feedforward else np.zeros(3)) - v_off, lead[8], dpsi_L
+        leader_position_loop(meas[i], p_ref, v_ref, mem, g, h, out, V_d, tmp)
+        for a in range(3):
+            v_base[a] = v_ref[a] if feedforward else 0.0
+        return V_d, v_base, psi_ref, dpsi_ref
+    follower_position_loop(meas[i], lead, R_L, w_L, L_d, dL_d, mem, g, h, out, V_d, tmp)
+    for a in range(3):
+        v_base[a] = (lead[3 + a] if feedforward else 0.0) - v_off[a]
+    return V_d, v_base, lead[8], dpsi_L
+
+
+@njit(cache=True)
+def feedforward_accel(a_ref: np.ndarray, feedforward: bool, off_accel: np.ndarray, work: np.ndarray) -> np.ndarray:
+    """a_base: the reference's acceleration (with feed-forward) less the commanded offset's, as
+    work[15:18] (the rest of `position_setpoint`'s scratch)."""
+    a_base = work[15:18]
+    for a in range(3):
+        a_base[a] = (a_ref[a] if feedforward else 0.0) - off_accel[a]
+    return a_base
 
 
 @njit(cache=True)
@@ -347,11 +387,12 @@ def formation_step(meas: np.ndarray, leader: int, p_ref: np.ndarray, v_ref: np.n
     lead = meas[leader]
     dpsi_L = euler_rates(lead[6:9], lead[9:12])[2]
     R_L, w_L = leader_frame(lead[6:9], lead[9:12], yaw_only)
+    work = np.empty(N_WORK)
     for i in range(meas.shape[0]):
         V_d, v_base, psi_d, dpsi_d = position_setpoint(meas, i, leader, dpsi_L, R_L, w_L, p_ref, v_ref, psi_ref,
                                                        dpsi_ref, L_d[i], dL_d[i], off_ff[i, 0:3], feedforward,
-                                                       mem[i], G[i], h, out[i])
-        a_base = (a_ref if feedforward else np.zeros(3)) - off_ff[i, 3:6]
+                                                       mem[i], G[i], h, out[i], work)
+        a_base = feedforward_accel(a_ref, feedforward, off_ff[i, 3:6], work)
         inner_loops(meas[i], V_d, v_base, a_base, psi_d, dpsi_d, estimator, mem[i], G[i], C[i], P[i], h, out[i])
 
 

@@ -17,13 +17,23 @@ from mavlink_dialect.frames import rotation_zyx
 
 
 @njit(cache=True)
-def euler_rates(eta: np.ndarray, omega_flu: np.ndarray) -> np.ndarray:
-    """W(eta) omega (Eq. 2): Euler-angle rates from body rates."""
+def euler_rates_into(eta: np.ndarray, omega_flu: np.ndarray, out: np.ndarray) -> None:
+    """W(eta) omega (Eq. 2): Euler-angle rates from body rates, into out (3)."""
     sf, cf = math.sin(eta[0]), math.cos(eta[0])
     tt = math.tan(eta[1])
     ct = math.cos(eta[1])
     p, q, r = omega_flu[0], omega_flu[1], omega_flu[2]
-    return np.array([p + sf * tt * q + cf * tt * r, cf * q - sf * r, (sf * q + cf * r) / ct])
+    out[0] = p + sf * tt * q + cf * tt * r
+    out[1] = cf * q - sf * r
+    out[2] = (sf * q + cf * r) / ct
+
+
+@njit(cache=True)
+def euler_rates(eta: np.ndarray, omega_flu: np.ndarray) -> np.ndarray:
+    """`euler_rates_into` as a new array."""
+    out = np.empty(3)
+    euler_rates_into(eta, omega_flu, out)
+    return out
 
 
 @njit(cache=True)
@@ -35,12 +45,18 @@ def leader_frame(eta_L: np.ndarray, omega_L_flu: np.ndarray, yaw_only: bool) -> 
 
 
 @njit(cache=True)
-def formation_distance(pos_L: np.ndarray, R_L: np.ndarray, pos_F: np.ndarray) -> np.ndarray:
-    """L = R_L^T (P_L - P_F)."""
-    out = np.empty(3)
+def formation_distance_into(pos_L: np.ndarray, R_L: np.ndarray, pos_F: np.ndarray, out: np.ndarray) -> None:
+    """L = R_L^T (P_L - P_F), into out (3)."""
     d0, d1, d2 = pos_L[0] - pos_F[0], pos_L[1] - pos_F[1], pos_L[2] - pos_F[2]
     for i in range(3):
         out[i] = mat_t_vec_row(R_L, i, d0, d1, d2)  # without the difference's array
+
+
+@njit(cache=True)
+def formation_distance(pos_L: np.ndarray, R_L: np.ndarray, pos_F: np.ndarray) -> np.ndarray:
+    """`formation_distance_into` as a new array."""
+    out = np.empty(3)
+    formation_distance_into(pos_L, R_L, pos_F, out)
     return out
 
 
@@ -64,17 +80,24 @@ def lift_above_ground(pos_L: np.ndarray, vel_L: np.ndarray, R_L: np.ndarray, w_L
 
 
 @njit(cache=True)
-def follower_desired_velocity(vel_L: np.ndarray, R_L: np.ndarray, w_L: np.ndarray, L: np.ndarray,
-                              correction: np.ndarray, dL_d: np.ndarray) -> np.ndarray:
+def follower_desired_velocity_into(vel_L: np.ndarray, R_L: np.ndarray, w_L: np.ndarray, L: np.ndarray,
+                                   correction: np.ndarray, dL_d: np.ndarray, out: np.ndarray) -> None:
     """V_F,d = V_L + R_L (K e + K0 I_e - dL_d/dt - w_L x L), with correction = K e + K0 I_e
-    (already limited) in the leader frame: then de/dt = -K e - K0 I_e exactly."""
+    (already limited) in the leader frame: then de/dt = -K e - K0 I_e exactly. Into out (3)."""
     # mat_vec(R_L, correction - dL_d - cross(w_L, L)) added to vel_L, with the same roundings, in place.
     c0 = correction[0] - dL_d[0] - (w_L[1] * L[2] - w_L[2] * L[1])
     c1 = correction[1] - dL_d[1] - (w_L[2] * L[0] - w_L[0] * L[2])
     c2 = correction[2] - dL_d[2] - (w_L[0] * L[1] - w_L[1] * L[0])
-    out = np.empty(3)
     for i in range(3):
         out[i] = vel_L[i] + mat_vec_row(R_L, i, c0, c1, c2)
+
+
+@njit(cache=True)
+def follower_desired_velocity(vel_L: np.ndarray, R_L: np.ndarray, w_L: np.ndarray, L: np.ndarray,
+                              correction: np.ndarray, dL_d: np.ndarray) -> np.ndarray:
+    """`follower_desired_velocity_into` as a new array."""
+    out = np.empty(3)
+    follower_desired_velocity_into(vel_L, R_L, w_L, L, correction, dL_d, out)
     return out
 
 

@@ -20,11 +20,16 @@ def integrate(mem: np.ndarray, i: int, e: float, h: float, hold: bool) -> float:
 
 
 @njit(cache=True)
-def limit_norm(v: np.ndarray, vmax: float) -> tuple[np.ndarray, bool]:
+def limit_norm_inplace(v: np.ndarray, vmax: float) -> bool:
+    """Scale the 3-vector v down to the norm vmax, in place; True when it was limited."""
     n = math.sqrt(v[0] ** 2 + v[1] ** 2 + v[2] ** 2)
     if n > vmax:
-        return v * (vmax / n), True
-    return v, False
+        s = vmax / n
+        for j in range(3):
+            v[j] = v[j] * s
+        return True
+    return False
+
 
 
 @njit(cache=True)

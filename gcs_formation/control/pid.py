@@ -27,7 +27,9 @@ import numpy as np
 from numba import njit
 
 from gcs_formation.control.backstepping import (
+    N_WORK,
     apply_wrench,
+    feedforward_accel,
     is_resting,
     limit_horizontal,
     nominal_accel,
@@ -286,11 +288,12 @@ def formation_step(meas: np.ndarray, leader: int, p_ref: np.ndarray, v_ref: np.n
     lead = meas[leader]
     dpsi_L = euler_rates(lead[6:9], lead[9:12])[2]
     R_L, w_L = leader_frame(lead[6:9], lead[9:12], yaw_only)
+    work = np.empty(N_WORK)
     for i in range(meas.shape[0]):
         V_d, v_base, psi_d, dpsi_d = position_setpoint(meas, i, leader, dpsi_L, R_L, w_L, p_ref, v_ref, psi_ref,
                                                        dpsi_ref, L_d[i], dL_d[i], off_ff[i, 0:3], feedforward,
-                                                       mem[i], G[i], h, out[i])
-        a_base = (a_ref if feedforward else np.zeros(3)) - off_ff[i, 3:6]
+                                                       mem[i], G[i], h, out[i], work)
+        a_base = feedforward_accel(a_ref, feedforward, off_ff[i, 3:6], work)
         pid_inner_loops(meas[i], V_d, v_base, a_base, psi_d, dpsi_d, mem[i], G[i], C[i], P[i], h, out[i])
 
 

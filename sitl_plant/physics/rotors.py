@@ -182,6 +182,15 @@ def allocate(thrust_n: float, torque_flu: np.ndarray, p: np.ndarray) -> tuple[fl
     """Prioritised allocation: keep the thrust, then scale roll/pitch torque, then yaw torque,
     so that every rotor stays within [0, w_max] (SPEC 5a: per-rotor clamping alone couples the
     axes and diverges). Returns the reachable (thrust, torque) and whether anything was cut."""
+    out = np.empty(3)
+    t, cut = allocate_into(thrust_n, torque_flu, p, out)
+    return t, out, cut
+
+
+@njit(cache=True)
+def allocate_into(thrust_n: float, torque_flu: np.ndarray, p: np.ndarray, out: np.ndarray) -> tuple[float, bool]:
+    """`allocate` with the reachable torque written into out (3; it may be torque_flu itself): returns
+    the reachable thrust and whether anything was cut."""
     f_max = p[P_CT] * p[P_WMAX] ** 2
     t = min(max(thrust_n, 0.0), 4.0 * f_max)
     cut = t != thrust_n
@@ -194,7 +203,9 @@ def allocate(thrust_n: float, torque_flu: np.ndarray, p: np.ndarray) -> tuple[fl
         yw_i = 0.25 * YAW_SIGN[i] * torque_flu[2] / k
         fits = fits and 0.0 <= b + rp_i + yw_i <= f_max
     if fits:  # reachable as asked: unchanged
-        return t, torque_flu.copy(), cut
+        for j in range(3):
+            out[j] = torque_flu[j]
+        return t, cut
     base = np.full(4, b)
     rp = np.empty(4)
     yw = np.empty(4)
@@ -206,8 +217,8 @@ def allocate(thrust_n: float, torque_flu: np.ndarray, p: np.ndarray) -> tuple[fl
         _largest_scale_with_yaw(base, rp, yw, f_max)
     base2 = base + s_rp * rp
     s_y = _largest_scale(base2, yw, f_max)
-    out = np.array([torque_flu[0] * s_rp, torque_flu[1] * s_rp, torque_flu[2] * s_y])
-    return t, out, cut or s_rp < 1.0 or s_y < 1.0
+    out[0], out[1], out[2] = torque_flu[0] * s_rp, torque_flu[1] * s_rp, torque_flu[2] * s_y
+    return t, cut or s_rp < 1.0 or s_y < 1.0
 
 
 @njit(cache=True)
