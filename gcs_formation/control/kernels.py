@@ -31,7 +31,6 @@ def limit_norm_inplace(v: np.ndarray, vmax: float) -> bool:
     return False
 
 
-
 @njit(cache=True)
 def clamp(x: float, lo: float, hi: float) -> tuple[float, bool]:
     if x < lo:

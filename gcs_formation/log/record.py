@@ -115,6 +115,10 @@ class FlightRecord:
         """True delta: the plant's acceleration minus the nominal model's (SPEC 6)."""
         return self.true_accel - self.f_bar
 
+    def true_delta_xyz(self, rows: slice | np.ndarray) -> np.ndarray:
+        """`true_delta`'s linear channels (x, y, z) at these rows only, the same numbers."""
+        return self.true_accel[rows][:, :, 0:3] - self.f_bar[rows][:, :, 0:3]
+
     @property
     def flown(self) -> np.ndarray:
         """(K, N, 12): the state the vehicles really flew, where known (`true_state`), else what the

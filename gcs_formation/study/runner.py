@@ -78,7 +78,7 @@ def _row(task: Task, s: Scenario, rec: FlightRecord) -> Row:
     final = float(np.abs(tracking_errors(rec, lo)[end[lo:]]).max()) if finite else math.nan
     sat_frac = [float(np.mean(rec.saturated[win, i])) if win.any() else 0.0 for i in range(rec.n_vehicles)]
     # Disturbance rate: RMS of |d delta_xyz / dt| (the true delta the estimators chase), worst vehicle.
-    d = rec.true_accel[win, :, 0:3] - rec.f_bar[win, :, 0:3]
+    d = rec.true_delta_xyz(win)
     rate = np.linalg.norm(np.diff(d, axis=0), axis=2) / s.control_period_s if len(d) > 1 else np.zeros((0, 1))
     rate = rate[np.all(np.isfinite(rate), axis=1)]
     est = [max(v["estimator_rms_error"]) for v in vehicles if v["estimator_rms_error"] is not None]

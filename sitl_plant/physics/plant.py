@@ -171,7 +171,7 @@ class Plant:
             self.steps += n_steps
             return
         h = self.physics_dt_s
-        if self._pure and n_steps > 1:
+        if self._pure and n_steps > 0:
             # A wind of time alone: every stage's wind in one call, then the steps in one (same bits).
             ends = np.arange(self.steps, self.steps + n_steps + 1) * h
             times = np.empty(2 * n_steps + 1)
