@@ -247,8 +247,9 @@ def rotation_zyx(roll: float, pitch: float, yaw: float) -> np.ndarray:
     cf, sf = math.cos(roll), math.sin(roll)
     ct, st = math.cos(pitch), math.sin(pitch)
     cp, sp = math.cos(yaw), math.sin(yaw)
-    # Element by element: numba builds np.array of nested lists through lists (about 200 ns a call
-    # against 40 ns), and the formation law calls this once per run and update.
+    # Element by element: numba builds np.array of nested lists through lists (about 210 ns a call
+    # against 50 ns, trigonometry included: benchmarks/bench_small_arrays.py), and the formation law
+    # calls this once per run and update.
     R = np.empty((3, 3))
     R[0, 0], R[0, 1], R[0, 2] = cp * ct, cp * st * sf - sp * cf, cp * st * cf + sp * sf
     R[1, 0], R[1, 1], R[1, 2] = sp * ct, sp * st * sf + cp * cf, sp * st * cf - cp * sf

@@ -216,9 +216,9 @@ def inner_loops(meas: np.ndarray, V_d: np.ndarray, v_base: np.ndarray, a_base: n
     only differentiates the smooth correction; without it both are zero (the paper's numerical
     derivative of the whole V_d)."""
     vel, eta = meas[3:6], meas[6:9]
-    # One scratch array for the loops' small vectors (a heap array costs 20 to 40 ns; this runs per
-    # vehicle and update): s (0:6), a_d (6:9), rates_d (9:12), dd (12:15), tau (15:18), deta (18:21),
-    # f_bar (21:27).
+    # One scratch array for the loops' small vectors (a heap array costs about 18 ns,
+    # benchmarks/bench_small_arrays.py; this runs per vehicle and update): s (0:6), a_d (6:9),
+    # rates_d (9:12), dd (12:15), tau (15:18), deta (18:21), f_bar (21:27).
     work = np.empty(27)
     deta = work[18:21]
     euler_rates_into(eta, meas[9:12], deta)
@@ -334,8 +334,8 @@ def inner_loops(meas: np.ndarray, V_d: np.ndarray, v_base: np.ndarray, a_base: n
 
 
 N_WORK = 18
-"""Scratch numbers per vehicle of `position_setpoint` and `formation_step` (heap arrays cost 20 to 40 ns
-each, and these run per vehicle and update)."""
+"""Scratch numbers per vehicle of `position_setpoint` and `formation_step` (a heap array costs about 18 ns,
+`benchmarks/bench_small_arrays.py`, and these run per vehicle and update)."""
 
 
 @njit(cache=True)
