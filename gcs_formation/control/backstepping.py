@@ -101,12 +101,12 @@ RESTING_ALT_M = 0.01
 """Below this altitude, and not climbing, a vehicle is taken to rest on the ground."""
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def is_resting(meas: np.ndarray) -> bool:
     return meas[2] <= RESTING_ALT_M and meas[5] <= 0.01
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def leader_position_loop(meas: np.ndarray, p_ref: np.ndarray, v_ref: np.ndarray, mem: np.ndarray,
                          g: np.ndarray, h: float, out: np.ndarray, V_d: np.ndarray, tmp: np.ndarray) -> None:
     """V_d = dP_ref/dt - K e - K0 I_e, e = P - P_ref (world), correction limited. V_d: the output (3);
@@ -126,7 +126,7 @@ def leader_position_loop(meas: np.ndarray, p_ref: np.ndarray, v_ref: np.ndarray,
         V_d[a] = v_ref[a] + corr[a]
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def follower_position_loop(meas: np.ndarray, leader: np.ndarray, R_L: np.ndarray, w_L: np.ndarray,
                            L_d: np.ndarray, dL_d: np.ndarray, mem: np.ndarray, g: np.ndarray, h: float,
                            out: np.ndarray, V_d: np.ndarray, tmp: np.ndarray) -> None:
@@ -159,7 +159,7 @@ def nominal_accel(meas: np.ndarray, deta: np.ndarray, thrust: float, tau: np.nda
     return f
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def nominal_accel_into(meas: np.ndarray, deta: np.ndarray, thrust: float, tau: np.ndarray, omega_r: float,
                        p: np.ndarray, f: np.ndarray) -> None:
     """`nominal_accel` into f (6)."""
@@ -176,7 +176,7 @@ def nominal_accel_into(meas: np.ndarray, deta: np.ndarray, thrust: float, tau: n
     f[5] = (deta[0] * deta[1] * (ixx - iyy) + tau[2]) / izz
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def limit_horizontal(a: np.ndarray, a_max: float) -> bool:
     """Scale the horizontal part of a down to the norm a_max, in place; True when it was limited."""
     a_h = math.sqrt(a[0] ** 2 + a[1] ** 2)
@@ -186,7 +186,7 @@ def limit_horizontal(a: np.ndarray, a_max: float) -> bool:
     return False
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def apply_wrench(u1: float, tau: np.ndarray, resting: bool, mem: np.ndarray, p: np.ndarray, out: np.ndarray) -> bool:
     """Prioritised allocation of the demanded wrench, and the bookkeeping every controller shares:
     the applied wrench and net rotor speed (for the next f_bar and gyroscopic term), the cut flag
@@ -202,7 +202,7 @@ def apply_wrench(u1: float, tau: np.ndarray, resting: bool, mem: np.ndarray, p: 
     return cut
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def inner_loops(meas: np.ndarray, V_d: np.ndarray, v_base: np.ndarray, a_base: np.ndarray, psi_d: float,
                 dpsi_d: float, estimator: int, mem: np.ndarray, g: np.ndarray, c: np.ndarray, p: np.ndarray,
                 h: float, out: np.ndarray) -> None:
@@ -338,7 +338,7 @@ N_WORK = 18
 `benchmarks/bench_small_arrays.py`, and these run per vehicle and update)."""
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def position_setpoint(meas: np.ndarray, i: int, leader: int, dpsi_L: float, R_L: np.ndarray, w_L: np.ndarray,
                       p_ref: np.ndarray, v_ref: np.ndarray, psi_ref: float, dpsi_ref: float, L_d: np.ndarray,
                       dL_d: np.ndarray, v_off: np.ndarray, feedforward: bool, mem: np.ndarray, g: np.ndarray,
@@ -361,7 +361,7 @@ def position_setpoint(meas: np.ndarray, i: int, leader: int, dpsi_L: float, R_L:
     return V_d, v_base, lead[8], dpsi_L
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def feedforward_accel(a_ref: np.ndarray, feedforward: bool, off_accel: np.ndarray, work: np.ndarray) -> np.ndarray:
     """a_base: the reference's acceleration (with feed-forward) less the commanded offset's, as
     work[15:18] (the rest of `position_setpoint`'s scratch)."""

@@ -1,5 +1,11 @@
 """Small compiled helpers the controllers share: integrators with hold, clamps and norm limits, and the
-3-vector products of the formation law without a BLAS call."""
+3-vector products of the formation law without a BLAS call.
+
+The helpers a vehicle's update calls many times (here, the filters, the estimators' steps, the
+formation law's pieces and the backstepping loops) are inlined into their callers (numba's
+`inline="always"`): as calls, each passed its arrays field by field, and the update cost 16 % more
+(`benchmarks/bench_controller.py`); the same operations, the same bits, for about 5 s more of cold
+compile."""
 
 from __future__ import annotations
 
@@ -12,14 +18,14 @@ from numba.extending import intrinsic
 from gcs_formation.control.outputs import M_CUT, M_THRSAT, M_TILTSAT
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def integrate(mem: np.ndarray, i: int, e: float, h: float, hold: bool) -> float:
     if not hold:
         mem[i] += e * h
     return mem[i]
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def limit_norm_inplace(v: np.ndarray, vmax: float) -> bool:
     """Scale the 3-vector v down to the norm vmax, in place; True when it was limited."""
     n = math.sqrt(v[0] ** 2 + v[1] ** 2 + v[2] ** 2)
@@ -31,7 +37,7 @@ def limit_norm_inplace(v: np.ndarray, vmax: float) -> bool:
     return False
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def clamp(x: float, lo: float, hi: float) -> tuple[float, bool]:
     if x < lo:
         return lo, True
@@ -40,7 +46,7 @@ def clamp(x: float, lo: float, hi: float) -> tuple[float, bool]:
     return x, False
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def saturated_before(mem: np.ndarray) -> bool:
     return mem[M_CUT] > 0.5 or mem[M_TILTSAT] > 0.5 or mem[M_THRSAT] > 0.5
 

@@ -43,7 +43,7 @@ N_STATE = 16
 POS, VEL, EUL, OMG, ROT = 0, 3, 6, 9, 12
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def aero_scalars(x: np.ndarray, wind_enu: np.ndarray, p: np.ndarray) -> tuple[float, float, float, float, float, float]:
     """Drag on the apparent wind (SPEC 3): force in world ENU (N) and torque r_c x F in body FLU (N.m),
     as six numbers (no array: the integrator calls it four times a step per vehicle).
@@ -73,9 +73,15 @@ def aero_force_torque(x: np.ndarray, wind_enu: np.ndarray, p: np.ndarray) -> tup
     return np.array([f0, f1, f2]), np.array([t0, t1, t2])
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def derivatives_into(x: np.ndarray, w_cmd: np.ndarray, wind_enu: np.ndarray, p: np.ndarray, dx: np.ndarray) -> None:
-    """dx/dt of the full model (Eq. 3) for rotor-speed command w_cmd, written into dx (N_STATE)."""
+    """dx/dt of the full model (Eq. 3) for rotor-speed command w_cmd, written into dx (N_STATE).
+
+    Inlined into its callers (numba's `inline="always"`, with `aero_scalars` and `wrench_scalars`):
+    as calls, the integrator's four per step passed 25 array fields each and cost about a fifth of a
+    step (`python benchmarks/bench_physics.py`, step_fleet at 100 vehicles: 0.65 against 0.50 us per
+    vehicle-step); the same operations, the same bits. The integrator itself stays a call: inlined
+    into every fleet loop too, it would add about 25 s of cold compile for 0.1 us more."""
     phi, th, psi = x[EUL], x[EUL + 1], x[EUL + 2]
     pr, qr, rr = x[OMG], x[OMG + 1], x[OMG + 2]
     w = x[ROT:ROT + 4]

@@ -79,7 +79,7 @@ def net_rotor_speed(thrust_n: float, torque_flu: np.ndarray, p: np.ndarray) -> f
     return om
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def wrench_scalars(w: np.ndarray, p: np.ndarray) -> tuple[float, float, float, float]:
     """Thrust (N) and body torque (N.m, FLU: x, y, z) that rotor speeds w produce, as four numbers."""
     d = p[P_ARM] / math.sqrt(2.0)
