@@ -61,7 +61,7 @@ from gcs_formation.control.gains import (
     G_WINDUP,
 )
 from gcs_formation.control.hosm import hosm_step
-from gcs_formation.control.kernels import clamp, integrate, limit_norm_inplace, saturated_before
+from gcs_formation.control.kernels import clamp, copy_into, fill, integrate, limit_norm_inplace, saturated_before
 from gcs_formation.control.outputs import (
     M_CUT,
     M_FRATE,
@@ -121,7 +121,7 @@ def leader_position_loop(meas: np.ndarray, p_ref: np.ndarray, v_ref: np.ndarray,
         corr[a] = -g[G_POS_K + a] * e[a] - g[G_POS_K0 + a] * ie
     sat = limit_norm_inplace(corr, g[G_VCORR])
     mem[M_VCSAT] = 1.0 if sat else 0.0
-    out[O_E:O_E + 3] = e
+    copy_into(out, O_E, e, 0, 3)
     for a in range(3):
         V_d[a] = v_ref[a] + corr[a]
 
@@ -145,7 +145,7 @@ def follower_position_loop(meas: np.ndarray, leader: np.ndarray, R_L: np.ndarray
         corr[a] = g[G_POS_K + a] * e[a] + g[G_POS_K0 + a] * ie
     sat = limit_norm_inplace(corr, g[G_VCORR])
     mem[M_VCSAT] = 1.0 if sat else 0.0
-    out[O_E:O_E + 3] = e
+    copy_into(out, O_E, e, 0, 3)
     follower_desired_velocity_into(leader[3:6], R_L, w_L, L, corr, dL_d2, V_d)
 
 
@@ -181,7 +181,9 @@ def limit_horizontal(a: np.ndarray, a_max: float) -> bool:
     """Scale the horizontal part of a down to the norm a_max, in place; True when it was limited."""
     a_h = math.sqrt(a[0] ** 2 + a[1] ** 2)
     if a_h > a_max:
-        a[0:2] *= a_max / a_h
+        s = a_max / a_h
+        a[0] *= s
+        a[1] *= s
         return True
     return False
 
@@ -198,7 +200,7 @@ def apply_wrench(u1: float, tau: np.ndarray, resting: bool, mem: np.ndarray, p: 
     mem[M_THRUST] = thrust
     mem[M_OMR] = om
     out[O_THRUST] = thrust
-    out[O_TAU:O_TAU + 3] = tau_a
+    copy_into(out, O_TAU, tau_a, 0, 3)
     return cut
 
 
@@ -224,8 +226,8 @@ def inner_loops(meas: np.ndarray, V_d: np.ndarray, v_base: np.ndarray, a_base: n
     euler_rates_into(eta, meas[9:12], deta)
     resting = is_resting(meas)
     s = work[0:6]
-    s[0:3] = vel
-    s[3:6] = deta
+    copy_into(s, 0, vel, 0, 3)
+    copy_into(s, 3, deta, 0, 3)
     if mem[M_INIT] < 0.5:
         for a in range(3):
             filter2_reset(mem, M_FVD + 2 * a, V_d[a] - v_base[a])
@@ -243,9 +245,9 @@ def inner_loops(meas: np.ndarray, V_d: np.ndarray, v_base: np.ndarray, a_base: n
     # which it then keeps refining; without one, the vertical velocity integrator (below).
     ramp = resting and g[G_RAMP] > 0.0 and vel[2] - V_d[2] < 0.0
     if resting or estimator == EST_NONE:
-        xi[0:6] = s
+        copy_into(xi, 0, s, 0, 6)
         dz = xi[8] - g[G_RAMP] * h if ramp and estimator != EST_NONE else 0.0
-        xi[6:12] = 0.0
+        fill(xi, 6, 6, 0.0)
         xi[8] = dz
     elif estimator == EST_HOSM:
         for j in range(6):
@@ -275,7 +277,8 @@ def inner_loops(meas: np.ndarray, V_d: np.ndarray, v_base: np.ndarray, a_base: n
     full = 4.0 * p[P_CT] * p[P_WMAX] ** 2
     # The manoeuvre's horizontal acceleration is limited; the disturbance compensation is not.
     acc_sat = limit_horizontal(a_d, g[G_AMAX])
-    a_d -= dhat[0:3]
+    for a in range(3):
+        a_d[a] -= dhat[a]
     fx, fy = a_d[0], a_d[1]
     fz = max(a_d[2] + grav, g[G_FZMIN] * grav)
     phi, th, psi = eta[0], eta[1], eta[2]
@@ -321,14 +324,14 @@ def inner_loops(meas: np.ndarray, V_d: np.ndarray, v_base: np.ndarray, a_base: n
     tau[2] = izz * dd[2] - deta[0] * deta[1] * (ixx - iyy)
 
     cut = apply_wrench(u1, tau, resting, mem, p, out)
-    out[O_XI1:O_XI1 + 6] = xi[0:6]
-    out[O_XI2:O_XI2 + 6] = xi[6:12]
-    out[O_FBAR:O_FBAR + 6] = f_bar
-    out[O_VD:O_VD + 3] = V_d
+    copy_into(out, O_XI1, xi, 0, 6)
+    copy_into(out, O_XI2, xi, 6, 6)
+    copy_into(out, O_FBAR, f_bar, 0, 6)
+    copy_into(out, O_VD, V_d, 0, 3)
     out[O_SIN_D] = sphi_d
     out[O_SIN_D + 1] = sth_d
     out[O_PSI_D] = psi_d
-    out[O_RATE_D:O_RATE_D + 3] = rates_d
+    copy_into(out, O_RATE_D, rates_d, 0, 3)
     out[O_SAT] = 1.0 if (cut or thr_sat or sat_a or sat_b) and not resting else 0.0
     out[O_REST] = 1.0 if resting else 0.0
 

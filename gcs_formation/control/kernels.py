@@ -26,6 +26,21 @@ def integrate(mem: np.ndarray, i: int, e: float, h: float, hold: bool) -> float:
 
 
 @njit(cache=True, inline="always")
+def copy_into(dst: np.ndarray, d0: int, src: np.ndarray, s0: int, n: int) -> None:
+    """dst[d0:d0 + n] = src[s0:s0 + n], element by element: a numba slice copy checks shapes and
+    overlap and costs about 10 ns against 1.5 ns, and a vehicle's update makes a dozen."""
+    for j in range(n):
+        dst[d0 + j] = src[s0 + j]
+
+
+@njit(cache=True, inline="always")
+def fill(dst: np.ndarray, d0: int, n: int, value: float) -> None:
+    """dst[d0:d0 + n] = value, element by element (`copy_into`)."""
+    for j in range(n):
+        dst[d0 + j] = value
+
+
+@njit(cache=True, inline="always")
 def limit_norm_inplace(v: np.ndarray, vmax: float) -> bool:
     """Scale the 3-vector v down to the norm vmax, in place; True when it was limited."""
     n = math.sqrt(v[0] ** 2 + v[1] ** 2 + v[2] ** 2)

@@ -39,6 +39,7 @@ from gcs_formation.control.filters import filter2_reset, filter2_step
 from gcs_formation.control.formation import euler_rates, leader_frame
 from gcs_formation.control.gains import G_AMAX, G_FZMIN, G_RAMP, G_TILT, G_TMAX, G_TMIN, G_VD_W
 from gcs_formation.control.kernels import clamp as _clamp
+from gcs_formation.control.kernels import copy_into, fill
 from gcs_formation.control.kernels import integrate as _integrate
 from gcs_formation.control.kernels import saturated_before as _saturated_before
 from gcs_formation.control.outputs import (
@@ -268,11 +269,11 @@ def pid_inner_loops(meas: np.ndarray, V_d: np.ndarray, v_base: np.ndarray, a_bas
         tau[a] = inertia[a] * (c[C_RATE_P + a] * er + ier - c[C_RATE_D + a] * dw)
 
     cut = apply_wrench(u1, tau, resting, mem, p, out)
-    out[O_XI1:O_XI1 + 3] = vel
-    out[O_XI1 + 3:O_XI1 + 6] = deta
-    out[O_XI2:O_XI2 + 6] = 0.0
-    out[O_FBAR:O_FBAR + 6] = f_bar
-    out[O_VD:O_VD + 3] = V_d
+    copy_into(out, O_XI1, vel, 0, 3)
+    copy_into(out, O_XI1 + 3, deta, 0, 3)
+    fill(out, O_XI2, 6, 0.0)
+    copy_into(out, O_FBAR, f_bar, 0, 6)
+    copy_into(out, O_VD, V_d, 0, 3)
     out[O_SIN_D] = R_d[2, 1] / math.sqrt(R_d[2, 1] ** 2 + R_d[2, 2] ** 2)  # sin(roll_d)
     out[O_SIN_D + 1] = -R_d[2, 0]  # sin(pitch_d)
     out[O_SAT] = 1.0 if (cut or thr_sat or tilt_sat or acc_sat) and not resting else 0.0
