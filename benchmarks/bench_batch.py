@@ -19,10 +19,13 @@ from gcs_formation.scenario.parse import load_scenario
 from gcs_formation.study.config import StudyConfig, Task, parse_dist, plan
 from gcs_formation.study.runner import fly_batch, fly_task
 
-PARTS = {"controller": ("formation_steps",), "physics": ("step_fleet_stages", "step_fleet_winds"),
-         "record": ("_write_row", "append"), "truth": ("true_outputs",),
+PARTS = {"compiled periods": ("fly_periods",),
+         "controller": ("formation_steps",), "physics": ("step_fleet_stages", "step_fleet_winds"),
+         "record": ("write_row", "append"), "truth": ("true_outputs",),
          "wind": ("_paper_wind", "wind_enu", "_paper_winds", "winds_at"), "rows": ("_row",)}
-"""Profile entries (function names) of each part; the rest is the control loop's own Python."""
+"""Profile entries (function names) of each part; the rest is the control loop's own Python. A paper
+run's periods are compiled chunks (`periods.fly_periods`: truth, controller, record, mixer and physics
+in one entry); the other parts are the Python loop's, for runs that need it."""
 
 
 def main() -> None:
@@ -58,7 +61,7 @@ def main() -> None:
         return
     print(f"one paper run alone {alone:.3f} s; in a batch of {len(tasks)} {batched:.3f} s per run "
           f"({alone / batched:.1f}x); the batch's time: "
-          + ", ".join(f"{k} {100 * v:.0f} %" for k, v in shares.items()))
+          + ", ".join(f"{k} {100 * v:.0f} %" for k, v in shares.items() if v >= 0.005))
 
 
 if __name__ == "__main__":

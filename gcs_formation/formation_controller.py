@@ -10,6 +10,8 @@ scenario's `controller` unless told otherwise.
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 
 from gcs_formation.control import backstepping, pid
@@ -145,6 +147,31 @@ class FormationController:
                 self._off_ff[i, 0:3] = ds * (RLd - D0)
                 self._off_ff[i, 3:6] = dds * (RLd - D0) + ds * (R @ (np.cross(w, self.L_d[i]) + self.dL_d[i]))
 
+    def reference_rows(self, times_s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """The references `update` would fly at each of these times, where they are of time alone (no
+        assembly, which follows the measured lift-off): rows (K, 9) of the leader's p_ref, v_ref,
+        a_ref, and rows (K, N, 3) of L_d and dL_d (commanded as they are). None with an assembly. The
+        controller is left as `references` leaves it at the last time."""
+        if self.assembly_s > 0.0:
+            return None
+        ref = np.empty((len(times_s), 9))
+        L_d, dL_d = np.empty((len(times_s), self.n, 3)), np.empty((len(times_s), self.n, 3))
+        for j, t in enumerate(times_s.tolist()):
+            self.references(t)
+            ref[j, 0:3], ref[j, 3:6], ref[j, 6:9] = self.p_ref, self.v_ref, self.a_ref
+            L_d[j], dL_d[j] = self.L_d, self.dL_d
+        return ref, L_d, dL_d
+
+    def step_args(self) -> StepArgs:
+        """The compiled fleet step's arguments but the period's measurements and references; a loop
+        that runs the step itself then calls `stepped`."""
+        return StepArgs(self.spec.law, self.runs, self.n_run, self.leader, self.yaw_ref_rad, self.yaw_only,
+                        self.spec.estimator, self.feedforward, self.mem, self._G, self._C, self._P, self.h, self.out)
+
+    def stepped(self) -> None:
+        """The compiled step has run (`step_args`)."""
+        self._updated = True
+
     def update(self, t_s: float, meas: np.ndarray) -> np.ndarray:
         """One control period: meas rows are pos_enu, vel_enu, euler, omega_flu per vehicle."""
         meas = np.ascontiguousarray(meas, dtype=np.float64)
@@ -159,6 +186,27 @@ class FormationController:
                         self.mem, self._G, self._C, self._P, self.h, self.out)
         self._updated = True
         return self.out
+
+
+class StepArgs(NamedTuple):
+    """What a compiled loop needs to run the controller's fleet step itself, period after period
+    (`simulate`'s compiled periods): the law, the layout, and the controller's own arrays (its state,
+    written in place, and its output rows)."""
+
+    law: int
+    runs: int
+    n_run: int
+    leader: int
+    yaw_ref_rad: float
+    yaw_only: bool
+    estimator: int
+    feedforward: bool
+    mem: np.ndarray
+    gains: np.ndarray
+    controller_gains: np.ndarray
+    params: np.ndarray
+    h: float
+    out: np.ndarray
 
 
 def _min_jerk(u: float) -> tuple[float, float, float]:

@@ -20,6 +20,7 @@ from gcs_formation.control.setpoints import WRENCH, attitude_targets
 from gcs_formation.formation_controller import FormationController
 from gcs_formation.interrupts import whole
 from gcs_formation.log.record import Event, FlightRecord, Recorder, StepSink, split_runs
+from gcs_formation.periods import fly_chunk
 from gcs_formation.scenario.model import Scenario
 from mavlink_dialect.frames import normalised_to_thrust, thrust_to_normalised
 from sitl_plant.autopilot.attitude import AttitudeGains, fleet_setpoint_wrenches, gain_rows
@@ -90,15 +91,54 @@ def build_sensors(scenarios: Sequence[Scenario]) -> Sensors | None:
     return sensors if sensors.active else None
 
 
+CHUNK_PERIODS = 500
+"""Control periods per compiled call of the loop's fast path (`periods.fly_periods`): its references
+and stage winds are made a chunk at a time (about 5 MB for a batch of 32 paper runs)."""
+
+
+def _fly_compiled(scenario: Scenario, plant: Plant, ctrl: FormationController, rec: Recorder, n_ctrl: int) -> bool:
+    """`_fly`'s loop as compiled chunks of periods, where a period needs no Python; False (nothing
+    flown) where one does: sensors, an onboard inner loop, a wind of position or state, an assembly,
+    a sink that sees each row."""
+    if plant.sensors is not None or rec.sink is not None or rec.fold is not None or not plant.wind_of_time_alone:
+        return False
+    sub = scenario.steps_per_control
+    h = scenario.control_period_s
+    args = tuple(ctrl.step_args())
+    state = (plant.state, plant.rotor_cmd, plant.packed_params)
+    for k0 in range(0, n_ctrl + 1, CHUNK_PERIODS):
+        k1 = min(k0 + CHUNK_PERIODS, n_ctrl + 1)
+        refs = ctrl.reference_rows(np.arange(k0, k1) * h)
+        if refs is None:
+            if k0 == 0:
+                return False
+            raise RuntimeError("the references stopped being of time alone in flight")
+        steps = sub * (min(k1, n_ctrl) - k0)  # none after the last period
+        winds = plant.stage_winds(steps) if steps else np.zeros((1, plant.n, 3))
+        r, k = rec.rows_ahead(k1 - k0)
+        fly_chunk(r, k0, k1, n_ctrl, h, refs, args, state, winds, plant.wind_now, plant.physics_dt_s, sub)
+        if k != k0:
+            raise RuntimeError(f"the record's next row is {k}, the loop's period {k0}")
+        rec.wrote(k1 - k0)
+        ctrl.stepped()
+        if steps:
+            plant.stepped(steps, winds)
+    return True
+
+
 def _fly(scenario: Scenario, plant: Plant, ctrl: FormationController, rec: Recorder,
          onboard: OnboardAttitude | None, n_ctrl: int) -> float:
     """The control loop of every in-process flight; returns its wall time (s). The controller sees
-    what the sensors measure of the state (the state itself without them); the record keeps both."""
+    what the sensors measure of the state (the state itself without them); the record keeps both.
+    Where a period needs no Python, the loop runs as compiled chunks of periods (`periods`), with
+    the same bits."""
     sub = scenario.steps_per_control
+    wall0 = time.perf_counter()
+    if onboard is None and _fly_compiled(scenario, plant, ctrl, rec, n_ctrl):
+        return time.perf_counter() - wall0
     true_accel = np.empty((plant.n, 6))
     update = whole(ctrl.update)  # compiled calls: an interrupt comes after them, never as a SystemError out of one
     same = np.full((plant.n, 12), np.nan)  # the record's true state: NaN where it is the measured one
-    wall0 = time.perf_counter()
     for k in range(n_ctrl + 1):
         t = k * scenario.control_period_s
         state = plant.state[:, :12]

@@ -6,31 +6,16 @@ from __future__ import annotations
 
 from dataclasses import replace
 
-import numpy as np
 import pytest
 
 from gcs_formation.control.registry import CONTROLLERS
-from gcs_formation.log.record import ARRAYS
 from gcs_formation.scenario.parse import load_scenario
 from gcs_formation.simulate import batch_mismatch, simulate, simulate_batch
-from gcs_formation.study.config import StudyConfig, apply_condition, parse_dist, plan
+from gcs_formation.study.config import StudyConfig, parse_dist, plan
+from tests.batch_helpers import assert_same_record as _assert_same
+from tests.batch_helpers import study_runs as _runs
 
 PAPER = load_scenario("paper")
-
-
-def _runs(scenario, controller: str, n: int):
-    config = StudyConfig((controller,), n, seed=2024, wind_speed=parse_dist("0:15", "w"),
-                         wind_dir_deg=parse_dist("0:360", "d"), mass=parse_dist("0.9:1.2", "m"),
-                         inertia=parse_dist("0.9:1.2", "i"))
-    return [apply_condition(scenario, c, controller) for c in plan(config, scenario)]
-
-
-def _assert_same(alone, batched) -> None:
-    differ = [name for name in ARRAYS
-              if not np.array_equal(getattr(alone, name), getattr(batched, name), equal_nan=True)]
-    assert not differ, f"arrays differ: {differ}"
-    assert alone.sysids == batched.sysids and alone.roles == batched.roles and alone.leader == batched.leader
-    assert alone.events == batched.events
 
 
 @pytest.mark.parametrize("controller", list(CONTROLLERS))

@@ -146,7 +146,7 @@ class StepSink(Protocol):
 
 
 @njit(cache=True)
-def _write_row(k: int, t_s: float, meas: np.ndarray, out: np.ndarray, true_accel: np.ndarray, wind_enu: np.ndarray,
+def write_row(k: int, t_s: float, meas: np.ndarray, out: np.ndarray, true_accel: np.ndarray, wind_enu: np.ndarray,
                p_ref: np.ndarray, offsets: np.ndarray, T: np.ndarray, MEAS: np.ndarray, CMD: np.ndarray,
                XI1: np.ndarray, XI2: np.ndarray, FBAR: np.ndarray, TRUE: np.ndarray, WIND: np.ndarray,
                PREF: np.ndarray, OFF: np.ndarray, SIND: np.ndarray, VD: np.ndarray, ERR: np.ndarray,
@@ -209,7 +209,7 @@ class Recorder:
         if (true_accel is not None and wind_enu is not None and true_state is not None and meas.dtype == np.float64
                 and out.dtype == np.float64):
             # The in-process paths' row, in one compiled call (a batch of 32 runs spent an eighth of its time here).
-            _write_row(k, t_s, meas, out, true_accel, wind_enu, p_ref, offsets, r.t_s, r.meas, r.cmd, r.xi1, r.xi2,
+            write_row(k, t_s, meas, out, true_accel, wind_enu, p_ref, offsets, r.t_s, r.meas, r.cmd, r.xi1, r.xi2,
                        r.f_bar, r.true_accel, r.wind_enu, r.p_ref, r.offsets, r.sin_d, r.v_d, r.error, r.saturated,
                        r.resting, true_state, r.true_state)
         else:
@@ -220,6 +220,27 @@ class Recorder:
         if k > 0 and (r.resting[k] != r.resting[k - 1]).any():
             for i in np.flatnonzero(r.resting[k] != r.resting[k - 1]):
                 self.event(t_s, f"system id {r.sysids[i]}: {'touch-down' if r.resting[k, i] else 'lift-off'}")
+
+    def rows_ahead(self, n: int) -> tuple[FlightRecord, int]:
+        """The record and its next row's index, with room for n more rows: for a compiled loop that
+        writes several periods' rows at once (`write_row`), then says so (`wrote`). Not for a window
+        record or one with a sink, which see every row as it comes."""
+        if self.fold is not None or self.sink is not None:
+            raise ValueError("a windowed record, or one with a sink, takes its rows one at a time (append)")
+        while self.k + n > len(self._rec.t_s):
+            self._grow()
+        return self._rec, self.k
+
+    def wrote(self, n: int) -> None:
+        """n rows were written from the next row on (`rows_ahead`): count them, and note each vehicle's
+        touch-down and lift-off among them as `append` does, in the same order (by row, then vehicle)."""
+        r, k0 = self._rec, self.k
+        self.k += n
+        lo = max(k0, 1)
+        changed = r.resting[lo:self.k] != r.resting[lo - 1:self.k - 1]
+        for j, i in zip(*np.nonzero(changed), strict=True):
+            k = lo + j
+            self.event(r.t_s[k], f"system id {r.sysids[i]}: {'touch-down' if r.resting[k, i] else 'lift-off'}")
 
     @staticmethod
     def _write(r: FlightRecord, k: int, t_s: float, meas: np.ndarray, out: np.ndarray, true_accel: np.ndarray | None,

@@ -77,6 +77,11 @@ class Plant:
         self._wind_end_step = -1  # the next step samples its start from the new source
 
     @property
+    def wind_of_time_alone(self) -> bool:
+        """The wind is a `wind.PureWind`: `stage_winds` gives it for any stretch of steps."""
+        return self._pure
+
+    @property
     def sensors(self) -> Sensors | None:
         """What the vehicles' sensors make of the state (`measured`); None: the state itself."""
         return self._sensors
@@ -171,17 +176,11 @@ class Plant:
             self.steps += n_steps
             return
         h = self.physics_dt_s
-        if self._pure and n_steps > 0:
+        winds = self.stage_winds(n_steps)
+        if winds is not None:
             # A wind of time alone: every stage's wind in one call, then the steps in one (same bits).
-            ends = np.arange(self.steps, self.steps + n_steps + 1) * h
-            times = np.empty(2 * n_steps + 1)
-            times[0::2] = ends
-            times[1::2] = ends[:-1] + 0.5 * h
-            winds = self.wind.winds_at(times)
             step_fleet_winds(self.state, self.rotor_cmd, winds, self._P, h)
-            self.wind_now = winds[-3]
-            self._wind_end, self._wind_end_step = winds[-1], self.steps + n_steps
-            self.steps += n_steps
+            self.stepped(n_steps, winds)
             return
         for _ in range(n_steps):
             pos = self.state[:, POS:POS + 3]
@@ -194,6 +193,26 @@ class Plant:
             self.wind_now = w0
             self._wind_end, self._wind_end_step = w1, self.steps + 1
             self.steps += 1
+
+    def stage_winds(self, n_steps: int) -> np.ndarray | None:
+        """For a wind of time alone (`wind.PureWind`): the wind at every RK4 stage of the next n_steps
+        steps, (2 n_steps + 1, N, 3) as `dynamics.step_fleet_winds` takes it, so that the steps may run
+        in one compiled call, here or in a caller's compiled loop (which then says so: `stepped`).
+        None for any other wind (or no step)."""
+        if not self._pure or n_steps < 1:
+            return None
+        h = self.physics_dt_s
+        ends = np.arange(self.steps, self.steps + n_steps + 1) * h
+        times = np.empty(2 * n_steps + 1)
+        times[0::2] = ends
+        times[1::2] = ends[:-1] + 0.5 * h
+        return self.wind.winds_at(times)
+
+    def stepped(self, n_steps: int, winds: np.ndarray) -> None:
+        """n_steps steps were flown on `stage_winds(n_steps)`: the clock and the wind they leave."""
+        self.wind_now = winds[2 * n_steps - 2]
+        self._wind_end, self._wind_end_step = winds[2 * n_steps], self.steps + n_steps
+        self.steps += n_steps
 
     def _wind_at(self, t_s: float, pos_enu: np.ndarray) -> np.ndarray:
         return np.ascontiguousarray(self.wind.wind_enu(t_s, pos_enu), dtype=np.float64)
