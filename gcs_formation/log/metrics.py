@@ -89,7 +89,7 @@ class Summary:
         tilt = np.degrees(np.arccos(np.clip(np.cos(meas[:, :, 6]) * np.cos(meas[:, :, 7]), -1, 1)))
         self._tilt = np.fmax(self._tilt, tilt.max(axis=0))  # a NaN row leaves the peak as it was
         self._sat |= saturated.any(axis=0)
-        delta_err = rec.xi2[rows][:, :, 0:3] - rec.true_delta_xyz(rows)
+        delta_err = rec.xi2[rows, :, 0:3] - rec.true_delta_xyz(rows)
         finite = np.all(np.isfinite(delta_err), axis=2)
         # Rows with a non-finite estimate add nothing (a 0 in their place leaves every partial sum as it was).
         self._est_sq += np.sum(np.where(finite[:, :, None], delta_err, 0.0) ** 2, axis=0)

@@ -120,7 +120,7 @@ class FlightRecord:
 
     def true_delta_xyz(self, rows: slice | np.ndarray) -> np.ndarray:
         """`true_delta`'s linear channels (x, y, z) at these rows only, the same numbers."""
-        return self.true_accel[rows][:, :, 0:3] - self.f_bar[rows][:, :, 0:3]
+        return self.true_accel[rows, :, 0:3] - self.f_bar[rows, :, 0:3]  # no copy of the other channels first
 
     @property
     def flown(self) -> np.ndarray:

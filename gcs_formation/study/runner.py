@@ -58,7 +58,8 @@ def _row(task: Task, s: Scenario, rec: FlightRecord) -> Row:
     from gcs_formation.log.metrics import summarize, tracking_errors
 
     summary = summarize(rec, s.name, 0.0, s.metrics_from_s)
-    win = rec.t_s >= s.metrics_from_s - 1e-9
+    # The window's rows, a slice (time runs forward): views, not the copies a mask would make.
+    win = slice(int(np.searchsorted(rec.t_s, s.metrics_from_s - 1e-9)), None)
     lead = s.leader_index
     c = task.condition
     row: Row = {"run": task.run, "condition": c.index, "controller": task.controller, "noise_seed": s.seed,
@@ -76,7 +77,8 @@ def _row(task: Task, s: Scenario, rec: FlightRecord) -> Row:
     end = rec.t_s >= rec.t_s[-1] - FINAL_WINDOW_S - 1e-9
     lo = int(np.argmax(end))  # the errors from the final window's first row on (each row's its own)
     final = float(np.abs(tracking_errors(rec, lo)[end[lo:]]).max()) if finite else math.nan
-    sat_frac = [float(np.mean(rec.saturated[win, i])) if win.any() else 0.0 for i in range(rec.n_vehicles)]
+    windowed = win.start < len(rec.t_s)
+    sat_frac = [float(np.mean(rec.saturated[win, i])) if windowed else 0.0 for i in range(rec.n_vehicles)]
     # Disturbance rate: RMS of |d delta_xyz / dt| (the true delta the estimators chase), worst vehicle.
     d = rec.true_delta_xyz(win)
     rate = np.linalg.norm(np.diff(d, axis=0), axis=2) / s.control_period_s if len(d) > 1 else np.zeros((0, 1))
