@@ -104,7 +104,7 @@ def _fly_compiled(scenario: Scenario, plant: Plant, ctrl: FormationController, r
         return False
     sub = scenario.steps_per_control
     h = scenario.control_period_s
-    args = tuple(ctrl.step_args())
+    args = ctrl.step_args()
     state = (plant.state, plant.rotor_cmd, plant.packed_params)
     for k0 in range(0, n_ctrl + 1, CHUNK_PERIODS):
         k1 = min(k0 + CHUNK_PERIODS, n_ctrl + 1)
