@@ -19,12 +19,12 @@ from gcs_formation.scenario.parse import load_scenario
 from gcs_formation.study.config import StudyConfig, Task, parse_dist, plan
 from gcs_formation.study.runner import fly_batch, fly_task
 
-PARTS = {"compiled periods": ("fly_periods",),
+PARTS = {"compiled periods": ("fly_periods_backstepping", "fly_periods_pid"),
          "controller": ("formation_steps",), "physics": ("step_fleet_stages", "step_fleet_winds"),
          "record": ("write_row", "append"), "truth": ("true_outputs",),
          "wind": ("_paper_wind", "wind_enu", "_paper_winds", "winds_at"), "rows": ("_row",)}
 """Profile entries (function names) of each part; the rest is the control loop's own Python. A paper
-run's periods are compiled chunks (`periods.fly_periods`: truth, controller, record, mixer and physics
+run's periods are compiled chunks (`periods.fly_periods_*`: truth, controller, record, mixer and physics
 in one entry); the other parts are the Python loop's, for runs that need it."""
 
 

@@ -202,6 +202,15 @@ def simulate_batch(scenarios: Sequence[Scenario], duration_s: float | None = Non
     Python per run. Each run's record equals `simulate(scenario)`'s, bit for bit (its own seed, true
     parameters and wind; `tests/test_batch.py`). The scenarios must agree on everything else
     (`batch_mismatch`). Returns the records, in order, and the wall time (s)."""
+    _, records, wall = fly_batch_record(scenarios, duration_s)
+    return records, wall
+
+
+def fly_batch_record(scenarios: Sequence[Scenario], duration_s: float | None = None
+                     ) -> tuple[FlightRecord, list[FlightRecord], float]:
+    """`simulate_batch`, with the batch's own record too (every run's vehicles side by side; the runs'
+    records are views of it), for a caller that scores every run at once (`metrics.Summary.add`'s
+    n_run)."""
     why = batch_mismatch(scenarios)
     if why is not None:
         raise ValueError(f"cannot batch these runs: {why}")
@@ -219,8 +228,9 @@ def simulate_batch(scenarios: Sequence[Scenario], duration_s: float | None = Non
     opening = [Event(0.0, _opening(s, ctrl, duration)) for s in scenarios]
     runs = [([v.sysid for v in s.vehicles], [v.role for v in s.vehicles], [e]) for s, e in zip(scenarios, opening,
                                                                                               strict=True)]
-    records = split_runs(rec.finish(), runs)
+    whole = rec.finish()
+    records = split_runs(whole, runs)
     for s, r in zip(scenarios, records, strict=True):
         if all(v.sensors.off for v in s.vehicles):  # as flown alone: no second state beside the measured one
             r.true_state[...] = np.nan
-    return records, wall
+    return whole, records, wall

@@ -11,23 +11,28 @@ from gcs_formation.log.record import FlightRecord
 from mavlink_dialect.frames import rotation_body_to_world
 
 
-def tracking_errors(rec: FlightRecord, lo: int = 0, hi: int | None = None) -> np.ndarray:
+def tracking_errors(rec: FlightRecord, lo: int = 0, hi: int | None = None, n_run: int | None = None) -> np.ndarray:
     """(K, N, 3) for rows lo:hi: the leader's tracking error P_L - P_ref (world) and each follower's
     formation error e = L - L_d in the formation frame (the leader's full attitude, or its yaw alone),
-    of the state flown (`FlightRecord.flown`: the true one where sensors stood between)."""
+    of the state flown (`FlightRecord.flown`: the true one where sensors stood between). n_run: the
+    record is a batch's, runs of n_run vehicles side by side, each with its leader at `rec.leader`
+    within the run (each vehicle's errors are the ones of its run's record alone, bit for bit)."""
     meas, p_ref, offsets = rec.flown[lo:hi], rec.p_ref[lo:hi], rec.offsets[lo:hi]
     K, N = len(meas), rec.n_vehicles
+    n_run = N if n_run is None else n_run
     err = np.zeros((K, N, 3))
-    lead = meas[:, rec.leader]
-    err[:, rec.leader] = lead[:, 0:3] - p_ref
     zero = np.zeros(K)
-    if rec.frame == "yaw":
-        R = rotation_body_to_world(zero, zero, lead[:, 8])
-    else:
-        R = rotation_body_to_world(lead[:, 6], lead[:, 7], lead[:, 8])
-    for i in range(N):
-        if i != rec.leader:
-            err[:, i] = np.einsum("kji,kj->ki", R, lead[:, 0:3] - meas[:, i, 0:3]) - offsets[:, i]
+    for r0 in range(0, N, n_run):
+        leader = r0 + rec.leader
+        lead = meas[:, leader]
+        err[:, leader] = lead[:, 0:3] - p_ref
+        if rec.frame == "yaw":
+            R = rotation_body_to_world(zero, zero, lead[:, 8])
+        else:
+            R = rotation_body_to_world(lead[:, 6], lead[:, 7], lead[:, 8])
+        for i in range(r0, r0 + n_run):
+            if i != leader:
+                err[:, i] = np.einsum("kji,kj->ki", R, lead[:, 0:3] - meas[:, i, 0:3]) - offsets[:, i]
     return err
 
 
@@ -61,8 +66,9 @@ class Summary:
         self._last_err: np.ndarray | None = None  # (N, 3) the last row's error
         self._last_t = 0.0
 
-    def add(self, rec: FlightRecord, lo: int = 0, hi: int | None = None) -> None:
-        """Fold rows lo:hi of `rec` in (each row once, in time order)."""
+    def add(self, rec: FlightRecord, lo: int = 0, hi: int | None = None, n_run: int | None = None) -> None:
+        """Fold rows lo:hi of `rec` in (each row once, in time order); n_run: a batch's record
+        (`tracking_errors`), every run's vehicles at once, each one's sums as its run's alone."""
         hi = len(rec.t_s) if hi is None else hi
         if hi <= lo:
             return
@@ -70,7 +76,7 @@ class Summary:
         if self._sq is None:
             self._sq, self._max, self._est_sq = np.zeros((N, 3)), np.zeros((N, 3)), np.zeros((N, 3))
             self._est_n, self._tilt, self._sat = np.zeros(N, int), np.full(N, -np.inf), np.zeros(N, bool)
-        err = tracking_errors(rec, lo, hi)
+        err = tracking_errors(rec, lo, hi, n_run)
         self.rows += hi - lo
         self._last_err, self._last_t = err[-1].copy(), float(rec.t_s[hi - 1])
         win = rec.t_s[lo:hi] >= self.metrics_from_s - 1e-9

@@ -43,21 +43,31 @@ def fly_batch(tasks: list[Task]) -> list[Row]:
     """Fly runs in-process side by side (one batch, `simulate_batch`) and turn each into its results
     row: the rows `fly_task` gives each alone, bit for bit. Runs that cannot share a batch (other
     controllers, durations or formations) fly alone."""
-    from gcs_formation.simulate import batch_mismatch, simulate, simulate_batch
+    from gcs_formation.log.metrics import Summary
+    from gcs_formation.simulate import batch_mismatch, fly_batch_record, simulate
 
     scenarios = [apply_condition(t.scenario, t.condition, t.controller) for t in tasks]
     if len(tasks) > 1 and len({t.duration_s for t in tasks}) == 1 and batch_mismatch(scenarios) is None:
-        recs, _ = simulate_batch(scenarios, duration_s=tasks[0].duration_s)
+        whole, recs, _ = fly_batch_record(scenarios, duration_s=tasks[0].duration_s)
+        if all(v.sensors.off for s in scenarios for v in s.vehicles):
+            # Every run's summary in one fold of the batch's record (each vehicle's sums as its run's alone).
+            acc = Summary(scenarios[0].metrics_from_s)
+            acc.add(whole, n_run=len(scenarios[0].vehicles))
+            vehicles = acc.result(whole, "", 0.0)["vehicles"]
+            n = len(scenarios[0].vehicles)
+            return [_row(t, s, rec, vehicles[k * n:(k + 1) * n])
+                    for k, (t, s, rec) in enumerate(zip(tasks, scenarios, recs, strict=True))]
     else:
         recs = [simulate(s, duration_s=t.duration_s)[0] for s, t in zip(scenarios, tasks, strict=True)]
     return [_row(t, s, rec) for t, s, rec in zip(tasks, scenarios, recs, strict=True)]
 
 
-def _row(task: Task, s: Scenario, rec: FlightRecord) -> Row:
-    """The results row of one flown run."""
+def _row(task: Task, s: Scenario, rec: FlightRecord, vehicles: list[dict] | None = None) -> Row:
+    """The results row of one flown run; `vehicles`: its summary's (`metrics.summarize`), if known."""
     from gcs_formation.log.metrics import summarize, tracking_errors
 
-    summary = summarize(rec, s.name, 0.0, s.metrics_from_s)
+    if vehicles is None:
+        vehicles = summarize(rec, s.name, 0.0, s.metrics_from_s)["vehicles"]
     # The window's rows, a slice (time runs forward): views, not the copies a mask would make.
     win = slice(int(np.searchsorted(rec.t_s, s.metrics_from_s - 1e-9)), None)
     lead = s.leader_index
@@ -71,7 +81,6 @@ def _row(task: Task, s: Scenario, rec: FlightRecord) -> Row:
     for v in s.vehicles:
         row[f"mass_factor_{v.sysid}"] = v.true_params.mass_kg / v.nominal_params.mass_kg
         row[f"inertia_factor_{v.sysid}"] = v.true_params.ixx_kgm2 / v.nominal_params.ixx_kgm2
-    vehicles = summary["vehicles"]
     finite = bool(np.all(np.isfinite(rec.meas)))
     worst = max((max(v["max_error_m"]) for v in vehicles), default=math.nan)
     end = rec.t_s >= rec.t_s[-1] - FINAL_WINDOW_S - 1e-9
