@@ -17,7 +17,7 @@ import numpy as np
 
 from gcs_formation.control.outputs import O_THRUST
 from gcs_formation.control.setpoints import WRENCH, attitude_targets
-from gcs_formation.formation_controller import FormationController
+from gcs_formation.formation_controller import FormationController, StepArgs
 from gcs_formation.interrupts import whole
 from gcs_formation.log.record import Event, FlightRecord, Recorder, StepSink, split_runs
 from gcs_formation.periods import fly_chunk
@@ -115,15 +115,22 @@ def _fly_compiled(scenario: Scenario, plant: Plant, ctrl: FormationController, r
             raise RuntimeError("the references stopped being of time alone in flight")
         steps = sub * (min(k1, n_ctrl) - k0)  # none after the last period
         winds = plant.stage_winds(steps) if steps else np.zeros((1, plant.n, 3))
-        r, k = rec.rows_ahead(k1 - k0)
-        fly_chunk(r, k0, k1, n_ctrl, h, refs, args, state, winds, plant.wind_now, plant.physics_dt_s, sub)
-        if k != k0:
-            raise RuntimeError(f"the record's next row is {k}, the loop's period {k0}")
-        rec.wrote(k1 - k0)
-        ctrl.stepped()
-        if steps:
-            plant.stepped(steps, winds)
+        if rec.k != k0:
+            raise RuntimeError(f"the record's next row is {rec.k}, the loop's period {k0}")
+        _chunk(rec, k0, k1, n_ctrl, h, refs, args, plant, state, winds, steps, sub, ctrl)
     return True
+
+
+@whole  # an interrupt comes after a chunk and its bookkeeping, never between them
+def _chunk(rec: Recorder, k0: int, k1: int, last: int, h: float, refs: tuple[np.ndarray, np.ndarray, np.ndarray],
+           args: StepArgs, plant: Plant, state: tuple[np.ndarray, ...], winds: np.ndarray, steps: int, sub: int,
+           ctrl: FormationController) -> None:
+    r, _ = rec.rows_ahead(k1 - k0)
+    fly_chunk(r, k0, k1, last, h, refs, args, state, winds, plant.wind_now, plant.physics_dt_s, sub)
+    rec.wrote(k1 - k0)
+    ctrl.stepped()
+    if steps:
+        plant.stepped(steps, winds)
 
 
 def _fly(scenario: Scenario, plant: Plant, ctrl: FormationController, rec: Recorder,
