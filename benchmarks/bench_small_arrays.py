@@ -54,18 +54,11 @@ def _nested(r: float, p: float, y: float) -> np.ndarray:
 
 
 @njit
-def _matrices_nested(n: int) -> float:
+def _matrices(make: Callable[[float, float, float], np.ndarray], n: int) -> float:
+    """n matrices of `make` (a compiled function, called directly), the angles varying per call."""
     s = 0.0
     for i in range(n):
-        s += _nested(0.1 + i * 1e-9, 0.2 + i * 1e-9, 0.3 + i * 1e-9)[0, 1]
-    return s
-
-
-@njit
-def _matrices_rotation_zyx(n: int) -> float:
-    s = 0.0
-    for i in range(n):
-        s += rotation_zyx(0.1 + i * 1e-9, 0.2 + i * 1e-9, 0.3 + i * 1e-9)[0, 1]
+        s += make(0.1 + i * 1e-9, 0.2 + i * 1e-9, 0.3 + i * 1e-9)[0, 1]
     return s
 
 
@@ -85,8 +78,8 @@ def main() -> None:
     args = ap.parse_args()
     out = {"heap_vector_ns": _best_ns(lambda: _heap_vectors(N, 1.0)),
            "scratch_vector_ns": _best_ns(lambda: _scratch_vectors(N, 1.0)),
-           "nested_array_matrix_ns": _best_ns(lambda: _matrices_nested(N)),
-           "rotation_zyx_ns": _best_ns(lambda: _matrices_rotation_zyx(N))}
+           "nested_array_matrix_ns": _best_ns(lambda: _matrices(_nested, N)),
+           "rotation_zyx_ns": _best_ns(lambda: _matrices(rotation_zyx, N))}
     if args.json:
         print(json.dumps({k: round(v, 1) for k, v in out.items()}))
         return

@@ -165,7 +165,7 @@ class FormationController:
     def step_args(self) -> StepArgs:
         """The compiled fleet step's arguments but the period's measurements and references; a loop
         that runs the step itself then calls `stepped`."""
-        return StepArgs(self.spec.law, self.runs, self.n_run, self.leader, self.yaw_ref_rad, self.yaw_only,
+        return StepArgs(self.spec.law, self.n_run, self.leader, self.yaw_ref_rad, self.yaw_only,
                         self.spec.estimator, self.feedforward, self.mem, self._G, self._C, self._P, self.h, self.out)
 
     def stepped(self) -> None:
@@ -194,7 +194,6 @@ class StepArgs(NamedTuple):
     written in place, and its output rows)."""
 
     law: int
-    runs: int
     n_run: int
     leader: int
     yaw_ref_rad: float

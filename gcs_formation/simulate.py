@@ -92,7 +92,7 @@ def build_sensors(scenarios: Sequence[Scenario]) -> Sensors | None:
 
 
 CHUNK_PERIODS = 500
-"""Control periods per compiled call of the loop's fast path (`periods.fly_periods`): its references
+"""Control periods per compiled call of the loop's fast path (`periods.fly_periods_*`): its references
 and stage winds are made a chunk at a time (about 5 MB for a batch of 32 paper runs)."""
 
 
@@ -115,8 +115,6 @@ def _fly_compiled(scenario: Scenario, plant: Plant, ctrl: FormationController, r
             raise RuntimeError("the references stopped being of time alone in flight")
         steps = sub * (min(k1, n_ctrl) - k0)  # none after the last period
         winds = plant.stage_winds(steps) if steps else np.zeros((1, plant.n, 3))
-        if rec.k != k0:
-            raise RuntimeError(f"the record's next row is {rec.k}, the loop's period {k0}")
         _chunk(rec, k0, k1, n_ctrl, h, refs, args, plant, state, winds, steps, sub, ctrl)
     return True
 
@@ -125,7 +123,9 @@ def _fly_compiled(scenario: Scenario, plant: Plant, ctrl: FormationController, r
 def _chunk(rec: Recorder, k0: int, k1: int, last: int, h: float, refs: tuple[np.ndarray, np.ndarray, np.ndarray],
            args: StepArgs, plant: Plant, state: tuple[np.ndarray, ...], winds: np.ndarray, steps: int, sub: int,
            ctrl: FormationController) -> None:
-    r, _ = rec.rows_ahead(k1 - k0)
+    r, k = rec.rows_ahead(k1 - k0)
+    if k != k0:
+        raise RuntimeError(f"the record's next row is {k}, the loop's period {k0}")
     fly_chunk(r, k0, k1, last, h, refs, args, state, winds, plant.wind_now, plant.physics_dt_s, sub)
     rec.wrote(k1 - k0)
     ctrl.stepped()
@@ -235,9 +235,9 @@ def fly_batch_record(scenarios: Sequence[Scenario], duration_s: float | None = N
     opening = [Event(0.0, _opening(s, ctrl, duration)) for s in scenarios]
     runs = [([v.sysid for v in s.vehicles], [v.role for v in s.vehicles], [e]) for s, e in zip(scenarios, opening,
                                                                                               strict=True)]
-    whole = rec.finish()
-    records = split_runs(whole, runs)
+    batch = rec.finish()
+    records = split_runs(batch, runs)
     for s, r in zip(scenarios, records, strict=True):
         if all(v.sensors.off for v in s.vehicles):  # as flown alone: no second state beside the measured one
             r.true_state[...] = np.nan
-    return whole, records, wall
+    return batch, records, wall

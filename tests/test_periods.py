@@ -1,4 +1,4 @@
-"""The in-process loop's compiled periods (`periods.fly_periods`, `simulate._fly`'s fast path) record
+"""The in-process loop's compiled periods (`periods.fly_periods_*`, `simulate._fly`'s fast path) record
 exactly what the Python loop records, period by period: every array and every event, for every
 controller, alone and in a batch, across chunk boundaries; and the loop takes the Python path where a
 period needs Python."""

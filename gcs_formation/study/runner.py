@@ -51,10 +51,10 @@ def fly_batch(tasks: list[Task]) -> list[Row]:
         whole, recs, _ = fly_batch_record(scenarios, duration_s=tasks[0].duration_s)
         if all(v.sensors.off for s in scenarios for v in s.vehicles):
             # Every run's summary in one fold of the batch's record (each vehicle's sums as its run's alone).
-            acc = Summary(scenarios[0].metrics_from_s)
-            acc.add(whole, n_run=len(scenarios[0].vehicles))
-            vehicles = acc.result(whole, "", 0.0)["vehicles"]
             n = len(scenarios[0].vehicles)
+            acc = Summary(scenarios[0].metrics_from_s)
+            acc.add(whole, n_run=n)
+            vehicles = acc.result(whole, "", 0.0)["vehicles"]
             return [_row(t, s, rec, vehicles[k * n:(k + 1) * n])
                     for k, (t, s, rec) in enumerate(zip(tasks, scenarios, recs, strict=True))]
     else:
