@@ -203,14 +203,68 @@ def test_a_cut_file_reads_up_to_its_last_complete_chunk(run, tmp_path):
         previous = K
         assert_same_record(rec, log.record, upto=K)  # consistent: every array has the same K periods
         assert log.scenario_name == "paper"
-    # Damage (not a cut) in the middle: also read up to the damaged chunk.
-    bad = bytearray(data)
-    mid = len(bad) // 2
-    bad[mid:mid + 64] = bytes(64)
-    (tmp_path / "bad.mcap").write_bytes(bytes(bad))
-    log = read_log(tmp_path / "bad.mcap")
+    # Damage (not a cut) in the middle of the chunk at the file's middle: also read up to that chunk.
+    # (Found by walking the records: where chunks close depends on wall time, so the file's middle
+    # byte may fall in a message index, which holds no data.)
+    mid = len(data) // 2
+    start, _, length = [r for r in _records(data) if r[1] == CHUNK and r[0] <= mid][-1]
+    log = _damaged(data, start + 9 + length // 2, tmp_path)
     assert log.truncated and 0 < len(log.record.t_s) < full
     assert_same_record(rec, log.record, upto=len(log.record.t_s))
+
+
+CHUNK, MESSAGE_INDEX = 0x06, 0x07
+
+
+def _records(data: bytes) -> list[tuple[int, int, int]]:
+    """(offset, opcode, body length) of every top-level MCAP record: magic, then opcode u8, length u64."""
+    out, pos = [], 8
+    while pos < len(data) - 8:
+        length = int.from_bytes(data[pos + 1:pos + 9], "little")
+        out.append((pos, data[pos], length))
+        pos += 9 + length
+    return out
+
+
+def _damaged(data: bytes, at: int, tmp_path: Path):
+    """read_log of `data` with 64 zero bytes at `at`: its LogContents, or the LogError it raised."""
+    bad = bytearray(data)
+    bad[at:at + 64] = bytes(64)
+    path = tmp_path / "bad.mcap"
+    path.write_bytes(bytes(bad))
+    try:
+        return read_log(path)
+    except LogError as exc:
+        return exc
+
+
+def test_damage_anywhere_reads_a_true_prefix_or_one_clear_error(run, tmp_path):
+    """64 zero bytes at the start, in the header fields and in the middle of one record of each kind (and of
+    the first, middle and last chunk): never a traceback or a wrong number. Damage in data reads up to the
+    damaged chunk and says so; damage in the run's metadata is a one-line error; damage in an index or
+    the summary, which the reader does not use, loses nothing."""
+    _, rec, path, _ = run
+    data = path.read_bytes()
+    full = len(rec.t_s)
+    records = _records(data)
+    chunks = [r for r in records if r[1] == CHUNK]
+    picked = {r[1]: r for r in records if r[1] != CHUNK}  # one of each other kind
+    for start, op, length in [chunks[0], chunks[len(chunks) // 2], chunks[-1], *picked.values()]:
+        for where in (0, 9, 9 + length // 2):
+            got = _damaged(data, start + where, tmp_path)
+            if isinstance(got, LogError):
+                assert str(got).startswith(str(tmp_path / "bad.mcap")) and "\n" not in str(got)
+                continue
+            n_read = len(got.record.t_s)
+            assert_same_record(rec, got.record, upto=n_read)  # whatever is read is exactly the run's
+            if op == CHUNK:
+                assert got.truncated and got.message and n_read < full, (start, where)
+            elif op == MESSAGE_INDEX:
+                assert n_read == full, (start, where)
+    # The run's metadata has no CRC of MCAP's own: its checksum catches damage inside it.
+    meta = next(r for r in records if r[1] == 0x0C)
+    got = _damaged(data, meta[0] + 9 + meta[2] // 2, tmp_path)
+    assert isinstance(got, LogError) and "checksum" in str(got)
 
 
 def test_non_finite_and_extreme_floats_round_trip(tmp_path):

@@ -9,7 +9,7 @@ import pytest
 from mcap.reader import make_reader
 
 from gcs_formation.log.reader import LogError, read_log
-from gcs_formation.log.schemas import TOPIC_EVENTS, TOPIC_STEP
+from gcs_formation.log.schemas import RUN_CHECKSUM, TOPIC_EVENTS, TOPIC_STEP, run_checksum
 from gcs_formation.log.writer import open_log
 from gcs_formation.scenario.parse import load_scenario
 from gcs_formation.simulate import simulate
@@ -47,8 +47,16 @@ def test_a_malformed_start_time_is_a_clear_error(tmp_path):
         sink.finish()
     data = path.read_bytes()
     with open(path, "rb") as f:
-        start = next(m for m in make_reader(f).iter_metadata() if m.name == "skein.run").metadata["start_time_ns"]
-    assert data.count(start.encode()) == 1
-    path.write_bytes(data.replace(start.encode(), b"x" * len(start)))  # same length: the file stays well formed
+        meta = next(m for m in make_reader(f).iter_metadata() if m.name == "skein.run").metadata
+    start, crc = meta["start_time_ns"], meta[RUN_CHECKSUM]
+    assert data.count(start.encode()) == 1 and data.count(crc.encode()) == 1
+    # Same lengths: the file stays well formed. With its checksum redone, as a writer with that bug would make
+    # it (the damaged checksum alone is its own error).
+    redone = run_checksum({**meta, "start_time_ns": "x" * len(start)})
+    damaged = data.replace(start.encode(), b"x" * len(start))
+    path.write_bytes(damaged)
+    with pytest.raises(LogError, match="metadata is damaged"):
+        read_log(path)
+    path.write_bytes(damaged.replace(crc.encode(), redone.encode()))
     with pytest.raises(LogError, match="malformed start_time_ns 'xxx"):
         read_log(path)

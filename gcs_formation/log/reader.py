@@ -24,6 +24,7 @@ from gcs_formation.log.schemas import (
     TOPIC_EVENTS,
     TOPIC_STEP,
     LogError,
+    run_checksum_ok,
 )
 
 
@@ -119,15 +120,21 @@ def read_log(path: str | Path) -> LogContents:
     if run.get("format_version") != FORMAT_VERSION:
         raise _bad(path, f"Skein log format version {run.get('format_version')!r}; this reader reads "
                          f"{FORMAT_VERSION!r}")
+    if not run_checksum_ok(run):
+        raise _bad(path, f"the '{META_RUN}' metadata is damaged (its checksum does not match)")
     if not truncated and end is None:
         truncated, message = True, "the run's end record is missing"
-    if end is not None and end.get("steps", "").isdigit() and int(end["steps"]) != len(steps):
-        truncated = True  # never silently: the run wrote periods this file does not hold
-        message = f"the run logged {end['steps']} control periods, the file holds {len(steps)}"
     try:
-        rec = _rebuild(run, steps)
+        rec, gap = _rebuild(run, steps)
     except (KeyError, TypeError, ValueError, orjson.JSONDecodeError) as exc:
         raise _bad(path, f"malformed step message ({type(exc).__name__}: {exc})") from None
+    if gap is not None:  # a damaged chunk the stream reader skipped whole: keep the periods before it
+        truncated = True
+        message = (f"damaged: control period {len(rec.t_s)} is missing (the next one in the file is {gap}); "
+                   "read up to it")
+    elif end is not None and end.get("steps", "").isdigit() and int(end["steps"]) != len(steps):
+        truncated = True  # never silently: the run wrote periods this file does not hold
+        message = f"the run logged {end['steps']} control periods, the file holds {len(steps)}"
     events = []
     try:
         epoch_ns = int(run.get("start_time_ns", "0"))  # logs before it: simulated time from 0
@@ -153,22 +160,25 @@ _COLUMNS = (("meas", 12), ("cmd", 4), ("xi1", 6), ("xi2", 6), ("f_bar", 6), ("tr
 """The float arrays of a vehicle's row, in the order `_rebuild` flattens them."""
 
 
-def _rebuild(run: dict[str, str], steps: list[bytes]) -> FlightRecord:
-    """The FlightRecord from the step messages, in file order (one per control period)."""
+def _rebuild(run: dict[str, str], steps: list[bytes]) -> tuple[FlightRecord, int | None]:
+    """The FlightRecord from the step messages, in file order (one per control period), up to the first
+    missing period; with the period found in its place (None when none is missing)."""
     sysids: list[int] = json.loads(run["sysids"])
     roles: list[str] = json.loads(run["roles"])
     leader = int(run["leader"])
-    n, K = len(sysids), len(steps)
+    n = len(sysids)
     flat: list[list] = []  # one row of every float per vehicle and period: one numpy conversion at the end
     flags: list[list[bool]] = []
     t_s: list[float] = []
     p_ref: list[list[float]] = []
     zero = [0.0, 0.0, 0.0]
     nan12 = [None] * 12  # no true state beside the telemetry: NaN, as the record that wrote it
+    gap: int | None = None
     for j, data in enumerate(steps):
         d = orjson.loads(data)
         if d["k"] != j:
-            raise ValueError(f"control period {j} missing (found {d['k']})")
+            gap = int(d["k"])
+            break
         vs = d["vehicles"]
         if [v["sysid"] for v in vs] != sysids:
             raise ValueError(f"control period {j}: vehicles {[v['sysid'] for v in vs]}, expected {sysids}")
@@ -182,6 +192,7 @@ def _rebuild(run: dict[str, str], steps: list[bytes]) -> FlightRecord:
                         + tru["wind_enu"] + (zero if i == leader else ref["L_d"]) + ref["sin_d"] + ref["v_d"]
                         + v["error"] + tru.get("state", nan12))
             flags.append([v["saturated"], v["resting"]])
+    K = len(t_s)
     width = sum(w for _, w in _COLUMNS)
     values = np.array(flat, dtype=np.float64).reshape(K, n, width)  # null -> NaN
     arrays: dict[str, np.ndarray] = {}
@@ -194,4 +205,4 @@ def _rebuild(run: dict[str, str], steps: list[bytes]) -> FlightRecord:
                         t_s=np.array(t_s, dtype=np.float64).reshape(K),
                         p_ref=np.array(p_ref, dtype=np.float64).reshape(K, 3),
                         saturated=np.ascontiguousarray(b[:, :, 0]), resting=np.ascontiguousarray(b[:, :, 1]),
-                        estimation=bool(json.loads(run["estimation"])), **arrays)
+                        estimation=bool(json.loads(run["estimation"])), **arrays), gap

@@ -28,6 +28,8 @@ while it writes nothing (the station does, every control period and while it wai
 
 from __future__ import annotations
 
+import json
+import zlib
 from typing import Any
 
 import numpy as np
@@ -39,6 +41,10 @@ FORMAT_VERSION = "1"
 META_RUN = "skein.run"
 
 META_END = "skein.end"
+
+RUN_CHECKSUM = "crc32"
+"""The `skein.run` key holding a CRC-32 of its other keys and values: MCAP gives metadata no CRC, and
+damage there (the scenario, the system ids) would otherwise read back silently."""
 
 SCHEMA_STEP = "skein.Step"
 
@@ -56,6 +62,22 @@ CHUNK_SIZE = 4 << 20
 """Bytes of uncompressed messages per chunk at most; the time-based flush usually closes it first."""
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
+
+
+def run_checksum(meta: dict[str, str]) -> str:
+    """The CRC-32 (8 hex digits) of a `skein.run` record's keys and values, its own key left out."""
+    body = json.dumps({k: v for k, v in meta.items() if k != RUN_CHECKSUM}, sort_keys=True, ensure_ascii=False)
+    return f"{zlib.crc32(body.encode('utf-8', 'surrogatepass')):08x}"
+
+
+def with_run_checksum(meta: dict[str, str]) -> dict[str, str]:
+    """`meta` with its checksum added: what the writer records."""
+    return {**meta, RUN_CHECKSUM: run_checksum(meta)}
+
+
+def run_checksum_ok(meta: dict[str, str]) -> bool:
+    """Whether a `skein.run` record is intact; True for logs written before the checksum existed."""
+    return RUN_CHECKSUM not in meta or meta[RUN_CHECKSUM] == run_checksum(meta)
 
 
 class LogError(Exception):

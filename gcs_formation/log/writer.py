@@ -36,6 +36,7 @@ from gcs_formation.log.schemas import (
     frame_id,
     quaternions,
     vehicle_topic,
+    with_run_checksum,
 )
 from gcs_formation.scenario.model import Scenario
 
@@ -148,7 +149,7 @@ class McapLogger:
         self.closed = False
         w = self._writer = Writer(self._file, chunk_size=CHUNK_SIZE, compression=compression)
         w.start(profile="", library=f"skein {_skein_version()}; {LIBRARY_IDENTIFIER}")
-        w.add_metadata(META_RUN, {**meta, "viz_every": str(self.viz_every)})
+        w.add_metadata(META_RUN, with_run_checksum({**meta, "viz_every": str(self.viz_every)}))
         ids = {name: w.register_schema(name, "jsonschema", json.dumps(s).encode()) for name, s in SCHEMAS.items()}
         pose = ids["foxglove.PoseInFrame"]
         self._ch_step = w.register_channel(TOPIC_STEP, "json", ids[SCHEMA_STEP])
