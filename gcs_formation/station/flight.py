@@ -330,6 +330,8 @@ class Station(FramePacing, LostLinks, FlightEvents):
             self.note(f"leader (system id {lead_sysid}) flown by someone else: its state from its telemetry on "
                       f"{host}:{port}", INFO, rec)
         frames_it = step(frame_timeout_s, t0)
+        every = list(range(len(self.links)))
+        remote_any = any(lk.remote for lk in self.links)
         update = whole(controller.update)  # compiled calls: an interrupt comes after them, never inside
         while True:
             try:
@@ -393,22 +395,28 @@ class Station(FramePacing, LostLinks, FlightEvents):
             if k == end_k + 1:
                 rec_wall = time.monotonic() - t0
             wrench = out[:, O_THRUST:O_THRUST + 4].copy()
-            to, stamps, down = [], [], set()
-            for i, (link, f) in enumerate(zip(self.links, frames_k, strict=True)):
-                if link.sysid in self.lost or link.remote or (link.sysid in self.released and not lockstep):
-                    continue  # nothing to a lost vehicle (its own failsafe has it), nor to another shard's
-                if landing is not None and f.meas[2] < 0.05:
-                    wrench[i] = 0.0  # touch-down: stop the rotors
-                    down.add(i)
-                    if link.sysid not in stopped:
-                        stopped.add(link.sysid)
-                        self.note(f"system id {link.sysid}: landed, rotors stopped", INFO, rec, echo=False)
-                to.append(i)
-                stamps.append(f.time_usec)
-            if offboard is None:
-                self._io.send_wrenches(to, stamps, wrench[to])
+            down: set[int] = set()
+            if offboard is None and landing is None and not (remote_any or self.lost or self.released):
+                # The common period: a command to every vehicle, each stamped with its frame.
+                to, stamps = every, [f.time_usec for f in frames_k]
+                self._io.send_wrenches(to, stamps, wrench)
             else:
-                offboard.send(self._io, to, stamps, out, meas, down)
+                to, stamps = [], []
+                for i, (link, f) in enumerate(zip(self.links, frames_k, strict=True)):
+                    if link.sysid in self.lost or link.remote or (link.sysid in self.released and not lockstep):
+                        continue  # nothing to a lost vehicle (its own failsafe has it), nor to another shard's
+                    if landing is not None and f.meas[2] < 0.05:
+                        wrench[i] = 0.0  # touch-down: stop the rotors
+                        down.add(i)
+                        if link.sysid not in stopped:
+                            stopped.add(link.sysid)
+                            self.note(f"system id {link.sysid}: landed, rotors stopped", INFO, rec, echo=False)
+                    to.append(i)
+                    stamps.append(f.time_usec)
+                if offboard is None:
+                    self._io.send_wrenches(to, stamps, wrench[to])
+                else:
+                    offboard.send(self._io, to, stamps, out, meas, down)
             if not lockstep:
                 deadlines.add(self._io.sent_at, self._io.frame_rx[to], self.rt_fresh, sc.control_period_s)
             # The rest comes after the commands are out: in lockstep the plants step meanwhile (the

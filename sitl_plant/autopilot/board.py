@@ -49,3 +49,16 @@ def mirrored(name: str) -> property:
         getattr(self.board, name)[self.i] = value
 
     return property(get, set_)
+
+
+def boarded(name: str) -> property:
+    """An `Autopilot` attribute kept in its `Board` row alone (the owner has `board` and its row `i`):
+    for what a whole batch writes at once (`Fleet.hold`), read as a float."""
+
+    def get(self: Any) -> float:
+        return float(getattr(self.board, name)[self.i])
+
+    def set_(self: Any, value: float) -> None:
+        getattr(self.board, name)[self.i] = value
+
+    return property(get, set_)

@@ -60,6 +60,38 @@ def _after_step_attention(X: np.ndarray, W_cmd: np.ndarray, wind_enu: np.ndarray
     return out[:k]
 
 
+@njit(cache=True)
+def _ordinary_wrenches(thrust: np.ndarray, torque_flu: np.ndarray, vehicles: np.ndarray, P: np.ndarray,
+                       f_max: np.ndarray, armed: np.ndarray, failsafe: np.ndarray) -> tuple[bool, np.ndarray]:
+    """Whether every wrench command j (for vehicles[j]) is one `Autopilot.command_wrench` takes without
+    a word, as far as the board tells (finite, thrust >= 0, within the rotors' limits, for an armed
+    vehicle out of failsafe), and the rotor speeds `mix` gives each (valid when it is)."""
+    k = thrust.shape[0]
+    for j in range(k):
+        v = vehicles[j]
+        if not (np.isfinite(thrust[j]) and thrust[j] >= 0.0 and armed[v] and not failsafe[v]):
+            return False, np.empty((0, 4))
+        for q in range(3):
+            if not np.isfinite(torque_flu[j, q]):
+                return False, np.empty((0, 4))
+    saturated, w = mix_checked(thrust, torque_flu, vehicles, P, f_max)
+    for j in range(k):
+        if saturated[j]:
+            return False, w
+    return True, w
+
+
+@njit(cache=True)
+def _hold(vehicles: np.ndarray, speeds: np.ndarray, rotor_cmd: np.ndarray, last_command_wall: np.ndarray,
+          now: float) -> None:
+    """Each command j in order: vehicles[j] holds rotor speeds[j], commanded at `now`."""
+    for j in range(vehicles.shape[0]):
+        v = vehicles[j]
+        for i in range(4):
+            rotor_cmd[v, i] = speeds[j, i]
+        last_command_wall[v] = now
+
+
 class Fleet:
     """The autopilots of every vehicle of a plant, sharing one `Board`: the per-control-period work
     (`control`, `after_step`) is one compiled check over the fleet, then Python only for the
@@ -91,6 +123,22 @@ class Fleet:
         aps = self.autopilots
         return [(s, w[j], aps[v].params_gen) for j, (s, v) in enumerate(zip(sat.tolist(), vehicles.tolist(),
                                                                              strict=True))]
+
+    def ordinary_wrenches(self, vehicles: np.ndarray, thrust: np.ndarray, torque_flu: np.ndarray
+                          ) -> np.ndarray | None:
+        """For a batch of wrench commands (command j for vehicle vehicles[j]): their rotor speeds, one
+        row each, if every one is taken without a word as far as the board tells (`_ordinary_wrenches`;
+        the caller checks the rest: target, lockstep stamp, emergency, mode), else None."""
+        b = self.board
+        ok, w = _ordinary_wrenches(np.ascontiguousarray(thrust, dtype=np.float64),
+                                   np.ascontiguousarray(torque_flu, dtype=np.float64), vehicles,
+                                   self.plant.packed_params, b.f_max, b.armed, b.failsafe)
+        return w if ok else None
+
+    def hold(self, vehicles: np.ndarray, speeds: np.ndarray, now: float) -> None:
+        """What `command_wrench` does with an ordinary wrench, for each command j in order: vehicles[j]
+        holds rotor speeds[j] (`ordinary_wrenches`), commanded at `now`."""
+        _hold(vehicles, speeds, self.plant.rotor_cmd, self.board.last_command_wall, float(now))
 
     def after_step(self) -> None:
         """`Autopilot.after_step` of every vehicle."""

@@ -24,7 +24,7 @@ from sitl_plant.autopilot.attitude import (
     gain_rows,
     setpoint_wrench,
 )
-from sitl_plant.autopilot.board import Board, mirrored
+from sitl_plant.autopilot.board import Board, boarded, mirrored
 from sitl_plant.autopilot.modes import FlightMode
 from sitl_plant.autopilot.navigator import Navigator, NavParams
 from sitl_plant.autopilot.param_access import ParamAccess
@@ -57,7 +57,7 @@ class Autopilot(ParamAccess):
     armed = mirrored("armed")
     failsafe = mirrored("failsafe")
     airborne = mirrored("airborne")
-    last_command_wall = mirrored("last_command_wall")
+    last_command_wall = boarded("last_command_wall")
 
     def __init__(self, plant: Plant, index: int, cfg: VehicleConfig, env: Environment,
                  control_period_s: float, gains: AttitudeGains | None = None, board: Board | None = None,

@@ -3,8 +3,6 @@ planned and converted to FLU for a whole batch of datagrams in one compiled call
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 from numba import njit
 
@@ -47,19 +45,75 @@ class FastCommand:
         return _COMMAND_NAMES[self.msgid]
 
 
-@dataclass
 class CommandBatch:
-    """What `decode_commands` made of a batch of datagrams."""
+    """What `decode_commands` made of a batch of datagrams: its wrenches as arrays (row j: the j-th
+    THRUST_TORQUE_TARGET in buffer order), and its commands per datagram as `FastCommand`s, made
+    only when asked for (`per_datagram`, `wrenches`): the plant's array path needs only the arrays."""
 
-    per_datagram: list[list[FastCommand] | None]
-    """Per datagram: its commands, in order, or None when it is not only good commands (`Link.decode`)."""
-    wrenches: list[FastCommand]
-    """The THRUST_TORQUE_TARGETs of those datagrams, in buffer order; row j of the arrays below."""
-    datagram: np.ndarray
-    thrust: np.ndarray
-    torque_flu: np.ndarray
-    vehicle: np.ndarray
-    """Per wrench, the index of the vehicle it is for (`decode_commands`' owner and index_of)."""
+    def __init__(self, buf: bytes, table: np.ndarray, slow: np.ndarray, rows_w: np.ndarray, rows_s: np.ndarray,
+                 rows: np.ndarray, time_usec: np.ndarray, target: np.ndarray, thrust: np.ndarray,
+                 torque_flu: np.ndarray, datagram: np.ndarray, vehicle: np.ndarray) -> None:
+        self._buf, self._table, self._slow = buf, table, slow
+        self._rows_w, self._rows_s, self._rows = rows_w, rows_s, rows
+        self.time_usec = time_usec
+        """Per wrench, its time_usec (the lockstep stamp)."""
+        self.target = target
+        """Per wrench, its target system (0: any)."""
+        self.thrust = thrust
+        self.torque_flu = torque_flu
+        self.datagram = datagram
+        """Per wrench, the index of its datagram."""
+        self.vehicle = vehicle
+        """Per wrench, the index of the vehicle it is for (`decode_commands`' owner and index_of)."""
+        self.only_wrenches = not slow.any() and rows_s.size == 0
+        """Every datagram holds nothing but good THRUST_TORQUE_TARGETs."""
+        self._per_datagram: list[list[FastCommand] | None] | None = None
+        self._wrenches: list[FastCommand] = []
+
+    @property
+    def per_datagram(self) -> list[list[FastCommand] | None]:
+        """Per datagram: its commands, in order, or None when it is not only good commands (`Link.decode`)."""
+        if self._per_datagram is None:
+            self._build()
+        return self._per_datagram  # type: ignore[return-value]
+
+    @property
+    def wrenches(self) -> list[FastCommand]:
+        """The THRUST_TORQUE_TARGETs of those datagrams, in buffer order; row j of the arrays."""
+        if self._per_datagram is None:
+            self._build()
+        return self._wrenches
+
+    def _build(self) -> None:
+        buf, t, torque = self._buf, self._table, self.torque_flu
+        rows_s, rows = self._rows_s, self._rows
+        out: list[list[FastCommand] | None] = [None if x else [] for x in self._slow.tolist()]
+        by_row: dict[int, FastCommand] = {}
+        wrenches: list[FastCommand] = []
+        for k, (r, ts, tgt, thrust) in enumerate(zip(self._rows_w.tolist(), self.time_usec.tolist(),
+                                                     self.target.tolist(), self.thrust.tolist(), strict=True)):
+            c = FastCommand()
+            c.msgid, c.target_system, c.time_usec, c.thrust, c.torque_flu = TTT_ID, tgt, ts, thrust, torque[k]
+            by_row[r] = c
+            wrenches.append(c)
+        if rows_s.size:
+            rec = fc.extract(buf, fc.FrameIndex(t), rows_s, _SAT_LAYOUT)
+            for r, tb, tgt, mask, q, rr, pr, yr, thrust in zip(
+                    rows_s.tolist(), rec["time_boot_ms"].tolist(), rec["target_system"].tolist(),
+                    rec["type_mask"].tolist(), rec["q"].tolist(), rec["body_roll_rate"].tolist(),
+                    rec["body_pitch_rate"].tolist(), rec["body_yaw_rate"].tolist(), rec["thrust"].tolist(),
+                    strict=True):
+                c = FastCommand()
+                c.msgid, c.target_system, c.time_boot_ms, c.type_mask, c.q = SAT_ID, tgt, tb, mask, q
+                c.body_roll_rate, c.body_pitch_rate, c.body_yaw_rate, c.thrust = rr, pr, yr, thrust
+                by_row[r] = c
+        if len(out) == 1:
+            if out[0] is not None:
+                out[0] += [by_row[r] for r in rows.tolist()]
+        else:
+            for r, d in zip(rows.tolist(), t["datagram"][rows].tolist(), strict=True):
+                out[d].append(by_row[r])  # type: ignore[union-attr]
+        self._per_datagram, self._wrenches = out, wrenches
 
 
 _TTT_OFF = np.array([_TTT_LAYOUT.dtype.fields[f][1] for f in ("time_usec", "thrust", "torque", "target_system")],
@@ -140,29 +194,4 @@ def decode_commands(datagrams: list[bytes], owner: np.ndarray | None = None,
     slow, rows_w, rows_s, rows, time_usec, target, thrust_w, torque, datagram_w, vehicle, t = _command_kernel(
         a, offsets, _COMMANDS.ids, _COMMANDS.crc_extra, kernels.MAX_FAILURES, TTT_ID, SAT_ID, _TTT_OFF, _FLU, own,
         index_of if index_of is not None else _NO_ROUTES)
-    out: list[list[FastCommand] | None] = [None if x else [] for x in slow.tolist()]
-    by_row: dict[int, FastCommand] = {}
-    wrenches: list[FastCommand] = []
-    for k, (r, ts, tgt, thrust) in enumerate(zip(rows_w.tolist(), time_usec.tolist(), target.tolist(),
-                                                 thrust_w.tolist(), strict=True)):
-        c = FastCommand()
-        c.msgid, c.target_system, c.time_usec, c.thrust, c.torque_flu = TTT_ID, tgt, ts, thrust, torque[k]
-        by_row[r] = c
-        wrenches.append(c)
-    if rows_s.size:
-        rec = fc.extract(buf, fc.FrameIndex(t), rows_s, _SAT_LAYOUT)
-        for r, tb, tgt, mask, q, rr, pr, yr, thrust in zip(
-                rows_s.tolist(), rec["time_boot_ms"].tolist(), rec["target_system"].tolist(), rec["type_mask"].tolist(),
-                rec["q"].tolist(), rec["body_roll_rate"].tolist(), rec["body_pitch_rate"].tolist(),
-                rec["body_yaw_rate"].tolist(), rec["thrust"].tolist(), strict=True):
-            c = FastCommand()
-            c.msgid, c.target_system, c.time_boot_ms, c.type_mask, c.q = SAT_ID, tgt, tb, mask, q
-            c.body_roll_rate, c.body_pitch_rate, c.body_yaw_rate, c.thrust = rr, pr, yr, thrust
-            by_row[r] = c
-    if len(out) == 1:
-        if out[0] is not None:
-            out[0] += [by_row[r] for r in rows.tolist()]
-    else:
-        for r, d in zip(rows.tolist(), t["datagram"][rows].tolist(), strict=True):
-            out[d].append(by_row[r])  # type: ignore[union-attr]
-    return CommandBatch(out, wrenches, datagram_w, thrust_w, torque, vehicle)
+    return CommandBatch(buf, t, slow, rows_w, rows_s, rows, time_usec, target, thrust_w, torque, datagram_w, vehicle)

@@ -178,6 +178,13 @@ class VehicleEndpoint:
                 learnt, ep._routed_peer, ep._routed_in = ep._routed_peer, False, False
                 ep.finish_poll(now, learnt)
 
+    def poll_is_quiet(self) -> bool:
+        """`finish_poll(now, False)` would do nothing: no refusal to report, no event, arming change or
+        mission progress to send, no vehicle routed through this one waiting for its own."""
+        ap, nav = self.ap, self.ap.nav
+        return not (self.refusals.pending or ap.events or ap.news or ap.arming_changed or nav.reached
+                    or nav.current_changed or self._routed)
+
     def handle(self, msg: Message, now: float) -> None:
         if isinstance(msg, mavlink.MAVLink_bad_data):  # not produced by Link, but cheap to be sure
             self.stats.bad_frames += 1

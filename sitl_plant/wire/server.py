@@ -71,7 +71,8 @@ from sitl_plant.physics.plant import Plant
 from sitl_plant.physics.sensors import Sensors
 from sitl_plant.physics.wind import NoWind, PaperWind
 from sitl_plant.wire.boot import BootBeacon
-from sitl_plant.wire.commands import FastCommand, decode_commands
+from sitl_plant.wire.bulk import apply_ordinary
+from sitl_plant.wire.commands import CommandBatch, FastCommand, decode_commands
 from sitl_plant.wire.endpoint import VehicleEndpoint
 from sitl_plant.wire.housekeeping import Housekeeping
 from sitl_plant.wire.link import send_batched
@@ -287,7 +288,14 @@ class Server:
         fast = None
         if len(unsigned) >= _BATCH_MIN or size >= _BATCH_MIN_BYTES:
             try:
-                fast = self._decode(batch, unsigned)
+                cmds = self._decode(batch, unsigned)
+                if len(unsigned) == sum(len(got) for _, got in batch) and apply_ordinary(
+                        self.endpoints, self.fleet, [ep for ep, got in batch for _ in got],
+                        [addr for _, got in batch for addr, _ in got], cmds, self.cfg.lockstep, now):
+                    for ep in flooded:
+                        ep.poll(now)
+                    return
+                fast = self._premixed(cmds)
             except Exception:  # a codec bug must not stop the plant: the slow path decodes everything
                 if not self._codec_traced:
                     self._codec_traced = True
@@ -308,12 +316,14 @@ class Server:
             ep.poll(now)
 
     def _decode(self, batch: list[tuple[VehicleEndpoint, list[tuple[tuple[str, int], bytes]]]],
-                unsigned: list[bytes]) -> list[list[FastCommand] | None]:
-        """`decode_commands` of the unsigned links' datagrams, the wrenches mixed for all at once (for
-        the vehicle each is routed to: its target when that is an unsigned vehicle of the process, else
-        the receiving vehicle)."""
+                unsigned: list[bytes]) -> CommandBatch:
+        """`decode_commands` of the unsigned links' datagrams, each wrench for the vehicle it is routed
+        to: its target when that is an unsigned vehicle of the process, else the receiving vehicle."""
         owner = np.array([ep.ap.i for ep, got in batch if ep.link.signing is None for _ in got], np.int64)
-        cmds = decode_commands(unsigned, owner, self._index_of if self._routing else None)
+        return decode_commands(unsigned, owner, self._index_of if self._routing else None)
+
+    def _premixed(self, cmds: CommandBatch) -> list[list[FastCommand] | None]:
+        """The batch's commands per datagram, the wrenches mixed for all at once (`Fleet.premix`)."""
         if cmds.wrenches:
             for c, pre in zip(cmds.wrenches, self.fleet.premix(cmds.vehicle, cmds.thrust, cmds.torque_flu),
                               strict=True):
