@@ -1,7 +1,11 @@
-"""The plant's array path for ordinary wrench batches (`sitl_plant.wire.bulk`) against the per-endpoint
-path it stands in for: two plants fed the same datagrams, one with the array path and one without,
-keep the same rotor commands, command times, lockstep flags, counters, states and sent bytes, bit for
-bit, and the array path takes exactly the batches in which every command is ordinary."""
+"""The plant's array paths for a period against the per-endpoint paths they stand in for:
+
+- ordinary wrench batches (`sitl_plant.wire.bulk`): two plants fed the same datagrams, one with the
+  array path and one without, keep the same rotor commands, command times, lockstep flags, counters,
+  states and sent bytes, bit for bit, and the array path takes exactly the batches in which every
+  command is ordinary;
+- the frames of a station on one socket (`link.send_run`): the datagrams `send_batched` makes, from
+  the same links, split at the same frames."""
 
 from __future__ import annotations
 
@@ -15,6 +19,7 @@ from mavlink_dialect import mavlink
 from sitl_plant.autopilot.status import ControlSource
 from sitl_plant.config import PlantConfig, VehicleConfig
 from sitl_plant.physics.params import VehicleParams
+from sitl_plant.wire import link as link_mod
 from sitl_plant.wire import server as server_mod
 from sitl_plant.wire.server import Server
 
@@ -146,3 +151,31 @@ def test_the_array_path_is_the_per_endpoint_path_bit_for_bit(plants) -> None:
     assert all(s["rx_frames"] > 3 * len(KINDS) for s in stats)
     assert sum(s["stale_commands"] for s in stats) and sum(s["bad_values"] for s in stats)
     assert sum(s["saturated_commands"] for s in stats) and sum(s["wrong_target"] for s in stats)
+
+
+class _Recorder:
+    """A link stand-in that records what it is asked to send."""
+
+    def __init__(self, name: int, sent: list) -> None:
+        self.name, self.sent = name, sent
+
+    def _sendto(self, buf, dest) -> None:  # type: ignore[no-untyped-def]
+        self.sent.append((self.name, bytes(buf), list(dest)))
+
+
+@pytest.mark.parametrize("limit", [60000, 100, 35])
+def test_send_run_sends_the_datagrams_send_batched_sends(monkeypatch: pytest.MonkeyPatch, limit: int) -> None:
+    monkeypatch.setattr(link_mod, "MAX_DATAGRAM_BYTES", limit)
+    rng = np.random.default_rng(3)
+    for n in (1, 2, 7):
+        sizes = rng.integers(10, 40, size=n)
+        bounds = [0, *np.cumsum(sizes).tolist()]
+        buf = rng.integers(0, 256, size=bounds[-1], dtype=np.uint8).tobytes()
+        dest = [("127.0.0.1", 1), ("127.0.0.1", 2)]
+        a: list = []
+        b: list = []
+        link_mod.send_run([_Recorder(i, a) for i in range(n)], buf, bounds, dest)  # type: ignore[list-item]
+        link_mod.send_batched({tuple(dest): [(_Recorder(i, b), memoryview(buf)[bounds[i]:bounds[i + 1]])
+                                             for i in range(n)]})  # type: ignore[misc]
+        assert a == b and b"".join(x[1] for x in a) == buf
+        assert (len(a) > 1) == (limit < bounds[-1] and n > 1)

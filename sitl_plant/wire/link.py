@@ -258,3 +258,20 @@ def send_batched(groups: dict[tuple[Address, ...], list[tuple[Link, bytes | memo
             parts.append(frame)
             size += len(frame)
         start._sendto(b"".join(parts), list(dest))
+
+
+def send_run(links: list[Link], buf: bytes, bounds: list[int], dest: list[Address]) -> None:
+    """`send_batched` of one group holding every link's frame in order (links[i]'s frame is
+    buf[bounds[i]:bounds[i + 1]]): the same datagrams, from the same links' sockets, without the slices."""
+    if len(links) == 1:
+        links[0]._sendto(buf, dest)
+        return
+    start, first, size = 0, 0, 0
+    view = memoryview(buf)
+    for i in range(len(links)):
+        n = bounds[i + 1] - bounds[i]
+        if size + n > MAX_DATAGRAM_BYTES and size:
+            links[first]._sendto(view[start:bounds[i]], dest)
+            start, first, size = bounds[i], i, 0
+        size += n
+    links[first]._sendto(view[start:bounds[len(links)]], dest)

@@ -75,7 +75,7 @@ from sitl_plant.wire.bulk import apply_ordinary
 from sitl_plant.wire.commands import CommandBatch, FastCommand, decode_commands
 from sitl_plant.wire.endpoint import VehicleEndpoint
 from sitl_plant.wire.housekeeping import Housekeeping
-from sitl_plant.wire.link import send_batched
+from sitl_plant.wire.link import send_batched, send_run
 from sitl_plant.wire.telemetry import fleet_frames
 from sitl_plant.wire.warmup import warm_up
 
@@ -142,6 +142,8 @@ class Server:
                 ep.router = router
                 self._index_of[ep.sysid] = ep.ap.i
         self._seq = np.zeros(len(self.endpoints), np.uint8)
+        self._links = [ep.link for ep in self.endpoints]
+        self._all_unsigned = all(lk.signing is None for lk in self._links)
         self._sysids = np.array([ep.sysid for ep in self.endpoints], np.uint8)
         self._compids = np.array([ep.compid for ep in self.endpoints], np.uint8)
         self._reset_request: tuple[bool, int | None] = (False, None)
@@ -236,12 +238,23 @@ class Server:
         eps = self.endpoints
         frames = fleet_frames(self.plant)
         seq = self._seq
-        for i, ep in enumerate(eps):
-            seq[i] = ep.link.tx.seq
+        links = self._links
+        for i, link in enumerate(links):
+            seq[i] = link.tx.seq
         buf, offsets = frames.pack(seq, self._sysids, self._compids)
         view = memoryview(buf)
         bounds = offsets.tolist()
         after = seq.tolist()
+        first = links[0]
+        peer, out = first.peer, first.out
+        if self._all_unsigned and peer is not None and all(lk.peer == peer and lk.out == out for lk in links):
+            # The common case, a station on one socket: the groups below are one, every frame in order.
+            for i, ep in enumerate(eps):
+                ep.new_frame(frames, i, now)
+                links[i].tx.seq = after[i]
+            send_run(links, buf, bounds, first.destinations())
+            self._flush_events(now)
+            return
         groups = {}
         for i, ep in enumerate(eps):
             ep.new_frame(frames, i, now)

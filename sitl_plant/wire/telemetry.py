@@ -57,13 +57,22 @@ class FleetFrames:
     one (`payloads`: signed links, re-sends)."""
 
     def __init__(self, t_us: int, block: np.ndarray, n: int) -> None:
-        self.t_us, self.block = t_us, block
-        a, b = n * ATT_SIZE, n * (ATT_SIZE + LPN_SIZE)
-        self.att = block[:a].view(ATT_LAYOUT.dtype)
-        self.lpn = block[a:b].view(LPN_LAYOUT.dtype)
-        self.gt = block[b:].view(GT_LAYOUT.dtype)
+        self.t_us, self.block, self.n = t_us, block, n
+
+    @property
+    def att(self) -> np.ndarray:
+        return self.block[:self.n * ATT_SIZE].view(ATT_LAYOUT.dtype)
+
+    @property
+    def lpn(self) -> np.ndarray:
+        return self.block[self.n * ATT_SIZE:self.n * (ATT_SIZE + LPN_SIZE)].view(LPN_LAYOUT.dtype)
+
+    @property
+    def gt(self) -> np.ndarray:
+        return self.block[self.n * (ATT_SIZE + LPN_SIZE):].view(GT_LAYOUT.dtype)
 
     def payloads(self, i: int) -> list[Payload]:
+        """Vehicle i's frame as payloads (signed links, re-sends: the records viewed only then)."""
         return [(_ATT.id, _ATT.crc_extra, self.att[i].tobytes()), (_LPN.id, _LPN.crc_extra, self.lpn[i].tobytes()),
                 (_GT.id, _GT.crc_extra, self.gt[i].tobytes())]
 
