@@ -1,6 +1,8 @@
 """Where a lockstep control period goes: the paper scenario, one plant process, the station here.
 
-    python benchmarks/lockstep_split.py [--scenario paper] [--duration 10] [--json]
+    python benchmarks/lockstep_split.py [--scenario paper | --vehicles N] [--duration 10] [--json]
+
+(`--vehicles N`: `scale.py`'s swarm of N vehicles, 1 leader and N - 1 followers, 500 Hz.)
 
 A lockstep period is a strict round trip: the station reads frame k of every vehicle, computes and
 sends the commands, then the plant steps and sends frame k + 1. Per period this prints (median and
@@ -33,7 +35,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from benchmarks.scale import fly_sitl  # noqa: E402
+from benchmarks.scale import fly_sitl, swarm  # noqa: E402
 from gcs_formation.scenario.parse import load_scenario  # noqa: E402
 from gcs_formation.station.fleet_io import FleetIO  # noqa: E402
 from gcs_formation.station.flight import Station  # noqa: E402
@@ -96,10 +98,11 @@ class Marks:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--scenario", default="paper")
+    ap.add_argument("--vehicles", type=int, help="instead of --scenario: scale.py's swarm of this many")
     ap.add_argument("--duration", type=float, default=10.0)
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
-    s = load_scenario(args.scenario)
+    s = swarm(args.vehicles) if args.vehicles else load_scenario(args.scenario)
     marks = Marks()
     undo = marks.install()
     try:

@@ -149,3 +149,39 @@ def test_batch_commands_are_the_bytes_of_the_per_link_path(n: int) -> None:
             io.close()
             for lk in fast + slow:
                 lk.close()
+
+
+def test_the_rows_are_each_links_newest_frame_and_forget_what_came_the_slow_way() -> None:
+    """`FleetIO.newest_us` / `rows`: each link's newest frame taken by the batch path, in arrival order
+    (two frames in one poll: the later); `behind(usec)` the links whose newest is not usec; a message
+    the slow path may turn into a frame (or a reset's ack) makes its link's row unknown."""
+    n = 4
+    with fake_plants(n) as plants:
+        links = [VehicleLink(i + 1, p.getsockname()) for i, p in enumerate(plants)]
+        io = FleetIO(links, GCS_SYSID, GCS_COMPID)
+        try:
+            assert io.behind(0) == list(range(n))
+            mavs = [mavlink.MAVLink(None, i + 1, 1) for i in range(n)]
+            for i, p in enumerate(plants):
+                p.sendto(telemetry(mavs[i], 2000), links[i].sock.getsockname())
+                if i == 1:  # a second frame in the same poll: the newer one is the row
+                    p.sendto(telemetry(mavs[i], 4000), links[i].sock.getsockname())
+            drain(links, lambda: io.poll(0.01))
+            assert io.newest_us.tolist() == [2000, 4000, 2000, 2000]
+            assert io.behind(2000) == [1] and io.behind(4000) == [0, 2, 3]
+            meas, acc, wind = io.rows()
+            for name, rows in (("meas", meas), ("true_accel", acc), ("wind_enu", wind)):
+                assert rows.flags.c_contiguous
+                np.testing.assert_array_equal(rows, np.stack([getattr(lk.frame, name) for lk in links]))
+            assert 2000 in links[1].frames and links[1].frame.time_usec == 4000
+            ack = mavlink.MAVLink_command_ack_message(mavlink.MAV_CMD_SKEIN_SIM_RESET, 0)
+            plants[2].sendto(ack.pack(mavs[2]), links[2].sock.getsockname())
+            deadline = time.monotonic() + 2.0
+            while io.newest_us[2] != -1 and time.monotonic() < deadline:
+                io.poll(0.01)
+            assert io.newest_us.tolist() == [2000, 4000, -1, 2000] and links[2].frame is None
+            assert io.behind(2000) == [1, 2]
+        finally:
+            io.close()
+            for lk in links:
+                lk.close()

@@ -86,6 +86,21 @@ def _wrench_kernel(time_usec, wrench, target, seq, src_sys, src_comp, meta, off,
     return kernels.pack_payloads(payloads, meta, seq, sysid, compid)
 
 
+@njit(cache=True)
+def _put_rows(link_idx, t_us, enu, newest_us, newest_enu):  # type: ignore[no-untyped-def]
+    """Each decoded frame j, in order, as its link's newest row: time and converted values."""
+    for j in range(link_idx.shape[0]):
+        li = link_idx[j]
+        newest_us[li] = t_us[j]
+        for q in range(enu.shape[1]):
+            newest_enu[li, q] = enu[j, q]
+
+
+_INVALIDATES = frozenset({"ATTITUDE", "LOCAL_POSITION_NED", "SKEIN_GROUND_TRUTH", "COMMAND_ACK"})
+"""Messages the slow path may turn into a link's frame (or whose reset ack drops its frames): after
+one, the link's row no longer tells its newest frame."""
+
+
 def warm_up() -> None:
     """Load (the first time: compile) every kernel of the batch path, so no flight pays for it."""
     fc.warm_up()
@@ -95,6 +110,7 @@ def warm_up() -> None:
                   np.ones(1, np.int64))
     _wrench_kernel(np.zeros(1, np.int64), np.zeros((1, 4)), np.ones(1, np.uint8), np.zeros(1, np.uint8), 255, 190,
                    _TT_META, _TT_OFF, _FRD)
+    _put_rows(np.zeros(1, np.int64), np.zeros(1, np.int64), np.zeros((1, 21)), np.zeros(1, np.int64), np.zeros((1, 21)))
 
 
 MAX_DATAGRAMS_PER_LINK = 16
@@ -171,6 +187,11 @@ class FleetIO:
         first frames after a reset); a real-time flight needs only the newest (`frame`)."""
         self.frames_decoded = 0
         """Telemetry frames taken by the fast path (for benchmarks and tests)."""
+        self.newest_us = np.full(len(links), -1, np.int64)
+        """Per link, the time of the newest frame taken here (-1: none yet, or since then something came
+        the slow way that may have changed its frames): with `newest_enu`, the fleet's frames as rows."""
+        self.newest_enu = np.zeros((len(links), 21))
+        """Per link, that frame's converted values (`telemetry.split_enu`'s columns)."""
 
     def close(self) -> None:
         self._sel.close()
@@ -263,6 +284,8 @@ class FleetIO:
             except Exception:  # pymavlink's verdict on a frame the scan let through: dropped, as before
                 continue
             lk._handle(msg)
+            if msg.get_type() in _INVALIDATES:
+                self.newest_us[li] = -1
 
     def _frames(self, enu: np.ndarray, t_us_a: np.ndarray, ground: np.ndarray, link_idx: np.ndarray,
                 now: float) -> None:
@@ -274,7 +297,18 @@ class FleetIO:
         keep = self.keep_frames
         for j, li in enumerate(link_idx.tolist()):
             links[li].take(frame_cls(t_us[j], meas[j], acc[j], wind[j], on_ground[j]), now, keep)
+        _put_rows(link_idx, t_us_a, enu, self.newest_us, self.newest_enu)
         self.frames_decoded += enu.shape[0]
+
+    def behind(self, usec: int) -> list[int]:
+        """The links whose newest frame taken here is not stamped `usec` (or unknown: see `newest_us`).
+        Every other link has that frame as its newest, kept by time when `keep_frames`."""
+        return np.flatnonzero(self.newest_us != usec).tolist()  # type: ignore[no-any-return]
+
+    def rows(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Every link's newest row: measurements, true accelerations, winds (`split_enu`), each a
+        C-contiguous copy (as `np.stack` of the frames makes them: the compiled controller's layout)."""
+        return tuple(np.ascontiguousarray(a) for a in split_enu(self.newest_enu))  # type: ignore[return-value]
 
     # --- send -------------------------------------------------------------------------------------
 

@@ -40,6 +40,8 @@ class FramePacing:
     _back: list[int]
     _next_heartbeat: float
     _tick: Callable[[], None]
+    rows_k: tuple[int, np.ndarray, np.ndarray] | None = None
+    """Lockstep: (k, true accelerations, winds) of period k's frames as rows, when pacing had them."""
 
     def _lockstep_frames(self, timeout_s: float, t0: float):
         """Yield (k, t_s, frames, meas) in lockstep: frame k of every vehicle, one period apart (meas:
@@ -57,9 +59,12 @@ class FramePacing:
             spin_from = time.monotonic()
             deadline = spin_from + timeout_s
             spin_until = spin_from + budget.spin_s()
+            io, links = self._io, self.links
             while True:
-                self._io.poll(0.0)
-                missing = [lk for lk in self.links if usec not in lk.frames
+                io.poll(0.0)
+                # The links whose newest frame (FleetIO's rows) is this period's have it; the others, one by one.
+                behind = io.behind(usec)
+                missing = [lk for lk in (links[i] for i in behind) if usec not in lk.frames
                            and not (lk.remote and self._leader_optional and lk.frame is not None)]
                 if not missing:
                     break
@@ -83,7 +88,12 @@ class FramePacing:
                     self._io.poll(0.05)
             frames_k = [lk.frames.pop(usec) if usec in lk.frames or not lk.remote else lk.frame
                         for lk in self.links]
-            meas = np.stack([f.meas for f in frames_k])
+            if behind:
+                meas = np.stack([f.meas for f in frames_k])
+                self.rows_k = None
+            else:  # every frame of the period is its link's newest row: the same numbers, stacked already
+                meas, acc, wind = io.rows()
+                self.rows_k = (k, acc, wind)
             if previous is not None:
                 self._check_continuity(previous, meas, frames_k)
             previous = meas[:, 0:3].copy()
