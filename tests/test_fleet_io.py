@@ -153,8 +153,9 @@ def test_batch_commands_are_the_bytes_of_the_per_link_path(n: int) -> None:
 
 def test_the_rows_are_each_links_newest_frame_and_forget_what_came_the_slow_way() -> None:
     """`FleetIO.newest_us` / `rows`: each link's newest frame taken by the batch path, in arrival order
-    (two frames in one poll: the later); `behind(usec)` the links whose newest is not usec; a message
-    the slow path may turn into a frame (or a reset's ack) makes its link's row unknown."""
+    (two frames in one poll: the later); `behind(usec)` the links whose newest is not usec; `consumed`
+    forgets the rows of the frames pacing took; a message the slow path may turn into a frame (or a
+    reset's ack) makes its link's row unknown."""
     n = 4
     with fake_plants(n) as plants:
         links = [VehicleLink(i + 1, p.getsockname()) for i, p in enumerate(plants)]
@@ -174,6 +175,14 @@ def test_the_rows_are_each_links_newest_frame_and_forget_what_came_the_slow_way(
                 assert rows.flags.c_contiguous
                 np.testing.assert_array_equal(rows, np.stack([getattr(lk.frame, name) for lk in links]))
             assert 2000 in links[1].frames and links[1].frame.time_usec == 4000
+            io.consumed(2000)  # what pacing does once it took the period's frames off `frames`
+            assert io.newest_us.tolist() == [-1, 4000, -1, -1] and io.behind(4000) == [0, 2, 3]
+            for i in (0, 2, 3):  # the frames come again (as a plant's keep-alive): the rows say so again
+                plants[i].sendto(telemetry(mavs[i], 2000), links[i].sock.getsockname())
+            deadline = time.monotonic() + 2.0
+            while (io.newest_us == -1).any() and time.monotonic() < deadline:
+                io.poll(0.01)
+            assert io.newest_us.tolist() == [2000, 4000, 2000, 2000]
             ack = mavlink.MAVLink_command_ack_message(mavlink.MAV_CMD_SKEIN_SIM_RESET, 0)
             plants[2].sendto(ack.pack(mavs[2]), links[2].sock.getsockname())
             deadline = time.monotonic() + 2.0

@@ -188,8 +188,9 @@ class FleetIO:
         self.frames_decoded = 0
         """Telemetry frames taken by the fast path (for benchmarks and tests)."""
         self.newest_us = np.full(len(links), -1, np.int64)
-        """Per link, the time of the newest frame taken here (-1: none yet, or since then something came
-        the slow way that may have changed its frames): with `newest_enu`, the fleet's frames as rows."""
+        """Per link, the time of the newest frame taken here (-1: none yet, taken off its `frames` since
+        (`consumed`), or something came the slow way that may have changed its frames): with
+        `newest_enu`, the fleet's frames as rows."""
         self.newest_enu = np.zeros((len(links), 21))
         """Per link, that frame's converted values (`telemetry.split_enu`'s columns)."""
 
@@ -304,6 +305,11 @@ class FleetIO:
         """The links whose newest frame taken here is not stamped `usec` (or unknown: see `newest_us`).
         Every other link has that frame as its newest, kept by time when `keep_frames`."""
         return np.flatnonzero(self.newest_us != usec).tolist()  # type: ignore[no-any-return]
+
+    def consumed(self, usec: int) -> None:
+        """The frames stamped `usec` were taken off their links' `frames`: their rows no longer say
+        that those links have them (a later frame, or the same one sent again, says it anew)."""
+        self.newest_us[self.newest_us == usec] = -1
 
     def rows(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Every link's newest row: measurements, true accelerations, winds (`split_enu`), each a

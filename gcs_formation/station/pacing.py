@@ -94,6 +94,7 @@ class FramePacing:
             else:  # every frame of the period is its link's newest row: the same numbers, stacked already
                 meas, acc, wind = io.rows()
                 self.rows_k = (k, acc, wind)
+            io.consumed(usec)
             if previous is not None:
                 self._check_continuity(previous, meas, frames_k)
             previous = meas[:, 0:3].copy()
