@@ -250,8 +250,9 @@ def test_damage_anywhere_reads_a_true_prefix_or_one_clear_error(run, tmp_path):
     chunks = [r for r in records if r[1] == CHUNK]
     with open(path, "rb") as f:  # which chunks hold steps (where chunks close depends on wall time)
         summary = make_reader(f).get_summary()
-    step_ch = next(c.id for c in summary.channels.values() if c.topic == TOPIC_STEP)
-    with_steps = {c.chunk_start_offset for c in summary.chunk_indexes if step_ch in c.message_index_offsets}
+    topic_of = {c.id: c.topic for c in summary.channels.values()}
+    held = {c.chunk_start_offset: {topic_of[i] for i in c.message_index_offsets} for c in summary.chunk_indexes}
+    with_steps = {at for at, topics in held.items() if TOPIC_STEP in topics}
     assert chunks[0][0] in with_steps and chunks[len(chunks) // 2][0] in with_steps
     picked = {r[1]: r for r in records if r[1] != CHUNK}  # one of each other kind
     for start, op, length in [chunks[0], chunks[len(chunks) // 2], chunks[-1], *picked.values()]:
@@ -262,8 +263,8 @@ def test_damage_anywhere_reads_a_true_prefix_or_one_clear_error(run, tmp_path):
                 continue
             n_read = len(got.record.t_s)
             assert_same_record(rec, got.record, upto=n_read)  # whatever is read is exactly the run's
-            if op == CHUNK:  # read up to it: fewer periods than the run's where it held some
-                assert got.truncated and got.message, (start, where)
+            if op == CHUNK:  # read up to it, and said: it held periods, or events (the count in the end record)
+                assert got.truncated and got.message, (start, where, held[start])
                 assert n_read < full if start in with_steps else n_read <= full, (start, where)
             elif op == MESSAGE_INDEX:
                 assert n_read == full, (start, where)

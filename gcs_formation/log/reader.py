@@ -135,6 +135,9 @@ def read_log(path: str | Path) -> LogContents:
     elif end is not None and end.get("steps", "").isdigit() and int(end["steps"]) != len(steps):
         truncated = True  # never silently: the run wrote periods this file does not hold
         message = f"the run logged {end['steps']} control periods, the file holds {len(steps)}"
+    elif end is not None and end.get("events", "").isdigit() and int(end["events"]) != len(events_raw):
+        truncated = True  # nor events (logs before the count have none to compare)
+        message = f"the run logged {end['events']} events, the file holds {len(events_raw)}"
     events = []
     try:
         epoch_ns = int(run.get("start_time_ns", "0"))  # logs before it: simulated time from 0

@@ -143,6 +143,8 @@ class McapLogger:
         self._open_since: float | None = None
         """Wall time (monotonic) of the oldest message not yet in a closed chunk; None when all are."""
         self._steps = 0
+        self._events = 0
+        """Events written (the end record has the count: the reader notices one lost)."""
         self._epoch_ns = int(meta.get("start_time_ns", 0))
         """MCAP log and publish times are this (the run's real start, ns since 1970) plus simulated time."""
         self.last_t_s = 0.0
@@ -258,6 +260,7 @@ class McapLogger:
         self._writer.add_message(self._ch_events, ns, orjson.dumps({
             "timestamp": _stamp(ns), "level": int(level), "message": text, "name": "skein", "file": "", "line": 0}),
             ns)
+        self._events += 1
         if self._open_since is None:
             self._open_since = time.monotonic()
         if level >= WARNING:
@@ -272,7 +275,8 @@ class McapLogger:
         if self.closed:
             return
         self._flush()  # the end record comes after every step in the file
-        end = {"status": status, "steps": str(self._steps), "last_t_s": repr(self.last_t_s)}
+        end = {"status": status, "steps": str(self._steps), "events": str(self._events),
+               "last_t_s": repr(self.last_t_s)}
         if wall_time_s is not None:
             end["wall_time_s"] = repr(float(wall_time_s))
         if summary is not None:
