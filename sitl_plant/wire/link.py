@@ -20,6 +20,7 @@ that probability, from seeded generators per vehicle and direction.
 
 from __future__ import annotations
 
+import itertools
 import socket
 import struct
 import sys
@@ -241,37 +242,34 @@ def answerable(msgs: list[Message]) -> bool:
     return any(not isinstance(m, mavlink.MAVLink_unknown) for m in msgs)
 
 
+def _datagram_starts(bounds: list[int]) -> list[int]:
+    """Where each datagram of a run of frames starts (frame i is bounds[i]:bounds[i + 1] of the run):
+    a new one whenever the next frame would take it past `MAX_DATAGRAM_BYTES`, never an empty one."""
+    if bounds[-1] - bounds[0] <= MAX_DATAGRAM_BYTES:
+        return [0]  # the common case: all in one
+    starts, size = [0], 0
+    for i, (a, b) in enumerate(itertools.pairwise(bounds)):
+        if size + b - a > MAX_DATAGRAM_BYTES and size:
+            starts.append(i)
+            size = 0
+        size += b - a
+    return starts
+
+
 def send_batched(groups: dict[tuple[Address, ...], list[tuple[Link, bytes | memoryview]]]) -> None:
     """Per destination set, the frames of its links (in order) as one datagram, from the first link's
     socket (its loss injector: a lost datagram loses the batch), split only where it would pass
     `MAX_DATAGRAM_BYTES`."""
     for dest, members in groups.items():
-        if len(members) == 1:
-            link, frame = members[0]
-            link._sendto(frame, list(dest))
-            continue
-        start, parts, size = members[0][0], [], 0
-        for link, frame in members:
-            if size + len(frame) > MAX_DATAGRAM_BYTES and parts:
-                start._sendto(b"".join(parts), list(dest))
-                start, parts, size = link, [], 0
-            parts.append(frame)
-            size += len(frame)
-        start._sendto(b"".join(parts), list(dest))
+        starts = _datagram_starts([0, *itertools.accumulate(len(frame) for _, frame in members)])
+        for a, b in itertools.pairwise([*starts, len(members)]):
+            frames = [frame for _, frame in members[a:b]]
+            members[a][0]._sendto(frames[0] if len(frames) == 1 else b"".join(frames), list(dest))
 
 
 def send_run(links: list[Link], buf: bytes, bounds: list[int], dest: list[Address]) -> None:
     """`send_batched` of one group holding every link's frame in order (links[i]'s frame is
     buf[bounds[i]:bounds[i + 1]]): the same datagrams, from the same links' sockets, without the slices."""
-    if len(links) == 1:
-        links[0]._sendto(buf, dest)
-        return
-    start, first, size = 0, 0, 0
     view = memoryview(buf)
-    for i in range(len(links)):
-        n = bounds[i + 1] - bounds[i]
-        if size + n > MAX_DATAGRAM_BYTES and size:
-            links[first]._sendto(view[start:bounds[i]], dest)
-            start, first, size = bounds[i], i, 0
-        size += n
-    links[first]._sendto(view[start:bounds[len(links)]], dest)
+    for a, b in itertools.pairwise([*_datagram_starts(bounds), len(links)]):
+        links[a]._sendto(view[bounds[a]:bounds[b]], dest)
