@@ -165,6 +165,8 @@ class VehicleEndpoint:
 
     def finish_poll(self, now: float, new_peer: bool) -> None:
         """After a poll's datagrams: refusal report, a frame for a new ground station, events."""
+        if not new_peer and self.poll_is_quiet():
+            return  # nothing below has work (the test the array path of `wire.bulk` relies on too)
         if self.refusals.pending:
             text = self.refusals.text(now)
             if text:
