@@ -23,7 +23,7 @@ def test_lockstep_sitl_agrees_with_in_process_within_1mm():
         rec, station = fly_station(s, addresses, duration)
     # The station's pacing took the period's frames as rows (`FleetIO.rows`), to the last period; the
     # reference runs (`tests/test_reference_runs.py`) hold those to the per-frame stacks' bits.
-    assert station.rows_k is not None and station.rows_k[0] > 0
+    assert station._io.rows_served > 0.9 * len(rec.t_s)
     sim, _ = simulate(s, True, duration_s=duration)
     assert len(rec.t_s) == len(sim.t_s)
     win = rec.t_s >= 3.0

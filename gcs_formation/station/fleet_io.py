@@ -193,6 +193,8 @@ class FleetIO:
         `newest_enu`, the fleet's frames as rows."""
         self.newest_enu = np.zeros((len(links), 21))
         """Per link, that frame's converted values (`telemetry.split_enu`'s columns)."""
+        self.rows_served = 0
+        """Periods whose frames `rows` gave as rows (for benchmarks and tests)."""
 
     def close(self) -> None:
         self._sel.close()
@@ -314,6 +316,7 @@ class FleetIO:
     def rows(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Every link's newest row: measurements, true accelerations, winds (`split_enu`), each a
         C-contiguous copy (as `np.stack` of the frames makes them: the compiled controller's layout)."""
+        self.rows_served += 1
         return tuple(np.ascontiguousarray(a) for a in split_enu(self.newest_enu))  # type: ignore[return-value]
 
     # --- send -------------------------------------------------------------------------------------

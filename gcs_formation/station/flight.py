@@ -329,14 +329,13 @@ class Station(FramePacing, LostLinks, FlightEvents):
             host, port = self.external_leader
             self.note(f"leader (system id {lead_sysid}) flown by someone else: its state from its telemetry on "
                       f"{host}:{port}", INFO, rec)
-        self.rows_k = None
         frames_it = step(frame_timeout_s, t0)
         every = list(range(len(self.links)))
         remote_any = any(lk.remote for lk in self.links)
         update = whole(controller.update)  # compiled calls: an interrupt comes after them, never inside
         while True:
             try:
-                k, t_s, frames_k, meas = next(frames_it)
+                k, t_s, frames_k, meas, rows = next(frames_it)
             except StopIteration:
                 break
             except StationError as exc:  # a lost link: in the log before it ends the flight
@@ -425,9 +424,8 @@ class Station(FramePacing, LostLinks, FlightEvents):
             if k <= end_k:
                 # An external leader has no reference: its own position stands in (its error reads 0).
                 p_ref = controller.p_ref if self.external_leader is None else meas[controller.leader, 0:3]
-                rows = self.rows_k
-                acc, wind = ((rows[1], rows[2]) if rows is not None and rows[0] == k else
-                             (np.stack([f.true_accel for f in frames_k]), np.stack([f.wind_enu for f in frames_k])))
+                acc, wind = rows if rows is not None else (np.stack([f.true_accel for f in frames_k]),
+                                                           np.stack([f.wind_enu for f in frames_k]))
                 rec.append(t_s, meas, out if self.external_leader is None else unflown(out, controller.leader),
                            acc, wind, p_ref, controller.L_d)
             if progress is not None and k % PROGRESS_EVERY == 0:

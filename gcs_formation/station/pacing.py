@@ -2,7 +2,7 @@
 (the newest frame of every vehicle once per control period of wall time, with lost links marked).
 
 A part of `flight.Station` (its base class): it reads the station's links and fleet I/O and yields
-(k, t_s, frames, meas) to its flight loop."""
+(k, t_s, frames, meas, rows) to its flight loop."""
 
 from __future__ import annotations
 
@@ -40,14 +40,13 @@ class FramePacing:
     _back: list[int]
     _next_heartbeat: float
     _tick: Callable[[], None]
-    rows_k: tuple[int, np.ndarray, np.ndarray] | None = None
-    """Lockstep: (k, true accelerations, winds) of period k's frames as rows, when pacing had them."""
 
     def _lockstep_frames(self, timeout_s: float, t0: float):
-        """Yield (k, t_s, frames, meas) in lockstep: frame k of every vehicle, one period apart (meas:
-        their measurements stacked). A vehicle whose state jumps (a frame older than the previous
-        period's, as from a restarted plant, or a position jump of more than JUMP_M in one period) ends
-        the flight: StationError naming it."""
+        """Yield (k, t_s, frames, meas, rows) in lockstep: frame k of every vehicle, one period apart
+        (meas: their measurements stacked; rows: their true accelerations and winds stacked, when every
+        frame was its link's newest row in `FleetIO`, else None). A vehicle whose state jumps (a frame
+        older than the previous period's, as from a restarted plant, or a position jump of more than
+        JUMP_M in one period) ends the flight: StationError naming it."""
         h_us = round(self.scenario.control_period_s * 1e6)
         k = 0
         last_cmd_wall = time.monotonic()
@@ -88,17 +87,17 @@ class FramePacing:
                     self._io.poll(0.05)
             frames_k = [lk.frames.pop(usec) if usec in lk.frames or not lk.remote else lk.frame
                         for lk in self.links]
+            rows: tuple[np.ndarray, np.ndarray] | None = None
             if behind:
                 meas = np.stack([f.meas for f in frames_k])
-                self.rows_k = None
             else:  # every frame of the period is its link's newest row: the same numbers, stacked already
                 meas, acc, wind = io.rows()
-                self.rows_k = (k, acc, wind)
+                rows = (acc, wind)
             io.consumed(usec)
             if previous is not None:
                 self._check_continuity(previous, meas, frames_k)
             previous = meas[:, 0:3].copy()
-            yield k, usec / 1e6, frames_k, meas
+            yield k, usec / 1e6, frames_k, meas, rows
             last_cmd_wall = time.monotonic()
             k += 1
 
@@ -107,8 +106,8 @@ class FramePacing:
         return all(self.links[i].frame_wall > served[i] for i in idx)
 
     def _realtime_frames(self, timeout_s: float, t0: float):
-        """Yield (k, t_s, frames, meas): the newest frame of every vehicle once per control period of wall
-        time (a lost vehicle's last frame before the loss), and their measurements stacked; marks lost
+        """Yield (k, t_s, frames, meas, None): the newest frame of every vehicle once per control period of
+        wall time (a lost vehicle's last frame before the loss), and their measurements stacked; marks lost
         vehicles and those whose telemetry came back."""
         h = self.scenario.control_period_s
         k = 0
@@ -164,7 +163,7 @@ class FramePacing:
                 raise StationError(f"lost link: system id {ids} silent")
             if not self._lost_info:
                 frames_k = [lk.frame for lk in self.links]
-                yield k, k * h, frames_k, np.stack([f.meas for f in frames_k])
+                yield k, k * h, frames_k, np.stack([f.meas for f in frames_k]), None
             else:
                 if now >= self._next_heartbeat:  # so that a restarted plant learns where we are
                     self._next_heartbeat = now + LOST_HEARTBEAT_S
@@ -173,5 +172,5 @@ class FramePacing:
                             lk.heartbeat()  # never to a leader another shard, or someone else, flies
                 frames_k = [self._lost_info[lk.sysid].frame if lk.sysid in self._lost_info else lk.frame
                             for lk in self.links]
-                yield k, k * h, frames_k, np.stack([f.meas for f in frames_k])
+                yield k, k * h, frames_k, np.stack([f.meas for f in frames_k]), None
             k += 1
