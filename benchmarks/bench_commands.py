@@ -12,61 +12,38 @@ microseconds per datagram, the send and read included, for each decoder.
 from __future__ import annotations
 
 import argparse
-import socket
 import sys
-import time
 import timeit
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from benchmarks.plant_harness import armed_plant
 from mavlink_dialect import mavlink
-from sitl_plant.config import PlantConfig, VehicleConfig
 from sitl_plant.wire import server as server_mod
-from sitl_plant.wire.server import Server
 
 
 def per_datagram_us(n: int, rounds: int, compiled: bool) -> float:
-    srv = Server(PlantConfig(vehicles=tuple(VehicleConfig(sysid=i + 1, port=0) for i in range(n)), lockstep=True))
-    cli = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     saved = server_mod._BATCH_MIN, server_mod._BATCH_MIN_BYTES
     try:
-        cli.bind(("127.0.0.1", 0))
-        eps = srv.endpoints
-        addr = eps[0].link.address
-        mav = mavlink.MAVLink(None, 255, 190)
+        with armed_plant(n, "bench_commands") as plant:
+            srv, eps, mav = plant.srv, plant.srv.endpoints, plant.mav
+            hover = srv.plant.params[0].hover_thrust_n
+            data = b"".join(mavlink.MAVLink_thrust_torque_target_message(ep.frame_us, ep.sysid, 1, hover,
+                                                                         [0.01, 0.0, 0.0]).pack(mav) for ep in eps)
+            server_mod._BATCH_MIN, server_mod._BATCH_MIN_BYTES = (1, 1) if compiled else (10**9, 10**9)
 
-        def receive(data: bytes) -> None:
-            cli.sendto(data, addr)
-            deadline = time.monotonic() + 5.0
-            while not srv._selector.select(0.1):
-                if time.monotonic() > deadline:
-                    raise TimeoutError("bench_commands: the datagram never arrived")
-            srv._receive([eps[0]], 0.0)
+            def one() -> None:
+                for ep in eps:
+                    ep.has_command = False
+                plant.receive(data, 0.0)
 
-        receive(b"".join(mavlink.MAVLink_command_long_message(ep.sysid, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0).pack(mav)
-                         for ep in eps))
-        if not all(ep.ap.armed for ep in eps):
-            raise RuntimeError("bench_commands: the vehicles did not arm")
-        srv._send_frames(0.0)
-        hover = srv.plant.params[0].hover_thrust_n
-        data = b"".join(mavlink.MAVLink_thrust_torque_target_message(ep.frame_us, ep.sysid, 1, hover,
-                                                                     [0.01, 0.0, 0.0]).pack(mav) for ep in eps)
-        server_mod._BATCH_MIN, server_mod._BATCH_MIN_BYTES = (1, 1) if compiled else (10**9, 10**9)
-
-        def one() -> None:
-            for ep in eps:
-                ep.has_command = False
-            receive(data)
-
-        one()
-        if not all(ep.has_command for ep in eps):
-            raise RuntimeError("bench_commands: a command was not taken")
-        return timeit.timeit(one, number=rounds) / rounds * 1e6
+            one()
+            if not all(ep.has_command for ep in eps):
+                raise RuntimeError("bench_commands: a command was not taken")
+            return timeit.timeit(one, number=rounds) / rounds * 1e6
     finally:
         server_mod._BATCH_MIN, server_mod._BATCH_MIN_BYTES = saved
-        cli.close()
-        srv.close()
 
 
 def main() -> None:

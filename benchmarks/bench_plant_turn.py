@@ -15,53 +15,23 @@ from __future__ import annotations
 
 import argparse
 import json
-import socket
 import sys
 import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from benchmarks.plant_harness import armed_plant
 from mavlink_dialect import mavlink
-from sitl_plant.config import PlantConfig, VehicleConfig
 from sitl_plant.physics.params import VehicleParams
-from sitl_plant.wire.server import Server
 
 PARTS = ("receive", "control", "frames")
 
 
 def turn_us(n: int, rounds: int, repeat: int) -> dict[str, float]:
-    srv = Server(PlantConfig(vehicles=tuple(VehicleConfig(sysid=i + 1, port=0) for i in range(n)), lockstep=True))
-    station = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    try:
-        station.bind(("127.0.0.1", 0))
-        station.setblocking(False)
-        station.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 24)
-        eps = srv.endpoints
-        to = eps[0].link.address  # one datagram for all, routed by target system
-        mav = mavlink.MAVLink(None, 255, 190)
+    with armed_plant(n, "bench_plant_turn") as plant:
+        srv, eps, mav = plant.srv, plant.srv.endpoints, plant.mav
         hover = VehicleParams().hover_thrust_n
-
-        def receive(data: bytes, now: float) -> None:
-            station.sendto(data, to)
-            deadline = time.monotonic() + 5.0
-            while not srv._selector.select(0.1):
-                if time.monotonic() > deadline:
-                    raise SystemExit("bench_plant_turn: a datagram never arrived")
-            srv._receive([eps[0]], now)
-
-        def drain() -> None:
-            while True:
-                try:
-                    station.recv(65536)
-                except BlockingIOError:
-                    return
-
-        receive(b"".join(mavlink.MAVLink_command_long_message(ep.sysid, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0).pack(mav)
-                         for ep in eps), 0.0)
-        if not all(ep.ap.armed for ep in eps):
-            raise SystemExit("bench_plant_turn: the vehicles did not arm")
-        srv._send_frames(0.0)
         best = dict.fromkeys(PARTS, float("inf"))
         now = 0.0
         for run in range(repeat + 1):  # run 0 warms up (offboard, caches), not counted
@@ -71,7 +41,7 @@ def turn_us(n: int, rounds: int, repeat: int) -> dict[str, float]:
                 data = b"".join(mavlink.MAVLink_thrust_torque_target_message(ep.frame_us, ep.sysid, 1, 1.2 * hover,
                                                                              [0.01, 0.0, 0.0]).pack(mav) for ep in eps)
                 t0 = time.perf_counter()
-                receive(data, now)
+                plant.receive(data, now)
                 t1 = time.perf_counter()
                 if not all(ep.has_command for ep in eps):
                     raise SystemExit("bench_plant_turn: a command was not taken")
@@ -79,15 +49,12 @@ def turn_us(n: int, rounds: int, repeat: int) -> dict[str, float]:
                 t2 = time.perf_counter()
                 srv._send_frames(now)
                 t3 = time.perf_counter()
-                drain()
+                plant.drain()
                 for part, dt in zip(PARTS, (t1 - t0, t2 - t1, t3 - t2), strict=True):
                     total[part] += dt
             if run:
                 best = {p: min(best[p], total[p] / rounds * 1e6) for p in PARTS}
         return best
-    finally:
-        station.close()
-        srv.close()
 
 
 def main() -> None:
