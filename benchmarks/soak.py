@@ -1,6 +1,6 @@
 """Soak (issue 18): 1 + 20 vehicles in real time for 10 minutes, an operator busy all along.
 
-    python benchmarks/soak.py [--minutes 10] [--json]
+    python benchmarks/soak.py [--minutes 10] [--rt-priority N] [--json]
 
 One `gcs-formation run --scenario swarm21 --realtime` (the 21 vehicles in one plant process, with
 the wind service and the station: every part its own process, on loopback) flies for the given
@@ -9,7 +9,7 @@ later, then a new formation (follower 2 moved by 0.3 m, and back the next minute
 an operator script with one Zenoh session (`Operator`), making the calls the command line makes.
 At the end it reports:
 
-- the resident memory of each process (plant, wind service, station) one minute in and at the end,
+- the resident memory of each process (plant, wind service, station, its log writer) one minute in and at the end,
   and its growth (target: under 20 MB);
 - the share of control periods met and the p99 latency (the station's own count; target 99.5 %);
 - the operator commands sent and answered (none may be lost);
@@ -65,7 +65,7 @@ def rss_by_role(run_pid: int) -> dict[str, float]:
             continue
         words = [w.decode(errors="replace") for w in cmd]
         role = ("plant" if "sitl_plant.cli" in words else "wind service" if "wind" in words
-                else "station" if "fly" in words else None)
+                else "station" if "fly" in words else "log writer" if "gcs_formation.log.offload" in words else None)
         if role is not None:
             roles[role] = roles.get(role, 0.0) + rss_kb / 1024.0
     return roles
@@ -118,7 +118,7 @@ class Operator:
         self.session.close()
 
 
-def soak(minutes: float) -> dict[str, object]:
+def soak(minutes: float, rt_priority: int | None = None) -> dict[str, object]:
     scenario = load_scenario("swarm21")
     base = {v.sysid: v.offsets.sample(0.0)[0] for v in scenario.vehicles if v.offsets is not None}
     mover = sorted(base)[0]
@@ -131,7 +131,8 @@ def soak(minutes: float) -> dict[str, object]:
         run = subprocess.Popen([sys.executable, "-m", "gcs_formation.cli", "run", "--scenario", "swarm21",
                                 "--realtime", "--duration", repr(duration), "--vehicles-per-plant", "21",
                                 "--json", "--log", str(log), "--zenoh-listen", f"tcp/127.0.0.1:{port}",
-                                "--run-id", run_id, "--timeout", repr(1.5 * duration + 180.0)],
+                                "--run-id", run_id, "--timeout", repr(1.5 * duration + 180.0),
+                                *(["--rt-priority", str(rt_priority)] if rt_priority is not None else [])],
                                cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         sent = answered = 0
         mem_start: dict[str, float] = {}
@@ -178,7 +179,7 @@ def soak(minutes: float) -> dict[str, object]:
         periods = round(summary["sim_time_s"] / scenario.control_period_s)
     rt = summary["realtime"]
     return {
-        "minutes": minutes, "vehicles": len(scenario.vehicles),
+        "minutes": minutes, "vehicles": len(scenario.vehicles), "rt_priority": rt_priority,
         "memory_mb": {role: {"after_1_min": round(mem_start.get(role, float("nan")), 1),
                              "end": round(mem_end.get(role, float("nan")), 1),
                              "growth": round(mem_end.get(role, float("nan")) - mem_start.get(role, float("nan")), 1)}
@@ -192,11 +193,13 @@ def soak(minutes: float) -> dict[str, object]:
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--minutes", type=float, default=10.0)
+    p.add_argument("--rt-priority", type=int, metavar="N",
+                   help="the run's --rt-priority (the plant's control loop at N, the station's at N + 1)")
     p.add_argument("--json", action="store_true", help="one JSON object")
     a = p.parse_args()
     if not 0.5 <= a.minutes <= 240:
         p.error("--minutes must be within [0.5, 240]")
-    r = soak(a.minutes)
+    r = soak(a.minutes, a.rt_priority)
     if a.json:
         print(json.dumps(r))
         return

@@ -26,6 +26,7 @@ from typing import Any, NoReturn
 from mavlink_dialect.signing import key_file_warning, key_id
 from sitl_plant.bus.session import add_zenoh_arguments, zenoh_requested
 from sitl_plant.common.lifecycle import close_within, watch_parent
+from sitl_plant.common.priority import PriorityError, run_at_priority
 from sitl_plant.config import (
     MAX_LOSS_RATE,
     ConfigError,
@@ -79,6 +80,8 @@ def _parser() -> _Parser:
                    help=f"fault injection for tests: drop each datagram received and sent with probability P "
                         f"(0..{MAX_LOSS_RATE:g}, default 0)")
     p.add_argument("--loss-seed", type=int, metavar="N", help="seed of --loss-rate's generators (default 0)")
+    p.add_argument("--rt-priority", type=int, metavar="N",
+                   help="real time: run the control loop under SCHED_FIFO at priority N (1..99; root or CAP_SYS_NICE)")
     p.add_argument("--exit-with-parent", action="store_true",
                    help="exit when the process that started this one dies (for supervisors such as `run`)")
     add_zenoh_arguments(p)  # with any endpoint given, the vehicles fly the wind broadcast of --run-id
@@ -100,7 +103,8 @@ def build_config(args: argparse.Namespace) -> PlantConfig:
         raise ConfigError(f"--loss-seed: must be in 0..{2**32 - 1}, got {args.loss_seed}")
     for key, value in (("lockstep", args.lockstep), ("seed", args.seed), ("physics_dt_s", args.physics_dt),
                        ("control_period_s", args.control_period), ("bind", args.bind),
-                       ("loss_rate", args.loss_rate), ("loss_seed", args.loss_seed), ("origin", args.origin)):
+                       ("loss_rate", args.loss_rate), ("loss_seed", args.loss_seed), ("origin", args.origin),
+                       ("rt_priority", args.rt_priority)):
         if value is not None:
             d[key] = value
     if args.telemetry_rate is not None:
@@ -225,6 +229,12 @@ def main(argv: list[str] | None = None) -> int:
     # loop would pay in whatever period it fell).
     gc.freeze()
     try:
+        if cfg.rt_priority:
+            try:
+                print(f"sitl-plant: {run_at_priority(cfg.rt_priority)}", flush=True)
+            except PriorityError as exc:
+                print(f"sitl-plant: error: {exc}", file=sys.stderr)
+                return 2
         server.run(stop)
     finally:
         server.close()

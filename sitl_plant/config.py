@@ -13,6 +13,8 @@ TOML schema (every key optional; units SI, world ENU, body FLU as inside the pro
                                 # 10 vehicles, 1.0 beyond (a datagram each, and nobody watches 100 HUDs)
     keepalive_s = 0.2           # lockstep: re-send the pending frame this often (wall)
     lockstep_spin_s = 0.0005    # lockstep: poll without sleeping this long before blocking (latency)
+    rt_priority = 0             # real time only: the control loop under SCHED_FIFO at this priority,
+                                # 1..99 (common/priority.py); 0: the default policy
     seed = 0                    # wind noise seed, shared by the process's vehicles
     bind = "127.0.0.1"          # default host of every vehicle
     loss_rate = 0.0             # fault injection (tests): drop each datagram in and out with this
@@ -53,6 +55,7 @@ from typing import Any
 
 from mavlink_dialect.frames import GeoOrigin
 from mavlink_dialect.signing import KeyFileError, load_key
+from sitl_plant.common.priority import MAX_PRIORITY
 from sitl_plant.common.validate import Checks
 from sitl_plant.physics.params import InitialState, VehicleParams
 from sitl_plant.physics.wind import WindParams
@@ -119,6 +122,8 @@ class PlantConfig:
     """VFR_HUD period, s (0: none); None: the default for the vehicle count (`hud_period`)."""
     keepalive_s: float = 0.2
     lockstep_spin_s: float = 0.0005
+    rt_priority: int = 0
+    """Real time only: the control loop under SCHED_FIFO at this priority (1..99); 0: the default policy."""
     seed: int = 0
     loss_rate: float = 0.0
     """Fault injection: probability of dropping each datagram received or sent (0..0.5)."""
@@ -145,7 +150,7 @@ class PlantConfig:
 
 
 _TOP_KEYS = {"lockstep", "physics_dt_s", "control_period_s", "telemetry_period_s", "heartbeat_period_s",
-             "status_period_s", "hud_period_s", "keepalive_s", "lockstep_spin_s", "seed", "bind",
+             "status_period_s", "hud_period_s", "keepalive_s", "lockstep_spin_s", "rt_priority", "seed", "bind",
              "loss_rate", "loss_seed", "vehicle", "origin", "gps"}
 _VEHICLE_KEYS = {"sysid", "compid", "host", "port", "out", "command_timeout_s", "mass_factor",
                  "inertia_factor", "params", "initial", "wind", "signing_key_file"}
@@ -248,11 +253,19 @@ def config_from_dict(d: dict[str, Any], vehicle_keys: list[str] | None = None,
         hud_period_s=CHECK.number(d["hud_period_s"], "hud_period_s", 0.0, 60.0) if "hud_period_s" in d else None,
         keepalive_s=CHECK.number(d.get("keepalive_s", 0.2), "keepalive_s", 0.001, 60.0, strict_lo=True),
         lockstep_spin_s=CHECK.number(d.get("lockstep_spin_s", 0.0005), "lockstep_spin_s", 0.0, 0.1),
+        rt_priority=_rt_priority(d.get("rt_priority", 0), lockstep),
         seed=CHECK.integer(d.get("seed", 0), "seed", 0, 2**24),
         loss_rate=CHECK.number(d.get("loss_rate", 0.0), "loss_rate", 0.0, MAX_LOSS_RATE),
         loss_seed=CHECK.integer(d.get("loss_seed", 0), "loss_seed", 0, 2**32 - 1),
         origin=parse_origin(d.get("origin", list(DEFAULT_ORIGIN)), "origin"),
         gps=CHECK.fields(GpsConfig, GpsConfig(), CHECK.table(d.get("gps", {}), "gps"), "gps"))
+
+
+def _rt_priority(value: Any, lockstep: bool) -> int:
+    priority = CHECK.integer(value, "rt_priority", 0, MAX_PRIORITY)
+    if priority and lockstep:
+        raise ConfigError("rt_priority: for real-time runs only (a lockstep plant keeps no deadline, and spins)")
+    return priority
 
 
 def parse_origin(value: Any, key: str) -> GeoOrigin:

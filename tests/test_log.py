@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import time
 from pathlib import Path
 
 import numpy as np
@@ -398,7 +399,6 @@ with open_log({str(path)!r}, s, True, "simulate", duration_s={DURATION}) as log:
 
 def test_a_chunk_closes_after_half_a_second_of_wall_time_even_when_nothing_more_is_written(tmp_path):
     """A run slower than real time (or one that waits): `tick` closes the chunk on wall time."""
-    import time
 
     from gcs_formation.control.outputs import N_OUT
 
@@ -425,10 +425,10 @@ KILL_AT_S = 3.0
 @pytest.mark.slow
 @pytest.mark.parametrize("lockstep", [True, False], ids=["lockstep", "realtime"])
 @pytest.mark.alone
-def test_a_fly_process_killed_mid_flight_loses_at_most_one_second(tmp_path, lockstep):
-    """SIGKILL a real `gcs-formation fly` (the recorder) in flight: its log reads up to its last chunk,
-    which reaches to within 1 s of the kill. The kill's simulated time is bounded by the station's own
-    progress lines (one every 0.1 s of simulated time, flushed as written)."""
+def test_a_fly_process_killed_mid_flight_still_leaves_a_whole_log(tmp_path, lockstep):
+    """SIGKILL a real `gcs-formation fly` (the recorder) in flight: its log's own process (`offload`)
+    finishes the file, which holds every period the station recorded: at least up to its last progress
+    line (one every 0.1 s of simulated time, written after the period's row), at most to the kill."""
     import signal
     import subprocess
     import sys
@@ -459,12 +459,13 @@ def test_a_fly_process_killed_mid_flight_loses_at_most_one_second(tmp_path, lock
     assert proc.returncode == -signal.SIGKILL and progress and progress[-1] >= KILL_AT_S
     progress += [json.loads(ln)["t_s"] for ln in rest.splitlines() if ln.startswith("{")]
     killed_before_s = max(progress) + 0.1 + 0.002  # the next progress line (and its period) never came out
-    log = read_log(path)
-    assert log.truncated and "did not close its log" in log.message and log.status is None
-    lost_s = killed_before_s - float(log.record.t_s[-1])
-    assert lost_s <= 1.0, lost_s
+    deadline = time.monotonic() + 30.0
+    while (log := read_log(path)).truncated and time.monotonic() < deadline:  # the writer finishes on its own
+        time.sleep(0.1)
+    assert not log.truncated and log.status == "error: the station stopped writing the log"
+    assert max(progress) - 1e-9 <= float(log.record.t_s[-1]) < killed_before_s
     assert "armed" in [e.text for e in log.events]  # the events before the flight are there too
-    print(f"killed at t < {killed_before_s:.3f} s; log up to {log.record.t_s[-1]:.3f} s; lost < {lost_s:.3f} s")
+    assert log.events[-1].text == "run stopped: the station stopped writing the log (its pipe closed)"
 
 
 def _raise_interrupt(signum: int, frame: object) -> None:

@@ -45,7 +45,12 @@ def _open_log(args: argparse.Namespace, scenario: Scenario, command: str) -> con
         command = f"{command} --command {scenario.command}"
     if getattr(args, "external_leader", None):  # in the log: the leader was flown by someone else
         command = f"{command} --external-leader {args.external_leader}"
-    return open_log(args.log, scenario, spec.estimates, command, duration_s=args.duration)
+    writer = None
+    if command.startswith("fly"):  # off the control loop: its JSON and compression, in a process of its own
+        from gcs_formation.log.offload import LogProcess
+
+        writer = LogProcess
+    return open_log(args.log, scenario, spec.estimates, command, duration_s=args.duration, writer=writer)
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
@@ -72,6 +77,7 @@ def cmd_fly(args: argparse.Namespace) -> int:
     from gcs_formation.log.metrics import Summary, summarize
     from gcs_formation.station.flight import Station
     from sitl_plant.common.lifecycle import watch_parent
+    from sitl_plant.common.priority import PriorityError, check_priority, run_at_priority
 
     scenario = scenario_from_args(args)
     if args.shards != 1 or args.shard != 0:
@@ -114,6 +120,10 @@ def cmd_fly(args: argparse.Namespace) -> int:
     def progress(p: dict) -> None:  # for `run`: one JSON object per line on stderr
         print(json.dumps(p), file=sys.stderr, flush=True)
 
+    if args.rt_priority is not None:
+        check_priority(args.rt_priority)
+        if args.lockstep:
+            raise PriorityError("--rt-priority: for real-time flights only (lockstep keeps no deadline, and spins)")
     if args.exit_with_parent:
         watch_parent(PARENT_GRACE_S)
     # SIGTERM (`run` stopping its children) unwinds like Ctrl-C, so the log is closed, not cut; neither
@@ -150,6 +160,8 @@ def cmd_fly(args: argparse.Namespace) -> int:
         wall0 = time.perf_counter()
         duration = scenario.duration_s if args.duration is None else args.duration
         folded = Summary(scenario.metrics_from_s)  # a long flight's record is folded into it as it goes
+        if args.rt_priority is not None:  # the flight's loop alone: what it started so far keeps its policy
+            station.note(run_at_priority(args.rt_priority))
         rec = station.fly(ctrl, lockstep=args.lockstep, duration_s=duration,
                           progress=progress if args.progress else None, summary=folded)
         wall = time.perf_counter() - wall0
@@ -251,6 +263,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--external-leader", metavar="HOST:PORT",
                    help="the leader is flown by someone else: fly only the followers, taking the leader's state "
                         "from its telemetry pushed to this address (e.g. sitl-plant --out, MAVProxy --out)")
+    p.add_argument("--rt-priority", type=int, metavar="N",
+                   help="real time: fly the control loop under SCHED_FIFO at priority N (1..99; root or CAP_SYS_NICE)")
     p.add_argument("--lockstep-spin", type=float, metavar="S",
                    help="lockstep: poll without blocking this long before sleeping (default 0.0005 s)")
     p.add_argument("--exit-with-parent", action="store_true",
@@ -296,9 +310,10 @@ def main(argv: list[str] | None = None) -> int:
         from gcs_formation.station.links import StationError
         from mavlink_dialect.signing import KeyFileError
         from sitl_plant.bus.envelope import BusConfigError, BusError
+        from sitl_plant.common.priority import PriorityError
 
-        # A log that cannot be read or written, bad bus settings, a bad signing key file.
-        if isinstance(exc, LogError | BusConfigError | KeyFileError):
+        # A log that cannot be read or written, bad bus settings, a bad signing key file, a refused priority.
+        if isinstance(exc, LogError | BusConfigError | KeyFileError | PriorityError):
             print(f"gcs-formation: error: {exc}", file=sys.stderr)
             return 2
 

@@ -79,6 +79,16 @@ def cmd_run(args: argparse.Namespace) -> int:
         from gcs_formation.station.shard import shard_scenario
 
         shard_scenario(scenario, 0, args.gcs_shards)  # ScenarioError (one line) if it cannot be split
+    if args.rt_priority is not None:
+        from sitl_plant.common.priority import MAX_PRIORITY, MIN_PRIORITY
+
+        if not args.realtime:
+            _err("run", "error: --rt-priority: for real-time runs only (--realtime; lockstep keeps no deadline)")
+            return 2
+        if not MIN_PRIORITY <= args.rt_priority < MAX_PRIORITY:
+            _err("run", f"error: --rt-priority: must be {MIN_PRIORITY}..{MAX_PRIORITY - 1} (the station gets one "
+                        f"more), got {args.rt_priority}")
+            return 2
     if args.vehicles_per_plant is not None and args.vehicles_per_plant < 1:
         _err("run", f"error: --vehicles-per-plant must be >= 1, got {args.vehicles_per_plant}")
         return 2
@@ -144,7 +154,7 @@ def _run(args: argparse.Namespace, scenario: Any, signing: dict[int, Path], fres
                     vehicles_per_plant=args.vehicles_per_plant or 1,
                     router=args.zenoh_router, station_listen=args.zenoh_listen, run_id=args.run_id,
                     scenario_options=formation_arguments(args), gcs_shards=args.gcs_shards, signing_keys=signing,
-                    bus_certs=args.bus_certs)
+                    bus_certs=args.bus_certs, rt_priority=args.rt_priority)
     duration = scenario.duration_s if args.duration is None else args.duration
     bar = None if args.json else ProgressBar(duration, scenario.metrics_from_s)
 
@@ -335,6 +345,9 @@ def add_commands(sub: argparse._SubParsersAction, common: Callable[[argparse.Arg
     mode.add_argument("--realtime", action="store_true", help="fly in real time instead")
     p.add_argument("--no-log", action="store_true",
                    help="write no log (default: --log FILE, or runs/<scenario>-<time>.mcap)")
+    p.add_argument("--rt-priority", type=int, metavar="N",
+                   help="with --realtime: the plants' control loops under SCHED_FIFO at priority N, the station's "
+                        "at N + 1 (root or CAP_SYS_NICE; docs/reliability.md)")
     p.add_argument("--vehicles-per-plant", type=int, metavar="N", help="vehicles hosted by each plant process "
                                                                        "(default 1: one process per vehicle)")
     p.add_argument("--timeout", type=float, metavar="S", help="stop the run if it lasts longer than S (wall)")

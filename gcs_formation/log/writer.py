@@ -11,7 +11,7 @@ from collections.abc import Callable
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from types import TracebackType
-from typing import Any, Concatenate, ParamSpec, TypeVar
+from typing import Any, Concatenate, ParamSpec, Self, TypeVar
 
 import numpy as np
 import orjson
@@ -93,9 +93,10 @@ def run_metadata(scenario: Scenario, estimation: bool, command: str, duration_s:
 
 
 def open_log(path: str | Path, scenario: Scenario, estimation: bool, command: str, duration_s: float | None = None,
-             **options: Any) -> McapLogger:
-    """The run's log (a StepSink); `options` go to McapLogger (viz_every, flush_every_s, flush_wall_s, compression)."""
-    return McapLogger(path, run_metadata(scenario, estimation, command, duration_s), **options)
+             writer: Callable[..., RunLog] | None = None, **options: Any) -> RunLog:
+    """The run's log (a StepSink): a McapLogger, or what `writer` makes of the same arguments (e.g.
+    `offload.LogProcess`); `options` go to McapLogger (viz_every, flush_every_s, flush_wall_s, compression)."""
+    return (writer or McapLogger)(path, run_metadata(scenario, estimation, command, duration_s), **options)
 
 
 P = ParamSpec("P")
@@ -119,7 +120,37 @@ def _on_disk(method: Callable[Concatenate[McapLogger, P], R]) -> Callable[Concat
     return call
 
 
-class McapLogger:
+class RunLog:
+    """What a run's log does as a context manager (`McapLogger`, `offload.LogProcess`): leaving the
+    block on an exception notes the error as an event and still closes the file properly, with the
+    error as the run's status. A subclass has `event`, `finish` and `last_t_s`."""
+
+    last_t_s: float
+
+    def event(self, t_s: float, text: str, level: int = INFO) -> None:
+        raise NotImplementedError
+
+    def finish(self, wall_time_s: float | None = None, summary: dict | None = None, status: str = "ok") -> None:
+        raise NotImplementedError
+
+    def close(self) -> None:
+        self.finish(status="closed")
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(self, kind: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None) -> None:
+        if kind is None:
+            self.finish()
+            return
+        why = "interrupted" if issubclass(kind, KeyboardInterrupt) else f"{kind.__name__}: {exc}"
+        try:
+            self.event(self.last_t_s, f"run stopped: {why}", ERROR)
+        finally:
+            self.finish(status=f"error: {why}")
+
+
+class McapLogger(RunLog):
     """A `StepSink` that streams a run into one MCAP file. Use it as a context manager: leaving the
     block on an exception notes the error as an event and still closes the file properly, with the
     error as the run's status.
@@ -286,18 +317,3 @@ class McapLogger:
         self._file.close()
         self.closed = True
 
-    def close(self) -> None:
-        self.finish(status="closed")
-
-    def __enter__(self) -> McapLogger:
-        return self
-
-    def __exit__(self, kind: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None) -> None:
-        if kind is None:
-            self.finish()
-            return
-        why = "interrupted" if issubclass(kind, KeyboardInterrupt) else f"{kind.__name__}: {exc}"
-        try:
-            self.event(self.last_t_s, f"run stopped: {why}", ERROR)
-        finally:
-            self.finish(status=f"error: {why}")

@@ -88,13 +88,16 @@ def plan_run(scenario_arg: str, scenario: Scenario, *, lockstep: bool = True, es
              vehicles_per_plant: int = 1, router: str | None = None, station_listen: str | None = None,
              run_id: str = DEFAULT_RUN_ID, connect_timeout_s: float = 60.0, cores: int | None = None,
              scenario_options: Sequence[str] = (), gcs_shards: int = 1,
-             signing_keys: Mapping[int, Path] | None = None, bus_certs: Path | None = None) -> RunPlan:
+             signing_keys: Mapping[int, Path] | None = None, bus_certs: Path | None = None,
+             rt_priority: int | None = None) -> RunPlan:
     """Ports, processes and their command lines for one run of `scenario` (`scenario_arg`: the name or
     path the children load it from, with `scenario_options`, e.g. a generated formation; `cores`:
     os.cpu_count() unless given; `gcs_shards`: ground-station processes, each flying its share of the
     followers, shard 0 the leader too; every plant process hosts the vehicles of one shard only;
     `signing_keys`: a key file per vehicle, or none, for MAVLink 2 signing: each plant gets its vehicles'
-    and the station all of them, as paths, never as keys)."""
+    and the station all of them, as paths, never as keys; `rt_priority`: real time, the plants' control
+    loops under SCHED_FIFO at this priority and the stations' one above, so that a station that wakes
+    for its period takes the core from a plant)."""
     if gcs_shards < 1:
         raise ValueError(f"--gcs-shards must be >= 1, got {gcs_shards}")
     if vehicles_per_plant < 1:
@@ -137,6 +140,8 @@ def plan_run(scenario_arg: str, scenario: Scenario, *, lockstep: bool = True, es
             args += ["--signing-key-file", str(keys[group[0]])]
         if lockstep:
             args.append("--lockstep")
+        if rt_priority is not None:
+            args += ["--rt-priority", str(rt_priority)]
         ids = ", ".join(map(str, group))
         plants.append(Child(f"plant (system id{'s' if len(group) > 1 else ''} {ids})", args))
     wind = Child("wind service", [py, "-m", "gcs_formation.cli", "wind", "--exit-with-parent", "--scenario",
@@ -145,6 +150,8 @@ def plan_run(scenario_arg: str, scenario: Scenario, *, lockstep: bool = True, es
                *scenario_options, "--json", "--progress", "--connect-timeout", repr(connect_timeout_s), *station_bus]
     if lockstep:
         station.append("--lockstep")
+    if rt_priority is not None:
+        station += ["--rt-priority", str(rt_priority + 1)]
     if not estimation:
         station.append("--no-estimation")
     if frame:
