@@ -34,6 +34,8 @@ TICK = os.sysconf("SC_CLK_TCK")
 def _kind(cmdline: str) -> str:
     if "sitl_plant.cli" in cmdline:
         return "plant process"
+    if "gcs_formation.log.offload" in cmdline:
+        return "log writer"
     return "wind service" if " wind " in cmdline else "ground station" if " fly " in cmdline else "other"
 
 
