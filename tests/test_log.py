@@ -183,9 +183,11 @@ def test_quaternions_match_the_project_rotation():
 
 def test_the_log_is_readable_while_the_run_goes(run):
     _, rec, _, seen = run
-    # Read at period 600 (1.2 s): chunks close every 0.5 s, so 500 periods must already be on disk.
+    # Read at period 600 (1.2 s): a chunk closes at most 0.5 s of simulated time (250 periods) after
+    # the one before, which may have closed on wall time (a loaded machine), so at least 350 periods
+    # must already be on disk.
     assert seen is not None and seen.truncated and seen.status is None
-    assert 500 <= len(seen.record.t_s) <= 601
+    assert 600 - 250 <= len(seen.record.t_s) <= 601
     assert_same_record(rec, seen.record, upto=len(seen.record.t_s))
 
 
