@@ -5,6 +5,8 @@
                                            # and its plot, docs/figures/scale.png
     python benchmarks/scale.py --realtime-only | --table-only
     python benchmarks/scale.py --busy 1 --json   # each target quiet, then beside 1 busy loop (issue 16)
+    python benchmarks/scale.py --busy 1 --json --rt-priority 20   # the real-time targets' loops under
+                                                                  # SCHED_FIFO (the plant 20, the station 21)
 
 `--busy N` starts N busy loops (`python -c "while True: pass"`, what a user's editor, browser or
 second job looks like), measures every target beside them, stops them, and gives the quiet and the
@@ -52,6 +54,7 @@ from gcs_formation.scenario.model import Scenario  # noqa: E402
 from gcs_formation.scenario.parse import load_scenario  # noqa: E402
 from gcs_formation.simulate import simulate  # noqa: E402
 from gcs_formation.station.flight import Station  # noqa: E402
+from sitl_plant.common.priority import run_at_priority  # noqa: E402
 from tests.sitl_helpers import child_pids, plant_process  # noqa: E402
 
 ANCHORS = [
@@ -77,14 +80,17 @@ def swarm(n_vehicles: int, control_hz: float = 500.0) -> Scenario:
     return base if n_vehicles == 21 and control_hz == 500.0 else base.with_followers(n_vehicles - 1, "grid", 1.0)
 
 
-def fly_sitl(s: Scenario, duration_s: float, lockstep: bool, vehicles_per_process: int | None = None):
+def fly_sitl(s: Scenario, duration_s: float, lockstep: bool, vehicles_per_process: int | None = None,
+             rt_priority: int | None = None):
     """Plant process(es) + this process's station; returns (record, summary). Both sides keep their
     default lockstep spin (poll without sleeping for 0.5 ms): with a core each that is the fastest
     (paper, idle machine: 4.5x spinning, 2.6x blocking); with other work on the cores it is the
-    slowest (at a load of 2: 1.7x spinning, 3.4x blocking)."""
+    slowest (at a load of 2: 1.7x spinning, 3.4x blocking). `rt_priority` (real time): the plants'
+    control loops under SCHED_FIFO at it, this station's one above (`run --rt-priority`)."""
     sysids = [v.sysid for v in s.vehicles]
     per = vehicles_per_process or len(sysids)
-    extra = ["--control-period", repr(s.control_period_s), "--physics-dt", repr(s.physics_dt_s)]
+    extra = ["--control-period", repr(s.control_period_s), "--physics-dt", repr(s.physics_dt_s),
+             *(["--rt-priority", str(rt_priority)] if rt_priority is not None else [])]
     with contextlib.ExitStack() as stack:
         addresses: dict[int, tuple[str, int]] = {}
         for i in range(0, len(sysids), per):
@@ -95,6 +101,8 @@ def fly_sitl(s: Scenario, duration_s: float, lockstep: bool, vehicles_per_proces
         station.configure(30.0)
         station.arm(True, 30.0)
         plants = child_pids(os.getpid())
+        if rt_priority is not None:
+            run_at_priority(rt_priority + 1)
         cpu0, plant0, wall0 = time.process_time(), sum(map(cpu_s, plants)), time.monotonic()
         rec = station.fly(FormationController(s), lockstep=lockstep, duration_s=duration_s)
         wall = time.monotonic() - wall0
@@ -111,9 +119,9 @@ def cpu_s(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
-def realtime_target(duration_s: float = 10.0, n_vehicles: int = 101) -> dict:
+def realtime_target(duration_s: float = 10.0, n_vehicles: int = 101, rt_priority: int | None = None) -> dict:
     s = swarm(n_vehicles, control_hz=100.0)
-    rec, summary = fly_sitl(s, duration_s, lockstep=False)
+    rec, summary = fly_sitl(s, duration_s, lockstep=False, rt_priority=rt_priority)
     rt = rec.meta.get("realtime", {})
     followers = [v for v in summary["vehicles"] if v["role"] == "follower"]
     worst_rms = max(max(v["rms_error_m"]) for v in followers)
@@ -136,12 +144,12 @@ def lockstep_rtf(s: Scenario, duration_s: float, vehicles_per_process: int | Non
     return summary["sim_time_s"] / rec.meta["flight_wall_s"]
 
 
-TARGETS = {
-    "realtime": realtime_target,
-    "lockstep_21_rtf": lambda: lockstep_rtf(swarm(21), 6.0),
-    "lockstep_paper_rtf": lambda: lockstep_rtf(load_scenario("paper"), 20.0),
-    "lockstep_101_rtf": lambda: lockstep_rtf(swarm(101), 2.0),
-    "realtime_201": lambda: realtime_target(n_vehicles=201),
+TARGETS = {  # each takes the real-time loops' --rt-priority (None: the default policy)
+    "realtime": lambda rt: realtime_target(rt_priority=rt),
+    "lockstep_21_rtf": lambda rt: lockstep_rtf(swarm(21), 6.0),
+    "lockstep_paper_rtf": lambda rt: lockstep_rtf(load_scenario("paper"), 20.0),
+    "lockstep_101_rtf": lambda rt: lockstep_rtf(swarm(101), 2.0),
+    "realtime_201": lambda rt: realtime_target(n_vehicles=201, rt_priority=rt),
 }
 JSON_KEYS = ("realtime", "lockstep_21_rtf", "lockstep_paper_rtf", "lockstep_101_rtf", "realtime_201")
 
@@ -158,7 +166,7 @@ def median_of(runs: list) -> object:
     return out
 
 
-def targets(repeats: int = 1) -> dict:
+def targets(repeats: int = 1, rt_priority: int | None = None) -> dict:
     """Each target in a fresh process of its own, `repeats` times, the median: measured after a
     101-vehicle flight in the same process, the lockstep rates came out a third lower (its garbage
     and memory stay behind)."""
@@ -166,7 +174,8 @@ def targets(repeats: int = 1) -> dict:
     for name in TARGETS:
         runs = []
         for _ in range(repeats):
-            r = subprocess.run([sys.executable, __file__, "--target", name], capture_output=True, text=True,
+            rt = ["--rt-priority", str(rt_priority)] if rt_priority is not None else []
+            r = subprocess.run([sys.executable, __file__, "--target", name, *rt], capture_output=True, text=True,
                                timeout=300)
             if r.returncode != 0:
                 raise SystemExit(f"scale.py: target {name} failed: {r.stderr.strip().splitlines()[-1:]}")
@@ -237,25 +246,27 @@ def main() -> None:
     ap.add_argument("--busy", type=int, default=0, metavar="N",
                     help="also measure the targets beside N busy loops (with --json: quiet and busy)")
     ap.add_argument("--repeats", type=int, default=3, help="runs per target figure, the median (default 3)")
+    ap.add_argument("--rt-priority", type=int, metavar="N",
+                    help="real-time targets: the plant's control loop under SCHED_FIFO at N, the station's at N + 1")
     ap.add_argument("--target", choices=tuple(TARGETS), help=argparse.SUPPRESS)  # one target, for targets()
     args = ap.parse_args()
     t0 = time.monotonic()
     if args.target:
-        print(json.dumps(TARGETS[args.target]()))
+        print(json.dumps(TARGETS[args.target](args.rt_priority)))
         return
     if args.realtime_only:
-        print(json.dumps(realtime_target(), indent=None if args.json else 2))
+        print(json.dumps(realtime_target(rt_priority=args.rt_priority), indent=None if args.json else 2))
         return
     if args.repeats < 1 or args.busy < 0:
         ap.error("--repeats must be at least 1 and --busy at least 0")
-    result = None if args.table_only else targets(args.repeats)
+    result = None if args.table_only else targets(args.repeats, args.rt_priority)
     if args.json:
         quiet = {k: result[k] for k in JSON_KEYS}
         if args.busy:
             with busy_loops(args.busy):
-                busy = targets(args.repeats)
+                busy = targets(args.repeats, args.rt_priority)
             print(json.dumps({"quiet": quiet, "busy": {k: busy[k] for k in JSON_KEYS}, "busy_loops": args.busy,
-                              "repeats": args.repeats}))
+                              "repeats": args.repeats, "rt_priority": args.rt_priority}))
         else:
             print(json.dumps(quiet))
         print(f"measured in {time.monotonic() - t0:.0f} s", file=sys.stderr)
