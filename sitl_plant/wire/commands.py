@@ -52,7 +52,7 @@ class CommandBatch:
 
     def __init__(self, buf: bytes, table: np.ndarray, slow: np.ndarray, rows_w: np.ndarray, rows_s: np.ndarray,
                  rows: np.ndarray, time_usec: np.ndarray, target: np.ndarray, thrust: np.ndarray,
-                 torque_flu: np.ndarray, datagram: np.ndarray, vehicle: np.ndarray) -> None:
+                 torque_flu: np.ndarray, datagram: np.ndarray, vehicle: np.ndarray, only_wrenches: bool) -> None:
         self._buf, self._table, self._slow = buf, table, slow
         self._rows_w, self._rows_s, self._rows = rows_w, rows_s, rows
         self.time_usec = time_usec
@@ -65,7 +65,7 @@ class CommandBatch:
         """Per wrench, the index of its datagram."""
         self.vehicle = vehicle
         """Per wrench, the index of the vehicle it is for (`decode_commands`' owner and index_of)."""
-        self.only_wrenches = not slow.any() and rows_s.size == 0
+        self.only_wrenches = only_wrenches
         """Every datagram holds nothing but good THRUST_TORQUE_TARGETs."""
         self._per_datagram: list[list[FastCommand] | None] | None = None
         self._wrenches: list[FastCommand] = []
@@ -129,7 +129,8 @@ def _command_kernel(buf, bounds, ids, crc_extra, max_failures, ttt_id, sat_id, o
     to `Link.decode` (anything but good unsigned commands, or nothing at all); the rows of the others'
     attitude targets and of all their commands in order; their wrenches (row, time_usec, target
     system, thrust N, torque FLU, datagram, and the vehicle each is for: its target's index when
-    index_of has one, else its datagram's owner); and the scan's table."""
+    index_of has one, else its datagram's owner); the scan's table; and whether every datagram holds
+    nothing but good THRUST_TORQUE_TARGETs (`CommandBatch.only_wrenches`)."""
     t = kernels.scan_table(buf, bounds, ids, crc_extra, max_failures)
     n, nd = t.size, bounds.size - 1
     slow = np.zeros(nd, np.bool_)
@@ -175,7 +176,10 @@ def _command_kernel(buf, bounds, ids, crc_extra, max_failures, ttt_id, sat_id, o
         datagram[j] = t[r].datagram
         routed = index_of[target[j]]
         vehicle[j] = routed if routed >= 0 else owner[datagram[j]]
-    return slow, rows_w[:nw], rows_s[:ns], rows[:k], time_usec, target, thrust, torque, datagram, vehicle, t
+    only = ns == 0
+    for d in range(nd):
+        only &= not slow[d]
+    return slow, rows_w[:nw], rows_s[:ns], rows[:k], time_usec, target, thrust, torque, datagram, vehicle, t, only
 
 
 _NO_ROUTES = np.full(256, -1, np.int64)
@@ -191,7 +195,8 @@ def decode_commands(datagrams: list[bytes], owner: np.ndarray | None = None,
     buf, offsets = fc.join_datagrams(datagrams)
     a = np.frombuffer(buf, np.uint8)
     own = owner if owner is not None else np.zeros(len(datagrams), np.int64)
-    slow, rows_w, rows_s, rows, time_usec, target, thrust_w, torque, datagram_w, vehicle, t = _command_kernel(
+    slow, rows_w, rows_s, rows, time_usec, target, thrust_w, torque, datagram_w, vehicle, t, only = _command_kernel(
         a, offsets, _COMMANDS.ids, _COMMANDS.crc_extra, kernels.MAX_FAILURES, TTT_ID, SAT_ID, _TTT_OFF, _FLU, own,
         index_of if index_of is not None else _NO_ROUTES)
-    return CommandBatch(buf, t, slow, rows_w, rows_s, rows, time_usec, target, thrust_w, torque, datagram_w, vehicle)
+    return CommandBatch(buf, t, slow, rows_w, rows_s, rows, time_usec, target, thrust_w, torque, datagram_w, vehicle,
+                        only)

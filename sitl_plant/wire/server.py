@@ -141,6 +141,8 @@ class Server:
             for ep in router.values():
                 ep.router = router
                 self._index_of[ep.sysid] = ep.ap.i
+        self._owner_of = [np.array([ep.ap.i], np.int64) for ep in self.endpoints]
+        """Per vehicle index, the `decode_commands` owner of a batch of one datagram received by it."""
         self._seq = np.zeros(len(self.endpoints), np.uint8)
         self._links = [ep.link for ep in self.endpoints]
         self._all_unsigned = all(lk.signing is None for lk in self._links)
@@ -332,7 +334,10 @@ class Server:
                 unsigned: list[bytes]) -> CommandBatch:
         """`decode_commands` of the unsigned links' datagrams, each wrench for the vehicle it is routed
         to: its target when that is an unsigned vehicle of the process, else the receiving vehicle."""
-        owner = np.array([ep.ap.i for ep, got in batch if ep.link.signing is None for _ in got], np.int64)
+        if len(batch) == 1 and len(unsigned) == 1:  # the lockstep period: one datagram, on one link
+            owner = self._owner_of[batch[0][0].ap.i]
+        else:
+            owner = np.array([ep.ap.i for ep, got in batch if ep.link.signing is None for _ in got], np.int64)
         return decode_commands(unsigned, owner, self._index_of if self._routing else None)
 
     def _premixed(self, cmds: CommandBatch) -> list[list[FastCommand] | None]:
