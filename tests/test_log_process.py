@@ -186,6 +186,8 @@ class Kill:
     def step(self, rec, k):
         log.step(rec, k)
         if k == 400:
+            while log._backlog:  # every row in the pipe, none still in this process
+                log.tick()
             os.kill(os.getpid(), signal.SIGKILL)
     def event(self, *a):
         log.event(*a)
@@ -199,6 +201,6 @@ simulate(s, True, duration_s=2.0, sink=Kill())
     assert _gone(int(r.stdout.split()[0]), 20.0)
     got = read_log(path)
     assert not got.truncated and got.status == "error: the station stopped writing the log"
-    assert len(got.record.t_s) == 401  # every row the station handed over, none lost with it
+    assert len(got.record.t_s) == 401  # every row the station handed over to the pipe, none lost with it
     assert (got.events[-1].text, got.events[-1].level) == (
         "run stopped: the station stopped writing the log (its pipe closed)", ERROR)
