@@ -65,23 +65,26 @@ def test_a_refused_priority_is_one_clear_line(monkeypatch: pytest.MonkeyPatch) -
         run_at_priority(100)
 
 
-@pytest.mark.parametrize(("argv", "line"), [
-    ([sys.executable, "-m", "gcs_formation.cli", "run", "--scenario", "paper", "--rt-priority", "10"],
+@pytest.mark.parametrize(("program", "argv", "line"), [
+    ("gcs-formation", ["run", "--scenario", "paper", "--rt-priority", "10"],
      "gcs-formation run: error: --rt-priority: for real-time runs only (--realtime; lockstep keeps no deadline)"),
-    ([sys.executable, "-m", "gcs_formation.cli", "run", "--scenario", "paper", "--realtime", "--rt-priority", "99"],
+    ("gcs-formation", ["run", "--scenario", "paper", "--realtime", "--rt-priority", "99"],
      "gcs-formation run: error: --rt-priority: must be 1..98 (the station gets one more), got 99"),
-    ([sys.executable, "-m", "gcs_formation.cli", "fly", "--scenario", "paper", "--rt-priority", "0"],
+    ("gcs-formation", ["fly", "--scenario", "paper", "--rt-priority", "0"],
      "gcs-formation: error: --rt-priority: must be 1..99 (a SCHED_FIFO priority), got 0"),
-    ([sys.executable, "-m", "gcs_formation.cli", "fly", "--scenario", "paper", "--lockstep", "--rt-priority", "5"],
+    ("gcs-formation", ["fly", "--scenario", "paper", "--lockstep", "--rt-priority", "5"],
      "gcs-formation: error: --rt-priority: for real-time flights only (lockstep keeps no deadline, and spins)"),
-    ([*plant_command(), "--lockstep", "--rt-priority", "5"],
+    ("sitl-plant", ["--lockstep", "--rt-priority", "5"],
      "sitl-plant: error: rt_priority: for real-time runs only (a lockstep plant keeps no deadline, and spins)"),
-    ([*plant_command(), "--rt-priority", "-1"],
-     "sitl-plant: error: rt_priority: must be an integer from 0 to 99, got -1"),
+    ("sitl-plant", ["--rt-priority", "-1"], "sitl-plant: error: rt_priority: must be an integer from 0 to 99, got -1"),
 ])
-def test_bad_priorities_are_one_line_before_anything_starts(argv: list[str], line: str) -> None:
-    r = subprocess.run(argv, cwd=ROOT, capture_output=True, text=True, timeout=60)
-    assert r.returncode == 2 and r.stderr.strip() == line
+def test_bad_priorities_are_one_line_before_anything_starts(program: str, argv: list[str], line: str,
+                                                            capsys: pytest.CaptureFixture[str]) -> None:
+    from gcs_formation.cli.main import main as station_main
+    from sitl_plant.cli import main as plant_main
+
+    assert (station_main if program == "gcs-formation" else plant_main)(argv) == 2  # nothing started: in-process
+    assert capsys.readouterr().err.strip() == line
 
 
 @root_only
