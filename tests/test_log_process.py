@@ -28,6 +28,8 @@ from gcs_formation.simulate import simulate
 SCEN = load_scenario("paper")
 DURATION = 1.0
 
+pytestmark = [pytest.mark.slow, pytest.mark.heavy]  # each starts a log writer process; none times anything
+
 
 class Tee:
     """A sink that hands every row and event to several logs."""

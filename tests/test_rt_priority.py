@@ -88,6 +88,8 @@ def test_bad_priorities_are_one_line_before_anything_starts(program: str, argv: 
 
 
 @root_only
+@pytest.mark.slow
+@pytest.mark.alone  # a real-time process ahead of every other: nothing that times itself may run beside it
 def test_a_plant_runs_its_control_loop_at_the_priority() -> None:
     proc = subprocess.Popen([*plant_command(), "--listen", "127.0.0.1:0", "--rt-priority", "6"], cwd=ROOT,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -109,6 +111,7 @@ def test_a_plant_runs_its_control_loop_at_the_priority() -> None:
 
 @root_only
 @pytest.mark.slow
+@pytest.mark.alone  # its loops run ahead of every other process: nothing that times itself may run beside it
 def test_a_real_time_run_flies_its_station_one_above_its_plants(tmp_path: Path) -> None:
     log = tmp_path / "rt.mcap"
     r = subprocess.run([sys.executable, "-m", "gcs_formation.cli", "run", "--scenario", "paper", "--realtime",
