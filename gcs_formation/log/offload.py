@@ -40,7 +40,7 @@ from typing import Any
 import numpy as np
 
 from gcs_formation.interrupts import whole
-from gcs_formation.log.record import ARRAYS, ERROR, INFO, SHAPES, FlightRecord
+from gcs_formation.log.record import ARRAYS, ERROR, INFO, FlightRecord, row_layout
 from gcs_formation.log.schemas import LogError
 from gcs_formation.log.writer import McapLogger, RunLog
 
@@ -60,8 +60,6 @@ _FINISH_S = 120.0
 """How long it may take to write what is left and close the file."""
 NICE = 10
 """The child's niceness: the station and the plants, which have deadlines, come first."""
-_BOOL = {"saturated", "resting"}
-_PER_ROW = {"t_s", "p_ref"}
 
 
 class LogProcess(RunLog):
@@ -224,9 +222,9 @@ def _row_reader(layout: dict) -> tuple[list[tuple[str, np.dtype, tuple[int, ...]
     n = len(layout["sysids"])
     parts = []
     for name in ARRAYS:
-        dtype = np.dtype(bool if name in _BOOL else np.float64)
-        shape = (1, *(() if name in _PER_ROW else (n,)), *SHAPES[name])
-        parts.append((name, dtype, shape, int(np.prod(shape)) * dtype.itemsize))
+        shape, kind = row_layout(name, n)
+        dtype = np.dtype(kind)
+        parts.append((name, dtype, (1, *shape), int(np.prod(shape, dtype=np.int64)) * dtype.itemsize))
     fields = {"sysids": layout["sysids"], "roles": layout["roles"], "leader": layout["leader"],
               "frame": layout["frame"], "estimation": layout["estimation"]}
     return parts, fields

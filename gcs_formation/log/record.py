@@ -36,13 +36,19 @@ _BOOL = {"saturated", "resting"}
 _FILL = {"true_accel": np.nan, "true_state": np.nan}  # unknown until a plant says; every other array starts at 0
 
 
+def row_layout(name: str, n_vehicles: int) -> tuple[tuple[int, ...], type]:
+    """Array `name` of a record of n vehicles: its shape after the row index, and its dtype."""
+    return (*(() if name in _PER_ROW else (n_vehicles,)), *SHAPES[name]), bool if name in _BOOL else float
+
+
 def _empty(name: str, rows: int, n_vehicles: int) -> np.ndarray:
     """Array `name` of a record: `rows` rows of n vehicles, at its starting value.
 
     Filled rather than `np.zeros`: numpy asks the kernel for huge pages only for the memory it
     fills itself, and a batch of 32 paper runs writes 420 MB of rows; on 4 KiB pages of zeros, their
     first-touch faults cost about as much as the writes (`benchmarks/bench_batch.py`)."""
-    a = np.empty((rows, *(() if name in _PER_ROW else (n_vehicles,)), *SHAPES[name]), bool if name in _BOOL else float)
+    shape, dtype = row_layout(name, n_vehicles)
+    a = np.empty((rows, *shape), dtype)
     a.fill(_FILL.get(name, 0))
     return a
 
