@@ -43,6 +43,7 @@ from gcs_formation.interrupts import whole
 from gcs_formation.log.record import ARRAYS, ERROR, INFO, FlightRecord, row_layout
 from gcs_formation.log.schemas import LogError
 from gcs_formation.log.writer import McapLogger, RunLog
+from sitl_plant.common.lifecycle import exit_reason
 
 _HEAD = struct.Struct("<IB")
 """A frame's length (of the kind byte and the body) and kind."""
@@ -189,8 +190,7 @@ class LogProcess(RunLog):
         if line.startswith("error: "):
             return line[len("error: "):]
         code = self._proc.poll()
-        how = f"exit status {code}" if code is not None and code >= 0 else (
-            f"killed by {signal.Signals(-code).name}" if code is not None else "still running")
+        how = exit_reason(code) if code is not None else "still running"
         return f"{self.path}: cannot write the log: its writer (pid {self.pid}) stopped ({how})"
 
     def _failed(self) -> None:

@@ -15,6 +15,8 @@ from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from typing import IO
 
+from sitl_plant.common.lifecycle import exit_reason
+
 STOP_GRACE_S = 5.0
 """After SIGTERM, how long a child may take to close its files before it is killed."""
 
@@ -50,12 +52,7 @@ class Child:
 
     def exit_reason(self) -> str:
         assert self.proc is not None and self.proc.returncode is not None
-        code = self.proc.returncode
-        if code < 0:
-            with contextlib.suppress(ValueError):
-                return f"killed by {signal.Signals(-code).name}"
-            return f"killed by signal {-code}"
-        return f"exited with code {code}"
+        return exit_reason(self.proc.returncode)
 
     def last_words(self) -> str:
         for t in self.readers:  # the child has exited: its pipes end soon

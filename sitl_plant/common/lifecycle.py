@@ -4,6 +4,7 @@ starts: exit when the supervisor dies, and bounded closes of what can hang."""
 from __future__ import annotations
 
 import os
+import signal
 import threading
 import time
 from collections.abc import Callable
@@ -31,3 +32,13 @@ def close_within(close: Callable[[], None], timeout_s: float) -> bool:
     t.start()
     t.join(timeout_s)
     return not t.is_alive()
+
+
+def exit_reason(returncode: int) -> str:
+    """How a child process ended, from its return code (`subprocess.Popen.returncode`)."""
+    if returncode < 0:
+        try:
+            return f"killed by {signal.Signals(-returncode).name}"
+        except ValueError:
+            return f"killed by signal {-returncode}"
+    return f"exited with code {returncode}"
