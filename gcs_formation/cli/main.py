@@ -20,6 +20,7 @@ import os
 import signal
 import sys
 import time
+from collections.abc import Callable
 from typing import Any
 
 from gcs_formation import interrupts
@@ -32,8 +33,10 @@ from gcs_formation.scenario.parse import add_formation_arguments
 from sitl_plant.bus.session import add_zenoh_arguments
 
 
-def _open_log(args: argparse.Namespace, scenario: Scenario, command: str) -> contextlib.AbstractContextManager[Any]:
-    """The run's MCAP log (`--log`), or nothing; leaving it on an error still closes the file properly."""
+def _open_log(args: argparse.Namespace, scenario: Scenario, command: str,
+              writer: Callable[..., Any] | None = None) -> contextlib.AbstractContextManager[Any]:
+    """The run's MCAP log (`--log`), or nothing; leaving it on an error still closes the file properly.
+    `writer`: what writes it (`log.writer.open_log`'s; default: in this process)."""
     if not args.log:
         return contextlib.nullcontext()
     from gcs_formation.log.writer import open_log
@@ -45,11 +48,6 @@ def _open_log(args: argparse.Namespace, scenario: Scenario, command: str) -> con
         command = f"{command} --command {scenario.command}"
     if getattr(args, "external_leader", None):  # in the log: the leader was flown by someone else
         command = f"{command} --external-leader {args.external_leader}"
-    writer = None
-    if command.startswith("fly"):  # off the control loop: its JSON and compression, in a process of its own
-        from gcs_formation.log.offload import LogProcess
-
-        writer = LogProcess
     return open_log(args.log, scenario, spec.estimates, command, duration_s=args.duration, writer=writer)
 
 
@@ -75,6 +73,7 @@ PARENT_GRACE_S = 3.0
 def cmd_fly(args: argparse.Namespace) -> int:
     from gcs_formation.formation_controller import FormationController
     from gcs_formation.log.metrics import Summary, summarize
+    from gcs_formation.log.offload import LogProcess
     from gcs_formation.station.flight import Station
     from sitl_plant.common.lifecycle import watch_parent
     from sitl_plant.common.priority import PriorityError, check_priority, run_at_priority
@@ -134,7 +133,8 @@ def cmd_fly(args: argparse.Namespace) -> int:
         ops = _open_operations(args, scenario, stack) if args.shard == 0 else None
         if args.shards > 1 and args.shard == 0:
             shard["leader_pub"] = _leader_publisher(ops, args, stack)
-        sink = stack.enter_context(_open_log(args, scenario, "fly"))
+        # Off the control loop: the log's JSON and compression, in a process of its own.
+        sink = stack.enter_context(_open_log(args, scenario, "fly", writer=LogProcess))
         spin = {} if args.lockstep_spin is None else {"spin_s": args.lockstep_spin}
         station = Station(scenario, addresses, log=log, sink=sink, ops=ops, signing_keys=keys, **spin, **shard,
                           external_leader=external)
