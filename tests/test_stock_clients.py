@@ -93,21 +93,21 @@ def test_pymavlink_flies_takeoff_goto_land_and_a_mission() -> None:
             assert ned == pytest.approx([lp.x, lp.y, lp.z], abs=0.05)
             home = _until(c, "HOME_POSITION", lambda m: True, 5)
             assert home.latitude == round(ORIGIN.lat_deg * 1e7)
-            # Go to a point 5 m north (DO_REPOSITION as COMMAND_INT).
-            lat5 = ORIGIN.lat_deg + math.degrees(5.0 / 6371000.0)
+            # Go to a point 3 m north (DO_REPOSITION as COMMAND_INT).
+            lat3 = ORIGIN.lat_deg + math.degrees(3.0 / 6371000.0)
             c.mav.command_int_send(1, 1, mavutil.mavlink.MAV_FRAME_GLOBAL_INT, 192, 0, 0, -1, 1, 0, math.nan,
-                                   round(lat5 * 1e7), round(ORIGIN.lon_deg * 1e7), 490.5)
+                                   round(lat3 * 1e7), round(ORIGIN.lon_deg * 1e7), 490.5)
             assert _ack(c, 192) == 0
-            time.sleep(6.0)
+            time.sleep(4.5)
             lp = _latest(c, "LOCAL_POSITION_NED")
-            assert (lp.x, lp.y, lp.z) == pytest.approx((5.0, 0.0, -2.5), abs=0.3)
+            assert (lp.x, lp.y, lp.z) == pytest.approx((3.0, 0.0, -2.5), abs=0.3)
             # Land and auto-disarm.
             c.mav.command_long_send(1, 1, 21, 0, 0, 0, 0, math.nan, math.nan, math.nan, math.nan)
             assert _ack(c, 21) == 0
             _until(c, "HEARTBEAT", lambda m: not m.base_mode & 128, 15)
             # A 4-waypoint mission: up, down, equal.
             items = []
-            for k, (n, e) in enumerate(((0, 0), (4, 0), (4, 4), (0, 4))):
+            for k, (n, e) in enumerate(((0, 0), (3, 0), (3, 3), (0, 3))):
                 lat = ORIGIN.lat_deg + math.degrees(n / 6371000.0)
                 lon = ORIGIN.lon_deg + math.degrees(e / (6371000.0 * math.cos(math.radians(ORIGIN.lat_deg))))
                 items.append((k, 6, 16, 0, 1, 0.0, 0.5, 0.0, math.nan, round(lat * 1e7), round(lon * 1e7), 3.0))

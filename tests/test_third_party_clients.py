@@ -24,7 +24,7 @@ def test_mavsdk_flies_the_vehicle() -> None:
     # Parameters: read, set, a refused set answered at once.
     assert r["hover"] == pytest.approx(0.5, abs=0.01) and r["takeoff_alt"] == pytest.approx(2.5)
     assert r["refused"] != "accepted" and r["refused_s"] < 0.5
-    # Takeoff to 2.5 m, go-to a point 5 m away, offboard velocity and position setpoints.
+    # Takeoff to 2.5 m, go-to a point 3 m away, offboard velocity and position setpoints.
     assert r["takeoff_s"] is not None and r["takeoff_alt_m"] == pytest.approx(2.5, abs=0.2)
     assert r["goto_s"] is not None and r["goto_err_m"] < 0.3
     assert r["offboard_mode"]

@@ -99,11 +99,11 @@ def _mission(addr: tuple[str, int], out: dict[str, Any]) -> None:
         act.arm()
         act.takeoff()
         out["takeoff_s"] = until(lambda: tel.flight_mode().name == "HOLD" and tel.in_air(), 20.0)
-        time.sleep(2.0)
+        time.sleep(1.0)
         mis.start_mission()
         out["mission_mode"] = until(lambda: tel.flight_mode().name == "MISSION", 3.0) is not None
         out["mission_s"] = until(lambda: bool(mis.is_mission_finished()), 60.0, 0.05)
-        time.sleep(2.0)
+        time.sleep(1.0)
         act.land()
         out["landed_disarmed_s"] = until(lambda: not tel.armed(), 40.0)
         out["leader_done_s"] = time.monotonic() - t0

@@ -30,7 +30,7 @@ from tests.clients import print_result
 from tests.sitl_helpers import plant_process
 
 ORIGIN = GeoOrigin(47.397742, 8.545594, 488.0)
-POINTS = [(4.0, 0.0), (4.0, 4.0), (0.0, 4.0), (0.0, 0.0)]
+POINTS = [(3.0, 0.0), (3.0, 3.0), (0.0, 3.0), (0.0, 0.0)]
 """The mission's waypoints (north, east, m), 3 m over home."""
 
 

@@ -73,25 +73,25 @@ def flight(out: dict[str, Any]) -> None:
             act.arm()
             act.takeoff()
             out["takeoff_s"] = until(lambda: tel.flight_mode().name == "HOLD" and tel.in_air(), 20.0)
-            time.sleep(1.0)
+            time.sleep(0.5)
             out["takeoff_alt_m"] = tel.position().relative_altitude_m
             home = tel.home()
-            lat, lon, _ = ned_to_geodetic((3.0, 4.0, -2.5), ORIGIN)
+            lat, lon, _ = ned_to_geodetic((1.8, 2.4, -2.5), ORIGIN)
             act.goto_location(float(lat), float(lon), home.absolute_altitude_m + 2.5, 0.0)
 
             def dist() -> float:
                 pv = tel.position_velocity_ned().position
-                return math.hypot(pv.north_m - 3.0, pv.east_m - 4.0)
+                return math.hypot(pv.north_m - 1.8, pv.east_m - 2.4)
 
             out["goto_s"] = until(lambda: dist() < 0.2, 20.0)
-            time.sleep(1.0)
+            time.sleep(0.5)
             out["goto_err_m"] = dist()
             # Offboard: velocity, then position setpoints.
             off.set_velocity_ned(VelocityNedYaw(0.0, 0.0, 0.0, 0.0))
             off.start()
             out["offboard_mode"] = until(lambda: tel.flight_mode().name == "OFFBOARD", 2.0) is not None
             off.set_velocity_ned(VelocityNedYaw(1.0, 0.0, 0.0, 0.0))
-            time.sleep(3.0)
+            time.sleep(2.0)
             v = tel.position_velocity_ned().velocity
             out["offboard_vel"] = [v.north_m_s, v.east_m_s, v.down_m_s]
             off.set_position_ned(PositionNedYaw(0.0, 0.0, -3.0, 0.0))
@@ -100,7 +100,7 @@ def flight(out: dict[str, Any]) -> None:
                 20.0)
             off.stop()
             # Mission: 4 waypoints, uploaded, downloaded equal, flown.
-            pts = [(5.0, 0.0), (5.0, 5.0), (0.0, 5.0), (0.0, 0.0)]
+            pts = [(3.0, 0.0), (3.0, 3.0), (0.0, 3.0), (0.0, 0.0)]
             items = []
             for n, e in pts:
                 la, lo, _ = ned_to_geodetic((n, e, 0.0), ORIGIN)
