@@ -82,14 +82,21 @@ def _ordinary_wrenches(thrust: np.ndarray, torque_flu: np.ndarray, vehicles: np.
 
 
 @njit(cache=True)
-def _hold(vehicles: np.ndarray, speeds: np.ndarray, rotor_cmd: np.ndarray, last_command_wall: np.ndarray,
-          now: float) -> None:
-    """Each command j in order: vehicles[j] holds rotor speeds[j], commanded at `now`."""
+def _take_ordinary(thrust: np.ndarray, torque_flu: np.ndarray, vehicles: np.ndarray, P: np.ndarray,
+                   f_max: np.ndarray, armed: np.ndarray, failsafe: np.ndarray, rotor_cmd: np.ndarray,
+                   last_command_wall: np.ndarray, now: float) -> bool:
+    """If every wrench command j is ordinary (`_ordinary_wrenches`): each in order, vehicles[j] holds
+    its rotor speeds, commanded at `now`, and True; else nothing changes, and False. One compiled
+    call: at a few vehicles a lockstep turn's receive is mostly the calls' own cost."""
+    ok, speeds = _ordinary_wrenches(thrust, torque_flu, vehicles, P, f_max, armed, failsafe)
+    if not ok:
+        return False
     for j in range(vehicles.shape[0]):
         v = vehicles[j]
         for i in range(4):
             rotor_cmd[v, i] = speeds[j, i]
         last_command_wall[v] = now
+    return True
 
 
 class Fleet:
@@ -124,21 +131,17 @@ class Fleet:
         return [(s, w[j], aps[v].params_gen) for j, (s, v) in enumerate(zip(sat.tolist(), vehicles.tolist(),
                                                                              strict=True))]
 
-    def ordinary_wrenches(self, vehicles: np.ndarray, thrust: np.ndarray, torque_flu: np.ndarray
-                          ) -> np.ndarray | None:
-        """For a batch of wrench commands (command j for vehicle vehicles[j]): their rotor speeds, one
-        row each, if every one is taken without a word as far as the board tells (`_ordinary_wrenches`;
-        the caller checks the rest: target, lockstep stamp, emergency, mode), else None."""
+    def take_ordinary(self, vehicles: np.ndarray, thrust: np.ndarray, torque_flu: np.ndarray, now: float) -> bool:
+        """A batch of wrench commands (command j for vehicle vehicles[j]), if every one is taken without
+        a word as far as the board tells (`_ordinary_wrenches`; the caller checks the rest first:
+        target, lockstep stamp, emergency, mode): each vehicle holds its command's rotor speeds, in
+        order, commanded at `now` (what `command_wrench` does with it), and True; else nothing changes,
+        and False."""
         b = self.board
-        ok, w = _ordinary_wrenches(np.ascontiguousarray(thrust, dtype=np.float64),
+        return bool(_take_ordinary(np.ascontiguousarray(thrust, dtype=np.float64),
                                    np.ascontiguousarray(torque_flu, dtype=np.float64), vehicles,
-                                   self.plant.packed_params, b.f_max, b.armed, b.failsafe)
-        return w if ok else None
-
-    def hold(self, vehicles: np.ndarray, speeds: np.ndarray, now: float) -> None:
-        """What `command_wrench` does with an ordinary wrench, for each command j in order: vehicles[j]
-        holds rotor speeds[j] (`ordinary_wrenches`), commanded at `now`."""
-        _hold(vehicles, speeds, self.plant.rotor_cmd, self.board.last_command_wall, float(now))
+                                   self.plant.packed_params, b.f_max, b.armed, b.failsafe, self.plant.rotor_cmd,
+                                   b.last_command_wall, float(now)))
 
     def after_step(self) -> None:
         """`Autopilot.after_step` of every vehicle."""

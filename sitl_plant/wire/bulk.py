@@ -31,9 +31,6 @@ def apply_ordinary(endpoints: list[VehicleEndpoint], fleet: Fleet, receivers: li
     it is ordinary, and return True; else change nothing and return False."""
     if not cmds.only_wrenches:
         return False
-    speeds = fleet.ordinary_wrenches(cmds.vehicle, cmds.thrust, cmds.torque_flu)
-    if speeds is None:
-        return False
     for d, rcv in enumerate(receivers):
         if rcv.link.peer != addresses[d] or not rcv.poll_is_quiet():
             return False  # a new reply address (`datagram` learns it, may resend the frame), or work to do
@@ -47,12 +44,13 @@ def apply_ordinary(endpoints: list[VehicleEndpoint], fleet: Fleet, receivers: li
         ap = ep.ap
         if ap.emergency or ap.source is not _WRENCH or ap.nav.mode is not _OFFBOARD:
             return False
-    # Every command is ordinary: what the per-endpoint path does with each, in arrival order. The
-    # `finish_poll`s it would call have nothing to do (`poll_is_quiet`, checked above).
+    if not fleet.take_ordinary(cmds.vehicle, cmds.thrust, cmds.torque_flu, now):
+        return False  # a wrench the autopilot would answer, or refuse: the per-endpoint path's
+    # Every command was ordinary, and is held: what the per-endpoint path does with each, in arrival
+    # order. The `finish_poll`s it would call have nothing to do (`poll_is_quiet`, checked above).
     for v in vehicles:
         ep = endpoints[v]
         ep.stats.rx_frames += 1
         if lockstep:
             ep.has_command = True
-    fleet.hold(cmds.vehicle, speeds, now)
     return True

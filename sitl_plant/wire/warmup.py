@@ -38,5 +38,4 @@ def warm_up(params: VehicleParams, cfg: PlantConfig, env: Environment) -> None:
                             mavlink.MAVLink_set_attitude_target_message(0, 1, 1, 0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0,
                                                                         0.0, 0.5).pack(mav)])
     fleet.premix(np.zeros(1, np.int64), cmds.thrust, cmds.torque_flu)
-    speeds = fleet.ordinary_wrenches(np.zeros(1, np.int64), cmds.thrust, cmds.torque_flu)
-    fleet.hold(np.zeros(1, np.int64), np.zeros((1, 4)) if speeds is None else speeds, 0.0)
+    fleet.take_ordinary(np.zeros(1, np.int64), cmds.thrust, cmds.torque_flu, 0.0)
