@@ -50,11 +50,14 @@ class CommandBatch:
     THRUST_TORQUE_TARGET in buffer order), and its commands per datagram as `FastCommand`s, made
     only when asked for (`per_datagram`, `wrenches`): the plant's array path needs only the arrays."""
 
-    def __init__(self, buf: bytes, table: np.ndarray, slow: np.ndarray, rows_w: np.ndarray, rows_s: np.ndarray,
-                 rows: np.ndarray, time_usec: np.ndarray, target: np.ndarray, thrust: np.ndarray,
-                 torque_flu: np.ndarray, datagram: np.ndarray, vehicle: np.ndarray, only_wrenches: bool) -> None:
-        self._buf, self._table, self._slow = buf, table, slow
-        self._rows_w, self._rows_s, self._rows = rows_w, rows_s, rows
+    def __init__(self, buf: bytes, table: np.ndarray, wrench_ints: np.ndarray, thrust: np.ndarray,
+                 torque_flu: np.ndarray, rows: np.ndarray, n_datagrams: int, n_sat: int, only_wrenches: bool) -> None:
+        """`_command_kernel`'s results. wrench_ints (5, wrenches): each wrench's row, time_usec, target,
+        datagram and vehicle. rows: per datagram whether it is slow (1) or not (0), then the attitude
+        targets' rows (n_sat of them), then every command's row."""
+        self._buf, self._table = buf, table
+        self._rows_w, time_usec, target, datagram, vehicle = wrench_ints
+        self._rows, self._nd, self._ns = rows, n_datagrams, n_sat
         self.time_usec = time_usec
         """Per wrench, its time_usec (the lockstep stamp)."""
         self.target = target
@@ -86,8 +89,9 @@ class CommandBatch:
 
     def _build(self) -> None:
         buf, t, torque = self._buf, self._table, self.torque_flu
-        rows_s, rows = self._rows_s, self._rows
-        out: list[list[FastCommand] | None] = [None if x else [] for x in self._slow.tolist()]
+        nd, ns = self._nd, self._ns
+        slow, rows_s, rows = self._rows[:nd], self._rows[nd:nd + ns], self._rows[nd + ns:]
+        out: list[list[FastCommand] | None] = [None if x else [] for x in slow.tolist()]
         by_row: dict[int, FastCommand] = {}
         wrenches: list[FastCommand] = []
         for k, (r, ts, tgt, thrust) in enumerate(zip(self._rows_w.tolist(), self.time_usec.tolist(),
@@ -125,12 +129,13 @@ _FLU = np.array(column_map(BODY_FLU_FRD, 0), np.float64)
 
 @njit(cache=True)
 def _command_kernel(buf, bounds, ids, crc_extra, max_failures, ttt_id, sat_id, off, flu, owner, index_of):  # type: ignore[no-untyped-def]
-    """The scan of the datagrams buf[bounds[d]:bounds[d + 1]], and of it: per datagram, whether it goes
-    to `Link.decode` (anything but good unsigned commands, or nothing at all); the rows of the others'
-    attitude targets and of all their commands in order; their wrenches (row, time_usec, target
-    system, thrust N, torque FLU, datagram, and the vehicle each is for: its target's index when
-    index_of has one, else its datagram's owner); the scan's table; and whether every datagram holds
-    nothing but good THRUST_TORQUE_TARGETs (`CommandBatch.only_wrenches`)."""
+    """The scan of the datagrams buf[bounds[d]:bounds[d + 1]], and of it: their wrenches, as ints (5,
+    wrenches: row, time_usec, target system, datagram, and the vehicle each is for: its target's index
+    when index_of has one, else its datagram's owner), thrust N and torque FLU; rows: per datagram
+    whether it goes to `Link.decode` (1: anything but good unsigned commands, or nothing at all), then
+    the rows of the others' attitude targets (how many: the next value), then of all their commands,
+    in order; the scan's table; and whether every datagram holds nothing but good
+    THRUST_TORQUE_TARGETs (`CommandBatch.only_wrenches`)."""
     t = kernels.scan_table(buf, bounds, ids, crc_extra, max_failures)
     n, nd = t.size, bounds.size - 1
     slow = np.zeros(nd, np.bool_)
@@ -142,44 +147,51 @@ def _command_kernel(buf, bounds, ids, crc_extra, max_failures, ttt_id, sat_id, o
             slow[d] = True
     for d in range(nd):
         slow[d] |= not seen[d]
-    rows_w = np.empty(n, np.int64)
-    rows_s = np.empty(n, np.int64)
-    rows = np.empty(n, np.int64)
     nw = ns = k = 0
     for r in range(n):
         if not slow[t[r].datagram]:
-            rows[k] = r
             k += 1
             if t[r].msgid == ttt_id:
-                rows_w[nw] = r
                 nw += 1
             else:
-                rows_s[ns] = r
                 ns += 1
-    time_usec = np.empty(nw, np.int64)
-    target = np.empty(nw, np.int64)
+    # Few arrays out: each one returned costs about a microsecond (benchmarks/bench_kernel_calls.py).
+    ints = np.empty((5, nw), np.int64)  # per wrench: row, time_usec, target, datagram, vehicle
+    rows = np.empty(nd + ns + k, np.int64)  # per datagram slow (0/1), then the attitude targets' rows, then all
+    for d in range(nd):
+        rows[d] = 1 if slow[d] else 0
+    jw, js, jk = 0, nd, nd + ns
+    for r in range(n):
+        if not slow[t[r].datagram]:
+            rows[jk] = r
+            jk += 1
+            if t[r].msgid == ttt_id:
+                ints[0, jw] = r
+                jw += 1
+            else:
+                rows[js] = r
+                js += 1
     thrust = np.empty(nw)
     torque = np.empty((nw, 3))
-    datagram = np.empty(nw, np.int64)
-    vehicle = np.empty(nw, np.int64)
     frd = np.empty(3)
     for j in range(nw):
-        r = rows_w[j]
+        r = ints[0, j]
         s = t[r].start
-        time_usec[j] = kernels.payload_uint(buf, s, off[0], 8)
+        ints[1, j] = kernels.payload_uint(buf, s, off[0], 8)
         thrust[j] = kernels.payload_f32(buf, s, off[1])
         for q in range(3):
             frd[q] = kernels.payload_f32(buf, s, off[2] + 4 * q)
         for q in range(3):
             torque[j, q] = convert_component(frd[int(flu[q, 0])], flu[q, 1], flu[q, 2] != 0.0)
-        target[j] = kernels.payload_uint(buf, s, off[3], 1)
-        datagram[j] = t[r].datagram
-        routed = index_of[target[j]]
-        vehicle[j] = routed if routed >= 0 else owner[datagram[j]]
+        target = kernels.payload_uint(buf, s, off[3], 1)
+        ints[2, j] = target
+        ints[3, j] = t[r].datagram
+        routed = index_of[target]
+        ints[4, j] = routed if routed >= 0 else owner[t[r].datagram]
     only = ns == 0
     for d in range(nd):
         only &= not slow[d]
-    return slow, rows_w[:nw], rows_s[:ns], rows[:k], time_usec, target, thrust, torque, datagram, vehicle, t, only
+    return ints, thrust, torque, rows, ns, t, only
 
 
 _NO_ROUTES = np.full(256, -1, np.int64)
@@ -195,8 +207,7 @@ def decode_commands(datagrams: list[bytes], owner: np.ndarray | None = None,
     buf, offsets = fc.join_datagrams(datagrams)
     a = np.frombuffer(buf, np.uint8)
     own = owner if owner is not None else np.zeros(len(datagrams), np.int64)
-    slow, rows_w, rows_s, rows, time_usec, target, thrust_w, torque, datagram_w, vehicle, t, only = _command_kernel(
+    ints, thrust, torque, rows, ns, t, only = _command_kernel(
         a, offsets, _COMMANDS.ids, _COMMANDS.crc_extra, kernels.MAX_FAILURES, TTT_ID, SAT_ID, _TTT_OFF, _FLU, own,
         index_of if index_of is not None else _NO_ROUTES)
-    return CommandBatch(buf, t, slow, rows_w, rows_s, rows, time_usec, target, thrust_w, torque, datagram_w, vehicle,
-                        only)
+    return CommandBatch(buf, t, ints, thrust, torque, rows, len(datagrams), ns, only)
