@@ -94,14 +94,14 @@ def _warm_the_kernel_cache(shared: Path) -> None:
         done.touch()
 
 
-# --- three workers on two cores (pytest-xdist, `-n 3`: real-time tests sleep most of their time) ---
+# --- two workers on two cores (pytest-xdist, `-n 2`) ----------------------------------------------
 # Slow tests start processes. A `heavy` one is CPU-bound (lockstep runs of several processes) and
 # times nothing by the wall clock; any other slow test is real-time: it times things by the wall
 # clock, so its processes run at a higher priority (nice REALTIME_NICE, when root), and a heavy test
 # beside it takes only what it leaves, as a user's second job would on a machine that flies SITL.
 # An `alone` test (real-time, needing both cores) runs beside fast tests only. Each worker says in a
-# shared file what it runs; a worker waiting for a test that cannot pair says so too, and the others
-# then start nothing that would keep it waiting (no starvation). Without xdist there is one
+# shared file what it runs; a worker waiting for a test that cannot pair says so too, and the other
+# then starts nothing that would keep it waiting (no starvation). Without xdist there is one
 # worker, and nothing to share.
 
 REALTIME_NICE = -10
@@ -117,7 +117,7 @@ def _kind(item: pytest.Item) -> str | None:
 
 
 class _Lanes:
-    """The workers' kinds of test, in a file each locks while it reads and writes it."""
+    """Two workers' kinds of test, in a file both lock while they read and write it."""
 
     def __init__(self, shared: Path, worker: str) -> None:
         self.path = shared / "lanes"
@@ -139,7 +139,7 @@ class _Lanes:
             return ok
 
     def enter(self, kind: str) -> None:
-        """Wait until no other worker runs anything this test cannot run beside, nor waits (from
+        """Wait until the other worker runs nothing this test cannot run beside, nor waits (from
         earlier than this one) for such a test; then say this one runs."""
         import time
 
