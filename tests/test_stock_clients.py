@@ -51,7 +51,7 @@ def test_pymavlink_flies_takeoff_goto_land_and_a_mission() -> None:
     with plant_process([1], lockstep=False) as addrs:
         c = _connect(addrs[1])
         try:
-            hb = c.wait_heartbeat(timeout=3)
+            hb = c.messages["HEARTBEAT"]  # the one `_connect` waited for
             assert hb.autopilot == mavutil.mavlink.MAV_AUTOPILOT_PX4 and mavutil.mode_string_v10(hb) == "LOITER"
             # Global and local positions agree (the local frame's origin is the geodetic origin).
             loc = c.location()
@@ -79,6 +79,13 @@ def test_pymavlink_flies_takeoff_goto_land_and_a_mission() -> None:
             assert _ack(c, 176) == mavutil.mavlink.MAV_RESULT_TEMPORARILY_REJECTED
             c.set_mode("LOITER")
             assert _ack(c, 176) == 0
+            # As an operator who wants the vehicle back sooner: land at the fastest descent it allows,
+            # auto-disarm half a second after touch-down (the defaults: 0.7 m/s, 2 s).
+            for name, value in ((b"MPC_LAND_SPEED", 1.5), (b"COM_DISARM_LAND", 0.5)):
+                c.mav.param_set_send(1, 1, name, value, mavutil.mavlink.MAV_PARAM_TYPE_REAL32)
+                pv = c.recv_match(type="PARAM_VALUE", blocking=True, timeout=2,
+                                  condition=f"PARAM_VALUE.param_id=='{name.decode()}'")
+                assert pv is not None and pv.param_value == pytest.approx(value), (name, pv)
             # Arm, take off to MIS_TAKEOFF_ALT.
             c.arducopter_arm()
             c.motors_armed_wait()
@@ -91,14 +98,21 @@ def test_pymavlink_flies_takeoff_goto_land_and_a_mission() -> None:
             lp = _until(c, "LOCAL_POSITION_NED", lambda m: True, 2)
             ned = geodetic_to_ned(gp.lat * 1e-7, gp.lon * 1e-7, gp.alt / 1000, ORIGIN)
             assert ned == pytest.approx([lp.x, lp.y, lp.z], abs=0.05)
-            home = _until(c, "HOME_POSITION", lambda m: True, 5)
-            assert home.latitude == round(ORIGIN.lat_deg * 1e7)
-            # Go to a point 3 m north (DO_REPOSITION as COMMAND_INT).
+            # Go to a point 3 m north (DO_REPOSITION as COMMAND_INT); the streamed home meanwhile.
             lat3 = ORIGIN.lat_deg + math.degrees(3.0 / 6371000.0)
             c.mav.command_int_send(1, 1, mavutil.mavlink.MAV_FRAME_GLOBAL_INT, 192, 0, 0, -1, 1, 0, math.nan,
                                    round(lat3 * 1e7), round(ORIGIN.lon_deg * 1e7), 490.5)
+            t_goto = time.monotonic()
             assert _ack(c, 192) == 0
-            time.sleep(4.5)
+            home = _until(c, "HOME_POSITION", lambda m: True, 5)
+            assert home.latitude == round(ORIGIN.lat_deg * 1e7)
+            # 4.5 s for the go-to, or less once the vehicle rests there (within 0.1 m, under 0.1 m/s).
+            end = t_goto + 4.5
+            while time.monotonic() < end:
+                m = c.recv_match(type="LOCAL_POSITION_NED", blocking=True, timeout=end - time.monotonic())
+                if m is not None and math.dist((m.x, m.y, m.z), (3.0, 0.0, -2.5)) < 0.1 \
+                        and math.hypot(m.vx, m.vy, m.vz) < 0.1:
+                    break
             lp = _latest(c, "LOCAL_POSITION_NED")
             assert (lp.x, lp.y, lp.z) == pytest.approx((3.0, 0.0, -2.5), abs=0.3)
             # Land and auto-disarm.

@@ -40,8 +40,8 @@ STATION_S = 35.0
 
 def flight(scenario: str, log: str, out: dict[str, Any], station_options: list[str]) -> None:
     listen = free_udp_ports(1)[0]
-    with plant_process([1], lockstep=False, extra=["--out", f"127.0.0.1:{listen}", "--exit-with-parent"]) as lead, \
-            plant_process([2, 3], lockstep=False, extra=["--exit-with-parent"]) as followers:
+    with plant_process([2, 3], lockstep=False, extra=["--exit-with-parent"]) as followers:
+        # The station starts while the leader's plant does: it waits for the leader's telemetry to arm.
         args = [sys.executable, "-m", "gcs_formation.cli", "fly", "--scenario", scenario, "--external-leader",
                 f"127.0.0.1:{listen}", "--duration", repr(STATION_S), "--json", "--progress", "--log", log,
                 "--connect-timeout", "20", "--exit-with-parent", *station_options]
@@ -62,10 +62,12 @@ def flight(scenario: str, log: str, out: dict[str, Any], station_options: list[s
         reader = threading.Thread(target=read_stderr, daemon=True)
         reader.start()
         try:
-            out["station_flying"] = flying.wait(60.0)
-            out["station_early_exit"] = station.poll()
-            _mission(lead[1], out)
-            stdout, _ = station.communicate(timeout=STATION_S + 60.0)
+            with plant_process([1], lockstep=False,
+                               extra=["--out", f"127.0.0.1:{listen}", "--exit-with-parent"]) as lead:
+                out["station_flying"] = flying.wait(60.0)
+                out["station_early_exit"] = station.poll()
+                _mission(lead[1], out)
+                stdout, _ = station.communicate(timeout=STATION_S + 60.0)
         finally:
             if station.poll() is None:
                 station.kill()
@@ -89,6 +91,10 @@ def _mission(addr: tuple[str, int], out: dict[str, Any]) -> None:
         tel, act, mis, par = Telemetry(system), Action(system), Mission(system), Param(system)
         out["health_s"] = until(lambda: (h := tel.health()).is_armable and h.is_home_position_ok, 10.0)
         par.set_param_float("MIS_TAKEOFF_ALT", ALT_M)
+        # As an operator who wants the vehicle back sooner: land at the fastest descent it allows,
+        # auto-disarm half a second after touch-down (the defaults: 0.7 m/s, 2 s).
+        par.set_param_float("MPC_LAND_SPEED", 1.5)
+        par.set_param_float("COM_DISARM_LAND", 0.5)
         items = []
         for x, y in SQUARE_ENU:
             la, lo, _ = ned_to_geodetic(enu_to_ned((x, y, 0.0)), ORIGIN)

@@ -1,7 +1,12 @@
 """A real-time `sitl-plant` flown by MAVProxy with its default settings (console only: no map, no
-graphical console), its commands typed on its standard input: the parameter list, the true mode,
-`mode` changes, `arm throttle`, `takeoff`, `wp load` of a mission and `mode MISSION` (PX4's AUTO)
-flying it. Prints one JSON object of what it saw (the test asserts).
+graphical console), its commands typed on its standard input: the parameter list, `param set`, the
+true mode, `mode` changes, `arm throttle`, `takeoff`, `wp load` of a mission and `mode MISSION` (PX4's
+AUTO) flying it. Prints one JSON object of what it saw (the test asserts).
+
+The plant streams its telemetry at 50 Hz (`--telemetry-rate`), not every 2 ms control period: at 500 Hz
+of three messages MAVProxy (pure Python, one thread) takes a whole core of a shared 2-core machine and
+still falls behind, its socket buffer dropping datagrams (a MISSION_REQUEST_INT, a COMMAND_ACK, a
+MISSION_ITEM_REACHED: a mission upload that never ends, a waypoint missing from the telemetry log).
 
 MAVProxy's `udpout` master binds an ephemeral port on every address; run this inside a network
 namespace holding only loopback (`tests/test_third_party_clients.py` does):
@@ -103,7 +108,7 @@ def tlog_facts(tlog: Path) -> dict[str, Any]:
 
 def flight(out: dict[str, Any], tmp: Path) -> None:
     exe = shutil.which("mavproxy.py") or str(Path(sys.executable).parent / "mavproxy.py")
-    with plant_process([1], lockstep=False) as addrs:
+    with plant_process([1], lockstep=False, extra=["--telemetry-rate", "50"]) as addrs:  # see above
         host, port = addrs[1]
         mission = tmp / "square.txt"
         mission_file(mission)
@@ -121,11 +126,23 @@ def flight(out: dict[str, Any], tmp: Path) -> None:
             got = con.wait(r"Received \d+ parameters", 10.0)
             out["params_s"] = None if got is None else got - hb
             out["mode_seen"] = con.wait(r"^LOITER> |Mode LOITER", 5.0) is not None
+            # As an operator who wants the vehicle back sooner: land at the fastest descent it allows,
+            # auto-disarm half a second after touch-down (the defaults: 0.7 m/s, 2 s). MAVProxy sends a
+            # set from its idle task; a `param fetch` after it shows the value in force. Recorded.
+            settings = (("MPC_LAND_SPEED", 1.5), ("COM_DISARM_LAND", 0.5))
+            for name, value in settings:
+                con.send(f"param set {name} {value}")
+            time.sleep(0.2)
+            for name, value in settings:
+                out[f"param_{name}"] = any(
+                    con.wait(rf"^{name} = {value:.7f}$", 1.0, con.send(f"param fetch {name}")) is not None
+                    for _ in range(2))
             # `mode NAME` on any PX4 vehicle: MAVProxy 1.8.75 hands pymavlink PX4's (base, main, sub)
             # tuple where one number belongs, and fails before sending ("required argument is not a
             # float"); recorded, not asserted. The modes are set with DO_SET_MODE by MAVProxy's `long`.
             t = con.send("mode POSCTL")
-            out["mode_name_command"] = con.wait(r"AP: mode POSCTL", 2.0, t) is not None
+            con.wait(r"AP: mode POSCTL|ERROR in command", 2.0, t)  # MAVProxy's own error: no more to wait for
+            out["mode_name_command"] = con.wait(r"AP: mode POSCTL", 0.1, t) is not None
             for mode, (main, sub) in (("POSCTL", (3, 0)), ("LOITER", (4, 3))):
                 t = con.send(f"long DO_SET_MODE 1 {main} {sub}")
                 out[f"mode_{mode}"] = con.wait(rf"AP: mode {mode}\b", 5.0, t) is not None
@@ -156,13 +173,18 @@ def flight(out: dict[str, Any], tmp: Path) -> None:
             out["warnings"] = [line for line in text if re.search(r"fence|battery|low volt", line, re.IGNORECASE)]
             out["tail"] = text[-15:]
         finally:
-            if proc.poll() is None:
-                proc.terminate()
-                try:
-                    proc.wait(5)
-                except subprocess.TimeoutExpired:
-                    proc.kill()
-                    proc.wait(5)
+            # The end of its input stops MAVProxy (SIGTERM would wait for a line typed), unless its log
+            # writer is still draining what arrives: then it is killed (what it wrote stays written).
+            try:
+                assert proc.stdin is not None
+                proc.stdin.close()
+            except OSError:  # it has gone already
+                pass
+            try:
+                proc.wait(1)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait(5)
         out.update(tlog_facts(tmp / "mav.tlog"))
 
 

@@ -69,6 +69,10 @@ def flight(out: dict[str, Any]) -> None:
             except Exception as exc:
                 out["refused"] = type(exc).__name__
             out["refused_s"] = time.monotonic() - t
+            # As an operator who wants the vehicle back sooner: land at the fastest descent it allows,
+            # auto-disarm half a second after touch-down (the defaults: 0.7 m/s, 2 s).
+            par.set_param_float("MPC_LAND_SPEED", 1.5)
+            par.set_param_float("COM_DISARM_LAND", 0.5)
             # Takeoff, go-to, land, auto-disarm.
             act.arm()
             act.takeoff()
