@@ -41,9 +41,6 @@ ROOT = Path(__file__).resolve().parents[1]
 SHARED_ENV = "SKEIN_TESTS_SHARED"
 """The run's shared directory (the warm-up's and the workers' lanes' files), made by the controller
 before its workers start, which inherit the variable, and removed when it ends."""
-MODULE_SECONDS = ROOT / "tests" / "data" / "module_seconds.json"
-RECORD_ENV = "SKEIN_RECORD_SECONDS"
-"""Set to a path: the controller writes there each module's seconds of real-time and heavy tests."""
 
 
 def pytest_configure(config: pytest.Config) -> None:
@@ -67,8 +64,6 @@ def pytest_configure(config: pytest.Config) -> None:
         shutil.rmtree(shared, ignore_errors=True)
 
     config.add_cleanup(remove)
-    if RECORD_ENV in os.environ:
-        config.pluginmanager.register(_Seconds(Path(os.environ[RECORD_ENV])))
 
 
 def _warm_the_kernel_cache(shared: Path) -> None:
@@ -170,55 +165,28 @@ class _Lanes:
 
 
 # --- the order of the run ---------------------------------------------------------------------------
-# Two workers, `--dist loadgroup --no-loadscope-reorder`: each worker takes the next group in the
-# order below, whole. The fast tests (no slow marker) are one group and the alone tests another; they
-# come first, so that they run side by side on the two workers from the start, the only tests an alone
-# one may pair with. Then each module's other slow tests (real-time and heavy, which pair with each
-# other freely), longest first (tests/data/module_seconds.json, recorded with SKEIN_RECORD_SECONDS),
-# so that the last to finish are short. (In xdist's own order the alone tests came among the others,
-# and the other worker waited for them: 192 s of waiting in a 576 s run.)
+# Two workers, `--dist loadgroup`: the tests run in four groups, each whole on one worker, two at a
+# time. The fast tests (no slow marker) and the alone tests come first, side by side: an alone test may
+# run beside fast tests only. Then the heavy tests beside the real-time ones: a real-time test sleeps
+# most of its time, and its processes run at a higher priority, so a heavy test beside it has most of
+# both cores; two heavy tests side by side (lockstep runs of several processes each, on two cores)
+# take about twice as long each. Measured on fresh clones, 2026-12-18: xdist's own order (whole
+# modules, most tests first) 628 s; fast and alone first, then each module's other slow tests longest
+# first (heavy often beside heavy) 816 s (of which 90 s a failed MAVProxy flight); these four groups:
+# docs/testing.md.
 
-
-def _group(item: pytest.Item) -> str:
-    kind = _kind(item)
-    return {None: "fast", "alone": "alone"}.get(kind, item.nodeid.split("::")[0])
+_GROUPS = {None: "fast", "alone": "alone", "heavy": "heavy", "realtime": "realtime"}
+"""Each kind's group, in the order the workers take them: the first worker fast then heavy, the
+second alone then real-time (each worker is given two groups at the start)."""
 
 
 @pytest.hookimpl(tryfirst=True)
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
-    import json
-
-    seconds = json.loads(MODULE_SECONDS.read_text()) if MODULE_SECONDS.exists() else {}
-    first = {"fast": 0, "alone": 1}
-
-    def rank(pair: tuple[int, pytest.Item]) -> tuple[int, float, str, int]:
-        index, item = pair
-        group = _group(item)
-        # A module not in the file goes first among the rest: a new one may be long.
-        return first.get(group, 2), -seconds.get(group, float("inf")), group if group not in first else "", index
-
-    items[:] = [item for _, item in sorted(enumerate(items), key=rank)]
+    order = list(_GROUPS.values())
+    groups = {id(item): _GROUPS[_kind(item)] for item in items}
+    items.sort(key=lambda item: order.index(groups[id(item)]))  # stable: the collection's order within a group
     for item in items:
-        item.add_marker(pytest.mark.xdist_group(_group(item)))
-
-
-class _Seconds:
-    """Each module's seconds of real-time and heavy tests, written at the end (the controller's plugin)."""
-
-    def __init__(self, path: Path) -> None:
-        self.path = path
-        self.seconds: dict[str, float] = {}
-
-    def pytest_runtest_logreport(self, report: pytest.TestReport) -> None:
-        if "slow" in report.keywords and "alone" not in report.keywords:
-            module = report.nodeid.split("::")[0]
-            self.seconds[module] = self.seconds.get(module, 0.0) + report.duration
-
-    def pytest_sessionfinish(self) -> None:
-        import json
-
-        ordered = sorted(((m, round(s, 1)) for m, s in self.seconds.items()), key=lambda kv: -kv[1])
-        self.path.write_text(json.dumps(dict(ordered), indent=1) + "\n")
+        item.add_marker(pytest.mark.xdist_group(groups[id(item)]))
 
 
 _LANES = pytest.StashKey[_Lanes]()
