@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -65,6 +66,22 @@ class Sim:
         assert self.ap.set_mode(FlightMode.TAKEOFF, self.now) is None
         assert self.fly(15.0, until=lambda: self.ap.mode is FlightMode.LOITER)
         assert self.x[POS + 2] == pytest.approx(2.5, abs=0.1)
+
+
+@pytest.mark.parametrize("speed_mps", [0.5, 1.5])
+def test_takeoff_climbs_at_mpc_tko_speed(speed_mps: float) -> None:
+    """MPC_TKO_SPEED caps the climb's velocity setpoint on the way to MIS_TAKEOFF_ALT, as on PX4 (the
+    position loop alone would ask 3 m/s at once: 1.2/s of 2.5 m); the velocity loop overshoots it by
+    under a tenth."""
+    s = Sim()
+    s.ap.nav.p = replace(s.ap.nav.p, takeoff_speed_mps=speed_mps)
+    climb: list[float] = []
+    assert s.ap.arm(s.now) is None
+    assert s.ap.set_mode(FlightMode.TAKEOFF, s.now) is None
+    assert s.fly(15.0, lambda now: climb.append(float(s.x[VEL + 2])), until=lambda: s.ap.mode is FlightMode.LOITER)
+    assert s.x[POS + 2] == pytest.approx(2.5, abs=0.1)
+    assert 0.9 * speed_mps < max(climb) < 1.1 * speed_mps, max(climb)
+    assert s.now > 2.5 / speed_mps  # most of the climb at the cap
 
 
 def test_offboard_velocity_setpoints_are_flown() -> None:

@@ -154,7 +154,7 @@ class Navigator:
             return self.hold
         return PositionTarget(pos_enu_m=(*self._origin_xy, alt),
                               vel_enu_mps=(math.nan, math.nan, 0.0), speed_xy_mps=1.0,
-                              yaw_rate_radps=None, yaw_enu_rad=None)
+                              speed_up_mps=self.p.takeoff_speed_mps, yaw_rate_radps=None, yaw_enu_rad=None)
 
     def _descend(self, xy: tuple[float, float], x: np.ndarray, grounded: bool) -> PositionTarget:
         return PositionTarget(pos_enu_m=(xy[0], xy[1], math.nan), vel_enu_mps=(math.nan, math.nan,
@@ -223,7 +223,7 @@ class Navigator:
         if item.command == NAV_TAKEOFF:
             goal = (self._origin_xy[0] if self._phase == 0 else goal[0], goal[1], goal[2])
             t = PositionTarget(pos_enu_m=(here[0], here[1], goal[2]) if math.isnan(pos[0]) else goal,
-                               speed_xy_mps=speed)
+                               speed_xy_mps=speed, speed_up_mps=self.p.takeoff_speed_mps)
             if abs(here[2] - goal[2]) < max(self.p.acceptance_radius_m, 0.3):
                 self._reach(t.pos_enu_m)  # type: ignore[arg-type]
             return t

@@ -44,7 +44,8 @@ class PositionGains:
 class PositionTarget:
     """What to fly, ENU: position (m), velocity (m/s, feed-forward with a position, else the target),
     acceleration feed-forward (m/s^2); NaN components are free. Yaw (ENU, rad) or yaw rate (rad/s),
-    None: keep. `speed_xy_mps`: horizontal speed limit (None: the gains')."""
+    None: keep. `speed_xy_mps`: horizontal speed limit, `speed_up_mps`: climb speed limit (None: the
+    gains')."""
 
     pos_enu_m: tuple[float, float, float] = NAN3
     vel_enu_mps: tuple[float, float, float] = NAN3
@@ -52,6 +53,7 @@ class PositionTarget:
     yaw_enu_rad: float | None = None
     yaw_rate_radps: float | None = None
     speed_xy_mps: float | None = None
+    speed_up_mps: float | None = None
 
 
 @dataclass
@@ -95,7 +97,8 @@ def velocity_setpoint(x: np.ndarray, t: PositionTarget, g: PositionGains) -> np.
     else:
         out[0:2] = np.clip(out[0:2], -vmax, vmax)
     if math.isfinite(out[2]):
-        out[2] = min(max(out[2], -g.vel_down_max_mps), g.vel_up_max_mps)
+        up = g.vel_up_max_mps if t.speed_up_mps is None else min(t.speed_up_mps, g.vel_up_max_mps)
+        out[2] = min(max(out[2], -g.vel_down_max_mps), up)
     return out
 
 

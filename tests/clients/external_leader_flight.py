@@ -91,8 +91,9 @@ def _mission(addr: tuple[str, int], out: dict[str, Any]) -> None:
         tel, act, mis, par = Telemetry(system), Action(system), Mission(system), Param(system)
         out["health_s"] = until(lambda: (h := tel.health()).is_armable and h.is_home_position_ok, 10.0)
         par.set_param_float("MIS_TAKEOFF_ALT", ALT_M)
-        # As an operator who wants the vehicle back sooner: land at the fastest descent it allows,
-        # auto-disarm half a second after touch-down (the defaults: 0.7 m/s, 2 s).
+        # As an operator in a hurry: climb and land at the fastest speeds the vehicle allows,
+        # auto-disarm half a second after touch-down (the defaults: 1.5 m/s, 0.7 m/s, 2 s).
+        par.set_param_float("MPC_TKO_SPEED", 3.0)
         par.set_param_float("MPC_LAND_SPEED", 1.5)
         par.set_param_float("COM_DISARM_LAND", 0.5)
         items = []

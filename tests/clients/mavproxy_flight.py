@@ -126,10 +126,10 @@ def flight(out: dict[str, Any], tmp: Path) -> None:
             got = con.wait(r"Received \d+ parameters", 10.0)
             out["params_s"] = None if got is None else got - hb
             out["mode_seen"] = con.wait(r"^LOITER> |Mode LOITER", 5.0) is not None
-            # As an operator who wants the vehicle back sooner: land at the fastest descent it allows,
-            # auto-disarm half a second after touch-down (the defaults: 0.7 m/s, 2 s). MAVProxy sends a
+            # As an operator in a hurry: climb and land at the fastest speeds the vehicle allows,
+            # auto-disarm half a second after touch-down (the defaults: 1.5 m/s, 0.7 m/s, 2 s). MAVProxy sends a
             # set from its idle task; a `param fetch` after it shows the value in force. Recorded.
-            settings = (("MPC_LAND_SPEED", 1.5), ("COM_DISARM_LAND", 0.5))
+            settings = (("MPC_TKO_SPEED", 3.0), ("MPC_LAND_SPEED", 1.5), ("COM_DISARM_LAND", 0.5))
             for name, value in settings:
                 con.send(f"param set {name} {value}")
             time.sleep(0.2)

@@ -69,8 +69,9 @@ def flight(out: dict[str, Any]) -> None:
             except Exception as exc:
                 out["refused"] = type(exc).__name__
             out["refused_s"] = time.monotonic() - t
-            # As an operator who wants the vehicle back sooner: land at the fastest descent it allows,
-            # auto-disarm half a second after touch-down (the defaults: 0.7 m/s, 2 s).
+            # As an operator in a hurry: climb and land at the fastest speeds the vehicle allows,
+            # auto-disarm half a second after touch-down (the defaults: 1.5 m/s, 0.7 m/s, 2 s).
+            par.set_param_float("MPC_TKO_SPEED", 3.0)
             par.set_param_float("MPC_LAND_SPEED", 1.5)
             par.set_param_float("COM_DISARM_LAND", 0.5)
             # Takeoff, go-to, land, auto-disarm.
