@@ -11,6 +11,7 @@ import pytest
 from pymavlink import mavutil
 
 from mavlink_dialect.frames import GeoOrigin, geodetic_to_ned
+from tests.clients import HURRY
 from tests.sitl_helpers import plant_process
 
 ORIGIN = GeoOrigin(47.397742, 8.545594, 488.0)
@@ -79,12 +80,10 @@ def test_pymavlink_flies_takeoff_goto_land_and_a_mission() -> None:
             assert _ack(c, 176) == mavutil.mavlink.MAV_RESULT_TEMPORARILY_REJECTED
             c.set_mode("LOITER")
             assert _ack(c, 176) == 0
-            # As an operator in a hurry: climb and land at the fastest speeds the vehicle allows,
-            # auto-disarm half a second after touch-down (the defaults: 1.5 m/s, 0.7 m/s, 2 s).
-            for name, value in ((b"MPC_TKO_SPEED", 3.0), (b"MPC_LAND_SPEED", 1.5), (b"COM_DISARM_LAND", 0.5)):
-                c.mav.param_set_send(1, 1, name, value, mavutil.mavlink.MAV_PARAM_TYPE_REAL32)
+            for name, value in HURRY:
+                c.mav.param_set_send(1, 1, name.encode(), value, mavutil.mavlink.MAV_PARAM_TYPE_REAL32)
                 pv = c.recv_match(type="PARAM_VALUE", blocking=True, timeout=2,
-                                  condition=f"PARAM_VALUE.param_id=='{name.decode()}'")
+                                  condition=f"PARAM_VALUE.param_id=='{name}'")
                 assert pv is not None and pv.param_value == pytest.approx(value), (name, pv)
             # Arm, take off to MIS_TAKEOFF_ALT.
             c.arducopter_arm()

@@ -26,7 +26,7 @@ from mavsdk.plugins.param import Param
 from mavsdk.plugins.telemetry import Telemetry
 
 from mavlink_dialect.frames import enu_to_ned, ned_to_geodetic
-from tests.clients import print_result
+from tests.clients import HURRY, print_result
 from tests.clients.mavsdk_flight import ORIGIN, until
 from tests.sitl_helpers import free_udp_ports, plant_process
 
@@ -91,11 +91,8 @@ def _mission(addr: tuple[str, int], out: dict[str, Any]) -> None:
         tel, act, mis, par = Telemetry(system), Action(system), Mission(system), Param(system)
         out["health_s"] = until(lambda: (h := tel.health()).is_armable and h.is_home_position_ok, 10.0)
         par.set_param_float("MIS_TAKEOFF_ALT", ALT_M)
-        # As an operator in a hurry: climb and land at the fastest speeds the vehicle allows,
-        # auto-disarm half a second after touch-down (the defaults: 1.5 m/s, 0.7 m/s, 2 s).
-        par.set_param_float("MPC_TKO_SPEED", 3.0)
-        par.set_param_float("MPC_LAND_SPEED", 1.5)
-        par.set_param_float("COM_DISARM_LAND", 0.5)
+        for name, value in HURRY:
+            par.set_param_float(name, value)
         items = []
         for x, y in SQUARE_ENU:
             la, lo, _ = ned_to_geodetic(enu_to_ned((x, y, 0.0)), ORIGIN)

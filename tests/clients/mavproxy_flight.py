@@ -31,7 +31,7 @@ from pathlib import Path
 from typing import Any
 
 from mavlink_dialect.frames import GeoOrigin, ned_to_geodetic
-from tests.clients import print_result
+from tests.clients import HURRY, print_result
 from tests.sitl_helpers import plant_process
 
 ORIGIN = GeoOrigin(47.397742, 8.545594, 488.0)
@@ -126,14 +126,12 @@ def flight(out: dict[str, Any], tmp: Path) -> None:
             got = con.wait(r"Received \d+ parameters", 10.0)
             out["params_s"] = None if got is None else got - hb
             out["mode_seen"] = con.wait(r"^LOITER> |Mode LOITER", 5.0) is not None
-            # As an operator in a hurry: climb and land at the fastest speeds the vehicle allows,
-            # auto-disarm half a second after touch-down (the defaults: 1.5 m/s, 0.7 m/s, 2 s). MAVProxy sends a
-            # set from its idle task; a `param fetch` after it shows the value in force. Recorded.
-            settings = (("MPC_TKO_SPEED", 3.0), ("MPC_LAND_SPEED", 1.5), ("COM_DISARM_LAND", 0.5))
-            for name, value in settings:
+            # MAVProxy sends a set from its idle task; a `param fetch` after it shows the value in
+            # force. Recorded.
+            for name, value in HURRY:
                 con.send(f"param set {name} {value}")
             time.sleep(0.2)
-            for name, value in settings:
+            for name, value in HURRY:
                 out[f"param_{name}"] = any(
                     con.wait(rf"^{name} = {value:.7f}$", 1.0, con.send(f"param fetch {name}")) is not None
                     for _ in range(2))

@@ -23,7 +23,7 @@ from mavsdk.plugins.param import Param
 from mavsdk.plugins.telemetry import Telemetry
 
 from mavlink_dialect.frames import GeoOrigin, ned_to_geodetic
-from tests.clients import print_result
+from tests.clients import HURRY, print_result
 from tests.sitl_helpers import plant_process
 
 ORIGIN = GeoOrigin(47.397742, 8.545594, 488.0)
@@ -69,11 +69,8 @@ def flight(out: dict[str, Any]) -> None:
             except Exception as exc:
                 out["refused"] = type(exc).__name__
             out["refused_s"] = time.monotonic() - t
-            # As an operator in a hurry: climb and land at the fastest speeds the vehicle allows,
-            # auto-disarm half a second after touch-down (the defaults: 1.5 m/s, 0.7 m/s, 2 s).
-            par.set_param_float("MPC_TKO_SPEED", 3.0)
-            par.set_param_float("MPC_LAND_SPEED", 1.5)
-            par.set_param_float("COM_DISARM_LAND", 0.5)
+            for name, value in HURRY:
+                par.set_param_float(name, value)
             # Takeoff, go-to, land, auto-disarm.
             act.arm()
             act.takeoff()
