@@ -22,7 +22,7 @@ import numpy as np
 from numba import njit
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def eso_step(xi: np.ndarray, j: int, n: int, s: float, f_bar: float, omega: float, h: float) -> None:
     """One implicit-Euler step of channel j; z1 at xi[j], z2 at xi[j + n] (the HOSM's layout)."""
     p = xi[j] + h * (xi[j + n] + f_bar) - s

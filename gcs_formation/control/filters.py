@@ -12,7 +12,7 @@ import numpy as np
 from numba import njit
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def filter2_step(mem: np.ndarray, i: int, u: float, omega: float, h: float) -> float:
     """Advance the filter whose (y, y') live at mem[i], mem[i + 1]; returns the derivative y'."""
     y, dy = mem[i], mem[i + 1]
@@ -22,7 +22,7 @@ def filter2_step(mem: np.ndarray, i: int, u: float, omega: float, h: float) -> f
     return dy
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def filter2_reset(mem: np.ndarray, i: int, u: float) -> None:
     """Start at rest on u: no derivative kick from the first sample."""
     mem[i], mem[i + 1] = u, 0.0

@@ -16,7 +16,7 @@ from gcs_formation.control.kernels import cross, mat_t_vec, mat_t_vec_row, mat_v
 from mavlink_dialect.frames import rotation_zyx
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def euler_rates_into(eta: np.ndarray, omega_flu: np.ndarray, out: np.ndarray) -> None:
     """W(eta) omega (Eq. 2): Euler-angle rates from body rates, into out (3)."""
     sf, cf = math.sin(eta[0]), math.cos(eta[0])
@@ -44,7 +44,7 @@ def leader_frame(eta_L: np.ndarray, omega_L_flu: np.ndarray, yaw_only: bool) -> 
     return rotation_zyx(eta_L[0], eta_L[1], eta_L[2]), omega_L_flu.copy()
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def formation_distance_into(pos_L: np.ndarray, R_L: np.ndarray, pos_F: np.ndarray, out: np.ndarray) -> None:
     """L = R_L^T (P_L - P_F), into out (3)."""
     d0, d1, d2 = pos_L[0] - pos_F[0], pos_L[1] - pos_F[1], pos_L[2] - pos_F[2]
@@ -79,7 +79,7 @@ def lift_above_ground(pos_L: np.ndarray, vel_L: np.ndarray, R_L: np.ndarray, w_L
     return L_new, dL_new, True
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def follower_desired_velocity_into(vel_L: np.ndarray, R_L: np.ndarray, w_L: np.ndarray, L: np.ndarray,
                                    correction: np.ndarray, dL_d: np.ndarray, out: np.ndarray) -> None:
     """V_F,d = V_L + R_L (K e + K0 I_e - dL_d/dt - w_L x L), with correction = K e + K0 I_e

@@ -16,7 +16,7 @@ import numpy as np
 from numba import njit
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def hosm_step(xi: np.ndarray, j: int, n: int, s: float, f_bar: float, l1: float, l2: float, h: float) -> None:
     """One implicit-Euler step of channel j; xi1 at xi[j], xi2 at xi[j + n]."""
     xi1, xi2 = xi[j], xi[j + n]

@@ -1,11 +1,12 @@
 """Small compiled helpers the controllers share: integrators with hold, clamps and norm limits, and the
 3-vector products of the formation law without a BLAS call.
 
-The helpers a vehicle's update calls many times (here, the filters, the estimators' steps, the
-formation law's pieces and the backstepping loops) are inlined into their callers (numba's
-`inline="always"`): as calls, each passed its arrays field by field, and the update cost 16 % more
-(`benchmarks/bench_controller.py`); the same operations, the same bits, for about 5 s more of cold
-compile."""
+These helpers are plain compiled functions, and LLVM inlines them into their callers by itself: with
+numba's `inline="always"` on them (and on the filters', the estimators' and the formation law's pieces)
+a vehicle's update cost the same (`benchmarks/bench_controller.py`, one after the other, 2026-12-18),
+while numba's own inlining copies a callee's IR at every call site, and the backstepping path took
+27 s of CPU to compile instead of 19 s. The backstepping loops keep it (`backstepping.py`): without,
+the update cost 5 % to 20 % more."""
 
 from __future__ import annotations
 
@@ -18,14 +19,14 @@ from numba.extending import intrinsic
 from gcs_formation.control.outputs import M_CUT, M_THRSAT, M_TILTSAT
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def integrate(mem: np.ndarray, i: int, e: float, h: float, hold: bool) -> float:
     if not hold:
         mem[i] += e * h
     return mem[i]
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def copy_into(dst: np.ndarray, d0: int, src: np.ndarray, s0: int, n: int) -> None:
     """dst[d0:d0 + n] = src[s0:s0 + n], element by element: a numba slice copy checks shapes and
     overlap and costs about 10 ns against 1.5 ns, and a vehicle's update makes a dozen."""
@@ -33,14 +34,14 @@ def copy_into(dst: np.ndarray, d0: int, src: np.ndarray, s0: int, n: int) -> Non
         dst[d0 + j] = src[s0 + j]
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def fill(dst: np.ndarray, d0: int, n: int, value: float) -> None:
     """dst[d0:d0 + n] = value, element by element (`copy_into`)."""
     for j in range(n):
         dst[d0 + j] = value
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def limit_norm_inplace(v: np.ndarray, vmax: float) -> bool:
     """Scale the 3-vector v down to the norm vmax, in place; True when it was limited."""
     n = math.sqrt(v[0] ** 2 + v[1] ** 2 + v[2] ** 2)
@@ -52,7 +53,7 @@ def limit_norm_inplace(v: np.ndarray, vmax: float) -> bool:
     return False
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def clamp(x: float, lo: float, hi: float) -> tuple[float, bool]:
     if x < lo:
         return lo, True
@@ -61,7 +62,7 @@ def clamp(x: float, lo: float, hi: float) -> tuple[float, bool]:
     return x, False
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def saturated_before(mem: np.ndarray) -> bool:
     return mem[M_CUT] > 0.5 or mem[M_TILTSAT] > 0.5 or mem[M_THRSAT] > 0.5
 
