@@ -8,7 +8,12 @@ the figure is that interpreter's CPU time (user + system), its imports included 
 - `plant`: a plant process's kernels (`sitl_plant.wire.warmup`, run by every `sitl-plant` at start);
 - `station`: the ground station's batch path (`gcs_formation.station.fleet_io.warm_up`);
 - `simulate:<controller>`: an in-process flight of the paper scenario with that controller (the
-  physics, the controller's law, the recorder), 0.02 s simulated.
+  physics, the controller's law, the recorder), 0.02 s simulated;
+- `run`: the real `gcs-formation run --scenario paper --duration 0.2 --no-log`, default layout (three
+  plant processes, the wind service and the station, all starting at once), start to exit: a fresh
+  install's first run.
+
+Each figure is CPU seconds and wall seconds.
 
 The machine's speed varies by a sixth from run to run here: compare figures of one run, or by turns.
 """
@@ -22,6 +27,7 @@ import resource
 import subprocess
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -36,27 +42,37 @@ SNIPPETS = {
                  "from gcs_formation.simulate import simulate\n"
                  "simulate(replace(load_scenario('paper'), controller={controller!r}), duration_s=0.02)\n"),
 }
-DEFAULT_PATHS = ("plant", "station", "simulate:backstepping-hosm", "simulate:pid")
+DEFAULT_PATHS = ("plant", "station", "simulate:backstepping-hosm", "simulate:pid", "run")
 
 
-def snippet(path: str) -> str:
+def command(path: str) -> list[str]:
+    """The command line that `path` runs."""
+    if path == "run":
+        sys.path.insert(0, str(ROOT))
+        from gcs_formation.run.ports import free_port
+
+        return [sys.executable, "-m", "gcs_formation.cli", "run", "--scenario", "paper", "--duration", "0.2",
+                "--no-log", "--zenoh-listen", f"tcp/127.0.0.1:{free_port()}", "--run-id",
+                f"bench-compile-{os.getpid()}"]
     kind, _, controller = path.partition(":")
     if kind not in SNIPPETS or (kind == "simulate") != bool(controller):
-        raise SystemExit(f"bench_compile: unknown path {path!r} (plant, station, simulate:<controller>)")
-    return SNIPPETS[kind].format(controller=controller)
+        raise SystemExit(f"bench_compile: unknown path {path!r} (plant, station, simulate:<controller>, run)")
+    return [sys.executable, "-c", SNIPPETS[kind].format(controller=controller)]
 
 
-def cold_cpu_s(path: str) -> float:
-    """CPU seconds of a fresh interpreter running `path`'s snippet with an empty kernel cache."""
+def cold(path: str) -> dict[str, float]:
+    """CPU and wall seconds of `path`'s command with an empty kernel cache (its children's CPU included)."""
     with tempfile.TemporaryDirectory(prefix="skein-bench-compile-") as cache:
         env = {**os.environ, "NUMBA_CACHE_DIR": cache}
         before = resource.getrusage(resource.RUSAGE_CHILDREN)
-        r = subprocess.run([sys.executable, "-c", snippet(path)], cwd=ROOT, env=env, capture_output=True,
-                           text=True, timeout=600)
+        t0 = time.perf_counter()
+        r = subprocess.run(command(path), cwd=ROOT, env=env, capture_output=True, text=True, timeout=900)
+        wall = time.perf_counter() - t0
         after = resource.getrusage(resource.RUSAGE_CHILDREN)
     if r.returncode != 0:
         raise SystemExit(f"bench_compile: {path} failed: {r.stderr[-1500:]}")
-    return (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    return {"cpu_s": round(cpu, 1), "wall_s": round(wall, 1)}
 
 
 def main() -> None:
@@ -65,13 +81,13 @@ def main() -> None:
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
     for p in args.paths:
-        snippet(p)  # every name checked before the first compile
-    out = {p: round(cold_cpu_s(p), 1) for p in args.paths}
+        command(p)  # every name checked before the first compile
+    out = {p: cold(p) for p in args.paths}
     if args.json:
-        print(json.dumps({"cold_compile_cpu_s": out, "load_average_1min": round(os.getloadavg()[0], 2)}))
+        print(json.dumps({"cold": out, "load_average_1min": round(os.getloadavg()[0], 2)}))
         return
-    for p, s in out.items():
-        print(f"{p}: {s:.1f} s of CPU from an empty kernel cache")
+    for p, f in out.items():
+        print(f"{p}: {f['cpu_s']:.1f} s of CPU, {f['wall_s']:.1f} s wall, from an empty kernel cache")
     print(f"load average {os.getloadavg()[0]:.2f}")
 
 

@@ -10,19 +10,19 @@ from __future__ import annotations
 from collections.abc import Callable
 
 import numpy as np
-from numba import njit
 
 from gcs_formation.control import backstepping, pid
 from gcs_formation.control.outputs import O_THRUST
 from gcs_formation.control.registry import LAW_PID
 from gcs_formation.formation_controller import StepArgs
 from gcs_formation.log.record import FlightRecord, write_row
+from mavlink_dialect.compiled import kernel
 from sitl_plant.physics.dynamics import step_fleet_winds, true_outputs
 from sitl_plant.physics.plant import T_ACCEL, T_EULER_ACCEL
 from sitl_plant.physics.rotors import mix_fleet
 
 
-@njit(cache=True)
+@kernel
 def _periods(step: Callable[..., None], chunk: tuple, ctrl: tuple, plant: tuple, rec: tuple) -> None:
     """Control periods k0 to k1 - 1 (rows k0 on of the record's arrays; ref, L_d, dL_d and the stage
     winds from the chunk's first period on), each as `simulate._fly` flies it: the truth under the held
@@ -70,13 +70,13 @@ def _periods(step: Callable[..., None], chunk: tuple, ctrl: tuple, plant: tuple,
 
 # One compiled loop per law, so that a process compiles only the law it flies (both in one kernel
 # cost a cold start 20 s more); `_periods` takes the law's step as a compiled function.
-@njit(cache=True)
+@kernel
 def fly_periods_backstepping(chunk: tuple, ctrl: tuple, plant: tuple, rec: tuple) -> None:
     """`_periods` with `backstepping.formation_steps` (every controller but the PID)."""
     _periods(backstepping.formation_steps, chunk, ctrl, plant, rec)
 
 
-@njit(cache=True)
+@kernel
 def fly_periods_pid(chunk: tuple, ctrl: tuple, plant: tuple, rec: tuple) -> None:
     """`_periods` with `pid.formation_steps`."""
     _periods(pid.formation_steps, chunk, ctrl, plant, rec)

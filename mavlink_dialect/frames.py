@@ -17,8 +17,9 @@ import math
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit
 from numpy.typing import ArrayLike, NDArray
+
+from mavlink_dialect.compiled import kernel
 
 __all__ = [
     "BODY_FLU_FRD",
@@ -136,10 +137,10 @@ def wrap_pi_core(x):  # type: ignore[no-untyped-def]  # float64 array or float; 
     return r + _TWO_PI * (r <= -np.pi) - _TWO_PI * (r > np.pi)
 
 
-_wrap_pi_compiled = njit(cache=True)(wrap_pi_core)
+_wrap_pi_compiled = kernel(wrap_pi_core)
 
 
-@njit(cache=True)
+@kernel
 def convert_component(x: float, sign: float, wrapped: bool) -> float:
     """One converted value, as `column_map` describes it: the functions above, to the bit, in numba."""
     v = sign * x
@@ -210,7 +211,7 @@ def quaternion_to_euler(q: list[float]) -> tuple[float, float, float]:
     return roll, pitch, yaw
 
 
-@njit(cache=True)
+@kernel
 def euler_to_quaternion(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
     """The body-to-world quaternion (w, x, y, z) of ZYX Euler angles, same frames in and out: the
     inverse of `quaternion_to_euler` (for |pitch| < pi/2). Compiled: kernels call it too."""
@@ -234,14 +235,14 @@ def normalised_to_thrust(norm: float, hover_norm: float, hover_thrust_n: float, 
     return min(float(norm) / hover_norm * hover_thrust_n, thrust_max_n)
 
 
-@njit(cache=True)
+@kernel
 def thrust_to_normalised(thrust_n: float, hover_norm: float, hover_thrust_n: float) -> float:
     """The normalised thrust (0..1) that asks for thrust_n from a vehicle hovering at hover_norm with
     hover_thrust_n (what the sender believes it weighs, times g). Compiled: kernels call it too."""
     return min(max(thrust_n / hover_thrust_n * hover_norm, 0.0), 1.0)
 
 
-@njit(cache=True)
+@kernel
 def rotation_zyx(roll: float, pitch: float, yaw: float) -> np.ndarray:
     """`rotation_body_to_world` of one attitude, compiled, for the kernels (Eq. 1)."""
     cf, sf = math.cos(roll), math.sin(roll)

@@ -6,7 +6,8 @@ from __future__ import annotations
 from enum import IntEnum
 
 import numpy as np
-from numba import njit
+
+from mavlink_dialect.compiled import kernel
 
 MAGIC_V2 = 0xFD
 
@@ -66,7 +67,7 @@ def _crc_tables() -> np.ndarray:
 _T = _crc_tables()
 
 
-@njit(cache=True)
+@kernel
 def _crc(buf: np.ndarray, lo: int, hi: int, crc: int) -> int:
     """CRC-16/MCRF4XX (MAVLink's X.25) of buf[lo:hi], continuing from crc (0xFFFF to start). Eight bytes
     per step (slice-by-8: the CRC is linear, so 8 table look-ups run in parallel): 3x the bytewise loop."""
@@ -83,12 +84,12 @@ def _crc(buf: np.ndarray, lo: int, hi: int, crc: int) -> int:
     return crc
 
 
-@njit(cache=True)
+@kernel
 def _crc_byte(b: int, crc: int) -> int:
     return (crc >> 8) ^ _T[0, (crc ^ b) & 0xFF]
 
 
-@njit(cache=True)
+@kernel
 def pack_kernel(payloads: np.ndarray, meta: np.ndarray, seq: np.ndarray, sysid: np.ndarray,
                  compid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Frames of n vehicles; payloads holds the parts one after the other (part j: n records of meta[j, 0]
@@ -136,7 +137,7 @@ def pack_kernel(payloads: np.ndarray, meta: np.ndarray, seq: np.ndarray, sysid: 
     return out[:pos], offsets
 
 
-@njit(cache=True)
+@kernel
 def scan_table(buf: np.ndarray, bounds: np.ndarray, ids: np.ndarray, crc_extra: np.ndarray,
                max_failures: int) -> np.ndarray:
     """`scan` for compiled callers (a read-only uint8 buffer, int64 bounds, `KnownMessages` arrays):
@@ -148,7 +149,7 @@ def scan_table(buf: np.ndarray, bounds: np.ndarray, ids: np.ndarray, crc_extra: 
     return _scan_kernel(buf, bounds, ids, crc_extra, max_failures, capacity)
 
 
-@njit(cache=True)
+@kernel
 def payload_f32(buf: np.ndarray, start: int, off: int) -> float:
     """For compiled readers of `scan`ned frames: the little-endian float32 at payload offset `off` of
     the MAVLink 2 frame starting at `start`, zero where its truncation cut it (pymavlink's padding)."""
@@ -160,7 +161,7 @@ def payload_f32(buf: np.ndarray, start: int, off: int) -> float:
     return float(b.view(np.float32)[0])
 
 
-@njit(cache=True)
+@kernel
 def payload_uint(buf: np.ndarray, start: int, off: int, size: int) -> int:
     """`payload_f32` for a little-endian unsigned integer of `size` bytes (1 to 8; 8 read as int64)."""
     plen = np.int64(buf[start + 1])
@@ -171,14 +172,14 @@ def payload_uint(buf: np.ndarray, start: int, off: int, size: int) -> int:
     return np.int64(t)
 
 
-@njit(cache=True)
+@kernel
 def put_uint(buf: np.ndarray, at: int, value: np.uint64, size: int) -> None:
     """For compiled writers of payloads: `value` as a little-endian unsigned integer of `size` bytes."""
     for b in range(size):
         buf[at + b] = (value >> np.uint64(8 * b)) & np.uint64(0xFF)
 
 
-@njit(cache=True)
+@kernel
 def put_bytes(buf: np.ndarray, at: int, src: np.ndarray, start: int, count: int) -> None:
     """For compiled writers of payloads: src[start:start + count] (bytes, e.g. a float32 array's view)."""
     for b in range(count):
@@ -190,7 +191,7 @@ pack_payloads = pack_kernel
 (`pack_frames` checks and lays out records for it): same arguments, same bytes."""
 
 
-@njit(cache=True)
+@kernel
 def _lookup(ids: np.ndarray, msgid: int) -> int:
     """Index of msgid in the sorted ids, or -1."""
     lo, hi = 0, ids.size
@@ -203,7 +204,7 @@ def _lookup(ids: np.ndarray, msgid: int) -> int:
     return lo if lo < ids.size and ids[lo] == msgid else -1
 
 
-@njit(cache=True)
+@kernel
 def _put(t: np.ndarray, r: int, start: int, length: int, msgid: int, datagram: int, sysid: int, compid: int,
          seq: int, signed: bool, status: int) -> None:
     row = t[r]
@@ -219,7 +220,7 @@ def _put(t: np.ndarray, r: int, start: int, length: int, msgid: int, datagram: i
     row.status = status
 
 
-@njit(cache=True)
+@kernel
 def _scan_kernel(buf: np.ndarray, bounds: np.ndarray, ids: np.ndarray, crc_extra: np.ndarray,
                  max_failures: int, capacity: int) -> np.ndarray:
     """`scan`'s loop, per datagram buf[bounds[d]:bounds[d + 1]], as `sitl_plant.wire.link.Link.decode` walks one:
@@ -292,7 +293,7 @@ def _scan_kernel(buf: np.ndarray, bounds: np.ndarray, ids: np.ndarray, crc_extra
     return t[:r]
 
 
-@njit(cache=True)
+@kernel
 def rows_kernel(t: np.ndarray, msgid: int) -> np.ndarray:
     out = np.empty(t.size, np.int64)
     k = 0
@@ -303,7 +304,7 @@ def rows_kernel(t: np.ndarray, msgid: int) -> np.ndarray:
     return out[:k]
 
 
-@njit(cache=True)
+@kernel
 def extract_kernel(buf: np.ndarray, t: np.ndarray, rows: np.ndarray, want: int, itemsize: int) -> np.ndarray:
     out = np.zeros(rows.size * itemsize, np.uint8)  # zeros: what MAVLink 2 truncation dropped
     for r in range(rows.size):

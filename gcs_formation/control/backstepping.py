@@ -21,7 +21,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
 
 from gcs_formation.control.eso import eso_step
 from gcs_formation.control.filters import filter2_reset, filter2_step
@@ -94,6 +93,7 @@ from gcs_formation.control.outputs import (
     O_XI2,
 )
 from gcs_formation.control.registry import C_ESO_W, EST_HOSM, EST_NONE
+from mavlink_dialect.compiled import kernel
 from sitl_plant.physics.params import P_CT, P_G, P_IR, P_IXX, P_IYY, P_IZZ, P_MASS, P_WMAX
 from sitl_plant.physics.rotors import allocate_into, net_rotor_speed
 
@@ -101,12 +101,12 @@ RESTING_ALT_M = 0.01
 """Below this altitude, and not climbing, a vehicle is taken to rest on the ground."""
 
 
-@njit(cache=True, inline="always")
+@kernel(inline="always")
 def is_resting(meas: np.ndarray) -> bool:
     return meas[2] <= RESTING_ALT_M and meas[5] <= 0.01
 
 
-@njit(cache=True, inline="always")
+@kernel(inline="always")
 def leader_position_loop(meas: np.ndarray, p_ref: np.ndarray, v_ref: np.ndarray, mem: np.ndarray,
                          g: np.ndarray, h: float, out: np.ndarray, V_d: np.ndarray, tmp: np.ndarray) -> None:
     """V_d = dP_ref/dt - K e - K0 I_e, e = P - P_ref (world), correction limited. V_d: the output (3);
@@ -126,7 +126,7 @@ def leader_position_loop(meas: np.ndarray, p_ref: np.ndarray, v_ref: np.ndarray,
         V_d[a] = v_ref[a] + corr[a]
 
 
-@njit(cache=True, inline="always")
+@kernel(inline="always")
 def follower_position_loop(meas: np.ndarray, leader: np.ndarray, R_L: np.ndarray, w_L: np.ndarray,
                            L_d: np.ndarray, dL_d: np.ndarray, mem: np.ndarray, g: np.ndarray, h: float,
                            out: np.ndarray, V_d: np.ndarray, tmp: np.ndarray) -> None:
@@ -149,7 +149,7 @@ def follower_position_loop(meas: np.ndarray, leader: np.ndarray, R_L: np.ndarray
     follower_desired_velocity_into(leader[3:6], R_L, w_L, L, corr, dL_d2, V_d)
 
 
-@njit(cache=True)
+@kernel
 def nominal_accel(meas: np.ndarray, deta: np.ndarray, thrust: float, tau: np.ndarray, omega_r: float,
                   p: np.ndarray) -> np.ndarray:
     """f_bar: the small-angle nominal model's accelerations (Eq. 4) for the six HOSM channels,
@@ -159,7 +159,7 @@ def nominal_accel(meas: np.ndarray, deta: np.ndarray, thrust: float, tau: np.nda
     return f
 
 
-@njit(cache=True, inline="always")
+@kernel(inline="always")
 def nominal_accel_into(meas: np.ndarray, deta: np.ndarray, thrust: float, tau: np.ndarray, omega_r: float,
                        p: np.ndarray, f: np.ndarray) -> None:
     """`nominal_accel` into f (6)."""
@@ -176,7 +176,7 @@ def nominal_accel_into(meas: np.ndarray, deta: np.ndarray, thrust: float, tau: n
     f[5] = (deta[0] * deta[1] * (ixx - iyy) + tau[2]) / izz
 
 
-@njit(cache=True, inline="always")
+@kernel(inline="always")
 def limit_horizontal(a: np.ndarray, a_max: float) -> bool:
     """Scale the horizontal part of a down to the norm a_max, in place; True when it was limited."""
     a_h = math.sqrt(a[0] ** 2 + a[1] ** 2)
@@ -188,7 +188,7 @@ def limit_horizontal(a: np.ndarray, a_max: float) -> bool:
     return False
 
 
-@njit(cache=True, inline="always")
+@kernel(inline="always")
 def apply_wrench(u1: float, tau: np.ndarray, resting: bool, mem: np.ndarray, p: np.ndarray, out: np.ndarray) -> bool:
     """Prioritised allocation of the demanded wrench, and the bookkeeping every controller shares:
     the applied wrench and net rotor speed (for the next f_bar and gyroscopic term), the cut flag
@@ -204,7 +204,7 @@ def apply_wrench(u1: float, tau: np.ndarray, resting: bool, mem: np.ndarray, p: 
     return cut
 
 
-@njit(cache=True, inline="always")
+@kernel(inline="always")
 def inner_loops(meas: np.ndarray, V_d: np.ndarray, v_base: np.ndarray, a_base: np.ndarray, psi_d: float,
                 dpsi_d: float, estimator: int, mem: np.ndarray, g: np.ndarray, c: np.ndarray, p: np.ndarray,
                 h: float, out: np.ndarray) -> None:
@@ -341,7 +341,7 @@ N_WORK = 18
 `benchmarks/bench_small_arrays.py`, and these run per vehicle and update)."""
 
 
-@njit(cache=True, inline="always")
+@kernel(inline="always")
 def position_setpoint(meas: np.ndarray, i: int, leader: int, dpsi_L: float, R_L: np.ndarray, w_L: np.ndarray,
                       p_ref: np.ndarray, v_ref: np.ndarray, psi_ref: float, dpsi_ref: float, L_d: np.ndarray,
                       dL_d: np.ndarray, v_off: np.ndarray, feedforward: bool, mem: np.ndarray, g: np.ndarray,
@@ -364,7 +364,7 @@ def position_setpoint(meas: np.ndarray, i: int, leader: int, dpsi_L: float, R_L:
     return V_d, v_base, lead[8], dpsi_L
 
 
-@njit(cache=True, inline="always")
+@kernel(inline="always")
 def feedforward_accel(a_ref: np.ndarray, feedforward: bool, off_accel: np.ndarray, work: np.ndarray) -> np.ndarray:
     """a_base: the reference's acceleration (with feed-forward) less the commanded offset's, as
     work[15:18] (the rest of `position_setpoint`'s scratch)."""
@@ -374,7 +374,7 @@ def feedforward_accel(a_ref: np.ndarray, feedforward: bool, off_accel: np.ndarra
     return a_base
 
 
-@njit(cache=True)
+@kernel
 def formation_step(meas: np.ndarray, leader: int, p_ref: np.ndarray, v_ref: np.ndarray, a_ref: np.ndarray,
                    psi_ref: float, dpsi_ref: float, L_d: np.ndarray, dL_d: np.ndarray, off_ff: np.ndarray,
                    yaw_only: bool, estimator: int, feedforward: bool, mem: np.ndarray, G: np.ndarray, C: np.ndarray,
@@ -399,7 +399,7 @@ def formation_step(meas: np.ndarray, leader: int, p_ref: np.ndarray, v_ref: np.n
         inner_loops(meas[i], V_d, v_base, a_base, psi_d, dpsi_d, estimator, mem[i], G[i], C[i], P[i], h, out[i])
 
 
-@njit(cache=True)
+@kernel
 def formation_steps(meas: np.ndarray, n_run: int, leader: int, p_ref: np.ndarray, v_ref: np.ndarray,
                     a_ref: np.ndarray, psi_ref: float, dpsi_ref: float, L_d: np.ndarray, dL_d: np.ndarray,
                     off_ff: np.ndarray, yaw_only: bool, estimator: int, feedforward: bool, mem: np.ndarray,

@@ -19,10 +19,11 @@ h w < 1 and rings near it).
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+
+from mavlink_dialect.compiled import kernel
 
 
-@njit(cache=True)
+@kernel
 def eso_step(xi: np.ndarray, j: int, n: int, s: float, f_bar: float, omega: float, h: float) -> None:
     """One implicit-Euler step of channel j; z1 at xi[j], z2 at xi[j + n] (the HOSM's layout)."""
     p = xi[j] + h * (xi[j + n] + f_bar) - s

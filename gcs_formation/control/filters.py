@@ -9,10 +9,11 @@ control period h is stable and accurate while w h << 1 (here at most 0.04).
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+
+from mavlink_dialect.compiled import kernel
 
 
-@njit(cache=True)
+@kernel
 def filter2_step(mem: np.ndarray, i: int, u: float, omega: float, h: float) -> float:
     """Advance the filter whose (y, y') live at mem[i], mem[i + 1]; returns the derivative y'."""
     y, dy = mem[i], mem[i + 1]
@@ -22,7 +23,7 @@ def filter2_step(mem: np.ndarray, i: int, u: float, omega: float, h: float) -> f
     return dy
 
 
-@njit(cache=True)
+@kernel
 def filter2_reset(mem: np.ndarray, i: int, u: float) -> None:
     """Start at rest on u: no derivative kick from the first sample."""
     mem[i], mem[i + 1] = u, 0.0

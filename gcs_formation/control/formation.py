@@ -10,13 +10,13 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
 
 from gcs_formation.control.kernels import cross, mat_t_vec, mat_t_vec_row, mat_vec, mat_vec_row
+from mavlink_dialect.compiled import kernel
 from mavlink_dialect.frames import rotation_zyx
 
 
-@njit(cache=True)
+@kernel
 def euler_rates_into(eta: np.ndarray, omega_flu: np.ndarray, out: np.ndarray) -> None:
     """W(eta) omega (Eq. 2): Euler-angle rates from body rates, into out (3)."""
     sf, cf = math.sin(eta[0]), math.cos(eta[0])
@@ -28,7 +28,7 @@ def euler_rates_into(eta: np.ndarray, omega_flu: np.ndarray, out: np.ndarray) ->
     out[2] = (sf * q + cf * r) / ct
 
 
-@njit(cache=True)
+@kernel
 def euler_rates(eta: np.ndarray, omega_flu: np.ndarray) -> np.ndarray:
     """`euler_rates_into` as a new array."""
     out = np.empty(3)
@@ -36,7 +36,7 @@ def euler_rates(eta: np.ndarray, omega_flu: np.ndarray) -> np.ndarray:
     return out
 
 
-@njit(cache=True)
+@kernel
 def leader_frame(eta_L: np.ndarray, omega_L_flu: np.ndarray, yaw_only: bool) -> tuple[np.ndarray, np.ndarray]:
     """Rotation of the formation frame and its angular velocity expressed in that frame."""
     if yaw_only:
@@ -44,7 +44,7 @@ def leader_frame(eta_L: np.ndarray, omega_L_flu: np.ndarray, yaw_only: bool) -> 
     return rotation_zyx(eta_L[0], eta_L[1], eta_L[2]), omega_L_flu.copy()
 
 
-@njit(cache=True)
+@kernel
 def formation_distance_into(pos_L: np.ndarray, R_L: np.ndarray, pos_F: np.ndarray, out: np.ndarray) -> None:
     """L = R_L^T (P_L - P_F), into out (3)."""
     d0, d1, d2 = pos_L[0] - pos_F[0], pos_L[1] - pos_F[1], pos_L[2] - pos_F[2]
@@ -52,7 +52,7 @@ def formation_distance_into(pos_L: np.ndarray, R_L: np.ndarray, pos_F: np.ndarra
         out[i] = mat_t_vec_row(R_L, i, d0, d1, d2)  # without the difference's array
 
 
-@njit(cache=True)
+@kernel
 def formation_distance(pos_L: np.ndarray, R_L: np.ndarray, pos_F: np.ndarray) -> np.ndarray:
     """`formation_distance_into` as a new array."""
     out = np.empty(3)
@@ -60,7 +60,7 @@ def formation_distance(pos_L: np.ndarray, R_L: np.ndarray, pos_F: np.ndarray) ->
     return out
 
 
-@njit(cache=True)
+@kernel
 def lift_above_ground(pos_L: np.ndarray, vel_L: np.ndarray, R_L: np.ndarray, w_L: np.ndarray,
                       L_d: np.ndarray, dL_d: np.ndarray, floor_m: float = 0.0) -> tuple[np.ndarray, np.ndarray, bool]:
     """Replace a desired point below floor_m (the ground, z = 0, by default) by its projection on
@@ -79,7 +79,7 @@ def lift_above_ground(pos_L: np.ndarray, vel_L: np.ndarray, R_L: np.ndarray, w_L
     return L_new, dL_new, True
 
 
-@njit(cache=True)
+@kernel
 def follower_desired_velocity_into(vel_L: np.ndarray, R_L: np.ndarray, w_L: np.ndarray, L: np.ndarray,
                                    correction: np.ndarray, dL_d: np.ndarray, out: np.ndarray) -> None:
     """V_F,d = V_L + R_L (K e + K0 I_e - dL_d/dt - w_L x L), with correction = K e + K0 I_e
@@ -92,7 +92,7 @@ def follower_desired_velocity_into(vel_L: np.ndarray, R_L: np.ndarray, w_L: np.n
         out[i] = vel_L[i] + mat_vec_row(R_L, i, c0, c1, c2)
 
 
-@njit(cache=True)
+@kernel
 def follower_desired_velocity(vel_L: np.ndarray, R_L: np.ndarray, w_L: np.ndarray, L: np.ndarray,
                               correction: np.ndarray, dL_d: np.ndarray) -> np.ndarray:
     """`follower_desired_velocity_into` as a new array."""

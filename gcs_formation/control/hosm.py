@@ -13,10 +13,11 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+
+from mavlink_dialect.compiled import kernel
 
 
-@njit(cache=True)
+@kernel
 def hosm_step(xi: np.ndarray, j: int, n: int, s: float, f_bar: float, l1: float, l2: float, h: float) -> None:
     """One implicit-Euler step of channel j; xi1 at xi[j], xi2 at xi[j + n]."""
     xi1, xi2 = xi[j], xi[j + n]

@@ -13,20 +13,21 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit, types
+from numba import types
 from numba.extending import intrinsic
 
 from gcs_formation.control.outputs import M_CUT, M_THRSAT, M_TILTSAT
+from mavlink_dialect.compiled import kernel
 
 
-@njit(cache=True)
+@kernel
 def integrate(mem: np.ndarray, i: int, e: float, h: float, hold: bool) -> float:
     if not hold:
         mem[i] += e * h
     return mem[i]
 
 
-@njit(cache=True)
+@kernel
 def copy_into(dst: np.ndarray, d0: int, src: np.ndarray, s0: int, n: int) -> None:
     """dst[d0:d0 + n] = src[s0:s0 + n], element by element: a numba slice copy checks shapes and
     overlap and costs about 10 ns against 1.5 ns, and a vehicle's update makes a dozen."""
@@ -34,14 +35,14 @@ def copy_into(dst: np.ndarray, d0: int, src: np.ndarray, s0: int, n: int) -> Non
         dst[d0 + j] = src[s0 + j]
 
 
-@njit(cache=True)
+@kernel
 def fill(dst: np.ndarray, d0: int, n: int, value: float) -> None:
     """dst[d0:d0 + n] = value, element by element (`copy_into`)."""
     for j in range(n):
         dst[d0 + j] = value
 
 
-@njit(cache=True)
+@kernel
 def limit_norm_inplace(v: np.ndarray, vmax: float) -> bool:
     """Scale the 3-vector v down to the norm vmax, in place; True when it was limited."""
     n = math.sqrt(v[0] ** 2 + v[1] ** 2 + v[2] ** 2)
@@ -53,7 +54,7 @@ def limit_norm_inplace(v: np.ndarray, vmax: float) -> bool:
     return False
 
 
-@njit(cache=True)
+@kernel
 def clamp(x: float, lo: float, hi: float) -> tuple[float, bool]:
     if x < lo:
         return lo, True
@@ -62,7 +63,7 @@ def clamp(x: float, lo: float, hi: float) -> tuple[float, bool]:
     return x, False
 
 
-@njit(cache=True)
+@kernel
 def saturated_before(mem: np.ndarray) -> bool:
     return mem[M_CUT] > 0.5 or mem[M_TILTSAT] > 0.5 or mem[M_THRSAT] > 0.5
 
@@ -78,7 +79,7 @@ def fma(typingctx, a, b, c):  # type: ignore[no-untyped-def]  # numba's typing p
     return sig, codegen
 
 
-@njit(cache=True)
+@kernel
 def mat_vec_row(R: np.ndarray, i: int, v0: float, v1: float, v2: float) -> float:
     """Row i of R @ v for a 3 x 3 R, with the roundings of the BLAS product (OpenBLAS's dgemv) that
     numba called for it before: fma(r2, v2, fma(r0, v0, r1 v1)), the same bits without the call and
@@ -86,7 +87,7 @@ def mat_vec_row(R: np.ndarray, i: int, v0: float, v1: float, v2: float) -> float
     return fma(R[i, 2], v2, fma(R[i, 0], v0, R[i, 1] * v1))
 
 
-@njit(cache=True)
+@kernel
 def mat_vec(R: np.ndarray, v: np.ndarray) -> np.ndarray:
     """R @ v for a 3 x 3 R (`mat_vec_row`)."""
     out = np.empty(3)
@@ -95,13 +96,13 @@ def mat_vec(R: np.ndarray, v: np.ndarray) -> np.ndarray:
     return out
 
 
-@njit(cache=True)
+@kernel
 def mat_t_vec_row(R: np.ndarray, i: int, v0: float, v1: float, v2: float) -> float:
     """Row i of R^T @ v for a 3 x 3 R, summed in order, as numba's product of the transposed view sums it."""
     return R[0, i] * v0 + R[1, i] * v1 + R[2, i] * v2
 
 
-@njit(cache=True)
+@kernel
 def mat_t_vec(R: np.ndarray, v: np.ndarray) -> np.ndarray:
     """R^T @ v for a 3 x 3 R (`mat_t_vec_row`)."""
     out = np.empty(3)
@@ -110,7 +111,7 @@ def mat_t_vec(R: np.ndarray, v: np.ndarray) -> np.ndarray:
     return out
 
 
-@njit(cache=True)
+@kernel
 def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """a x b of two 3-vectors (numba's np.cross, without its general-shape machinery)."""
     out = np.empty(3)

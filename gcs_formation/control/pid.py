@@ -24,7 +24,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
 
 from gcs_formation.control.backstepping import (
     N_WORK,
@@ -77,6 +76,7 @@ from gcs_formation.control.registry import (
     C_VEL_P,
     C_YAW_W,
 )
+from mavlink_dialect.compiled import kernel
 from sitl_plant.physics.params import P_CT, P_G, P_IXX, P_IYY, P_IZZ, P_MASS, P_WMAX
 
 # Memory beyond the backstepping's layout (whose integrator, dV_d-filter and held-input slots it shares).
@@ -86,7 +86,7 @@ N_MEM = N_MEM_BACKSTEPPING + 12
 
 
 # Quaternions (w, x, y, z), body to world, Hamilton product.
-@njit(cache=True)
+@kernel
 def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.array([a[0] * b[0] - a[1] * b[1] - a[2] * b[2] - a[3] * b[3],
                      a[0] * b[1] + a[1] * b[0] + a[2] * b[3] - a[3] * b[2],
@@ -94,12 +94,12 @@ def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
                      a[0] * b[3] + a[1] * b[2] - a[2] * b[1] + a[3] * b[0]])
 
 
-@njit(cache=True)
+@kernel
 def quat_conj(q: np.ndarray) -> np.ndarray:
     return np.array([q[0], -q[1], -q[2], -q[3]])
 
 
-@njit(cache=True)
+@kernel
 def quat_from_euler(roll: float, pitch: float, yaw: float) -> np.ndarray:
     """Same rotation as `formation.rotation_zyx` (R = Rz(yaw) Ry(pitch) Rx(roll))."""
     cr, sr = math.cos(0.5 * roll), math.sin(0.5 * roll)
@@ -109,7 +109,7 @@ def quat_from_euler(roll: float, pitch: float, yaw: float) -> np.ndarray:
                      cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy])
 
 
-@njit(cache=True)
+@kernel
 def quat_from_dcm(R: np.ndarray) -> np.ndarray:
     """Shepperd's method: numerically safe for every rotation."""
     tr = R[0, 0] + R[1, 1] + R[2, 2]
@@ -129,14 +129,14 @@ def quat_from_dcm(R: np.ndarray) -> np.ndarray:
     return q / math.sqrt(q[0] ** 2 + q[1] ** 2 + q[2] ** 2 + q[3] ** 2)
 
 
-@njit(cache=True)
+@kernel
 def dcm_z(q: np.ndarray) -> np.ndarray:
     """Third column of R(q): the body z axis in the world frame."""
     return np.array([2.0 * (q[1] * q[3] + q[0] * q[2]), 2.0 * (q[2] * q[3] - q[0] * q[1]),
                      q[0] ** 2 - q[1] ** 2 - q[2] ** 2 + q[3] ** 2])
 
 
-@njit(cache=True)
+@kernel
 def quat_between(u: np.ndarray, v: np.ndarray) -> np.ndarray:
     """The shortest rotation taking direction u to direction v (PX4's Quaternion(src, dst))."""
     cr = np.cross(u, v)
@@ -155,7 +155,7 @@ def quat_between(u: np.ndarray, v: np.ndarray) -> np.ndarray:
     return q / math.sqrt(q[0] ** 2 + q[1] ** 2 + q[2] ** 2 + q[3] ** 2)
 
 
-@njit(cache=True)
+@kernel
 def attitude_setpoint(body_z: np.ndarray, yaw: float) -> np.ndarray:
     """R_d with third column body_z (unit) and the heading yaw (PX4's bodyzToAttitude), ENU/FLU."""
     y_c = np.array([-math.sin(yaw), math.cos(yaw), 0.0])
@@ -171,7 +171,7 @@ def attitude_setpoint(body_z: np.ndarray, yaw: float) -> np.ndarray:
     return R
 
 
-@njit(cache=True)
+@kernel
 def attitude_rates(q: np.ndarray, qd: np.ndarray, k: np.ndarray, yaw_w: float, yawspeed: float,
                    rate_max: np.ndarray) -> tuple[np.ndarray, bool]:
     """PX4's quaternion attitude controller: correct the thrust axis first, the yaw with weight yaw_w,
@@ -201,7 +201,7 @@ def attitude_rates(q: np.ndarray, qd: np.ndarray, k: np.ndarray, yaw_w: float, y
     return rates, sat
 
 
-@njit(cache=True)
+@kernel
 def pid_inner_loops(meas: np.ndarray, V_d: np.ndarray, v_base: np.ndarray, a_base: np.ndarray, psi_d: float,
                     dpsi_d: float, mem: np.ndarray, g: np.ndarray, c: np.ndarray, p: np.ndarray, h: float,
                     out: np.ndarray) -> None:
@@ -280,7 +280,7 @@ def pid_inner_loops(meas: np.ndarray, V_d: np.ndarray, v_base: np.ndarray, a_bas
     out[O_REST] = 1.0 if resting else 0.0
 
 
-@njit(cache=True)
+@kernel
 def formation_step(meas: np.ndarray, leader: int, p_ref: np.ndarray, v_ref: np.ndarray, a_ref: np.ndarray,
                    psi_ref: float, dpsi_ref: float, L_d: np.ndarray, dL_d: np.ndarray, off_ff: np.ndarray,
                    yaw_only: bool, estimator: int, feedforward: bool, mem: np.ndarray, G: np.ndarray, C: np.ndarray,
@@ -298,7 +298,7 @@ def formation_step(meas: np.ndarray, leader: int, p_ref: np.ndarray, v_ref: np.n
         pid_inner_loops(meas[i], V_d, v_base, a_base, psi_d, dpsi_d, mem[i], G[i], C[i], P[i], h, out[i])
 
 
-@njit(cache=True)
+@kernel
 def formation_steps(meas: np.ndarray, n_run: int, leader: int, p_ref: np.ndarray, v_ref: np.ndarray,
                     a_ref: np.ndarray, psi_ref: float, dpsi_ref: float, L_d: np.ndarray, dL_d: np.ndarray,
                     off_ff: np.ndarray, yaw_only: bool, estimator: int, feedforward: bool, mem: np.ndarray,

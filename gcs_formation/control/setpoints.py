@@ -18,9 +18,9 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
 
 from gcs_formation.control.outputs import O_PSI_D, O_RATE_D, O_SIN_D, O_THRUST
+from mavlink_dialect.compiled import kernel
 
 WRENCH, ATTITUDE, RATES = "wrench", "attitude", "rates"
 COMMANDS = (WRENCH, ATTITUDE, RATES)
@@ -38,7 +38,7 @@ class AttitudeTargets:
     """(N,) collective thrust (N)."""
 
 
-@njit(cache=True)
+@kernel
 def body_rates_flu(euler: np.ndarray, euler_rates: np.ndarray) -> np.ndarray:
     """W(eta)^-1 deta/dt (Eq. 2 inverted): body rates FLU of Euler-angle rates, rows of vehicles."""
     out = np.empty((euler.shape[0], 3))
@@ -52,7 +52,7 @@ def body_rates_flu(euler: np.ndarray, euler_rates: np.ndarray) -> np.ndarray:
     return out
 
 
-@njit(cache=True)
+@kernel
 def target_rows(out: np.ndarray, meas: np.ndarray, rates: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(euler_enu (N, 3), rates_flu (N, 3), thrust_n (N,)) of the controller's rows: the attitude (zeros
     for a rate command) and the body rates (zeros for an attitude command), see `attitude_targets`."""

@@ -13,10 +13,10 @@ from dataclasses import dataclass, field
 from typing import Protocol
 
 import numpy as np
-from numba import njit
 
 from gcs_formation.control import outputs as layout
 from gcs_formation.control.outputs import O_E, O_FBAR, O_REST, O_SAT, O_SIN_D, O_THRUST, O_VD, O_XI1, O_XI2
+from mavlink_dialect.compiled import kernel
 
 # Event levels: the numbers of foxglove.Log, so that a log viewer shows them as such.
 DEBUG, INFO, WARNING, ERROR, FATAL = 1, 2, 3, 4, 5
@@ -151,7 +151,7 @@ class StepSink(Protocol):
     def close(self) -> None: ...
 
 
-@njit(cache=True)
+@kernel
 def write_row(k: int, t_s: float, meas: np.ndarray, out: np.ndarray, true_accel: np.ndarray, wind_enu: np.ndarray,
                p_ref: np.ndarray, offsets: np.ndarray, T: np.ndarray, MEAS: np.ndarray, CMD: np.ndarray,
                XI1: np.ndarray, XI2: np.ndarray, FBAR: np.ndarray, TRUE: np.ndarray, WIND: np.ndarray,

@@ -30,12 +30,12 @@ import time
 from typing import TYPE_CHECKING
 
 import numpy as np
-from numba import njit
 
 from gcs_formation.interrupts import whole
 from gcs_formation.station.telemetry import ATT, GT, LPN, match_frames, split_enu
 from mavlink_dialect import fastcodec as fc
 from mavlink_dialect import frames, kernels, mavlink
+from mavlink_dialect.compiled import kernel
 
 if TYPE_CHECKING:
     from gcs_formation.station.links import VehicleLink
@@ -60,7 +60,7 @@ if (TT.dtype.fields["time_usec"][0] != np.dtype("<u8") or TT.dtype.fields["thrus
     raise TypeError("THRUST_TORQUE_TARGET: expected uint64 time_usec, float thrust, float[3] torque")
 
 
-@njit(cache=True)
+@kernel
 def _wrench_kernel(time_usec, wrench, target, seq, src_sys, src_comp, meta, off, frd):  # type: ignore[no-untyped-def]
     """THRUST_TORQUE_TARGET frames (one per row: time_usec, thrust N, torque FLU -> FRD, target system,
     component 1), packed by `kernels.pack_payloads`; seq advanced in place."""
@@ -86,7 +86,7 @@ def _wrench_kernel(time_usec, wrench, target, seq, src_sys, src_comp, meta, off,
     return kernels.pack_payloads(payloads, meta, seq, sysid, compid)
 
 
-@njit(cache=True)
+@kernel
 def _put_rows(link_idx, t_us, enu, newest_us, newest_enu):  # type: ignore[no-untyped-def]
     """Each decoded frame j, in order, as its link's newest row: time and converted values."""
     for j in range(link_idx.shape[0]):

@@ -10,7 +10,6 @@ import math
 import time
 
 import numpy as np
-from numba import njit
 
 from gcs_formation.log.record import INFO, WARNING, Recorder
 from gcs_formation.scenario.model import Scenario
@@ -26,9 +25,10 @@ from gcs_formation.station.links import (
     same_param,
 )
 from mavlink_dialect import mavlink
+from mavlink_dialect.compiled import kernel
 
 
-@njit(cache=True)
+@kernel
 def first_jump(previous: np.ndarray, meas: np.ndarray, limit_m: float) -> tuple[int, float]:
     """The first vehicle whose position (meas[:, 0:3]) is more than limit_m (or NaN) from `previous`,
     and how far; (-1, 0) if none (one compiled call: this runs every lockstep period)."""

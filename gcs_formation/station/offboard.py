@@ -22,7 +22,6 @@ from __future__ import annotations
 import time
 
 import numpy as np
-from numba import njit
 
 from gcs_formation.control.outputs import N_OUT
 from gcs_formation.control.setpoints import RATES, target_rows
@@ -30,6 +29,7 @@ from gcs_formation.scenario.model import Scenario
 from gcs_formation.station.links import GCS_COMPID, GCS_SYSID, VehicleLink
 from mavlink_dialect import fastcodec as fc
 from mavlink_dialect import mavlink
+from mavlink_dialect.compiled import kernel
 from mavlink_dialect.frames import (
     BODY_FLU_FRD,
     EULER_ENU_NED,
@@ -71,7 +71,7 @@ if (SAT.dtype.fields["q"][0] != np.dtype(("<f4", (4,))) or SAT.dtype.fields["bod
     raise TypeError("SET_ATTITUDE_TARGET: expected uint32 time_boot_ms, float q[4], float body rates")
 
 
-@njit(cache=True)
+@kernel
 def _payloads(euler: np.ndarray, rates_flu: np.ndarray, thrust: np.ndarray, use_att: bool, down: np.ndarray,
               hover_norm: np.ndarray, believed_n: np.ndarray, stamps_us: np.ndarray, target: np.ndarray,
               euler_ned: np.ndarray, rates_frd: np.ndarray, off: np.ndarray) -> np.ndarray:

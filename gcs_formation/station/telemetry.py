@@ -4,10 +4,10 @@ LOCAL_POSITION_NED, SKEIN_GROUND_TRUTH of one time stamp) and converted to ENU/F
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
 
 from mavlink_dialect import fastcodec as fc
 from mavlink_dialect import frames, kernels, mavlink
+from mavlink_dialect.compiled import kernel
 
 ATT = fc.MessageLayout.of(mavlink.MAVLink_attitude_message)
 
@@ -52,7 +52,7 @@ if GT.dtype.fields["time_usec"][0] != np.dtype("<u8") or GT.dtype.fields["on_gro
     raise TypeError("SKEIN_GROUND_TRUTH: time_usec must be uint64 and on_ground uint8")
 
 
-@njit(cache=True)
+@kernel
 def _telemetry_kernel(buf, bounds, known_ids, known_crc, max_failures, owner, src_ok, link_of_sysid, link_sysid,
                       ids, lpn_off, att_off, gt_off, gt_time, gt_ground, ok_max, enu):
     """The scan (`kernels.scan_table`, whole dialect) of the datagrams buf[bounds[d]:bounds[d + 1]],
@@ -111,7 +111,7 @@ def _telemetry_kernel(buf, bounds, known_ids, known_crc, max_failures, owner, sr
     return rows[:m], link, t_us, _convert(raw, enu), ground, rest[:k], row_link[rest[:k]], t
 
 
-@njit(cache=True)
+@kernel
 def _convert(raw, enu):  # type: ignore[no-untyped-def]
     out = np.empty_like(raw)
     for i in range(raw.shape[0]):

@@ -5,8 +5,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
 
+from mavlink_dialect.compiled import kernel
 from mavlink_dialect.frames import rotation_zyx
 from sitl_plant.physics.dynamics import EUL, OMG
 from sitl_plant.physics.params import P_IXX, P_IYY, P_IZZ, VehicleParams
@@ -42,7 +42,7 @@ class AttitudeSetpoint:
     thrust_n: float
 
 
-@njit(cache=True)
+@kernel
 def torque_kernel(omega: np.ndarray, r: np.ndarray, r_des: np.ndarray, use_att: bool, rates_ff_flu: np.ndarray,
                   inertia: np.ndarray, k_att: np.ndarray, k_rate: np.ndarray, max_rate: np.ndarray) -> np.ndarray:
     """The controller's law, compiled: body rates w_d = rates_ff - k_att e_R (e_R the geometric attitude
@@ -82,7 +82,7 @@ def attitude_torque(state: np.ndarray, r_des: np.ndarray | None, rates_ff_flu: n
                          np.asarray(g.k_rate, np.float64), np.asarray(g.max_rate, np.float64))
 
 
-@njit(cache=True)
+@kernel
 def fleet_setpoint_wrenches(X: np.ndarray, euler_enu: np.ndarray, use_att: bool, rates_ff_flu: np.ndarray,
                             thrust_n: np.ndarray, P: np.ndarray, k_att: np.ndarray, k_rate: np.ndarray,
                             max_rate: np.ndarray) -> np.ndarray:

@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
 
+from mavlink_dialect.compiled import kernel
 from mavlink_dialect.frames import GeoOrigin
 from sitl_plant.autopilot.attitude import AttitudeGains
 from sitl_plant.autopilot.board import Board
@@ -16,7 +16,7 @@ from sitl_plant.physics.plant import Plant
 from sitl_plant.physics.rotors import mix_checked
 
 
-@njit(cache=True)
+@kernel
 def _control_attention(armed: np.ndarray, failsafe: np.ndarray, attitude: np.ndarray, last_command_wall: np.ndarray,
                        timeout_s: np.ndarray, now: float, realtime: bool) -> np.ndarray:
     """Vehicles whose `Autopilot.control` does something: armed, and in failsafe, flying an attitude
@@ -30,7 +30,7 @@ def _control_attention(armed: np.ndarray, failsafe: np.ndarray, attitude: np.nda
     return out[:k]
 
 
-@njit(cache=True)
+@kernel
 def _after_step_attention(X: np.ndarray, W_cmd: np.ndarray, wind_enu: np.ndarray, P: np.ndarray,
                           last_good: np.ndarray, airborne: np.ndarray, failsafe: np.ndarray,
                           airborne_m: np.ndarray, limit: float, sink_mps: np.ndarray) -> np.ndarray:
@@ -60,7 +60,7 @@ def _after_step_attention(X: np.ndarray, W_cmd: np.ndarray, wind_enu: np.ndarray
     return out[:k]
 
 
-@njit(cache=True)
+@kernel
 def _ordinary_wrenches(thrust: np.ndarray, torque_flu: np.ndarray, vehicles: np.ndarray, P: np.ndarray,
                        f_max: np.ndarray, armed: np.ndarray, failsafe: np.ndarray) -> tuple[bool, np.ndarray]:
     """Whether every wrench command j (for vehicles[j]) is one `Autopilot.command_wrench` takes without
@@ -81,7 +81,7 @@ def _ordinary_wrenches(thrust: np.ndarray, torque_flu: np.ndarray, vehicles: np.
     return True, w
 
 
-@njit(cache=True)
+@kernel
 def _take_ordinary(thrust: np.ndarray, torque_flu: np.ndarray, vehicles: np.ndarray, P: np.ndarray,
                    f_max: np.ndarray, armed: np.ndarray, failsafe: np.ndarray, rotor_cmd: np.ndarray,
                    last_command_wall: np.ndarray, now: float) -> bool:

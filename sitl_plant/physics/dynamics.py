@@ -17,8 +17,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
 
+from mavlink_dialect.compiled import kernel
 from sitl_plant.physics.params import (
     P_AX,
     P_AY,
@@ -43,7 +43,7 @@ N_STATE = 16
 POS, VEL, EUL, OMG, ROT = 0, 3, 6, 9, 12
 
 
-@njit(cache=True, inline="always")
+@kernel(inline="always")
 def aero_scalars(x: np.ndarray, wind_enu: np.ndarray, p: np.ndarray) -> tuple[float, float, float, float, float, float]:
     """Drag on the apparent wind (SPEC 3): force in world ENU (N) and torque r_c x F in body FLU (N.m),
     as six numbers (no array: the integrator calls it four times a step per vehicle).
@@ -66,14 +66,14 @@ def aero_scalars(x: np.ndarray, wind_enu: np.ndarray, p: np.ndarray) -> tuple[fl
     return (c * fx - s * fy, s * fx + c * fy, fz, ry * fz - rz * fy, rz * fx - rx * fz, rx * fy - ry * fx)
 
 
-@njit(cache=True)
+@kernel
 def aero_force_torque(x: np.ndarray, wind_enu: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """`aero_scalars` as (force ENU, torque FLU) arrays."""
     f0, f1, f2, t0, t1, t2 = aero_scalars(x, wind_enu, p)
     return np.array([f0, f1, f2]), np.array([t0, t1, t2])
 
 
-@njit(cache=True, inline="always")
+@kernel(inline="always")
 def derivatives_into(x: np.ndarray, w_cmd: np.ndarray, wind_enu: np.ndarray, p: np.ndarray, dx: np.ndarray) -> None:
     """dx/dt of the full model (Eq. 3) for rotor-speed command w_cmd, written into dx (N_STATE).
 
@@ -115,7 +115,7 @@ def derivatives_into(x: np.ndarray, w_cmd: np.ndarray, wind_enu: np.ndarray, p: 
         dx[ROT + i] = (w_cmd[i] - w[i]) / tau_m if tau_m > 0.0 else 0.0
 
 
-@njit(cache=True)
+@kernel
 def derivatives(x: np.ndarray, w_cmd: np.ndarray, wind_enu: np.ndarray, p: np.ndarray) -> np.ndarray:
     """dx/dt of the full model (Eq. 3) for rotor-speed command w_cmd (`derivatives_into`)."""
     dx = np.empty(N_STATE)
@@ -123,7 +123,7 @@ def derivatives(x: np.ndarray, w_cmd: np.ndarray, wind_enu: np.ndarray, p: np.nd
     return dx
 
 
-@njit(cache=True)
+@kernel
 def resting_into(x: np.ndarray, w_cmd: np.ndarray, wind_enu: np.ndarray, p: np.ndarray, scratch: np.ndarray) -> bool:
     """On the ground and not pushed up: the ground's reaction holds the vehicle still (scratch: N_STATE
     numbers it may overwrite)."""
@@ -133,7 +133,7 @@ def resting_into(x: np.ndarray, w_cmd: np.ndarray, wind_enu: np.ndarray, p: np.n
     return scratch[VEL + 2] <= 0.0
 
 
-@njit(cache=True)
+@kernel
 def resting(x: np.ndarray, w_cmd: np.ndarray, wind_enu: np.ndarray, p: np.ndarray) -> bool:
     """`resting_into` with its own scratch."""
     if x[POS + 2] > 1e-9 or x[VEL + 2] > 1e-9:
@@ -141,7 +141,7 @@ def resting(x: np.ndarray, w_cmd: np.ndarray, wind_enu: np.ndarray, p: np.ndarra
     return resting_into(x, w_cmd, wind_enu, p, np.empty(N_STATE))
 
 
-@njit(cache=True)
+@kernel
 def resting_fleet(X: np.ndarray, W_cmd: np.ndarray, wind_enu: np.ndarray, P: np.ndarray) -> np.ndarray:
     """`resting` for every vehicle."""
     out = np.empty(X.shape[0], dtype=np.bool_)
@@ -150,7 +150,7 @@ def resting_fleet(X: np.ndarray, W_cmd: np.ndarray, wind_enu: np.ndarray, P: np.
     return out
 
 
-@njit(cache=True)
+@kernel
 def _settle_on_ground(x: np.ndarray) -> None:
     x[POS + 2] = 0.0
     x[VEL:VEL + 3] = 0.0
@@ -159,7 +159,7 @@ def _settle_on_ground(x: np.ndarray) -> None:
     x[OMG:OMG + 3] = 0.0
 
 
-@njit(cache=True)
+@kernel
 def rk4_inplace(x: np.ndarray, w_cmd: np.ndarray, wind0: np.ndarray, wind_mid: np.ndarray, wind1: np.ndarray,
                 p: np.ndarray, h: float, work: np.ndarray) -> None:
     """One fixed RK4 step of length h (s) of the state x, in place, ground contact included, with the
@@ -197,7 +197,7 @@ def rk4_inplace(x: np.ndarray, w_cmd: np.ndarray, wind0: np.ndarray, wind_mid: n
         _settle_on_ground(x)
 
 
-@njit(cache=True)
+@kernel
 def rk4_stages(x: np.ndarray, w_cmd: np.ndarray, wind0: np.ndarray, wind_mid: np.ndarray, wind1: np.ndarray,
                p: np.ndarray, h: float) -> np.ndarray:
     """`rk4_inplace` on a copy of x: returns the new state."""
@@ -206,13 +206,13 @@ def rk4_stages(x: np.ndarray, w_cmd: np.ndarray, wind0: np.ndarray, wind_mid: np
     return out
 
 
-@njit(cache=True)
+@kernel
 def rk4_step(x: np.ndarray, w_cmd: np.ndarray, wind_enu: np.ndarray, p: np.ndarray, h: float) -> np.ndarray:
     """`rk4_stages` with the wind held over the step (still air, a constant wind)."""
     return rk4_stages(x, w_cmd, wind_enu, wind_enu, wind_enu, p, h)
 
 
-@njit(cache=True)
+@kernel
 def step_fleet(X: np.ndarray, W_cmd: np.ndarray, wind_enu: np.ndarray, P: np.ndarray, h: float,
                n_steps: int) -> None:
     """Advance every vehicle (rows of X, in place) by n_steps RK4 steps of h seconds."""
@@ -222,7 +222,7 @@ def step_fleet(X: np.ndarray, W_cmd: np.ndarray, wind_enu: np.ndarray, P: np.nda
             rk4_inplace(X[i], W_cmd[i], wind_enu[i], wind_enu[i], wind_enu[i], P[i], h, work)
 
 
-@njit(cache=True)
+@kernel
 def step_fleet_stages(X: np.ndarray, W_cmd: np.ndarray, wind0: np.ndarray, wind_mid: np.ndarray,
                       wind1: np.ndarray, P: np.ndarray, h: float) -> None:
     """Advance every vehicle (rows of X, in place) by one RK4 step, the wind given at the step's start,
@@ -232,7 +232,7 @@ def step_fleet_stages(X: np.ndarray, W_cmd: np.ndarray, wind0: np.ndarray, wind_
         rk4_inplace(X[i], W_cmd[i], wind0[i], wind_mid[i], wind1[i], P[i], h, work)
 
 
-@njit(cache=True)
+@kernel
 def step_fleet_winds(X: np.ndarray, W_cmd: np.ndarray, winds: np.ndarray, P: np.ndarray, h: float) -> None:
     """`step_fleet_stages` for n steps in one call: winds (2n + 1, N, 3) holds the wind at the steps'
     starts and middles, in time order (step j: rows 2j, 2j + 1 and 2j + 2)."""
@@ -242,7 +242,7 @@ def step_fleet_winds(X: np.ndarray, W_cmd: np.ndarray, winds: np.ndarray, P: np.
             rk4_inplace(X[i], W_cmd[i], winds[2 * j, i], winds[2 * j + 1, i], winds[2 * j + 2, i], P[i], h, work)
 
 
-@njit(cache=True)
+@kernel
 def _true_row(x: np.ndarray, w_cmd: np.ndarray, wind_enu: np.ndarray, p: np.ndarray, out: np.ndarray,
               scratch: np.ndarray) -> bool:
     """One row of `true_outputs` into out (zeroed); returns whether the vehicle is resting. scratch:
@@ -260,7 +260,7 @@ def _true_row(x: np.ndarray, w_cmd: np.ndarray, wind_enu: np.ndarray, p: np.ndar
     return rest
 
 
-@njit(cache=True)
+@kernel
 def true_outputs(X: np.ndarray, W_cmd: np.ndarray, wind_enu: np.ndarray, P: np.ndarray) -> np.ndarray:
     """What only the simulator knows, per vehicle (N, 16): accel_enu (3), euler_accel (3),
     aero force ENU (3), aero torque FLU (3), thrust (1), then 3 unused. Zero accelerations on the
@@ -272,7 +272,7 @@ def true_outputs(X: np.ndarray, W_cmd: np.ndarray, wind_enu: np.ndarray, P: np.n
     return out
 
 
-@njit(cache=True)
+@kernel
 def frame_outputs(X: np.ndarray, W_cmd: np.ndarray, wind_enu: np.ndarray, P: np.ndarray
                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Everything a telemetry frame needs beyond the state, for every vehicle in one call:
@@ -293,7 +293,7 @@ def frame_outputs(X: np.ndarray, W_cmd: np.ndarray, wind_enu: np.ndarray, P: np.
     return truth, applied, saturated, rest
 
 
-@njit(cache=True)
+@kernel
 def euler_accel_into(x: np.ndarray, dx: np.ndarray, out: np.ndarray) -> None:
     """Second derivative of the Euler angles, d/dt (W(eta) omega), from the state and its rate, into
     out (3)."""
@@ -312,7 +312,7 @@ def euler_accel_into(x: np.ndarray, dx: np.ndarray, out: np.ndarray) -> None:
               + (sph * q + cph * r) * sth * dth) / (cth * cth)
 
 
-@njit(cache=True)
+@kernel
 def euler_accel(x: np.ndarray, dx: np.ndarray) -> np.ndarray:
     """`euler_accel_into` into a new array."""
     out = np.empty(3)

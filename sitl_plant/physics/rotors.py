@@ -21,8 +21,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
 
+from mavlink_dialect.compiled import kernel
 from sitl_plant.physics.params import P_ARM, P_CD, P_CT, P_WMAX
 
 # Sign patterns of the wrench rows above, per rotor.
@@ -33,20 +33,20 @@ SPIN_SIGN = np.array([1.0, 1.0, -1.0, -1.0])
 """Omega_r = sum SPIN_SIGN * w."""
 
 
-@njit(cache=True)
+@kernel
 def _rotor_thrust(i: int, thrust_n: float, torque_flu: np.ndarray, d: float, k: float) -> float:
     """Rotor i's thrust (N) for a wrench, unclamped; d = l / sqrt(2), k = c_rotor_drag / c_thrust."""
     return 0.25 * (thrust_n + ROLL_SIGN[i] * torque_flu[0] / d + PITCH_SIGN[i] * torque_flu[1] / d
                    + YAW_SIGN[i] * torque_flu[2] / k)
 
 
-@njit(cache=True)
+@kernel
 def _rotor_speed(i: int, thrust_n: float, torque_flu: np.ndarray, p: np.ndarray, d: float, k: float) -> float:
     """Rotor i's speed for a wrench, clamped to [0, w_max] (what `mix` gives it)."""
     return min(math.sqrt(max(_rotor_thrust(i, thrust_n, torque_flu, d, k), 0.0) / p[P_CT]), p[P_WMAX])
 
 
-@njit(cache=True)
+@kernel
 def rotor_thrusts(thrust_n: float, torque_flu: np.ndarray, p: np.ndarray) -> np.ndarray:
     """Inverse of the wrench map: per-rotor thrusts (N) for a wrench, unclamped."""
     d = p[P_ARM] / math.sqrt(2.0)
@@ -57,7 +57,7 @@ def rotor_thrusts(thrust_n: float, torque_flu: np.ndarray, p: np.ndarray) -> np.
     return out
 
 
-@njit(cache=True)
+@kernel
 def mix(thrust_n: float, torque_flu: np.ndarray, p: np.ndarray) -> np.ndarray:
     """What the actuators do: rotor speeds for a wrench, each clamped to [0, w_max]."""
     d = p[P_ARM] / math.sqrt(2.0)
@@ -68,7 +68,7 @@ def mix(thrust_n: float, torque_flu: np.ndarray, p: np.ndarray) -> np.ndarray:
     return w
 
 
-@njit(cache=True)
+@kernel
 def net_rotor_speed(thrust_n: float, torque_flu: np.ndarray, p: np.ndarray) -> float:
     """Omega_r of the rotor speeds `mix` gives for a wrench (summed in rotor order), without their array."""
     d = p[P_ARM] / math.sqrt(2.0)
@@ -79,7 +79,7 @@ def net_rotor_speed(thrust_n: float, torque_flu: np.ndarray, p: np.ndarray) -> f
     return om
 
 
-@njit(cache=True, inline="always")
+@kernel(inline="always")
 def wrench_scalars(w: np.ndarray, p: np.ndarray) -> tuple[float, float, float, float]:
     """Thrust (N) and body torque (N.m, FLU: x, y, z) that rotor speeds w produce, as four numbers."""
     d = p[P_ARM] / math.sqrt(2.0)
@@ -94,14 +94,14 @@ def wrench_scalars(w: np.ndarray, p: np.ndarray) -> tuple[float, float, float, f
     return thrust, tau0, tau1, tau2
 
 
-@njit(cache=True)
+@kernel
 def wrench(w: np.ndarray, p: np.ndarray) -> tuple[float, np.ndarray]:
     """Thrust (N) and body torque (N.m, FLU) that rotor speeds w produce (`wrench_scalars`)."""
     thrust, tau0, tau1, tau2 = wrench_scalars(w, p)
     return thrust, np.array([tau0, tau1, tau2])
 
 
-@njit(cache=True)
+@kernel
 def mix_checked(thrust: np.ndarray, torque_flu: np.ndarray, vehicles: np.ndarray, P: np.ndarray,
                 f_max: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """For wrench commands j (vehicle vehicles[j], rows of P and f_max): whether a rotor thrust is
@@ -124,7 +124,7 @@ def mix_checked(thrust: np.ndarray, torque_flu: np.ndarray, vehicles: np.ndarray
     return saturated, w
 
 
-@njit(cache=True)
+@kernel
 def wrench_fleet(W: np.ndarray, P: np.ndarray) -> np.ndarray:
     """`wrench` for every vehicle: rows of rotor speeds -> rows of (thrust N, torque N.m FLU)."""
     out = np.empty((W.shape[0], 4))
@@ -135,7 +135,7 @@ def wrench_fleet(W: np.ndarray, P: np.ndarray) -> np.ndarray:
     return out
 
 
-@njit(cache=True)
+@kernel
 def saturated_bits(w: np.ndarray, p: np.ndarray) -> int:
     """Bitmask of rotors at 0 or w_max in rotor speeds w, bit k = rotor k+1."""
     bits = 0
@@ -145,7 +145,7 @@ def saturated_bits(w: np.ndarray, p: np.ndarray) -> int:
     return bits
 
 
-@njit(cache=True)
+@kernel
 def _largest_scale(base: np.ndarray, delta: np.ndarray, f_max: float) -> float:
     """Largest s in [0, 1] with 0 <= base_i + s delta_i <= f_max for every rotor."""
     s = 1.0
@@ -157,7 +157,7 @@ def _largest_scale(base: np.ndarray, delta: np.ndarray, f_max: float) -> float:
     return s
 
 
-@njit(cache=True)
+@kernel
 def _largest_scale_with_yaw(base: np.ndarray, rp: np.ndarray, yw: np.ndarray, f_max: float) -> float:
     """Largest s in [0, 1] such that some yaw scale u in [0, 1] keeps 0 <= base_i + s rp_i + u yw_i
     <= f_max on every rotor (yw_i != 0). Each rotor bounds u between two lines in s; s is feasible
@@ -177,7 +177,7 @@ def _largest_scale_with_yaw(base: np.ndarray, rp: np.ndarray, yw: np.ndarray, f_
     return s
 
 
-@njit(cache=True)
+@kernel
 def allocate(thrust_n: float, torque_flu: np.ndarray, p: np.ndarray) -> tuple[float, np.ndarray, bool]:
     """Prioritised allocation: keep the thrust, then scale roll/pitch torque, then yaw torque,
     so that every rotor stays within [0, w_max] (SPEC 5a: per-rotor clamping alone couples the
@@ -187,7 +187,7 @@ def allocate(thrust_n: float, torque_flu: np.ndarray, p: np.ndarray) -> tuple[fl
     return t, out, cut
 
 
-@njit(cache=True)
+@kernel
 def allocate_into(thrust_n: float, torque_flu: np.ndarray, p: np.ndarray, out: np.ndarray) -> tuple[float, bool]:
     """`allocate` with the reachable torque written into out (3; it may be torque_flu itself): returns
     the reachable thrust and whether anything was cut."""
@@ -221,7 +221,7 @@ def allocate_into(thrust_n: float, torque_flu: np.ndarray, p: np.ndarray, out: n
     return t, cut or s_rp < 1.0 or s_y < 1.0
 
 
-@njit(cache=True)
+@kernel
 def mix_fleet(wrenches: np.ndarray, P: np.ndarray, out: np.ndarray) -> None:
     """`mix` for every vehicle: rows of (thrust, torque FLU) -> rows of rotor speeds, in place."""
     for i in range(wrenches.shape[0]):

@@ -28,8 +28,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
 
+from mavlink_dialect.compiled import kernel
 from sitl_plant.physics.params import vehicle_seeds
 
 FT_M = 0.3048
@@ -104,7 +104,7 @@ def _filters(scales: DrydenScales, dt: float) -> list[tuple[np.ndarray, np.ndarr
     return out
 
 
-@njit(cache=True)
+@kernel
 def _run_filter(Ad: np.ndarray, Lq: np.ndarray, C: np.ndarray, x: np.ndarray, xi: np.ndarray,
                 out: np.ndarray) -> None:
     """out[k] = C x_k, x_{k+1} = Ad x_k + Lq xi[k] (x updated in place: the filter's state carries on)."""
@@ -115,7 +115,7 @@ def _run_filter(Ad: np.ndarray, Lq: np.ndarray, C: np.ndarray, x: np.ndarray, xi
         x[0], x[1] = a, b
 
 
-@njit(cache=True)
+@kernel
 def _interpolate(table: np.ndarray, directions: np.ndarray, t: float, dt: float, out: np.ndarray) -> None:
     """Add each vehicle's turbulence at time t (linear between samples), turned from (u, v, w) to ENU."""
     f = max(t, 0.0) / dt
@@ -133,7 +133,7 @@ def _interpolate(table: np.ndarray, directions: np.ndarray, t: float, dt: float,
         out[i, 2] += w
 
 
-@njit(cache=True)
+@kernel
 def _interpolate_each(table: np.ndarray, directions: np.ndarray, times: np.ndarray, dt: float,
                       out: np.ndarray) -> None:
     for j in range(times.shape[0]):

@@ -13,8 +13,8 @@ from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
 import numpy as np
-from numba import njit
 
+from mavlink_dialect.compiled import kernel
 from sitl_plant.physics.params import vehicle_seeds
 from sitl_plant.physics.turbulence import DrydenTurbulence
 
@@ -90,10 +90,10 @@ def _noise_bin(t: float, period: float) -> int:
     return math.floor(max(t, 0.0) / period + 1e-9)
 
 
-_noise_bin_compiled = njit(cache=True)(_noise_bin)
+_noise_bin_compiled = kernel(_noise_bin)
 
 
-@njit(cache=True)
+@kernel
 def _paper_wind(t: float, table: np.ndarray, noise: np.ndarray) -> np.ndarray:
     out = np.empty((table.shape[0], 3))
     for i in range(table.shape[0]):
@@ -109,7 +109,7 @@ def _paper_wind(t: float, table: np.ndarray, noise: np.ndarray) -> np.ndarray:
     return out
 
 
-@njit(cache=True)
+@kernel
 def _paper_winds(times: np.ndarray, table: np.ndarray, noise: np.ndarray) -> np.ndarray:
     out = np.empty((times.shape[0], table.shape[0], 3))
     for j in range(times.shape[0]):

@@ -4,10 +4,10 @@ planned and converted to FLU for a whole batch of datagrams in one compiled call
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
 
 from mavlink_dialect import fastcodec as fc
 from mavlink_dialect import kernels, mavlink
+from mavlink_dialect.compiled import kernel
 from mavlink_dialect.frames import (
     BODY_FLU_FRD,
     column_map,
@@ -127,7 +127,7 @@ _FLU = np.array(column_map(BODY_FLU_FRD, 0), np.float64)
 """THRUST_TORQUE_TARGET's torque (FRD) -> FLU."""
 
 
-@njit(cache=True)
+@kernel
 def _command_kernel(buf, bounds, ids, crc_extra, max_failures, ttt_id, sat_id, off, flu, owner, index_of):  # type: ignore[no-untyped-def]
     """The scan of the datagrams buf[bounds[d]:bounds[d + 1]], and of it: their wrenches, as ints (5,
     wrenches: row, time_usec, target system, datagram, and the vehicle each is for: its target's index

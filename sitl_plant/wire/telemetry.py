@@ -4,10 +4,10 @@ compiled call from the plant's state, converted to NED/FRD by `mavlink_dialect.f
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
 
 from mavlink_dialect import fastcodec as fc
 from mavlink_dialect import kernels, mavlink
+from mavlink_dialect.compiled import kernel
 from mavlink_dialect.frames import (
     BODY_FLU_FRD,
     EULER_ENU_NED,
@@ -118,7 +118,7 @@ _GT_SAT = GT_LAYOUT.dtype.fields["saturated_rotors"][1]
 _GT_GROUND = GT_LAYOUT.dtype.fields["on_ground"][1]
 
 
-@njit(cache=True)
+@kernel
 def _frames_kernel(S, rotor_cmd, wind, P, t_us, columns):  # type: ignore[no-untyped-def]
     """The payload block of every vehicle's three messages (`FleetFrames`)."""
     truth, applied, saturated, resting = frame_outputs(S, rotor_cmd, wind, P)
