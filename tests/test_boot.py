@@ -5,6 +5,7 @@ loop's again after."""
 
 from __future__ import annotations
 
+import math
 import os
 import select
 import socket
@@ -118,7 +119,8 @@ def test_a_fresh_install_plant_heartbeats_before_its_kernels_are_compiled(tmp_pa
 
 class _FakeVehicles:
     """One UDP socket per system id, answering the station with HEARTBEATs: MAV_STATE_BOOT until
-    `up_after_s`, then MAV_STATE_STANDBY."""
+    `up_after_s` after the first datagram (a station that compiles its kernels first, on a cold
+    cache, still finds them booting), then MAV_STATE_STANDBY."""
 
     def __init__(self, sysids: list[int], up_after_s: float) -> None:
         import threading
@@ -129,7 +131,9 @@ class _FakeVehicles:
             s.bind(("127.0.0.1", 0))
             s.settimeout(0.02)
             self.socks[sysid] = s
-        self.up_at = time.monotonic() + up_after_s
+        self.up_after_s = up_after_s
+        self.up_at = math.inf
+        """When they are up (monotonic s): `up_after_s` after the first datagram reached one."""
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
         self._thread.start()
@@ -146,6 +150,8 @@ class _FakeVehicles:
                     _, addr = s.recvfrom(65535)
                 except TimeoutError:
                     continue
+                if self.up_at == math.inf:
+                    self.up_at = time.monotonic() + self.up_after_s
                 state = mavlink.MAV_STATE_STANDBY if time.monotonic() >= self.up_at else mavlink.MAV_STATE_BOOT
                 s.sendto(mavlink.MAVLink_heartbeat_message(2, 12, 0, 0, state, 3).pack(mavs[sysid]), addr)
 
