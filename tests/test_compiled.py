@@ -3,10 +3,13 @@
 Processes share an empty kernel cache (`NUMBA_CACHE_DIR`), as after an install. A helper process holds
 a kernel's lock, as a process compiling it would; the others start and wait. Once it lets go, one of
 them compiles the kernel, and the other loads what that one saved: across the two, one cache miss.
+A compile that fails lets go of its lock.
 """
 
 from __future__ import annotations
 
+import fcntl
+import importlib
 import json
 import os
 import subprocess
@@ -37,7 +40,7 @@ HOLD = textwrap.dedent('''
     import fcntl, os, sys
     import lockmod
     code = lockmod.work.py_func.__code__  # the lock beside the kernel's cache entries (mavlink_dialect.compiled)
-    path = os.path.join(lockmod.work.stats.cache_path, f"work-{code.co_firstlineno}.lock")
+    path = os.path.join(lockmod.work.stats.cache_path, f"lockmod.work-{code.co_firstlineno}.lock")
     os.makedirs(os.path.dirname(path), exist_ok=True)
     fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
     fcntl.flock(fd, fcntl.LOCK_EX)
@@ -125,3 +128,29 @@ def test_a_lock_held_too_long_is_ignored_and_the_kernel_compiled(tmp_path):
         _stop([holder])
     assert got[0]["misses"] == 1 and got[0]["hits"] == 0
     assert got[0]["wait_s"] >= 1.0 and elapsed < 60.0
+
+
+def test_a_compile_that_fails_lets_go_of_the_lock(tmp_path, monkeypatch):
+    """A typing error saves nothing: the lock its miss took must not outlive the compile (another
+    process would wait LOCK_WAIT_S for it on every miss of that kernel)."""
+    from numba.core.errors import TypingError
+
+    (tmp_path / "failmod.py").write_text(textwrap.dedent('''
+        from mavlink_dialect.compiled import kernel
+
+        @kernel
+        def bad(x):
+            return x.no_such_attribute
+    '''))
+    monkeypatch.syspath_prepend(str(tmp_path))
+    failmod = importlib.import_module("failmod")
+    with pytest.raises(TypingError):
+        failmod.bad(1.0)
+    code = failmod.bad.py_func.__code__
+    path = os.path.join(failmod.bad.stats.cache_path, f"failmod.bad-{code.co_firstlineno}.lock")
+    assert os.path.exists(path)  # the miss took it
+    fd = os.open(path, os.O_RDWR)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)  # BlockingIOError while this process still holds it
+    finally:
+        os.close(fd)
