@@ -31,6 +31,9 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from gcs_formation.run.ports import free_port  # noqa: E402
 
 SNIPPETS = {
     "plant": ("from sitl_plant.config import PlantConfig, VehicleConfig\n"
@@ -48,9 +51,6 @@ DEFAULT_PATHS = ("plant", "station", "simulate:backstepping-hosm", "simulate:pid
 def command(path: str) -> list[str]:
     """The command line that `path` runs."""
     if path == "run":
-        sys.path.insert(0, str(ROOT))
-        from gcs_formation.run.ports import free_port
-
         return [sys.executable, "-m", "gcs_formation.cli", "run", "--scenario", "paper", "--duration", "0.2",
                 "--no-log", "--zenoh-listen", f"tcp/127.0.0.1:{free_port()}", "--run-id",
                 f"bench-compile-{os.getpid()}"]

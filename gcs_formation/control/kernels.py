@@ -4,9 +4,10 @@
 These helpers are plain compiled functions, and LLVM inlines them into their callers by itself: with
 numba's `inline="always"` on them (and on the filters', the estimators' and the formation law's pieces)
 a vehicle's update cost the same (`benchmarks/bench_controller.py`, one after the other, 2026-12-18),
-while numba's own inlining copies a callee's IR at every call site, and the backstepping path took
-27 s of CPU to compile instead of 19 s. The backstepping loops keep it (`backstepping.py`): without,
-the update cost 5 % to 20 % more."""
+while numba's own inlining copies a callee's IR at every call site: the in-process backstepping path's
+cold compile took 60.6 and 63.2 s of CPU against 56.3 and 54.5 s without (`python
+benchmarks/bench_compile.py --paths simulate:backstepping-hosm`, by turns). The backstepping loops
+keep it (`backstepping.py`): without, the update cost 5 % to 20 % more."""
 
 from __future__ import annotations
 
